@@ -1,0 +1,37 @@
+# fem_slip: one command sets up and runs the main demo (`make demo`),
+# one sets up and runs the tests (`make test`). Set-up is idempotent.
+SYS_PY   := /usr/bin/python3
+VENV     := .venv
+PY       := $(VENV)/bin/python
+APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshio python3-venv \
+            python3-pip python3-scipy python3-matplotlib python3-pytest
+STAMP    := $(VENV)/.fem_slip-installed
+
+.PHONY: setup demo test bench clean
+setup: $(STAMP)
+
+# Debian's FEniCSx is built for /usr/bin/python3; install it with apt when missing.
+.apt-done:
+	@if ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest" 2>/dev/null || ! test -e /usr/lib/x86_64-linux-gnu/openblas-pthread; then \
+	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(APT_PKGS); \
+	fi
+	@touch $@
+
+# The venv sees Debian's packages; the constraint keeps Debian's numpy (PETSc's ABI).
+$(STAMP): .apt-done pyproject.toml
+	@test -x $(PY) || $(SYS_PY) -m venv --system-site-packages $(VENV)
+	@$(SYS_PY) -c "import numpy; print('numpy==' + numpy.__version__)" > $(VENV)/constraints.txt
+	$(PY) -m pip install -q --no-build-isolation --no-deps -e . -c $(VENV)/constraints.txt
+	@touch $@
+
+demo: setup
+	$(PY) demos/impermeable_repulsive_wall.py --out out/demo
+
+test: setup
+	$(PY) -m pytest -q tests
+
+bench: setup
+	$(PY) benchmarks/bench_presets.py
+
+clean:
+	rm -rf $(VENV) .apt-done out

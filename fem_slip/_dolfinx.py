@@ -1,0 +1,57 @@
+"""The few dolfinx-version-specific calls (written against dolfinx 0.5.2).
+
+Everything else in fem_slip talks to dolfinx only through these helpers, so a
+later dolfinx (``fem.functionspace``, ``u.x.petsc_vec``, ``bb_tree`` …) is a
+change to this module alone."""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import dolfinx
+from dolfinx import fem, mesh as dmesh
+
+COMM_SELF = MPI.COMM_SELF
+
+
+def rectangle_quads(x0, x1, y0, y1, nx, ny, comm=COMM_SELF):
+    """Structured quadrilateral mesh of [x0, x1] × [y0, y1] with nx × ny cells."""
+    return dmesh.create_rectangle(comm, [np.array([x0, y0]), np.array([x1, y1])],
+                                  [nx, ny], dmesh.CellType.quadrilateral)
+
+
+def lagrange_space(msh, degree=1):
+    return fem.FunctionSpace(msh, ("Lagrange", degree))
+
+
+def petsc_vector(u: fem.Function):
+    return u.vector
+
+
+def assemble_vector(form) -> np.ndarray:
+    """Assemble a linear form to a numpy array (serial; no ghosts)."""
+    vec = fem.petsc.assemble_vector(form)
+    vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    out = vec.array.copy()
+    vec.destroy()
+    return out
+
+
+def assemble_csr(form) -> sp.csr_matrix:
+    """Assemble a bilinear form to a scipy CSR matrix (serial)."""
+    mat = fem.petsc.assemble_matrix(form)
+    mat.assemble()
+    indptr, indices, data = mat.getValuesCSR()
+    shape = mat.getSize()
+    mat.destroy()
+    return sp.csr_matrix((data, indices, indptr), shape=shape)
+
+
+def write_xdmf(path, msh, functions, comm=COMM_SELF):
+    """Write a mesh and P1/Q1 point fields to one XDMF/HDF5 pair for ParaView."""
+    with dolfinx.io.XDMFFile(comm, str(path), "w") as xdmf:
+        xdmf.write_mesh(msh)
+        for f in functions:
+            xdmf.write_function(f)

@@ -1,0 +1,151 @@
+"""Elastic half-space deflection (E) by quadrature with exact influence coefficients.
+
+    U_Z(X, Y) = ∬ q(Ξ, Θ) / sqrt((X−Ξ)² + (Y−Θ)²) dΞ dΘ,   q = λ P + P_r,
+
+lengths in units of r0, U_Z in units of h0, q in elastic units G_p h0^{1/2} / R^{1/2}
+(FORMULATION.md). The load q is represented by its **bilinear** (Q1) interpolant
+on the uniform film grid – exactly the film's finite-element pressure – so the
+influence coefficient of node j on node i is the exact integral of the Q1 hat
+function of node j against 1/r. With the closed-form rectangle integrals below
+the only error of (E) is the interpolation error of q.
+
+The coefficients depend only on the node offset (i − j), so U_Z = K q is a
+discrete 2D convolution, applied by a zero-padded (non-periodic) FFT in
+O(N log N). A dense matrix (for Jacobians and for the direct-summation check) is
+available on the half grid Y ≥ 0 with the mirror image added (Y → −Y symmetry).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numpy.fft import irfft2, rfft2
+
+
+def _xlog(a, b):
+    """a * ln(b + sqrt(a² + b²)) with the a-only part dropped (cancels in the
+    corner double difference); a * asinh(b/|a|) and 0 at a = 0."""
+    a, b = np.broadcast_arrays(a, b)
+    out = np.zeros(a.shape)
+    nz = a != 0
+    out[nz] = a[nz] * np.arcsinh(b[nz] / np.abs(a[nz]))
+    return out
+
+
+def _monomial_antiderivatives(x, y):
+    """Antiderivatives F with ∂²F/∂x∂y = m/r for the monomials m = 1, x, y, xy.
+
+    r = sqrt(x² + y²). Love (1929) for m = 1; the others follow by direct
+    integration. Terms depending on one variable only are dropped: they cancel
+    in the rectangle's corner double difference."""
+    r = np.hypot(x, y)
+    f1 = _xlog(x, y) + _xlog(y, x)
+    fx = 0.5 * y * r + 0.5 * x * _xlog(x, y)
+    fy = 0.5 * x * r + 0.5 * y * _xlog(y, x)
+    fxy = r**3 / 3.0
+    return f1, fx, fy, fxy
+
+
+def _rect_integrals(x1, x2, y1, y2):
+    """∬ m / r over [x1, x2] × [y1, y2] for m = 1, x, y, xy (field point at 0)."""
+    c22 = _monomial_antiderivatives(x2, y2)
+    c12 = _monomial_antiderivatives(x1, y2)
+    c21 = _monomial_antiderivatives(x2, y1)
+    c11 = _monomial_antiderivatives(x1, y1)
+    return [a - b - c + d for a, b, c, d in zip(c22, c12, c21, c11)]
+
+
+def influence_kernel(nx: int, ny: int, h: float) -> np.ndarray:
+    """Q1 influence coefficients k[m + nx−1, n + ny−1] for node offsets
+    (m, n) ∈ (−(nx−1)…nx−1) × (−(ny−1)…ny−1) on a uniform grid of spacing h.
+
+    k(m, n) = ∬ φ(Ξ, Θ) / |(mh, nh) − (Ξ, Θ)| with φ the bilinear hat of the
+    source node at the origin. Units: r0 (multiply a load in elastic units to get
+    U_Z in h0). Symmetric in m and n."""
+    m = np.arange(-(nx - 1), nx)[:, None] * h
+    n = np.arange(-(ny - 1), ny)[None, :] * h
+    k = np.zeros((m.size, n.size))
+    # the four cells around the source node; on each, φ = (α0 + α1 s)(β0 + β1 t)
+    # in source coordinates (s, t) = (Ξ, Θ); field point offset (m, n) → local
+    # coordinates x = s − m, y = t − n.
+    for sx in (-1.0, 1.0):
+        for sy in (-1.0, 1.0):
+            # cell [0, sx h] × [0, sy h]; φ = (1 − sx s/h)(1 − sy t/h)
+            xa, xb = sorted((0.0, sx * h))
+            ya, yb = sorted((0.0, sy * h))
+            i1, ix, iy, ixy = _rect_integrals(xa - m, xb - m, ya - n, yb - n)
+            # s = x + m, t = y + n
+            a1, b1 = -sx / h, -sy / h
+            a0 = 1.0 + a1 * m   # (1 + a1 s) = a0 + a1 x
+            b0 = 1.0 + b1 * n
+            k += a0 * b0 * i1 + a1 * b0 * ix + a0 * b1 * iy + a1 * b1 * ixy
+    return k
+
+
+class ElasticOperator:
+    """U_Z = K q on the nodes of a uniform nx × ny grid (full, both signs of Y).
+
+    `apply` uses a zero-padded FFT (linear convolution, no periodic images);
+    `dense_half` builds the matrix on the Y ≥ 0 half with the mirror image
+    folded in, for Jacobians and direct-summation checks."""
+
+    def __init__(self, nx: int, ny: int, h: float):
+        self.nx, self.ny, self.h = nx, ny, h
+        self.kernel = influence_kernel(nx, ny, h)
+        # padded size ≥ (2nx−1) × (2ny−1); kernel centred by a circular shift
+        self._shape = (2 * nx, 2 * ny)
+        kpad = np.zeros(self._shape)
+        kpad[: 2 * nx - 1, : 2 * ny - 1] = self.kernel
+        kpad = np.roll(kpad, (-(nx - 1), -(ny - 1)), axis=(0, 1))
+        self._khat = rfft2(kpad)
+
+    def apply(self, q: np.ndarray) -> np.ndarray:
+        """Deflection at all nodes for nodal loads q of shape (nx, ny)."""
+        qhat = rfft2(q, s=self._shape)
+        return irfft2(qhat * self._khat, s=self._shape)[: self.nx, : self.ny]
+
+    def direct(self, q: np.ndarray) -> np.ndarray:
+        """Direct O(N²) summation of the same convolution (reference)."""
+        nx, ny = self.nx, self.ny
+        ii = np.arange(nx)
+        jj = np.arange(ny)
+        out = np.empty((nx, ny))
+        for i in range(nx):
+            for j in range(ny):
+                out[i, j] = np.sum(self.kernel[np.ix_(nx - 1 + i - ii, ny - 1 + j - jj)] * q)
+        return out
+
+    def dense(self) -> np.ndarray:
+        """The full N × N matrix (row-major node order i * ny + j)."""
+        i, j = np.divmod(np.arange(self.nx * self.ny), self.ny)
+        return self.kernel[(self.nx - 1) + i[:, None] - i[None, :],
+                           (self.ny - 1) + j[:, None] - j[None, :]]
+
+
+class SymmetricElasticOperator:
+    """(E) for loads symmetric in Y, on the half grid Y = 0, h, …, (ny−1) h.
+
+    The full grid has 2 ny − 1 rows in Y; the half-grid operator folds the mirror
+    image into the coefficients, so nothing of the lower half is stored."""
+
+    def __init__(self, nx: int, ny: int, h: float):
+        self.nx, self.ny, self.h = nx, ny, h
+        self.full = ElasticOperator(nx, 2 * ny - 1, h)
+
+    def mirror(self, f_half: np.ndarray) -> np.ndarray:
+        """Half-grid field (nx, ny) → full grid (nx, 2ny−1), Y ascending."""
+        return np.concatenate([f_half[:, :0:-1], f_half], axis=1)
+
+    def apply(self, q_half: np.ndarray) -> np.ndarray:
+        return self.full.apply(self.mirror(q_half))[:, self.ny - 1:]
+
+    def dense(self) -> np.ndarray:
+        """N_half × N_half matrix (node order i * ny + j, j ≥ 0)."""
+        nx, ny = self.nx, self.ny
+        k = self.full.kernel
+        cx, cy = nx - 1, 2 * ny - 2   # kernel centre
+        i, j = np.divmod(np.arange(nx * ny), ny)
+        di = cx + i[:, None] - i[None, :]
+        mat = k[di, cy + j[:, None] - j[None, :]]
+        mirror = k[di, cy + j[:, None] + j[None, :]]
+        mirror[:, j == 0] = 0.0        # the Y = 0 row is its own image
+        mat += mirror
+        return mat

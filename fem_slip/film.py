@@ -1,0 +1,104 @@
+"""Reynolds film equation (R) by Q1 finite elements on the film grid.
+
+Strong form (dimensionless, FORMULATION.md):
+
+    ∇·(H³ ∇P) = −∂H/∂X + V      in Ω₂,      P = P_B on ∂Ω₂ (B)
+
+Weak form used here (test functions φ vanishing on the Dirichlet boundary; the
+Couette term integrated by parts so that H needs no derivative):
+
+    F(P, H; φ) = ∫ H³ ∇P·∇φ + ∫ H ∂φ/∂X + ∫ V φ = 0.
+
+P, H and V are Q1 fields on the grid nodes. On the symmetric half grid the line
+Y = 0 carries the natural condition ∂P/∂Y = 0, exact by symmetry.
+
+`FilmProblem` compiles the residual and its two Jacobian blocks once and
+re-assembles them for new nodal values; everything is returned in the grid's
+row-major node order (i * ny + j), not in dolfinx's dof order.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import ufl
+from dolfinx import fem
+
+from . import _dolfinx as dfx
+from .grid import FilmGrid
+
+QUADRATURE_DEGREE = 4   # exact for the Q1 stiffness with a Q1 H³ up to O(h⁴) in smooth H
+
+
+def boundary_pressure(X, Y):
+    """(B): outer solution of a rigid sphere sliding along a wall, P = X / (5 H²)
+    with the rigid gap H = −1 + (X² + Y²)/2 (U_Z = 0 there)."""
+    H = -1.0 + 0.5 * (X**2 + Y**2)
+    return X / (5.0 * H**2)
+
+
+def rigid_gap(X, Y):
+    """Gap of the undeformed particle, −1 + (X² + Y²)/2 (units h0)."""
+    return -1.0 + 0.5 * (X**2 + Y**2)
+
+
+class FilmProblem:
+    """Assembles F(P, H) and ∂F/∂P, ∂F/∂H for nodal P, H, V on a FilmGrid."""
+
+    def __init__(self, grid: FilmGrid):
+        self.grid = grid
+        g = grid
+        self.mesh = dfx.rectangle_quads(-g.L, g.L, g.y0, g.L, g.nx - 1, g.ny - 1)
+        self.space = dfx.lagrange_space(self.mesh, 1)
+        # dof ↔ grid node map from the dof coordinates (exact multiples of h)
+        xy = self.space.tabulate_dof_coordinates()[:, :2]
+        i = np.rint((xy[:, 0] + g.L) / g.h).astype(int)
+        j = np.rint((xy[:, 1] - g.y0) / g.h).astype(int)
+        self.node_of_dof = i * g.ny + j
+        assert np.array_equal(np.sort(self.node_of_dof), np.arange(g.size)), "dof map is not a bijection"
+        self.dof_of_node = np.empty_like(self.node_of_dof)
+        self.dof_of_node[self.node_of_dof] = np.arange(g.size)
+
+        self.P = fem.Function(self.space, name="P")
+        self.H = fem.Function(self.space, name="H")
+        self.V = fem.Function(self.space, name="V")
+        phi = ufl.TestFunction(self.space)
+        du = ufl.TrialFunction(self.space)
+        dx = ufl.dx(metadata={"quadrature_degree": QUADRATURE_DEGREE})
+        P, H, V = self.P, self.H, self.V
+        F = (H**3 * ufl.inner(ufl.grad(P), ufl.grad(phi)) + H * phi.dx(0) + V * phi) * dx
+        self._F = fem.form(F)
+        self._dFdP = fem.form(ufl.derivative(F, P, du))
+        self._dFdH = fem.form(ufl.derivative(F, H, du))
+        # permutation matrix dof → node, applied to assembled matrices
+        n = g.size
+        self._perm = sp.csr_matrix((np.ones(n), (self.node_of_dof, np.arange(n))), shape=(n, n))
+
+    # -- nodal values in grid order -------------------------------------------------
+    def set_fields(self, P, H, V=None):
+        """Copy nodal arrays (grid order, any shape with g.size entries) into the FE functions."""
+        self.P.x.array[:] = np.ravel(P)[self.node_of_dof]
+        self.H.x.array[:] = np.ravel(H)[self.node_of_dof]
+        self.V.x.array[:] = 0.0 if V is None else np.ravel(V)[self.node_of_dof]
+
+    def residual(self) -> np.ndarray:
+        """F(P, H; φ_i) for every node i (grid order; Dirichlet rows included)."""
+        out = np.empty(self.grid.size)
+        out[self.node_of_dof] = dfx.assemble_vector(self._F)
+        return out
+
+    def jacobian_P(self) -> sp.csr_matrix:
+        """∂F_i/∂P_j (grid order): the H³-weighted stiffness matrix."""
+        return self._to_grid(dfx.assemble_csr(self._dFdP))
+
+    def jacobian_H(self) -> sp.csr_matrix:
+        """∂F_i/∂H_j (grid order): 3H² ∇P·∇φ_i ψ_j + ψ_j ∂φ_i/∂X."""
+        return self._to_grid(dfx.assemble_csr(self._dFdH))
+
+    def _to_grid(self, m):
+        return (self._perm @ m @ self._perm.T).tocsr()
+
+    def function(self, values, name):
+        """A Q1 Function on the film mesh with the given nodal values (for output)."""
+        f = fem.Function(self.space, name=name)
+        f.x.array[:] = np.ravel(values)[self.node_of_dof]
+        return f

@@ -1,0 +1,27 @@
+"""Field output for ParaView: the film fields on a full-domain Q1 mesh as XDMF."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import _dolfinx as dfx
+
+
+def write_film_xdmf(path: Path, fields: dict) -> Path:
+    """Write point fields (arrays of shape (len(X), len(Y))) on the uniform
+    rectangle spanned by fields['X'], fields['Y']."""
+    X, Y = fields["X"], fields["Y"]
+    msh = dfx.rectangle_quads(X[0], X[-1], Y[0], Y[-1], X.size - 1, Y.size - 1)
+    space = dfx.lagrange_space(msh, 1)
+    xy = space.tabulate_dof_coordinates()[:, :2]
+    h = X[1] - X[0]
+    node = np.rint((xy[:, 0] - X[0]) / h).astype(int) * Y.size + np.rint((xy[:, 1] - Y[0]) / h).astype(int)
+    from dolfinx import fem
+    functions = []
+    for name in ("P", "H", "U_Z", "P_r", "V"):
+        f = fem.Function(space, name=name)
+        f.x.array[:] = np.ravel(fields[name])[node]
+        functions.append(f)
+    dfx.write_xdmf(path, msh, functions)
+    return Path(path)

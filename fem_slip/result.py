@@ -1,0 +1,112 @@
+"""The outcome of a solve: fields on the film grid, observables and the solver
+report, with JSON / NPZ / VTK output.
+
+Units (FORMULATION.md): X, Y in r0; H, U_Z in h0; P in P_c; P_r in elastic
+units G_p h0^{1/2}/R^{1/2} (λ P is the film load in the same units); V in V_c;
+F_D, F_L in 6 η R U; Q in V_c r0²."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .coupled import SolverReport
+from .grid import FilmGrid
+from .observables import Observables
+from .params import State
+
+FIELDS = ("P", "H", "U_Z", "P_r", "V")
+
+
+@dataclass
+class Result:
+    state: State
+    grid: FilmGrid
+    report: SolverReport
+    observables: Observables
+    P: np.ndarray          # (nx, ny) on the grid (Y ≥ 0 half if grid.symmetric)
+    H: np.ndarray
+    U_Z: np.ndarray
+    P_r: np.ndarray
+    V: np.ndarray
+    wall_time_s: float     # solver time: excludes start-up and form compilation
+    n_unknowns: int
+
+    @property
+    def converged(self) -> bool:
+        return self.report.converged
+
+    def __getattr__(self, name):
+        # H_min, F_D, F_L, Q … straight from the observables
+        obs = self.__dict__.get("observables")
+        if obs is not None and hasattr(obs, name):
+            return getattr(obs, name)
+        raise AttributeError(name)
+
+    def full_fields(self) -> dict[str, np.ndarray]:
+        """X, Y (1D) and every field on the whole Ω₂ (mirrored if symmetric)."""
+        g = self.grid
+        out = {"X": g.x.copy()}
+        if g.symmetric:
+            out["Y"] = np.concatenate([-g.y[:0:-1], g.y])
+            for f in FIELDS:
+                a = getattr(self, f)
+                out[f] = np.concatenate([a[:, :0:-1], a], axis=1)
+        else:
+            out["Y"] = g.y.copy()
+            out.update({f: getattr(self, f).copy() for f in FIELDS})
+        return out
+
+    def to_dict(self) -> dict:
+        s, r, o = self.state, self.report, self.observables
+        return {
+            "params": {"lam": s.lam, "kappa": s.kappa, "Cr": s.Cr, "Lr": s.Lr,
+                       "R_over_h0": s.R_over_h0},
+            "converged": r.converged, "status": r.status, "residual": r.residual,
+            "iterations": r.iterations, "continuation_steps": r.continuation_steps,
+            "factorizations": r.factorizations, "wall_time_s": self.wall_time_s,
+            **asdict(o),
+            "preset": self.grid.name, "grid": {"L": self.grid.L, "n": self.grid.n,
+                                               "h": self.grid.h, "symmetric": self.grid.symmetric},
+            "n_unknowns": self.n_unknowns,
+            "units": {"lengths X,Y": "r0", "H, U_Z": "h0", "P": "P_c", "P_r": "G_p (h0/R)^1/2",
+                      "V": "V_c", "F_D, F_L": "6 eta R U", "Q": "V_c r0^2"},
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    def save(self, out_dir) -> list[Path]:
+        """Write result.json and fields.npz (atomically) for a converged result."""
+        if not self.converged:
+            raise RuntimeError("refusing to save a non-converged state as a result")
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        _atomic_write(out / "fields.npz", lambda f: np.savez_compressed(f, **self.full_fields()))
+        _atomic_write(out / "result.json", lambda f: f.write(self.to_json().encode()))
+        return [out / "result.json", out / "fields.npz"]
+
+    def write_vtk(self, out_dir) -> Path:
+        """ParaView-readable XDMF (+HDF5) of the whole Ω₂ with point fields
+        P, H, U_Z, P_r, V."""
+        from .io import write_film_xdmf
+        if not self.converged:
+            raise RuntimeError("refusing to write a non-converged state as a result")
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        return write_film_xdmf(out / "film.xdmf", self.full_fields())
+
+
+def _atomic_write(path: Path, write):
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
