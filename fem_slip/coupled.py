@@ -29,7 +29,7 @@ import scipy.sparse.linalg as spla
 
 from . import repulsion
 from .analytic import hertz_load
-from .elastic import SymmetricElasticOperator
+from .elastic import ElasticOperator, SymmetricElasticOperator
 from .film import FilmProblem, boundary_pressure, rigid_gap
 from .grid import FilmGrid
 from .params import State
@@ -53,12 +53,11 @@ class CoupledProblem:
     reused for every state."""
 
     def __init__(self, grid: FilmGrid):
-        if not grid.symmetric:
-            # the dense elastic matrix below is the folded half-grid one
-            raise ValueError("CoupledProblem needs a symmetric (half) grid")
         self.grid = grid
         self.film = FilmProblem(grid)
-        self.elastic = SymmetricElasticOperator(grid.nx, grid.ny, grid.h)
+        # on the half grid the mirror image is folded into the operator
+        Op = SymmetricElasticOperator if grid.symmetric else ElasticOperator
+        self.elastic = Op(grid.nx, grid.ny, grid.h)
         X, Y = grid.XY
         self.H_rigid = rigid_gap(X, Y).ravel()
         b = grid.boundary

@@ -1,0 +1,65 @@
+"""Reynolds film (R): manufactured solution and its convergence order."""
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+
+from fem_slip.film import FilmProblem
+from fem_slip.grid import FilmGrid
+
+
+def _manufactured(X, Y):
+    """H, exact P (even in Y) and the source V = ∇·(H³∇P) + ∂H/∂X."""
+    H = 1.5 + 0.3 * np.sin(X) + 0.2 * Y**2
+    Hx, Hy = 0.3 * np.cos(X), 0.4 * Y
+    P = np.sin(1.3 * X) * np.cos(0.9 * Y) + 0.2 * X
+    Px = 1.3 * np.cos(1.3 * X) * np.cos(0.9 * Y) + 0.2
+    Py = -0.9 * np.sin(1.3 * X) * np.sin(0.9 * Y)
+    lap = -(1.3**2 + 0.9**2) * np.sin(1.3 * X) * np.cos(0.9 * Y)
+    V = 3 * H**2 * (Hx * Px + Hy * Py) + H**3 * lap + Hx
+    return H, P, V
+
+
+def _solve_mms(n, symmetric=True):
+    g = FilmGrid(2.0, n, symmetric=symmetric)
+    H, Pe, V = _manufactured(*g.XY)
+    film = FilmProblem(g)
+    P = np.where(g.boundary.reshape(g.shape), Pe, 0.0).ravel()
+    film.set_fields(P, H, V)
+    f = g.free
+    # F is affine in P: one Newton step from the boundary-data guess is exact
+    P[f] -= spla.spsolve(film.jacobian_P()[f][:, f].tocsc(), film.residual()[f])
+    return g, P.reshape(g.shape), Pe
+
+
+def test_film_mms_second_order(order):
+    hs, errs = [], []
+    for n in (8, 16, 32, 64):
+        g, P, Pe = _solve_mms(n)
+        hs.append(g.h)
+        errs.append(np.abs(P - Pe).max())
+    p = order(hs, errs)
+    assert 1.9 < p < 2.1, f"Q1 film max-norm order {p:.3f}, errors {errs}"
+    assert errs[-1] < 2e-4, f"error {errs[-1]:.2e} at h={hs[-1]}"
+
+
+def test_half_grid_equals_full_grid():
+    gh, Ph, _ = _solve_mms(16, symmetric=True)
+    gf, Pf, _ = _solve_mms(16, symmetric=False)
+    assert np.abs(Pf[:, 16:] - Ph).max() < 1e-11
+    assert np.abs(Pf - Pf[:, ::-1]).max() < 1e-11
+
+
+def test_jacobian_H_matches_finite_difference():
+    g = FilmGrid(2.0, 8)
+    H, P, V = _manufactured(*g.XY)
+    film = FilmProblem(g)
+    film.set_fields(P, H, V)
+    B = film.jacobian_H()
+    dH = np.random.default_rng(0).standard_normal(g.size)
+    eps = 1e-6
+    film.set_fields(P, H.ravel() + eps * dH, V)
+    rp = film.residual()
+    film.set_fields(P, H.ravel() - eps * dH, V)
+    rm = film.residual()
+    fd = (rp - rm) / (2 * eps)
+    assert np.abs(B @ dH - fd).max() < 1e-7 * np.abs(fd).max()
