@@ -285,9 +285,17 @@ def solve_state(problem: CoupledProblem, state: State, tol=1e-8, max_iterations=
     pc = LaggedPreconditioner()       # one lagged LU serves the whole path
     if z0 is None:
         lam0 = max(state.lam, lam_start)
-        problem.set_state(state.with_(lam=lam0))
+        # the neutral-wall state first (P only, robust from the Hertz-like guess);
+        # at λ ≥ 1 the repulsion is a small perturbation of it
+        problem.set_state(state.with_(lam=lam0, Cr=0.0))
         z, rep = newton(problem, problem.initial_guess(), tol, max_iterations, precond=pc)
         _merge(report, rep)
+        if rep.converged and state.repulsive:
+            P, H = problem.fields(z)
+            problem.set_state(state.with_(lam=lam0))
+            pc.lu = None
+            z, rep = newton(problem, problem.pack(P, H), tol, max_iterations, precond=pc)
+            _merge(report, rep)
         if not rep.converged:
             report.status, report.residual = rep.status, rep.residual
             return z, report

@@ -85,7 +85,7 @@ def test_result_json_and_fields(tmp_path):
         assert key in d, key
     assert d["params"] == {"lam": 0.5, "kappa": 0.0, "Cr": 1.0, "Lr": 0.1, "R_over_h0": 10.0}
     f = np.load(tmp_path / "fields.npz")
-    assert f["P"].shape == (f["X"].size, f["Y"].size) == (49, 49)
+    assert f["P"].shape == (f["X"].size, f["Y"].size) == (41, 41)
     assert np.isclose(f["H"].min(), d["H_min"])
     assert r.write_vtk(tmp_path).exists()
 

@@ -1,0 +1,80 @@
+# # An impermeable soft particle sliding near a neutral and a repulsive wall
+#
+# This demo solves the steady soft-lubrication problem of FORMULATION.md for an
+# impermeable particle (κ̄ = 0) at one flow strength λ, once near a neutral wall
+# (C_r = 0) and once near a repulsive wall (C_r = 2, L_r = 0.1), and compares the
+# gap H and film pressure P along the sliding direction (the line Y = 0).
+#
+# Run it with `make demo` (set-up included) or
+# `.venv/bin/python demos/impermeable_repulsive_wall.py --out out/demo`.
+#
+# What happens underneath, in one call of `fem_slip.solve`:
+# * the film grid preset gives a uniform grid on Ω₂ = [−3, 3]², of which only
+#   Y ≥ 0 is meshed (the problem is symmetric in Y);
+# * the Reynolds equation (R) is discretised with Q1 finite elements (dolfinx);
+# * the deflection (E) is the exact integral of the Q1 load against 1/r,
+#   applied by zero-padded FFT;
+# * Newton's method (GMRES on the exact Jacobian, preconditioned by a lagged
+#   dense LU) solves (R)+(G)+(E)+(D), walking down in λ from λ = 1.
+
+import argparse
+import logging
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")            # off-screen
+import matplotlib.pyplot as plt
+import numpy as np
+
+import fem_slip
+
+parser = argparse.ArgumentParser(description=__doc__)
+parser.add_argument("--lam", type=float, default=0.01, help="flow strength λ")
+parser.add_argument("--Cr", type=float, default=2.0, help="repulsion strength of the repulsive wall")
+parser.add_argument("--preset", default="default", help="film grid preset")
+parser.add_argument("--out", default="out/demo", help="output directory")
+args = parser.parse_args()
+logging.getLogger().setLevel(logging.WARNING)
+out = Path(args.out)
+
+# ## Two states: neutral and repulsive wall
+#
+# `State` validates its parameters; `solve` returns fields, observables and the
+# solver report. A state that did not converge is reported and not written.
+results = {}
+for label, Cr in (("neutral", 0.0), ("repulsive", args.Cr)):
+    state = fem_slip.State(lam=args.lam, Cr=Cr, Lr=0.1)
+    res = fem_slip.solve(state, args.preset)
+    r = res.report
+    print(f"{label:9s} C_r={Cr:<4g} {r.status}: residual {r.residual:.1e}, {r.iterations} Newton "
+          f"iterations, {res.wall_time_s:.2f} s | H_min={res.H_min:.4f} F_D={res.F_D:.4f} F_L={res.F_L:.4f}")
+    if not res.converged:
+        raise SystemExit(f"{label} state did not converge; nothing written")
+    res.save(out / label)
+    res.write_vtk(out / label)        # film.xdmf: open in ParaView
+    results[label] = res
+
+# ## Profiles along the sliding direction
+#
+# On Y = 0 (the first grid row of the half domain) the neutral wall shows the
+# soft-EHL picture: a thin film with its constriction on the lagging side
+# (X < 0) and an antisymmetric pressure; the repulsive wall holds the particle
+# up on a nearly flat, thicker gap with a nearly symmetric pressure.
+fig, (ax_h, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 6.4))
+for label, res in results.items():
+    x = res.grid.x
+    ax_h.plot(x, res.H[:, 0], label=f"{label} (C_r={res.state.Cr:g})")
+    ax_p.plot(x, res.state.lam * res.P[:, 0], label=f"λP, {label}")
+    if res.state.Cr > 0:
+        ax_p.plot(x, res.P_r[:, 0], "--", label=f"P_r, {label}")
+ax_h.set_ylabel("gap H  [h0]")
+ax_h.set_ylim(0, 2)
+ax_h.legend()
+ax_p.set_xlabel("X  [r0]   (sliding direction →)")
+ax_p.set_ylabel("load  [G_p (h0/R)^1/2]")
+ax_p.legend()
+ax_h.set_title(f"λ = {args.lam:g}, κ̄ = 0, preset {args.preset}")
+fig.tight_layout()
+fig.savefig(out / "profiles.png", dpi=120)
+print(f"wrote {out}/profiles.png and neutral/, repulsive/ (result.json, fields.npz, film.xdmf)")
