@@ -4,7 +4,7 @@ SYS_PY   := /usr/bin/python3
 VENV     := .venv
 PY       := $(VENV)/bin/python
 APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshio python3-venv \
-            python3-pip python3-scipy python3-matplotlib python3-pytest
+            python3-pip python3-setuptools python3-wheel python3-scipy python3-matplotlib python3-pytest
 STAMP    := $(VENV)/.fem_slip-installed
 
 .PHONY: setup demo test bench clean
@@ -12,7 +12,7 @@ setup: $(STAMP)
 
 # Debian's FEniCSx is built for /usr/bin/python3; install it with apt when missing.
 .apt-done:
-	@if ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest" 2>/dev/null || ! test -e /usr/lib/x86_64-linux-gnu/openblas-pthread; then \
+	@if ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest, setuptools, ensurepip" 2>/dev/null || ! test -e /usr/lib/x86_64-linux-gnu/openblas-pthread; then \
 	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(APT_PKGS); \
 	fi
 	@touch $@
