@@ -55,3 +55,23 @@ def write_xdmf(path, msh, functions, comm=COMM_SELF):
         xdmf.write_mesh(msh)
         for f in functions:
             xdmf.write_function(f)
+
+
+def read_gmsh(path, comm=COMM_SELF):
+    """(mesh, cell_tags, facet_tags) from a .msh file with physical groups.
+
+    (0.5.2's gmshio.read_from_msh has a NameError bug; open the file in gmsh
+    and convert the model instead.)"""
+    import gmsh
+    from dolfinx.io import gmshio
+    gmsh.initialize(["-noenv"])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.open(str(path))
+        return gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=3)
+    finally:
+        gmsh.finalize()
+
+
+def locate_facets(msh, facet_tags, marker):
+    return facet_tags.find(marker)

@@ -69,7 +69,11 @@ def _solve(args) -> int:
     res = coupled.solve(state, grid=grid, tol=args.tol, max_iterations=args.max_iterations)
     print(_summary(res))
     if not res.converged:
-        print(f"fem-slip: not converged ({res.report.status}); no result written", file=sys.stderr)
+        r = res.report
+        hint = (f"; last converged lam={r.lam_reached:g}" if r.lam_reached else "")
+        if r.status == "gap_closing":
+            hint += " (the gap closes along the path: refine the film grid, e.g. --preset fine)"
+        print(f"fem-slip: not converged ({r.status}{hint}); no result written", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     if args.out:
         out = Path(args.out)

@@ -41,9 +41,10 @@ class SolverReport:
     converged: bool
     residual: float
     iterations: int           # Newton iterations summed over all continuation steps
-    status: str               # "converged" | "max_iterations" | "line_search_failed" | "stick"
+    status: str               # "converged" | "max_iterations" | "line_search_failed" | "gap_closing"
     continuation_steps: int = 0
     factorizations: int = 0
+    lam_reached: float | None = None   # last λ with a converged state on the path
     history: list = field(default_factory=list)
 
 
@@ -303,6 +304,8 @@ def solve_state(problem: CoupledProblem, state: State, tol=1e-8, max_iterations=
         lam0, z = z0_state.lam, z0.copy()
         problem.set_state(z0_state)
     lam = lam0
+    report.lam_reached = lam0
+    path = [(lam0, problem.fields(z)[1].min())]     # (λ, H_min) of converged states
     step = np.log(4.0)               # in log λ
     while lam > state.lam * (1 + 1e-12):
         lam_next = max(state.lam, lam * np.exp(-step))
@@ -317,6 +320,8 @@ def solve_state(problem: CoupledProblem, state: State, tol=1e-8, max_iterations=
         report.continuation_steps += 1
         if rep.converged:
             z, lam = zt, lam_next
+            report.lam_reached = lam
+            path.append((lam, problem.fields(z)[1].min()))
             if rep.iterations <= 5:
                 step = min(step * 1.5, np.log(10.0))
         else:
@@ -324,7 +329,7 @@ def solve_state(problem: CoupledProblem, state: State, tol=1e-8, max_iterations=
             pc.lu = None
             problem.set_state(state.with_(lam=lam))
             if step < 1e-3:
-                report.status, report.residual = rep.status, rep.residual
+                report.status, report.residual = _path_status(path, rep.status), rep.residual
                 return z, report
     problem.set_state(state)
     if z0 is not None and lam0 == state.lam:
@@ -334,6 +339,18 @@ def solve_state(problem: CoupledProblem, state: State, tol=1e-8, max_iterations=
     report.converged = report.residual <= tol
     report.status = "converged" if report.converged else report.status
     return z, report
+
+
+def _path_status(path, status):
+    """Why the continuation stopped: 'gap_closing' when H_min was falling much
+    faster than any slipping branch (d ln H_min / d ln λ > 1.5 over the last
+    steps: a closing gap, physical sticking or an unresolved outlet
+    constriction), otherwise the Newton status of the failed step."""
+    if len(path) >= 2:
+        (l1, h1), (l2, h2) = path[-2], path[-1]
+        if h2 < h1 and np.log(h1 / h2) / np.log(l1 / l2) > 1.5:
+            return "gap_closing"
+    return status
 
 
 def _merge(total: SolverReport, part: SolverReport):

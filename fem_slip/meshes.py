@@ -1,0 +1,149 @@
+"""gmsh meshes of the particle cap Ω₃ for the pore-flow problem (P).
+
+Lengths in units of r0 (the same isotropic scale as the film's X, Y). Only the
+half y ≥ 0 is meshed: the problem is symmetric in Y and the plane y = 0 then
+carries the natural (zero-flux) condition. Physical groups:
+
+    volume 1 : the cap,
+    surface 1 (BASE): the surface facing the wall, where p = P (film pressure),
+    surface 2 (FAR) : the far boundary (condition chosen in `darcy.py`),
+    surface 3 (SYMMETRY): y = 0 (natural condition; not used explicitly).
+
+Geometries:
+  * ``halfspace`` – the half ball {|x| < R_cap, z > 0} of the half-space the BEM
+    formulation assumes, with the flat base z = 0 (a half disk here);
+  * ``sphere`` – the finite particle itself, a ball of radius R_s = sqrt(R/h0)
+    (in r0) touching the base plane at its lowest point; its lower hemisphere is
+    the BASE (the film pressure applied at the projected (X, Y)), the upper
+    hemisphere is FAR (bulk fluid, p = 0).
+
+The mesh size is h_fine inside the radius r_fine around the contact (where the
+film pressure varies) and grows linearly to h_far over the distance `grading`
+(gmsh Distance → Threshold background field). Generated meshes are cached in
+``meshes/cache`` keyed by all their parameters.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+MESH_DIR = Path(__file__).resolve().parent.parent / "meshes"
+CACHE_DIR = MESH_DIR / "cache"
+BASE, FAR, SYMMETRY = 1, 2, 3
+
+
+@dataclass(frozen=True)
+class CapMeshSpec:
+    geometry: str = "halfspace"     # "halfspace" | "sphere"
+    radius: float = 12.0            # cap radius R_cap (halfspace) [r0]
+    sphere_radius: float = 10.0**0.5  # R_s = sqrt(R/h0) (sphere) [r0]
+    h_fine: float = 0.15            # mesh size on the base near the contact [r0]
+    r_fine: float = 3.0             # radius of the fine region [r0]
+    h_far: float = 3.0              # mesh size far away [r0]
+    grading: float = 8.0            # distance over which the size grows [r0]
+
+    def __post_init__(self):
+        if self.geometry not in ("halfspace", "sphere"):
+            raise ValueError(f"geometry={self.geometry!r} is unknown; valid: halfspace, sphere")
+        for name in ("radius", "sphere_radius", "h_fine", "r_fine", "h_far", "grading"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} must be finite and > 0")
+
+    @classmethod
+    def preset(cls, name: str, geometry: str = "halfspace", **overrides) -> "CapMeshSpec":
+        with open(MESH_DIR / "cap_presets.toml", "rb") as f:
+            presets = tomllib.load(f)
+        if name not in presets:
+            raise ValueError(f"preset={name!r} is unknown; valid presets: {', '.join(presets)}")
+        return cls(geometry=geometry, **{**presets[name], **overrides})
+
+    def key(self) -> str:
+        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
+
+
+def cap_mesh_file(spec: CapMeshSpec) -> Path:
+    """Path of the cached .msh for `spec`, generating it with gmsh if needed."""
+    CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    path = CACHE_DIR / f"{spec.geometry}-{spec.key()}.msh"
+    if not path.exists():
+        tmp = path.with_suffix(".tmp.msh")
+        _generate(spec, tmp)
+        tmp.replace(path)            # atomic: a killed run leaves no half file
+    return path
+
+
+def _generate(spec: CapMeshSpec, path: Path):
+    import gmsh
+    gmsh.initialize(["-noenv"])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("cap")
+        occ = gmsh.model.occ
+        big = 4.0 * max(spec.radius, spec.sphere_radius)
+        if spec.geometry == "halfspace":
+            ball = occ.addSphere(0, 0, 0, spec.radius)
+            # keep z > 0 and y > 0
+            box = occ.addBox(-big, 0, 0, 2 * big, big, big)
+            vols, _ = occ.intersect([(3, ball)], [(3, box)])
+        else:
+            Rs = spec.sphere_radius
+            ball = occ.addSphere(0, 0, Rs, Rs)
+            box = occ.addBox(-big, 0, -big, 2 * big, big, 2 * big)
+            vols, _ = occ.intersect([(3, ball)], [(3, box)])
+            # split at the equator: the lower hemisphere faces the film (BASE)
+            cut = occ.addBox(-big, 0, -big, 2 * big, big, big + Rs)
+            vols, _ = occ.fragment(vols, [(3, cut)])
+            occ.synchronize()
+            inside = [(d, t) for d, t in gmsh.model.getEntities(3)
+                      if np.sum((np.array(occ.getCenterOfMass(d, t)) - [0, 0, Rs]) ** 2) < Rs**2]
+            occ.remove([e for e in gmsh.model.getEntities(3) if e not in inside], recursive=True)
+            vols = inside
+        occ.synchronize()
+        vol_tags = [t for _, t in vols]
+        base, far, sym = [], [], []
+        for dim, tag in gmsh.model.getBoundary(vols, oriented=False):
+            com = occ.getCenterOfMass(dim, tag)
+            if abs(com[1]) < 1e-9 * big:
+                sym.append(tag)
+            elif spec.geometry == "halfspace" and abs(com[2]) < 1e-9 * big:
+                base.append(tag)
+            elif spec.geometry == "sphere" and com[2] < spec.sphere_radius:
+                base.append(tag)
+            else:
+                far.append(tag)
+        gmsh.model.addPhysicalGroup(3, vol_tags, 1)
+        gmsh.model.addPhysicalGroup(2, base, BASE)
+        gmsh.model.addPhysicalGroup(2, far, FAR)
+        gmsh.model.addPhysicalGroup(2, sym, SYMMETRY)
+        # size field: fine near the contact point (0, 0, 0), coarse far away
+        fd = gmsh.model.mesh.field.add("Distance")
+        pt = occ.addPoint(0, 0, 0)
+        occ.synchronize()
+        gmsh.model.mesh.field.setNumbers(fd, "NodesList", [pt])
+        ft = gmsh.model.mesh.field.add("Threshold")
+        gmsh.model.mesh.field.setNumber(ft, "InField", fd)
+        gmsh.model.mesh.field.setNumber(ft, "SizeMin", spec.h_fine)
+        gmsh.model.mesh.field.setNumber(ft, "SizeMax", spec.h_far)
+        gmsh.model.mesh.field.setNumber(ft, "DistMin", spec.r_fine)
+        gmsh.model.mesh.field.setNumber(ft, "DistMax", spec.r_fine + spec.grading)
+        gmsh.model.mesh.field.setAsBackgroundMesh(ft)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+        gmsh.option.setNumber("Mesh.Algorithm3D", 1)     # Delaunay
+        gmsh.model.mesh.generate(3)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+
+
+def read_cap_mesh(spec: CapMeshSpec):
+    """(mesh, cell_tags, facet_tags) of the cached cap mesh (serial)."""
+    from . import _dolfinx as dfx
+    return dfx.read_gmsh(cap_mesh_file(spec))
