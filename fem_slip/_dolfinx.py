@@ -75,3 +75,10 @@ def read_gmsh(path, comm=COMM_SELF):
 
 def locate_facets(msh, facet_tags, marker):
     return facet_tags.find(marker)
+
+
+def facet_vertex_coordinates(msh, facets):
+    """(len(facets), 3, 3) vertex coordinates of triangular facets."""
+    msh.topology.create_connectivity(2, 0)
+    geom = dolfinx.cpp.mesh.entities_to_geometry(getattr(msh, "_mesh", msh), 2, np.asarray(facets, dtype=np.int32), False)
+    return msh.geometry.x[geom]

@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+
+import numpy as np
 from pathlib import Path
 
 EXIT_OK, EXIT_INPUT, EXIT_NOT_CONVERGED = 0, 2, 3
@@ -24,7 +26,7 @@ def _parser():
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("solve", help="one steady state (λ, κ̄, C_r)")
     s.add_argument("--lam", type=float, required=True, help="flow strength λ (> 0; study range 1e-4 … 2)")
-    s.add_argument("--kappa", type=float, default=0.0, help="permeability κ̄ = κ/h0² (only 0 for now)")
+    s.add_argument("--kappa", type=float, default=0.0, help="permeability κ̄ = κ/h0² (>= 0)")
     s.add_argument("--Cr", type=float, default=0.0, help="repulsion strength C_r (>= 0)")
     s.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r = l_r/h0 (> 0)")
     s.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0 (> 1)")
@@ -32,8 +34,29 @@ def _parser():
     s.add_argument("--tol", type=float, default=1e-8, help="full-system residual tolerance (max norm)")
     s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per continuation step")
     s.add_argument("--out", default=None, help="output directory (result.json, fields.npz)")
-    s.add_argument("--vtk", action="store_true", help="also write film.xdmf for ParaView")
+    s.add_argument("--vtk", action="store_true", help="also write film.xdmf (and pore.xdmf) for ParaView")
+    _darcy_args(s)
+    c = sub.add_parser("compare-bem", help="the same state with the FEM and BEM pore-flow engines")
+    c.add_argument("--lam", type=float, required=True)
+    c.add_argument("--kappa", type=float, required=True)
+    c.add_argument("--Cr", type=float, default=0.0)
+    c.add_argument("--Lr", type=float, default=0.1)
+    c.add_argument("--R-over-h0", type=float, default=10.0)
+    c.add_argument("--preset", default="default")
+    c.add_argument("--tol", type=float, default=1e-8)
+    c.add_argument("--max-iterations", type=int, default=40)
+    c.add_argument("--bem-file", default=None,
+                   help="compare the FEM result against this file (fields.npz format) instead of the built-in BEM")
+    _darcy_args(c, engine=False)
     return p
+
+
+def _darcy_args(p, engine=True):
+    if engine:
+        p.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine (κ̄ > 0)")
+    p.add_argument("--geometry", choices=["halfspace", "sphere"], default="halfspace", help="cap geometry (fem)")
+    p.add_argument("--degree", type=int, choices=[1, 2], default=1, help="Lagrange degree of the 3D pore pressure (fem)")
+    p.add_argument("--far-bc", choices=["robin", "dirichlet"], default="robin", help="far-boundary condition (fem, halfspace)")
 
 
 def _summary(res) -> str:
@@ -59,14 +82,13 @@ def _solve(args) -> int:
 
     logging.getLogger().setLevel(logging.WARNING)   # ffcx's compiler chatter
     state = State(lam=args.lam, kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0)
-    if state.permeable:
-        raise ValueError(f"kappa={args.kappa!r}: permeable particles are not available yet; valid range: kappa = 0")
     if not (args.tol > 0 and args.tol < 1):
         raise ValueError(f"tol={args.tol!r} is out of range; valid range: 0 < tol < 1")
     if args.max_iterations < 1:
         raise ValueError(f"max-iterations={args.max_iterations!r} is out of range; valid range: >= 1")
     grid = FilmGrid.preset(args.preset)
-    res = coupled.solve(state, grid=grid, tol=args.tol, max_iterations=args.max_iterations)
+    res = coupled.solve(state, grid=grid, tol=args.tol, max_iterations=args.max_iterations,
+                        **_darcy_kwargs(args, args.darcy))
     print(_summary(res))
     if not res.converged:
         r = res.report
@@ -80,8 +102,65 @@ def _solve(args) -> int:
         written = res.save(out)
         if args.vtk:
             written.append(res.write_vtk(out))
+            if state.permeable and args.darcy == "fem":
+                from .io import write_pore_xdmf
+                dmap = coupled.darcy_for(grid, "fem", args.geometry, args.degree, args.far_bc, grid.name)
+                written.append(write_pore_xdmf(out / "pore.xdmf", dmap.pore_pressure(res.P)))
         print("wrote    " + ", ".join(str(w) for w in written))
     return EXIT_OK
+
+
+def _darcy_kwargs(args, engine):
+    return dict(darcy=engine, geometry=args.geometry, degree=args.degree, far_bc=args.far_bc)
+
+
+def _compare(args) -> int:
+    import numpy as np
+
+    from . import coupled
+    from .grid import FilmGrid
+    from .params import State
+    from .result import load_fields
+
+    logging.getLogger().setLevel(logging.WARNING)
+    state = State(lam=args.lam, kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0)
+    if not state.permeable:
+        raise ValueError(f"kappa={args.kappa!r} is out of range; valid range for compare-bem: kappa > 0")
+    grid = FilmGrid.preset(args.preset)
+    solve = lambda engine: coupled.solve(state, grid=grid, tol=args.tol, max_iterations=args.max_iterations,
+                                         **_darcy_kwargs(args, engine))
+    fem_res = solve("fem")
+    print(_summary(fem_res))
+    if args.bem_file:
+        ref, label = load_fields(args.bem_file), args.bem_file
+    else:
+        bem_res = solve("bem")
+        print(_summary(bem_res))
+        ref, label = ({**bem_res.full_fields(), **bem_res.observable_dict()} if bem_res.converged else None), "built-in BEM"
+    if not fem_res.converged or ref is None:
+        print("fem-slip: a state did not converge; no comparison", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    mine = {**fem_res.full_fields(), **fem_res.observable_dict()}
+    print(f"\nFEM vs {label} (relative differences)")
+    print("| quantity | FEM | reference | rel. diff |\n|---|---|---|---|")
+    for k in ("H_min", "F_D", "F_L", "Q"):
+        if k in ref:
+            print(f"| {k} | {mine[k]:.6g} | {float(ref[k]):.6g} | {abs(mine[k] - ref[k]) / max(abs(ref[k]), 1e-300):.2e} |")
+    for k in ("P", "V"):
+        if k in ref:
+            d = _field_on(ref, k, mine["X"], mine["Y"]) - mine[k]
+            scale = np.abs(mine[k]).max()
+            print(f"| {k} max diff / max|{k}| | | | {np.abs(d).max() / scale:.2e} |")
+            print(f"| {k} L2 diff / L2 {k} | | | {np.sqrt(np.mean(d**2) / np.mean(mine[k]**2)):.2e} |")
+    return EXIT_OK
+
+
+def _field_on(ref, name, X, Y):
+    """Reference field bilinearly interpolated onto the points X × Y."""
+    from scipy.interpolate import RegularGridInterpolator
+    f = RegularGridInterpolator((ref["X"], ref["Y"]), ref[name], bounds_error=False, fill_value=None)
+    XX, YY = np.meshgrid(X, Y, indexing="ij")
+    return f(np.stack([XX.ravel(), YY.ravel()], axis=1)).reshape(XX.shape)
 
 
 def main(argv=None) -> int:
@@ -89,7 +168,9 @@ def main(argv=None) -> int:
     try:
         if args.command == "solve":
             return _solve(args)
-    except ValueError as e:            # ParameterError is a ValueError
+        if args.command == "compare-bem":
+            return _compare(args)
+    except (ValueError, OSError, KeyError) as e:    # ParameterError is a ValueError
         print(f"fem-slip: error: {e}", file=sys.stderr)
         return EXIT_INPUT
     return EXIT_INPUT

@@ -66,6 +66,26 @@ class CoupledProblem:
         self.P_boundary[b] = boundary_pressure(X.ravel()[b], Y.ravel()[b])
         self._K = None
         self.state: State | None = None
+        self.darcy = None                # a DarcyFEM/DarcyBEM map (dense D, d0) for κ̄ > 0
+        self._D_ff = None
+
+    def set_darcy(self, darcy):
+        self.darcy = darcy
+        self._D_ff = None if darcy is None else darcy.D[np.ix_(self.grid.free, self.grid.free)]
+
+    @property
+    def pore_factor(self) -> float:
+        """c = 12 κ̄ (R/h0)^{1/2}; the pore-flow load is b = c (D P + d0)."""
+        s = self.state
+        return 12.0 * s.kappa * np.sqrt(s.R_over_h0)
+
+    def pore_load(self, P):
+        """b_j = ∫ V φ_j for film pressure P (zeros for κ̄ = 0: no 3D work)."""
+        if not self.state.permeable:
+            return np.zeros(self.grid.size)
+        if self.darcy is None:
+            raise RuntimeError("κ̄ > 0 needs a pore-flow map: CoupledProblem.set_darcy(...)")
+        return self.pore_factor * (self.darcy.D @ P + self.darcy.d0)
 
     @property
     def K(self) -> np.ndarray:
@@ -111,7 +131,10 @@ class CoupledProblem:
     def residual(self, z):
         P, H = self.fields(z)
         self.film.set_fields(P, H)
-        r_P = self.film.residual()[self.grid.free] / self.grid.h**2
+        r = self.film.residual()
+        if self.state.permeable:
+            r += self.pore_load(P)
+        r_P = r[self.grid.free] / self.grid.h**2
         if not self.state.repulsive:
             return r_P
         r_H = H - self.H_rigid - self.deflection(P, H)
@@ -125,13 +148,16 @@ class CoupledProblem:
         A = self.film.jacobian_P()[f][:, f]
         B = self.film.jacobian_H()[f]
         K = self.K
+        App = A.toarray() / h2
+        if s.permeable:
+            App += (self.pore_factor / h2) * self._D_ff
         if not s.repulsive:
             J = (B @ (s.lam * K[:, f])) / h2
-            J += A.toarray() / h2
+            J += App
             return J
         n, m = f.size, self.grid.size
         J = np.empty((n + m, n + m))
-        J[:n, :n] = A.toarray() / h2
+        J[:n, :n] = App
         J[:n, n:] = B.toarray() / h2
         J[n:, :n] = -s.lam * K[:, f]
         J[n:, n:] = -K * repulsion.derivative(H, s.Cr, s.Lr)[None, :]
@@ -147,6 +173,8 @@ class CoupledProblem:
         A = self.film.jacobian_P()[f][:, f] / h2
         B = self.film.jacobian_H()[f] / h2
         n, m = f.size, self.grid.size
+        if s.permeable:
+            A = _SumOperator(A, (self.pore_factor / h2) * self._D_ff)
 
         def embed(v):
             e = np.zeros(m)
@@ -183,6 +211,16 @@ class CoupledProblem:
 def residual_norm(r) -> float:
     """Max-norm of the scaled residual (both blocks are O(1) quantities)."""
     return float(np.max(np.abs(r))) if r.size else 0.0
+
+
+class _SumOperator:
+    """sparse + dense, applied to vectors (the permeable film block)."""
+
+    def __init__(self, sparse, dense):
+        self.sparse, self.dense = sparse, dense
+
+    def __matmul__(self, v):
+        return self.sparse @ v + self.dense @ v
 
 
 class LaggedPreconditioner:
@@ -288,10 +326,10 @@ def solve_state(problem: CoupledProblem, state: State, tol=1e-8, max_iterations=
         lam0 = max(state.lam, lam_start)
         # the neutral-wall state first (P only, robust from the Hertz-like guess);
         # at λ ≥ 1 the repulsion is a small perturbation of it
-        problem.set_state(state.with_(lam=lam0, Cr=0.0))
+        problem.set_state(state.with_(lam=lam0, Cr=0.0, kappa=0.0))
         z, rep = newton(problem, problem.initial_guess(), tol, max_iterations, precond=pc)
         _merge(report, rep)
-        if rep.converged and state.repulsive:
+        if rep.converged and (state.repulsive or state.permeable):
             P, H = problem.fields(z)
             problem.set_state(state.with_(lam=lam0))
             pc.lu = None
@@ -370,10 +408,35 @@ def problem_for(grid: FilmGrid) -> CoupledProblem:
     return _PROBLEMS[grid]
 
 
+_DARCY: dict = {}
+
+
+def darcy_for(grid: FilmGrid, engine: str = "fem", geometry: str = "halfspace",
+              degree: int = 1, far_bc: str = "robin", preset: str | None = None,
+              spec=None):
+    """The cached pore-flow map of a film grid (built once per mesh and reused
+    for every state: it does not depend on λ, κ̄ or C_r)."""
+    from .darcy import DarcyBEM, DarcyFEM
+    from .meshes import CapMeshSpec
+    if engine not in ("fem", "bem"):
+        raise ValueError(f"darcy={engine!r} is unknown; valid: fem, bem")
+    if engine == "fem" and spec is None:
+        spec = CapMeshSpec.preset(preset if preset in ("coarse", "default", "fine") else "default",
+                                  geometry=geometry)
+    key = (grid, engine, spec, degree, far_bc)
+    if key not in _DARCY:
+        _DARCY[key] = DarcyBEM(grid) if engine == "bem" else DarcyFEM(grid, spec, degree, far_bc)
+    return _DARCY[key]
+
+
 def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None,
-          tol: float = 1e-8, max_iterations: int = 40):
+          tol: float = 1e-8, max_iterations: int = 40, darcy: str = "fem",
+          geometry: str = "halfspace", degree: int = 1, far_bc: str = "robin", cap_spec=None):
     """Steady state of `state` on a film-grid preset (or an explicit grid).
 
+    κ̄ > 0 uses the pore-flow map of engine `darcy` ("fem" on the cap mesh of the
+    same preset, `geometry` halfspace|sphere, Lagrange `degree` 1|2, far-boundary
+    condition `far_bc` robin|dirichlet; or "bem"); at κ̄ = 0 no 3D work is done.
     Returns a `Result` (fields, observables, solver report). A non-converged
     result has ``result.converged == False``; callers must not treat it as a
     solution (the CLI writes nothing then)."""
@@ -382,12 +445,11 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
 
     if not isinstance(state, State):
         raise TypeError("state must be a fem_slip.State")
-    if state.permeable:
-        raise ValueError(f"kappa={state.kappa!r}: permeable particles (kappa > 0) are not "
-                         "available yet; valid range here: kappa = 0")
     grid = grid or FilmGrid.preset(preset)
     problem = problem_for(grid)          # start-up: meshes, forms, elastic matrix
     problem.K
+    dmap = darcy_for(grid, darcy, geometry, degree, far_bc, grid.name, cap_spec) if state.permeable else None
+    problem.set_darcy(dmap)
     if not hasattr(problem, "observables"):
         problem.observables = ObservableForms(problem.film)
     t0 = time.perf_counter()
@@ -396,10 +458,11 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
     P, H = problem.fields(z)
     P_r = repulsion.pressure(H, state.Cr, state.Lr)
     U_Z = problem.deflection(P, H)
-    V = np.zeros_like(P)
+    V = problem.film.mass_solve(problem.pore_load(P)) if state.permeable else np.zeros_like(P)
     obs = problem.observables.evaluate(P, H, V, state.R_over_h0)
     shape = grid.shape
     return Result(state=state, grid=grid, report=report, observables=obs,
                   P=P.reshape(shape), H=H.reshape(shape), U_Z=U_Z.reshape(shape),
                   P_r=P_r.reshape(shape), V=V.reshape(shape),
-                  wall_time_s=wall, n_unknowns=problem.n_unknowns())
+                  wall_time_s=wall, n_unknowns=problem.n_unknowns(),
+                  darcy=None if dmap is None else dmap.info)

@@ -18,8 +18,10 @@ bilinear interpolation of the film field, p_B = T P + p_out; the interior
 solve A_II p_I = −A_IB p_B is factorised once (MUMPS Cholesky); the
 **variationally consistent flux** is the weak-form residual at the base dofs,
 R_B = A_BI p_I + A_BB p_B = ∫ ∂p/∂n ψ_B ds (n = −z there, so ∂p/∂n = −∂p/∂z),
-and b = c T^T R_B transfers it back to film test functions with the adjoint
-of the interpolation. Far boundary: ``robin`` ∂p/∂n + p/R_cap = 0 (the
+the flux field v = M_B⁻¹ R_B (base mass) is integrated against the film
+test functions on the base triangles by quadrature, b = c G v with
+G_ji = ∫_base φ_j ψ_i (a mixed mass matrix; exact up to quadrature of the
+piecewise-bilinear φ_j). Far boundary: ``robin`` ∂p/∂n + p/R_cap = 0 (the
 monopole decay p ~ 1/r of a half-space solution) or ``dirichlet`` p = 0.
 
 BEM (``DarcyBEM``): on the plane the double layer vanishes and the boundary
@@ -125,6 +127,8 @@ class DarcyFEM:
         self._base_in_fixed = np.searchsorted(fixed, base)
         xyz = self.space.tabulate_dof_coordinates()
         self.T, inside = bilinear_transfer(grid, xyz[base, 0], xyz[base, 1])
+        self.G, self.M_B = _base_transfer(self.mesh, facets.find(BASE), xyz[base], degree, grid)
+        self._mb_lu = spla.splu(self.M_B.tocsc())
         self.p_out = np.where(inside, 0.0, outer_pressure(xyz[base, 0], xyz[base, 1]))
         self.A_II, self.A_IF = A[interior][:, interior], A[interior][:, fixed]
         self.A_BI, self.A_BF = A[base][:, interior], A[base][:, fixed]
@@ -185,8 +189,8 @@ class DarcyFEM:
         cols = np.flatnonzero(np.diff(T.indptr))        # film nodes that touch the base
         for k in range(0, cols.size, block):
             c = cols[k:k + block]
-            D[:, c] = self.T.T @ self.base_flux(T[:, c].toarray())
-        d0 = self.T.T @ self.base_flux(self.p_out[:, None])[:, 0]
+            D[:, c] = self.G @ self._mb_lu.solve(self.base_flux(T[:, c].toarray()))
+        d0 = self.G @ self._mb_lu.solve(self.base_flux(self.p_out[:, None])[:, 0])
         return D, d0
 
     def pore_pressure(self, P: np.ndarray):
@@ -238,3 +242,49 @@ class DarcyBEM:
         from . import _dolfinx as dfx
         u, v = ufl.TrialFunction(film.space), ufl.TestFunction(film.space)
         return film._to_grid(dfx.assemble_csr(fem.form(u * v * ufl.dx))).toarray()
+
+
+def _base_transfer(mesh, base_facets, base_xyz, degree, grid, rule_degree=4):
+    """Mixed mass G (film nodes × base dofs), G_ji = ∫_base φ_j ψ_i ds, and the
+    base mass M_B (base dofs²), by a degree-4 triangle rule on every base facet.
+
+    The facet's dofs are found by their coordinates (vertices; for P2 also edge
+    midpoints), which keeps this independent of dolfinx's dof layout. The film
+    functions φ_j are evaluated at the projected (X, Y) of the quadrature points."""
+    from scipy.spatial import cKDTree
+
+    from . import _dolfinx as dfx
+    tri = dfx.facet_vertex_coordinates(mesh, base_facets)          # (nf, 3, 3)
+    tree = cKDTree(base_xyz)
+    # degree-4 rule on the reference triangle (Dunavant, 6 points)
+    a, b = 0.445948490915965, 0.091576213509771
+    wa, wb = 0.223381589678011, 0.109951743655322
+    bary = np.array([[a, a, 1 - 2 * a], [a, 1 - 2 * a, a], [1 - 2 * a, a, a],
+                     [b, b, 1 - 2 * b], [b, 1 - 2 * b, b], [1 - 2 * b, b, b]])
+    w = np.array([wa] * 3 + [wb] * 3) * 0.5                       # reference area 1/2
+    if degree == 1:
+        nodes_bary = np.eye(3)
+        basis = bary                                               # (nq, 3)
+    else:
+        nodes_bary = np.vstack([np.eye(3), [[0.5, 0.5, 0], [0, 0.5, 0.5], [0.5, 0, 0.5]]])
+        L = bary
+        basis = np.column_stack([L[:, 0] * (2 * L[:, 0] - 1), L[:, 1] * (2 * L[:, 1] - 1),
+                                 L[:, 2] * (2 * L[:, 2] - 1), 4 * L[:, 0] * L[:, 1],
+                                 4 * L[:, 1] * L[:, 2], 4 * L[:, 0] * L[:, 2]])
+    nf = tri.shape[0]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)  # 2 × area
+    dof_pts = np.einsum("kv,fvd->fkd", nodes_bary, tri)            # (nf, ndof, 3)
+    dist, dofs = tree.query(dof_pts.reshape(-1, 3))
+    if dist.max() > 1e-8 * (1 + np.abs(base_xyz).max()):
+        raise RuntimeError("base facet dofs not found among the base dof coordinates")
+    dofs = dofs.reshape(nf, -1)
+    qpts = np.einsum("qv,fvd->fqd", bary, tri).reshape(-1, 3)     # (nf*nq, 3)
+    qw = (area2[:, None] * w[None, :]).ravel()
+    nq, nd = bary.shape[0], dofs.shape[1]
+    rows = np.repeat(np.arange(nf * nq), nd)
+    cols = np.repeat(dofs, nq, axis=0).ravel()
+    vals = np.tile(basis, (nf, 1)).ravel()
+    Psi = sp.csr_matrix((vals, (rows, cols)), shape=(nf * nq, base_xyz.shape[0]))
+    Phi, _ = bilinear_transfer(grid, qpts[:, 0], qpts[:, 1])
+    W = sp.diags(qw)
+    return (Phi.T @ W @ Psi).tocsr(), (Psi.T @ W @ Psi).tocsr()

@@ -97,6 +97,14 @@ class FilmProblem:
     def _to_grid(self, m):
         return (self._perm @ m @ self._perm.T).tocsr()
 
+    def mass_solve(self, load):
+        """Nodal Q1 field v with ∫ v φ_i = load_i (consistent mass; grid order)."""
+        import scipy.sparse.linalg as spla
+        if not hasattr(self, "_mass_lu"):
+            u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
+            self._mass_lu = spla.splu(self._to_grid(dfx.assemble_csr(fem.form(u * v * ufl.dx))).tocsc())
+        return self._mass_lu.solve(np.asarray(load, float))
+
     def function(self, values, name):
         """A Q1 Function on the film mesh with the given nodal values (for output)."""
         f = fem.Function(self.space, name=name)

@@ -25,3 +25,13 @@ def write_film_xdmf(path: Path, fields: dict) -> Path:
         functions.append(f)
     dfx.write_xdmf(path, msh, functions)
     return Path(path)
+
+
+def write_pore_xdmf(path: Path, p) -> Path:
+    """Write the 3D pore pressure p (P1 or P2 Function) as a P1 point field."""
+    from dolfinx import fem
+    space = dfx.lagrange_space(p.function_space.mesh, 1)
+    q = fem.Function(space, name="p")
+    q.interpolate(p)
+    dfx.write_xdmf(path, space.mesh, [q])
+    return Path(path)

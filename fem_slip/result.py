@@ -35,6 +35,7 @@ class Result:
     V: np.ndarray
     wall_time_s: float     # solver time: excludes start-up and form compilation
     n_unknowns: int
+    darcy: object = None   # DarcyInfo of the pore-flow map (None for κ̄ = 0)
 
     @property
     def converged(self) -> bool:
@@ -61,6 +62,10 @@ class Result:
             out.update({f: getattr(self, f).copy() for f in FIELDS})
         return out
 
+    def observable_dict(self) -> dict:
+        o = self.observables
+        return {"H_min": o.H_min, "F_D": o.F_D, "F_L": o.F_L, "Q": o.Q}
+
     def to_dict(self) -> dict:
         s, r, o = self.state, self.report, self.observables
         return {
@@ -74,6 +79,7 @@ class Result:
             "preset": self.grid.name, "grid": {"L": self.grid.L, "n": self.grid.n,
                                                "h": self.grid.h, "symmetric": self.grid.symmetric},
             "n_unknowns": self.n_unknowns,
+            "darcy": None if self.darcy is None else asdict(self.darcy),
             "units": {"lengths X,Y": "r0", "H, U_Z": "h0", "P": "P_c", "P_r": "G_p (h0/R)^1/2",
                       "V": "V_c", "F_D, F_L": "6 eta R U", "Q": "V_c r0^2"},
         }
@@ -87,7 +93,8 @@ class Result:
             raise RuntimeError("refusing to save a non-converged state as a result")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        _atomic_write(out / "fields.npz", lambda f: np.savez_compressed(f, **self.full_fields()))
+        _atomic_write(out / "fields.npz", lambda f: np.savez_compressed(
+            f, **self.full_fields(), **{k: np.float64(v) for k, v in self.observable_dict().items()}))
         _atomic_write(out / "result.json", lambda f: f.write(self.to_json().encode()))
         return [out / "result.json", out / "fields.npz"]
 
@@ -111,3 +118,23 @@ def _atomic_write(path: Path, write):
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+def load_fields(path) -> dict:
+    """Read a fields file (the format of ``fields.npz``, also the --bem-file format):
+
+    X (nx,), Y (ny,) node coordinates [r0]; any of P [P_c], V [V_c], H, U_Z [h0],
+    P_r as (nx, ny) arrays on X × Y; optional scalars H_min, F_D, F_L, Q.
+    Fields must be given on a rectilinear point set covering the film domain."""
+    with np.load(path) as f:
+        d = {k: f[k] for k in f.files}
+    for k in ("X", "Y"):
+        if k not in d or d[k].ndim != 1:
+            raise ValueError(f"fields file {path}: '{k}' must be a 1D array of node coordinates")
+    for k in ("P", "V", "H", "U_Z", "P_r"):
+        if k in d and d[k].shape != (d["X"].size, d["Y"].size):
+            raise ValueError(f"fields file {path}: '{k}' must have shape (len(X), len(Y))")
+    for k in ("H_min", "F_D", "F_L", "Q"):
+        if k in d:
+            d[k] = float(d[k])
+    return d

@@ -97,7 +97,7 @@ def _cli(*args):
 @pytest.mark.parametrize("args, name", [
     (["--lam", "0"], "lam"), (["--lam", "1", "--Cr", "-1"], "Cr"),
     (["--lam", "1", "--Lr", "0"], "Lr"), (["--lam", "1", "--R-over-h0", "0.5"], "R_over_h0"),
-    (["--lam", "1", "--kappa", "-1"], "kappa"), (["--lam", "1", "--kappa", "1e-3"], "kappa"),
+    (["--lam", "1", "--kappa", "-1"], "kappa"),
     (["--lam", "1", "--preset", "nope"], "preset"), (["--lam", "inf"], "lam"),
 ])
 def test_cli_bad_input_exits_2(args, name):

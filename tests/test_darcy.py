@@ -61,3 +61,48 @@ def test_consistent_flux_converges_P2(order):
     assert p_l2 > 1.2 and rows[-1, 0] < 2e-3, f"P2 L2 flux order {p_l2:.2f}, errors {rows[:, 0]}"
     assert rows[1:, 1].max() < 2e-5, f"P2 weak flux errors {rows[:, 1]}"
     assert rows[-1, 0] < 0.2 * _point_source_flux_error(0.125, 1)[0], "P2 must beat P1"
+
+
+def _fem_bem_difference(n, h_cap):
+    """Relative max difference of the FEM and BEM loads D P for P = exp(−ρ²) over ρ < 1.5."""
+    g = FilmGrid(3.0, n)
+    spec = CapMeshSpec(radius=12.0, h_fine=h_cap, r_fine=4.3, h_far=3.0, grading=8.0)
+    X, Y = g.XY
+    P = np.exp(-(X**2 + Y**2)).ravel()
+    fem_map, bem_map = DarcyFEM(g, spec, degree=1), DarcyBEM(g)
+    a, b = fem_map.D @ P, bem_map.D @ P
+    m = (X**2 + Y**2).ravel() < 1.5**2
+    return np.abs(a - b)[m].max() / np.abs(b[m]).max(), fem_map
+
+
+def test_fem_and_bem_maps_agree_under_refinement():
+    d1, _ = _fem_bem_difference(10, 0.6)
+    d2, fem_map = _fem_bem_difference(20, 0.3)
+    # measured: 0.49 (film h 0.3, cap h 0.6) → 0.29 (0.15, 0.3) → 0.15 (0.15, 0.15):
+    # first order in the P1 cap mesh size
+    assert d2 < 0.35, f"FEM vs BEM load difference {d2:.3f} at h = 0.15"
+    assert d2 < 0.7 * d1, f"difference does not shrink: {d1:.3f} → {d2:.3f}"
+    # the map was built with one factorisation and one back-solve per film node touching the base
+    assert fem_map.factorizations == 1
+    assert fem_map.solves == np.count_nonzero(np.diff(fem_map.T.tocsc().indptr)) + 1
+
+
+def test_coupled_permeable_state_and_factorisation_reuse():
+    import fem_slip
+    from fem_slip import State
+    from fem_slip.coupled import darcy_for
+    s = State(lam=0.3, kappa=2.07e-4)
+    perm = fem_slip.solve(s, "coarse")
+    imp = fem_slip.solve(s.with_(kappa=0.0), "coarse")
+    assert perm.converged and perm.report.residual <= 1e-8
+    assert perm.Q > 0, "net inflow into the particle"
+    assert perm.H_min < imp.H_min
+    assert perm.darcy.engine == "fem" and perm.darcy.base_dofs > 0
+    dmap = darcy_for(perm.grid, "fem", preset="coarse")
+    solves = dmap.solves
+    again = fem_slip.solve(s.with_(Cr=1.0), "coarse")          # another state, same mesh
+    assert again.converged
+    assert dmap.factorizations == 1 and dmap.solves == solves, "the 3D map must be reused, not rebuilt"
+    bem = fem_slip.solve(s, "coarse", darcy="bem")
+    assert abs(bem.H_min - perm.H_min) < 0.02 * perm.H_min
+    assert abs(bem.Q - perm.Q) < 0.1 * perm.Q
