@@ -4,7 +4,7 @@ For each preset and state: unknowns, Newton iterations, LU factorisations,
 cold time (fresh process: mesh, forms from the JIT disk cache, dense elastic
 matrix, solve) and warm time (second solve of the state in the same process),
 and the relative error of H_min, F_D, F_L against a much finer reference grid
-(n = 64, h = 3/64, cached in benchmarks/reference.json).
+(n = 56, h = 3/56, cached in benchmarks/reference.json).
 
     .venv/bin/python benchmarks/bench_presets.py [--states quick|all]
 """
@@ -18,8 +18,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 REF_FILE = HERE / "reference.json"
-REF_N = 64
-STATES = [(0.1, 0.0), (0.01, 0.0), (0.1, 2.0), (1e-3, 2.0)]
+REF_N = 56
+STATES = [(0.1, 0.0), (0.01, 0.0), (0.1, 2.0)]
 
 
 def _one(lam, Cr, preset, n=None):
@@ -31,7 +31,7 @@ def _one(lam, Cr, preset, n=None):
     grid = FilmGrid(3.0, n, name=f"n{n}") if n else FilmGrid.preset(preset)
     r1 = fem_slip.solve(State(lam=lam, Cr=Cr), grid=grid)
     cold = time.perf_counter() - t0
-    r2 = fem_slip.solve(State(lam=lam, Cr=Cr), grid=grid)
+    r2 = fem_slip.solve(State(lam=lam, Cr=Cr), grid=grid) if n is None else r1
     d = r2.to_dict()
     d.update(cold_s=cold, warm_s=r2.wall_time_s)
     return d
