@@ -26,10 +26,6 @@ def lagrange_space(msh, degree=1):
     return fem.FunctionSpace(msh, ("Lagrange", degree))
 
 
-def petsc_vector(u: fem.Function):
-    return u.vector
-
-
 def assemble_vector(form) -> np.ndarray:
     """Assemble a linear form to a numpy array (serial; no ghosts)."""
     vec = fem.petsc.assemble_vector(form)
@@ -71,10 +67,6 @@ def read_gmsh(path, comm=COMM_SELF):
         return gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=3)
     finally:
         gmsh.finalize()
-
-
-def locate_facets(msh, facet_tags, marker):
-    return facet_tags.find(marker)
 
 
 def facet_vertex_coordinates(msh, facets):
