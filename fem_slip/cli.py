@@ -115,8 +115,6 @@ def _darcy_kwargs(args, engine):
 
 
 def _compare(args) -> int:
-    import numpy as np
-
     from . import coupled
     from .grid import FilmGrid
     from .params import State

@@ -10,12 +10,14 @@ Residual (both blocks O(1) for all λ):
   r_H = H − H_rigid − K (λ P + P_r(H))              gap, in units of h0
 
 Newton's method with the exact Jacobian
-  [ A/h²        B/h²           ]     A = ∂F/∂P (H³ stiffness), B = ∂F/∂H (sparse)
-  [ −λ K_{:,f}  I − K diag(P_r') ]   K the dense elastic matrix (half grid)
-(for C_r = 0 the Schur form (A + λ B K_{:,f}) / h²), factorised densely by LU;
-the factorisation is kept while it still contracts the residual well (chord
-steps) and refreshed otherwise. A backtracking line search keeps H > 0 and
-decreases ‖r‖. States below λ = 1 are reached by natural-parameter continuation
+  [ (A + c D)/h²  B/h²           ]   A = ∂F/∂P (H³ stiffness), B = ∂F/∂H (sparse),
+  [ −λ K_{:,f}    I − K diag(P_r') ]  K the dense elastic matrix (half grid),
+                                      c D the pore-flow map (κ̄ > 0 only)
+(for C_r = 0 the Schur form (A + c D + λ B K_{:,f}) / h²). Each Newton step is
+solved by GMRES on the exact Jacobian applied matrix-free (FFT for K),
+right-preconditioned by a dense LU of the Jacobian at an earlier iterate; the
+LU is refreshed only when GMRES or the step fails. A backtracking line search
+keeps H > 0 and decreases ‖r‖. States below λ = 1 are reached by natural-parameter continuation
 in log λ from λ = 1 with adaptive steps.
 """
 from __future__ import annotations
@@ -54,8 +56,10 @@ class CoupledProblem:
     reused for every state."""
 
     def __init__(self, grid: FilmGrid):
+        from .observables import ObservableForms
         self.grid = grid
         self.film = FilmProblem(grid)
+        self.observables = ObservableForms(self.film)
         # on the half grid the mirror image is folded into the operator
         Op = SymmetricElasticOperator if grid.symmetric else ElasticOperator
         self.elastic = Op(grid.nx, grid.ny, grid.h)
@@ -112,7 +116,7 @@ class CoupledProblem:
     def deflection(self, P, H=None):
         s = self.state
         q = s.lam * P + (repulsion.pressure(H, s.Cr, s.Lr) if s.repulsive else 0.0)
-        return self.elastic.apply(np.reshape(q, self.grid.shape)).ravel()
+        return self.elastic_apply(q)
 
     def fields(self, z):
         """(P, H) nodal arrays for the unknown vector z."""
@@ -140,25 +144,30 @@ class CoupledProblem:
         r_H = H - self.H_rigid - self.deflection(P, H)
         return np.concatenate([r_P, r_H])
 
-    def jacobian(self, z):
-        """Dense exact Jacobian at z (film fields must not be stale: set here)."""
-        s, f, h2 = self.state, self.grid.free, self.grid.h**2
+    def _film_blocks(self, z):
+        """(H, A/h², B/h²): the film's Jacobian blocks at z, free rows (A also
+        free columns), assembled with the fields of z."""
+        f, h2 = self.grid.free, self.grid.h**2
         P, H = self.fields(z)
         self.film.set_fields(P, H)
-        A = self.film.jacobian_P()[f][:, f]
-        B = self.film.jacobian_H()[f]
+        return H, self.film.jacobian_P()[f][:, f] / h2, self.film.jacobian_H()[f] / h2
+
+    def jacobian(self, z):
+        """Dense exact Jacobian at z."""
+        s, f, h2 = self.state, self.grid.free, self.grid.h**2
+        H, A, B = self._film_blocks(z)
         K = self.K
-        App = A.toarray() / h2
+        App = A.toarray()
         if s.permeable:
             App += (self.pore_factor / h2) * self._D_ff
         if not s.repulsive:
-            J = (B @ (s.lam * K[:, f])) / h2
+            J = B @ (s.lam * K[:, f])
             J += App
             return J
         n, m = f.size, self.grid.size
         J = np.empty((n + m, n + m))
         J[:n, :n] = App
-        J[:n, n:] = B.toarray() / h2
+        J[:n, n:] = B.toarray()
         J[n:, :n] = -s.lam * K[:, f]
         J[n:, n:] = -K * repulsion.derivative(H, s.Cr, s.Lr)[None, :]
         J[n:, n:][np.diag_indices(m)] += 1.0
@@ -168,10 +177,7 @@ class CoupledProblem:
         """Exact Jacobian-vector product at z, matrix-free: sparse film blocks
         and the elastic operator by FFT (nothing dense)."""
         s, f, h2 = self.state, self.grid.free, self.grid.h**2
-        P, H = self.fields(z)
-        self.film.set_fields(P, H)
-        A = self.film.jacobian_P()[f][:, f] / h2
-        B = self.film.jacobian_H()[f] / h2
+        H, A, B = self._film_blocks(z)
         n, m = f.size, self.grid.size
         if s.permeable:
             A = _SumOperator(A, (self.pore_factor / h2) * self._D_ff)
@@ -204,8 +210,7 @@ class CoupledProblem:
         q = (1.0 + eps) * hertz_load(np.hypot(X, Y)).ravel()
         P = self.P_boundary.copy()
         P[self.grid.free] = q[self.grid.free] / self.state.lam
-        H = self.H_rigid + self.elastic.apply(q.reshape(self.grid.shape)).ravel()
-        return self.pack(P, H)
+        return self.pack(P, self.H_rigid + self.elastic_apply(q))
 
 
 def residual_norm(r) -> float:
@@ -262,11 +267,11 @@ def newton(problem: CoupledProblem, z0, tol=1e-8, max_iterations=40, report=None
         fresh = precond.lu is None
         if fresh:
             precond.refresh(problem, z)
-        dz, its = _gmres(problem, z, r, precond, gmres_max, rtol=min(1e-2, 0.1 * rn))
+        dz = _gmres(problem, z, r, precond, gmres_max, rtol=min(1e-2, 0.1 * rn))
         if dz is None and not fresh:
             precond.refresh(problem, z)
             fresh = True
-            dz, its = _gmres(problem, z, r, precond, gmres_max, rtol=min(1e-2, 0.1 * rn))
+            dz = _gmres(problem, z, r, precond, gmres_max, rtol=min(1e-2, 0.1 * rn))
         if dz is None:
             dz = -precond.solve(r)      # fresh exact LU: this is the Newton step
         t, accepted = 1.0, False
@@ -300,16 +305,12 @@ def newton(problem: CoupledProblem, z0, tol=1e-8, max_iterations=40, report=None
 
 
 def _gmres(problem, z, r, precond, maxiter, rtol):
-    """Right-preconditioned GMRES for J dz = −r; (None, its) if not converged."""
+    """Right-preconditioned GMRES for J dz = −r; None if not converged within
+    `maxiter` iterations (one restart cycle)."""
     matvec, n = problem.jacobian_operator(z)
     op = spla.LinearOperator((n, n), matvec=lambda v: matvec(precond.solve(v)))
-    counter = [0]
-    y, info = spla.gmres(op, -r, tol=rtol, atol=0.0, restart=maxiter, maxiter=1,
-                         callback=lambda _: counter.__setitem__(0, counter[0] + 1),
-                         callback_type="pr_norm")
-    if info != 0:
-        return None, counter[0]
-    return precond.solve(y), counter[0]
+    y, info = spla.gmres(op, -r, tol=rtol, atol=0.0, restart=maxiter, maxiter=1)
+    return None if info != 0 else precond.solve(y)
 
 
 def solve_state(problem: CoupledProblem, state: State, tol=1e-8, max_iterations=40,
@@ -415,7 +416,8 @@ def darcy_for(grid: FilmGrid, engine: str = "fem", geometry: str = "halfspace",
               degree: int = 1, far_bc: str = "robin", preset: str | None = None,
               spec=None):
     """The cached pore-flow map of a film grid (built once per mesh and reused
-    for every state: it does not depend on λ, κ̄ or C_r)."""
+    for every state: it does not depend on λ, κ̄ or C_r). A film grid that is
+    not a named preset uses the default cap mesh."""
     from .darcy import DarcyBEM, DarcyFEM
     from .meshes import CapMeshSpec
     if engine not in ("fem", "bem"):
@@ -425,7 +427,8 @@ def darcy_for(grid: FilmGrid, engine: str = "fem", geometry: str = "halfspace",
                                   geometry=geometry)
     key = (grid, engine, spec, degree, far_bc)
     if key not in _DARCY:
-        _DARCY[key] = DarcyBEM(grid) if engine == "bem" else DarcyFEM(grid, spec, degree, far_bc)
+        _DARCY[key] = (DarcyBEM(grid, film=problem_for(grid).film) if engine == "bem"
+                       else DarcyFEM(grid, spec, degree, far_bc))
     return _DARCY[key]
 
 
@@ -440,7 +443,6 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
     Returns a `Result` (fields, observables, solver report). A non-converged
     result has ``result.converged == False``; callers must not treat it as a
     solution (the CLI writes nothing then)."""
-    from .observables import ObservableForms
     from .result import Result
 
     if not isinstance(state, State):
@@ -450,8 +452,6 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
     problem.K
     dmap = darcy_for(grid, darcy, geometry, degree, far_bc, grid.name, cap_spec) if state.permeable else None
     problem.set_darcy(dmap)
-    if not hasattr(problem, "observables"):
-        problem.observables = ObservableForms(problem.film)
     t0 = time.perf_counter()
     z, report = solve_state(problem, state, tol=tol, max_iterations=max_iterations)
     wall = time.perf_counter() - t0

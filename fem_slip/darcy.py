@@ -206,7 +206,8 @@ class DarcyFEM:
 class DarcyBEM:
     """Half-space BEM map on the base plane, collocated on an extended film grid."""
 
-    def __init__(self, grid: FilmGrid, extend: float = 1.5):
+    def __init__(self, grid: FilmGrid, extend: float = 1.5, film=None):
+        """`film`: the grid's FilmProblem, if one exists already (for its mass matrix)."""
         from .film import FilmProblem
         t0 = time.perf_counter()
         if not grid.symmetric:
@@ -225,7 +226,7 @@ class DarcyBEM:
         inside = np.zeros(self.ext.size, bool)
         inside[self.embed] = True
         p_out = np.where(inside, 0.0, outer_pressure(Xe.ravel(), Ye.ravel()))
-        M = self._film_mass(FilmProblem(grid))
+        M = (film or FilmProblem(grid)).mass_matrix().toarray()
         # q = −2π K⁻¹ p;  V = −12 κ̄ √(R/h0) q = c · 2π K⁻¹ p;  b = M V|Ω₂
         E = np.zeros((self.ext.size, grid.size))
         E[self.embed, np.arange(grid.size)] = 1.0
@@ -235,16 +236,8 @@ class DarcyBEM:
         self.info = DarcyInfo("bem", "halfspace", None, None, None, self.ext.size, 0,
                               self.factorizations, time.perf_counter() - t0)
 
-    @staticmethod
-    def _film_mass(film):
-        import ufl
-        from dolfinx import fem
-        from . import _dolfinx as dfx
-        u, v = ufl.TrialFunction(film.space), ufl.TestFunction(film.space)
-        return film._to_grid(dfx.assemble_csr(fem.form(u * v * ufl.dx))).toarray()
 
-
-def _base_transfer(mesh, base_facets, base_xyz, degree, grid, rule_degree=4):
+def _base_transfer(mesh, base_facets, base_xyz, degree, grid):
     """Mixed mass G (film nodes × base dofs), G_ji = ∫_base φ_j ψ_i ds, and the
     base mass M_B (base dofs²), by a degree-4 triangle rule on every base facet.
 

@@ -41,6 +41,16 @@ def rigid_gap(X, Y):
     return -1.0 + 0.5 * (X**2 + Y**2)
 
 
+def grid_node_of_dof(space, x0: float, y0: float, h: float, ny: int) -> np.ndarray:
+    """Row-major grid node index (i * ny + j) of every dof of a Q1 space on a
+    uniform rectangle with lower-left corner (x0, y0) and spacing h (the dof
+    coordinates are exact multiples of h)."""
+    xy = space.tabulate_dof_coordinates()[:, :2]
+    i = np.rint((xy[:, 0] - x0) / h).astype(int)
+    j = np.rint((xy[:, 1] - y0) / h).astype(int)
+    return i * ny + j
+
+
 class FilmProblem:
     """Assembles F(P, H) and ∂F/∂P, ∂F/∂H for nodal P, H, V on a FilmGrid."""
 
@@ -49,14 +59,8 @@ class FilmProblem:
         g = grid
         self.mesh = dfx.rectangle_quads(-g.L, g.L, g.y0, g.L, g.nx - 1, g.ny - 1)
         self.space = dfx.lagrange_space(self.mesh, 1)
-        # dof ↔ grid node map from the dof coordinates (exact multiples of h)
-        xy = self.space.tabulate_dof_coordinates()[:, :2]
-        i = np.rint((xy[:, 0] + g.L) / g.h).astype(int)
-        j = np.rint((xy[:, 1] - g.y0) / g.h).astype(int)
-        self.node_of_dof = i * g.ny + j
+        self.node_of_dof = grid_node_of_dof(self.space, -g.L, g.y0, g.h, g.ny)
         assert np.array_equal(np.sort(self.node_of_dof), np.arange(g.size)), "dof map is not a bijection"
-        self.dof_of_node = np.empty_like(self.node_of_dof)
-        self.dof_of_node[self.node_of_dof] = np.arange(g.size)
 
         self.P = fem.Function(self.space, name="P")
         self.H = fem.Function(self.space, name="H")
@@ -97,16 +101,16 @@ class FilmProblem:
     def _to_grid(self, m):
         return (self._perm @ m @ self._perm.T).tocsr()
 
+    def mass_matrix(self) -> sp.csr_matrix:
+        """Consistent Q1 mass matrix ∫ φ_i φ_j (grid order), assembled once."""
+        if not hasattr(self, "_mass"):
+            u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
+            self._mass = self._to_grid(dfx.assemble_csr(fem.form(u * v * ufl.dx)))
+        return self._mass
+
     def mass_solve(self, load):
         """Nodal Q1 field v with ∫ v φ_i = load_i (consistent mass; grid order)."""
         import scipy.sparse.linalg as spla
         if not hasattr(self, "_mass_lu"):
-            u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
-            self._mass_lu = spla.splu(self._to_grid(dfx.assemble_csr(fem.form(u * v * ufl.dx))).tocsc())
+            self._mass_lu = spla.splu(self.mass_matrix().tocsc())
         return self._mass_lu.solve(np.asarray(load, float))
-
-    def function(self, values, name):
-        """A Q1 Function on the film mesh with the given nodal values (for output)."""
-        f = fem.Function(self.space, name=name)
-        f.x.array[:] = np.ravel(values)[self.node_of_dof]
-        return f

@@ -5,7 +5,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dolfinx import fem
+
 from . import _dolfinx as dfx
+from .film import grid_node_of_dof
 
 
 def write_film_xdmf(path: Path, fields: dict) -> Path:
@@ -14,10 +17,7 @@ def write_film_xdmf(path: Path, fields: dict) -> Path:
     X, Y = fields["X"], fields["Y"]
     msh = dfx.rectangle_quads(X[0], X[-1], Y[0], Y[-1], X.size - 1, Y.size - 1)
     space = dfx.lagrange_space(msh, 1)
-    xy = space.tabulate_dof_coordinates()[:, :2]
-    h = X[1] - X[0]
-    node = np.rint((xy[:, 0] - X[0]) / h).astype(int) * Y.size + np.rint((xy[:, 1] - Y[0]) / h).astype(int)
-    from dolfinx import fem
+    node = grid_node_of_dof(space, X[0], Y[0], X[1] - X[0], Y.size)
     functions = []
     for name in ("P", "H", "U_Z", "P_r", "V"):
         f = fem.Function(space, name=name)
@@ -29,7 +29,6 @@ def write_film_xdmf(path: Path, fields: dict) -> Path:
 
 def write_pore_xdmf(path: Path, p) -> Path:
     """Write the 3D pore pressure p (P1 or P2 Function) as a P1 point field."""
-    from dolfinx import fem
     space = dfx.lagrange_space(p.function_space.mesh, 1)
     q = fem.Function(space, name="p")
     q.interpolate(p)
