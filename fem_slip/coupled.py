@@ -1,4 +1,5 @@
-"""Coupled steady state of film (R), gap (G), deflection (E) and repulsion (D).
+"""Coupled steady state of film (R), gap (G), deflection (E), repulsion (D) and
+pore flow (P): the discrete system, and the public ``solve`` entry point.
 
 Unknowns (nodal values on the film grid):
   * C_r = 0: z = P on the free nodes. The gap is then an affine function of P,
@@ -6,19 +7,17 @@ Unknowns (nodal values on the film grid):
   * C_r > 0: z = (P_free, H) with the gap equation as a second block.
 
 Residual (both blocks O(1) for all λ):
-  r_P = F(P, H; φ_i) / h²                          film, a point-wise strong residual
-  r_H = H − H_rigid − K (λ P + P_r(H))              gap, in units of h0
+  r_P = [F(P, H; φ_i) + c (D P + d0)_i] / h²      film (+ pore-flow load), free nodes
+  r_H = H − H_rigid − K (λ P + P_r(H))            gap, in units of h0, all nodes
 
-Newton's method with the exact Jacobian
-  [ (A + c D)/h²  B/h²           ]   A = ∂F/∂P (H³ stiffness), B = ∂F/∂H (sparse),
-  [ −λ K_{:,f}    I − K diag(P_r') ]  K the dense elastic matrix (half grid),
-                                      c D the pore-flow map (κ̄ > 0 only)
-(for C_r = 0 the Schur form (A + c D + λ B K_{:,f}) / h²). Each Newton step is
-solved by GMRES on the exact Jacobian applied matrix-free (FFT for K),
-right-preconditioned by a dense LU of the Jacobian at an earlier iterate; the
-LU is refreshed only when GMRES or the step fails. A backtracking line search
-keeps H > 0 and decreases ‖r‖. States below λ = 1 are reached by natural-parameter continuation
-in log λ from λ = 1 with adaptive steps.
+Exact Jacobian
+  [ (A + c D)/h²  B/h²             ]   A = ∂F/∂P (H³ stiffness), B = ∂F/∂H (sparse),
+  [ −λ K_{:,f}    I − K diag(P_r')  ]   K the dense elastic matrix (half grid),
+                                       c D the pore-flow map (κ̄ > 0 only)
+(for C_r = 0 the Schur form (A + c D + λ B K_{:,f}) / h²), available dense
+(``jacobian``) and matrix-free with K applied by FFT (``jacobian_operator``).
+Solvers: ``newton`` (Newton–GMRES, the default), ``picard`` (the published
+fixed-point baseline); paths to hard states: ``continuation``.
 """
 from __future__ import annotations
 
@@ -26,14 +25,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
-import scipy.sparse.linalg as spla
 
 from . import repulsion
 from .analytic import hertz_load
 from .elastic import ElasticOperator, SymmetricElasticOperator
 from .film import FilmProblem, boundary_pressure, rigid_gap
 from .grid import FilmGrid
+from .newton import pore_film_block, residual_norm
 from .params import State
 
 
@@ -43,10 +41,15 @@ class SolverReport:
     converged: bool
     residual: float
     iterations: int           # Newton iterations summed over all continuation steps
-    status: str               # "converged" | "max_iterations" | "line_search_failed" | "gap_closing"
+    status: str               # converged | max_iterations | line_search_failed | stick | fold
+    #                           | under_resolved | diverged (picard)
     continuation_steps: int = 0
     factorizations: int = 0
+    linear_iterations: int = 0         # GMRES iterations (Newton)
+    coarse_iterations: int = 0         # Newton iterations on the grid-sequencing levels
     lam_reached: float | None = None   # last λ with a converged state on the path
+    lam_critical: float | None = None  # sticking/fold λ estimated from the path (stick, fold)
+    solver: str = "newton"
     history: list = field(default_factory=list)
 
 
@@ -179,8 +182,7 @@ class CoupledProblem:
         s, f, h2 = self.state, self.grid.free, self.grid.h**2
         H, A, B = self._film_blocks(z)
         n, m = f.size, self.grid.size
-        if s.permeable:
-            A = _SumOperator(A, (self.pore_factor / h2) * self._D_ff)
+        A = pore_film_block(self, A)
 
         def embed(v):
             e = np.zeros(m)
@@ -211,191 +213,6 @@ class CoupledProblem:
         P = self.P_boundary.copy()
         P[self.grid.free] = q[self.grid.free] / self.state.lam
         return self.pack(P, self.H_rigid + self.elastic_apply(q))
-
-
-def residual_norm(r) -> float:
-    """Max-norm of the scaled residual (both blocks are O(1) quantities)."""
-    return float(np.max(np.abs(r))) if r.size else 0.0
-
-
-class _SumOperator:
-    """sparse + dense, applied to vectors (the permeable film block)."""
-
-    def __init__(self, sparse, dense):
-        self.sparse, self.dense = sparse, dense
-
-    def __matmul__(self, v):
-        return self.sparse @ v + self.dense @ v
-
-
-class LaggedPreconditioner:
-    """Dense LU of the Jacobian at some earlier iterate, used as GMRES
-    preconditioner; refreshed only when GMRES stops converging quickly."""
-
-    def __init__(self):
-        self.lu = None
-        self.factorizations = 0
-
-    def refresh(self, problem, z):
-        self.lu = sla.lu_factor(problem.jacobian(z), check_finite=False)
-        self.factorizations += 1
-
-    def solve(self, r):
-        return sla.lu_solve(self.lu, r, check_finite=False)
-
-
-def newton(problem: CoupledProblem, z0, tol=1e-8, max_iterations=40, report=None,
-           min_gap=0.0, precond: LaggedPreconditioner | None = None,
-           gmres_max=30):
-    """Inexact Newton: GMRES on the exact (matrix-free) Jacobian, preconditioned
-    by a lagged dense LU, with a backtracking line search.
-
-    The step is cut back until H > min_gap everywhere and ‖r‖_∞ decreases
-    (Armijo). The LU is refreshed when GMRES needs more than `gmres_max`
-    iterations or the step fails. Returns (z, report)."""
-    report = report or SolverReport(False, np.inf, 0, "max_iterations")
-    precond = precond or LaggedPreconditioner()
-    nfact0 = precond.factorizations
-    z = z0.copy()
-    r = problem.residual(z)
-    rn = residual_norm(r)
-    for _ in range(max_iterations):
-        report.history.append(rn)
-        if rn <= tol:
-            report.converged, report.status, report.residual = True, "converged", rn
-            break
-        fresh = precond.lu is None
-        if fresh:
-            precond.refresh(problem, z)
-        dz = _gmres(problem, z, r, precond, gmres_max, rtol=min(1e-2, 0.1 * rn))
-        if dz is None and not fresh:
-            precond.refresh(problem, z)
-            fresh = True
-            dz = _gmres(problem, z, r, precond, gmres_max, rtol=min(1e-2, 0.1 * rn))
-        if dz is None:
-            dz = -precond.solve(r)      # fresh exact LU: this is the Newton step
-        t, accepted = 1.0, False
-        while t > 1e-4:
-            zt = z + t * dz
-            _, Ht = problem.fields(zt)
-            if np.all(np.isfinite(Ht)) and Ht.min() > min_gap:
-                rt = problem.residual(zt)
-                rtn = residual_norm(rt)
-                if np.isfinite(rtn) and rtn <= (1.0 - 1e-4 * t) * rn:
-                    accepted = True
-                    break
-            t *= 0.5
-        report.iterations += 1
-        if not accepted:
-            if fresh:
-                report.status = "line_search_failed"
-                break
-            precond.lu = None
-            continue
-        z, r, rn = zt, rt, rtn
-    else:
-        report.history.append(rn)
-        report.status = "max_iterations"
-    report.residual = rn
-    report.converged = rn <= tol
-    if report.converged:
-        report.status = "converged"
-    report.factorizations += precond.factorizations - nfact0
-    return z, report
-
-
-def _gmres(problem, z, r, precond, maxiter, rtol):
-    """Right-preconditioned GMRES for J dz = −r; None if not converged within
-    `maxiter` iterations (one restart cycle)."""
-    matvec, n = problem.jacobian_operator(z)
-    op = spla.LinearOperator((n, n), matvec=lambda v: matvec(precond.solve(v)))
-    y, info = spla.gmres(op, -r, tol=rtol, atol=0.0, restart=maxiter, maxiter=1)
-    return None if info != 0 else precond.solve(y)
-
-
-def solve_state(problem: CoupledProblem, state: State, tol=1e-8, max_iterations=40,
-                lam_start=1.0, z0=None, z0_state=None):
-    """Steady state at `state` from an automatic start, by continuation in log λ.
-
-    If λ ≥ lam_start the Hertz-like guess is used directly; otherwise the
-    continuation walks down from lam_start (or from a given converged z0 at
-    z0_state), halving the step in log λ after a failure and growing it after a
-    quick success. Returns (z, report); the problem ends at `state`."""
-    report = SolverReport(False, np.inf, 0, "max_iterations")
-    pc = LaggedPreconditioner()       # one lagged LU serves the whole path
-    if z0 is None:
-        lam0 = max(state.lam, lam_start)
-        # the neutral-wall state first (P only, robust from the Hertz-like guess);
-        # at λ ≥ 1 the repulsion is a small perturbation of it
-        problem.set_state(state.with_(lam=lam0, Cr=0.0, kappa=0.0))
-        z, rep = newton(problem, problem.initial_guess(), tol, max_iterations, precond=pc)
-        _merge(report, rep)
-        if rep.converged and (state.repulsive or state.permeable):
-            P, H = problem.fields(z)
-            problem.set_state(state.with_(lam=lam0))
-            pc.lu = None
-            z, rep = newton(problem, problem.pack(P, H), tol, max_iterations, precond=pc)
-            _merge(report, rep)
-        if not rep.converged:
-            report.status, report.residual = rep.status, rep.residual
-            return z, report
-    else:
-        lam0, z = z0_state.lam, z0.copy()
-        problem.set_state(z0_state)
-    lam = lam0
-    report.lam_reached = lam0
-    path = [(lam0, problem.fields(z)[1].min())]     # (λ, H_min) of converged states
-    step = np.log(4.0)               # in log λ
-    while lam > state.lam * (1 + 1e-12):
-        lam_next = max(state.lam, lam * np.exp(-step))
-        # predictor: keep the elastic load λP (the Hertz-like scaling at low λ)
-        P, H = problem.fields(z)
-        P_pred = P.copy()
-        P_pred[problem.grid.free] *= lam / lam_next
-        problem.set_state(state.with_(lam=lam_next))
-        zp = problem.pack(P_pred, H)
-        zt, rep = newton(problem, zp, tol, max_iterations, precond=pc)
-        _merge(report, rep)
-        report.continuation_steps += 1
-        if rep.converged:
-            z, lam = zt, lam_next
-            report.lam_reached = lam
-            path.append((lam, problem.fields(z)[1].min()))
-            if rep.iterations <= 5:
-                step = min(step * 1.5, np.log(10.0))
-        else:
-            step *= 0.5
-            pc.lu = None
-            problem.set_state(state.with_(lam=lam))
-            if step < 1e-3:
-                report.status, report.residual = _path_status(path, rep.status), rep.residual
-                return z, report
-    problem.set_state(state)
-    if z0 is not None and lam0 == state.lam:
-        z, rep = newton(problem, z, tol, max_iterations, precond=pc)
-        _merge(report, rep)
-    report.residual = residual_norm(problem.residual(z))
-    report.converged = report.residual <= tol
-    report.status = "converged" if report.converged else report.status
-    return z, report
-
-
-def _path_status(path, status):
-    """Why the continuation stopped: 'gap_closing' when H_min was falling much
-    faster than any slipping branch (d ln H_min / d ln λ > 1.5 over the last
-    steps: a closing gap, physical sticking or an unresolved outlet
-    constriction), otherwise the Newton status of the failed step."""
-    if len(path) >= 2:
-        (l1, h1), (l2, h2) = path[-2], path[-1]
-        if h2 < h1 and np.log(h1 / h2) / np.log(l1 / l2) > 1.5:
-            return "gap_closing"
-    return status
-
-
-def _merge(total: SolverReport, part: SolverReport):
-    total.iterations += part.iterations
-    total.factorizations += part.factorizations
-    total.history.extend(part.history)
 
 
 # -- public entry point ----------------------------------------------------------
@@ -434,34 +251,123 @@ def darcy_for(grid: FilmGrid, engine: str = "fem", geometry: str = "halfspace",
 
 def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None,
           tol: float = 1e-8, max_iterations: int = 40, darcy: str = "fem",
-          geometry: str = "halfspace", degree: int = 1, far_bc: str = "robin", cap_spec=None):
+          geometry: str = "halfspace", degree: int = 1, far_bc: str = "robin", cap_spec=None,
+          solver: str = "newton", start=None, picard_omega: float = 0.1,
+          picard_rule: str = "residual", picard_max_iterations: int = 20000,
+          sequence: bool = True):
     """Steady state of `state` on a film-grid preset (or an explicit grid).
 
     κ̄ > 0 uses the pore-flow map of engine `darcy` ("fem" on the cap mesh of the
     same preset, `geometry` halfspace|sphere, Lagrange `degree` 1|2, far-boundary
     condition `far_bc` robin|dirichlet; or "bem"); at κ̄ = 0 no 3D work is done.
+
+    solver: "newton" (default; direct solve, else continuation, see
+    ``continuation``) or "picard" (the published fixed-point baseline from the
+    same Hertz-like guess; `picard_omega`, `picard_rule`). `start`: a converged
+    `Result` on the same grid to continue from (sweeps). `sequence`: Newton
+    starts from the solution on the grid with half the resolution (recursively,
+    grid sequencing), interpolated — far fewer fine-grid iterations than from
+    the Hertz-like guess; its iterations are in ``report.coarse_iterations``.
+
     Returns a `Result` (fields, observables, solver report). A non-converged
     result has ``result.converged == False``; callers must not treat it as a
-    solution (the CLI writes nothing then)."""
-    from .result import Result
+    solution (the CLI writes nothing then). Its ``last_converged`` is the last
+    converged state of the path (or None)."""
+    from .continuation import solve_state
+    from .picard import picard
 
     if not isinstance(state, State):
         raise TypeError("state must be a fem_slip.State")
+    if solver not in ("newton", "picard"):
+        raise ValueError(f"solver={solver!r} is unknown; valid: newton, picard")
     grid = grid or FilmGrid.preset(preset)
     problem = problem_for(grid)          # start-up: meshes, forms, elastic matrix
     problem.K
-    dmap = darcy_for(grid, darcy, geometry, degree, far_bc, grid.name, cap_spec) if state.permeable else None
+    needs_darcy = state.permeable or (start is not None and start.state.permeable)
+    dmap = darcy_for(grid, darcy, geometry, degree, far_bc, grid.name, cap_spec) if needs_darcy else None
     problem.set_darcy(dmap)
     t0 = time.perf_counter()
-    z, report = solve_state(problem, state, tol=tol, max_iterations=max_iterations)
+    if solver == "picard":
+        problem.set_state(state)
+        z0 = problem.initial_guess() if start is None else problem.pack(start.P.ravel(), start.H.ravel())
+        z, report = picard(problem, z0, tol, omega=picard_omega, rule=picard_rule,
+                           max_iterations=picard_max_iterations)
+        report.solver = "picard"
+    else:
+        z0 = z0_state = guess = None
+        coarse = coarser_grid(grid) if sequence and start is None else None
+        if coarse is not None:
+            cres = solve(state, grid=coarse, tol=tol, max_iterations=max_iterations, darcy=darcy,
+                         geometry=geometry, degree=degree, far_bc=far_bc,
+                         cap_spec=_coarse_cap(cap_spec, geometry, needs_darcy and darcy == "fem"))
+            if cres.converged:
+                problem.set_state(state)
+                guess = problem.pack(*_interpolate(cres, grid, problem.P_boundary))
+        if start is not None:
+            if start.grid != grid or not start.converged:
+                raise ValueError("start must be a converged Result on the same grid")
+            z0_state = start.state
+            problem.set_state(z0_state)
+            z0 = problem.pack(start.P.ravel(), start.H.ravel())
+        z, report = solve_state(problem, state, tol=tol, max_iterations=max_iterations,
+                                z0=z0, z0_state=z0_state, guess=guess)
+        if coarse is not None:
+            report.coarse_iterations = cres.report.iterations + cres.report.coarse_iterations
     wall = time.perf_counter() - t0
+    res = _result(problem, state, z, report, wall, dmap)
+    if not res.converged and problem.state != state and report.lam_reached is not None:
+        # the path stopped early: problem sits at its last converged state
+        last = problem.state
+        rn = residual_norm(problem.residual(z))
+        if rn <= tol:
+            from dataclasses import replace
+            rep = replace(report, converged=True, status="converged", residual=rn, history=[])
+            res.last_converged = _result(problem, last, z, rep, wall, dmap)
+    return res
+
+
+SEQUENCE_MIN_N = 12     # coarsest level of grid sequencing (h = L/12 = 0.25 on L = 3)
+
+
+def coarser_grid(grid: FilmGrid) -> FilmGrid | None:
+    """The next level of grid sequencing: same domain, half the resolution (its
+    nodes are every other node of `grid`), or None below SEQUENCE_MIN_N."""
+    if grid.n % 2 or grid.n // 2 < SEQUENCE_MIN_N:
+        return None
+    return FilmGrid(grid.L, grid.n // 2, grid.symmetric, name=f"{grid.name}/2")
+
+
+def _coarse_cap(spec, geometry, used):
+    """Cap mesh for a coarse sequencing level: the coarse preset (only a guess)."""
+    if not used:
+        return None
+    from .meshes import CapMeshSpec
+    return CapMeshSpec.preset("coarse", geometry=geometry)
+
+
+def _interpolate(res, grid: FilmGrid, P_boundary):
+    """(P, H) of a coarse Result bilinearly interpolated onto `grid` (flat arrays),
+    with the exact Dirichlet data (B) on ∂Ω₂."""
+    from scipy.interpolate import RegularGridInterpolator
+    X, Y = grid.XY
+    pts = np.stack([X.ravel(), Y.ravel()], axis=1)
+    g = res.grid
+    P = RegularGridInterpolator((g.x, g.y), res.P)(pts)
+    H = RegularGridInterpolator((g.x, g.y), res.H)(pts)
+    P[grid.boundary] = P_boundary[grid.boundary]
+    return P, H
+
+
+def _result(problem, state, z, report, wall, dmap):
+    from .result import Result
     P, H = problem.fields(z)
-    P_r = repulsion.pressure(H, state.Cr, state.Lr)
+    s = problem.state
+    P_r = repulsion.pressure(H, s.Cr, s.Lr)
     U_Z = problem.deflection(P, H)
-    V = problem.film.mass_solve(problem.pore_load(P)) if state.permeable else np.zeros_like(P)
-    obs = problem.observables.evaluate(P, H, V, state.R_over_h0)
-    shape = grid.shape
-    return Result(state=state, grid=grid, report=report, observables=obs,
+    V = problem.film.mass_solve(problem.pore_load(P)) if s.permeable else np.zeros_like(P)
+    obs = problem.observables.evaluate(P, H, V, s.R_over_h0)
+    shape = problem.grid.shape
+    return Result(state=state, grid=problem.grid, report=report, observables=obs,
                   P=P.reshape(shape), H=H.reshape(shape), U_Z=U_Z.reshape(shape),
                   P_r=P_r.reshape(shape), V=V.reshape(shape),
                   wall_time_s=wall, n_unknowns=problem.n_unknowns(),

@@ -36,6 +36,7 @@ class Result:
     wall_time_s: float     # solver time: excludes start-up and form compilation
     n_unknowns: int
     darcy: object = None   # DarcyInfo of the pore-flow map (None for κ̄ = 0)
+    last_converged: "Result | None" = None   # non-converged path: its last converged state
 
     @property
     def converged(self) -> bool:
@@ -73,7 +74,8 @@ class Result:
                        "R_over_h0": s.R_over_h0},
             "converged": r.converged, "status": r.status, "residual": r.residual,
             "iterations": r.iterations, "continuation_steps": r.continuation_steps,
-            "factorizations": r.factorizations, "lam_reached": r.lam_reached,
+            "factorizations": r.factorizations, "linear_iterations": r.linear_iterations,
+            "lam_reached": r.lam_reached, "lam_critical": r.lam_critical, "solver": r.solver,
             "wall_time_s": self.wall_time_s,
             **asdict(o),
             "preset": self.grid.name, "grid": {"L": self.grid.L, "n": self.grid.n,
