@@ -33,6 +33,7 @@ def _parser():
     s.add_argument("--preset", default="default", help="film grid preset (meshes/film_presets.toml)")
     s.add_argument("--tol", type=float, default=1e-8, help="full-system residual tolerance (max norm)")
     s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per continuation step")
+    _solver_args(s)
     s.add_argument("--out", default=None, help="output directory (result.json, fields.npz)")
     s.add_argument("--vtk", action="store_true", help="also write film.xdmf (and pore.xdmf) for ParaView")
     _darcy_args(s)
@@ -51,6 +52,21 @@ def _parser():
     return p
 
 
+def _solver_args(p):
+    p.add_argument("--solver", choices=["newton", "picard"], default="newton",
+                   help="newton (default: Newton-GMRES + continuation) or picard (the published fixed-point baseline)")
+    p.add_argument("--picard-omega", type=float, default=0.1, help="picard: under-relaxation factor of U_Z (0 < omega <= 1)")
+    p.add_argument("--picard-rule", choices=["residual", "published"], default="residual",
+                   help="picard stopping rule: full-system residual <= tol, or the published pressure-change/forces rule")
+
+
+def _solver_kwargs(args):
+    if not 0.0 < args.picard_omega <= 1.0:
+        raise ValueError(f"picard-omega={args.picard_omega!r} is out of range; valid range: 0 < omega <= 1")
+    return dict(solver=args.solver, picard_omega=args.picard_omega, picard_rule=args.picard_rule,
+                picard_max_iterations=max(args.max_iterations, 20000))
+
+
 def _darcy_args(p, engine=True):
     if engine:
         p.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine (κ̄ > 0)")
@@ -65,7 +81,7 @@ def _summary(res) -> str:
         f"state    lam={s.lam:g} kappa={s.kappa:g} Cr={s.Cr:g} Lr={s.Lr:g} R/h0={s.R_over_h0:g}",
         f"grid     preset={res.grid.name} L={res.grid.L:g} h={res.grid.h:g} unknowns={res.n_unknowns}",
         f"solver   {r.status}: residual={r.residual:.2e} iterations={r.iterations} "
-        f"continuation steps={r.continuation_steps} LU factorisations={r.factorizations} "
+        f"({r.solver}) continuation steps={r.continuation_steps} LU factorisations={r.factorizations} "
         f"time={res.wall_time_s:.2f}s",
     ]
     if res.converged:
@@ -88,14 +104,20 @@ def _solve(args) -> int:
         raise ValueError(f"max-iterations={args.max_iterations!r} is out of range; valid range: >= 1")
     grid = FilmGrid.preset(args.preset)
     res = coupled.solve(state, grid=grid, tol=args.tol, max_iterations=args.max_iterations,
-                        **_darcy_kwargs(args, args.darcy))
+                        **_darcy_kwargs(args, args.darcy), **_solver_kwargs(args))
     print(_summary(res))
     if not res.converged:
         r = res.report
         hint = (f"; last converged lam={r.lam_reached:g}" if r.lam_reached else "")
-        if r.status == "gap_closing":
-            hint += " (the gap closes along the path: refine the film grid, e.g. --preset fine)"
-        print(f"fem-slip: not converged ({r.status}{hint}); no result written", file=sys.stderr)
+        if r.lam_critical is not None:
+            hint += f"; estimated lam_c={r.lam_critical:.6g}"
+        hint += _STATUS_HINTS.get(r.status, "")
+        written = ""
+        if args.out and res.last_converged is not None:
+            d = Path(args.out) / "last_converged"
+            res.last_converged.save(d)
+            written = f"; last converged state written to {d}"
+        print(f"fem-slip: not converged ({r.status}{hint}); no result written{written}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     if args.out:
         out = Path(args.out)
@@ -108,6 +130,14 @@ def _solve(args) -> int:
                 written.append(write_pore_xdmf(out / "pore.xdmf", dmap.pore_pressure(res.P)))
         print("wrote    " + ", ".join(str(w) for w in written))
     return EXIT_OK
+
+
+_STATUS_HINTS = {
+    "stick": " (the gap closes like (lam - lam_c)^1/2: the particle sticks)",
+    "fold": " (a turning point of the solution branch)",
+    "under_resolved": " (the gap closes at a neutral wall: refine the film grid, e.g. --preset fine)",
+    "diverged": " (picard: lower --picard-omega)",
+}
 
 
 def _darcy_kwargs(args, engine):

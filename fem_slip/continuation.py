@@ -40,7 +40,7 @@ def solve_state(problem, state: State, tol=1e-8, max_iterations=40, z0=None, z0_
     pc = ReducedLU()
     if z0 is not None:
         problem.set_state(z0_state)
-        return _walk(problem, z0, z0_state, state, tol, report, pc)
+        return _walk(problem, z0, z0_state, state, tol, report, pc, max_iterations)
     starts = ([guess] if guess is not None else []) + ([None] if direct else [])
     for z_start in starts:
         problem.set_state(state)
@@ -60,17 +60,18 @@ def solve_state(problem, state: State, tol=1e-8, max_iterations=40, z0=None, z0_
     if not rep.converged:
         report.status, report.residual = rep.status, rep.residual
         return z, report
-    return _walk(problem, z, start, state, tol, report, pc)
+    return _walk(problem, z, start, state, tol, report, pc, max_iterations)
 
 
-def _walk(problem, z, frm: State, to: State, tol, report, pc):
+def _walk(problem, z, frm: State, to: State, tol, report, pc, max_iterations):
     """Continue a converged z at `frm` to `to`: C_r first, then κ̄ (both linear),
     then λ (in log λ)."""
     cur = frm
     for stage in (dict(Cr=to.Cr), dict(kappa=to.kappa), dict(lam=to.lam)):
         target = cur.with_(**stage)
         if target != cur:
-            z, cur, ok = _continue(problem, z, cur, target, tol, report, pc)
+            z, cur, ok = _continue(problem, z, cur, target, tol, report, pc,
+                                       min(max_iterations, STEP_ITERATIONS))
             if not ok:
                 return z, report
     report.residual = residual_norm(problem.residual(z))
@@ -88,7 +89,7 @@ def _path(a: State, b: State):
     return at, scale
 
 
-def _continue(problem, z, a: State, b: State, tol, report, pc):
+def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations):
     """Natural-parameter continuation a → b with adaptive steps. Returns
     (z, state reached, reached b?)."""
     at, scale = _path(a, b)
@@ -100,7 +101,7 @@ def _continue(problem, z, a: State, b: State, tol, report, pc):
         s_next = at(t_next)
         zp = _predict(problem, path, t_next, s_next)
         problem.set_state(s_next)
-        zt, rep = newton(problem, zp, tol, STEP_ITERATIONS, precond=pc)
+        zt, rep = newton(problem, zp, tol, max_iterations, precond=pc)
         _merge(report, rep)
         report.continuation_steps += 1
         if rep.converged:
@@ -165,7 +166,7 @@ def fold_fit(lam, hmin):
     With two points (or no curvature) H_f = 0 is assumed. None if the data
     show no turning point."""
     lam, h = np.asarray(lam, float), np.asarray(hmin, float)
-    if lam.size < 2 or np.ptp(lam) == 0:
+    if lam.size < 2 or np.ptp(lam) == 0 or np.ptp(h) <= 1e-12 * np.abs(h).max():
         return None
     if lam.size >= 3:
         c2, c1, c0 = np.polyfit(h, lam, 2)

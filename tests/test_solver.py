@@ -1,0 +1,132 @@
+"""The coupled solvers (issue: fast and robust solver): Jacobian blocks, the
+reduced preconditioner, Newton vs the Picard baseline, grid sequencing,
+determinism and the status of a state that must stick."""
+import numpy as np
+import pytest
+
+import fem_slip
+from fem_slip import FilmGrid, State
+from fem_slip.coupled import CoupledProblem, darcy_for
+from fem_slip.continuation import fold_fit
+from fem_slip.newton import ReducedLU
+
+GRID = FilmGrid(3.0, 8)
+
+
+def _problem(state):
+    pb = CoupledProblem(GRID)
+    pb.set_state(state)
+    if state.permeable:
+        pb.set_darcy(darcy_for(GRID, "bem"))
+    return pb
+
+
+STATES = [State(lam=0.3), State(lam=0.3, Cr=2.0), State(lam=0.3, kappa=2e-3),
+          State(lam=0.05, kappa=2e-3, Cr=3.0)]
+
+
+@pytest.mark.parametrize("state", STATES, ids=lambda s: f"Cr={s.Cr},kappa={s.kappa}")
+def test_jacobian_blocks_match_finite_differences(state):
+    """Each block column of the dense and matrix-free Jacobians (film/pore
+    w.r.t. P, film w.r.t. H, gap w.r.t. P and H) against central differences."""
+    pb = _problem(state)
+    z = pb.initial_guess()
+    J = pb.jacobian(z)
+    matvec, n = pb.jacobian_operator(z)
+    nP = pb.n_free
+    rng = np.random.default_rng(7)
+    blocks = [slice(0, nP)] + ([slice(nP, n)] if state.repulsive else [])
+    for cols in blocks:
+        v = np.zeros(n)
+        v[cols] = rng.standard_normal(cols.stop - cols.start)
+        eps = 1e-6 * np.abs(z[cols]).max()
+        fd = (pb.residual(z + eps * v) - pb.residual(z - eps * v)) / (2 * eps)
+        for rows in blocks:
+            scale = np.abs(fd[rows]).max()
+            err = np.abs((J @ v)[rows] - fd[rows]).max()
+            assert err < 1e-6 * scale, f"block rows {rows} cols {cols}: {err:.2e} vs scale {scale:.2e}"
+        assert np.abs(matvec(v) - J @ v).max() < 1e-10 * np.abs(fd).max(), "matrix-free vs dense"
+
+
+@pytest.mark.parametrize("state", STATES, ids=lambda s: f"Cr={s.Cr},kappa={s.kappa}")
+def test_reduced_preconditioner_inverts_the_jacobian(state):
+    """In double precision the reduced m×m solve is J⁻¹ exactly (the algebra of
+    eliminating the gap block through the load perturbation u)."""
+    pb = _problem(state)
+    z = pb.initial_guess()
+    pc = ReducedLU(dtype=np.float64)
+    pc.refresh(pb, z)
+    r = np.random.default_rng(1).standard_normal(pb.n_unknowns())
+    x = pc.solve(r)
+    J = pb.jacobian(z)
+    assert np.abs(J @ x - r).max() < 1e-8 * np.abs(r).max() * np.linalg.cond(J) ** 0.5, "J x ≠ r"
+
+
+def test_newton_and_picard_reach_the_same_state():
+    """Same grid, same full-system tolerance: the same discrete solution."""
+    s = State(lam=0.1, Cr=2.0)
+    newton = fem_slip.solve(s, "coarse")
+    picard = fem_slip.solve(s, "coarse", solver="picard", picard_omega=0.2)
+    assert newton.converged and picard.converged
+    assert picard.report.residual <= 1e-8 and picard.report.iterations > 10 * newton.report.iterations
+    assert abs(newton.H_min - picard.H_min) < 1e-6 * newton.H_min
+    assert abs(newton.F_D - picard.F_D) < 1e-6 * abs(newton.F_D)
+
+
+def test_picard_published_rule_reports_its_true_residual():
+    r = fem_slip.solve(State(lam=0.3, Cr=1.0), "coarse", solver="picard", picard_omega=0.2,
+                       picard_rule="published")
+    assert r.converged and r.report.status == "converged"
+    assert np.isfinite(r.report.residual) and r.report.residual > 0
+
+
+def test_picard_too_large_relaxation_diverges_cleanly():
+    r = fem_slip.solve(State(lam=0.01), "coarse", solver="picard", picard_omega=0.5)
+    assert not r.converged and r.report.status == "diverged"
+
+
+def test_grid_sequencing_gives_the_same_solution_with_fewer_fine_iterations():
+    s = State(lam=0.02, Cr=1.0)
+    grid = FilmGrid(3.0, 24)
+    a = fem_slip.solve(s, grid=grid, sequence=True)
+    b = fem_slip.solve(s, grid=grid, sequence=False)
+    assert a.converged and b.converged
+    assert abs(a.H_min - b.H_min) < 1e-8 and np.abs(a.P - b.P).max() < 1e-6 * np.abs(b.P).max()
+    assert a.report.coarse_iterations > 0 and a.report.iterations < b.report.iterations
+
+
+def test_determinism():
+    """Same inputs → the same outputs to round-off (fresh problem caches too)."""
+    s = State(lam=0.05, Cr=0.5)
+    a = fem_slip.solve(s, "coarse")
+    from fem_slip import coupled
+    coupled._PROBLEMS.clear()
+    b = fem_slip.solve(s, "coarse")
+    assert a.report.iterations == b.report.iterations
+    assert np.abs(a.P - b.P).max() <= 1e-12 * np.abs(a.P).max()
+    assert a.H_min == pytest.approx(b.H_min, rel=1e-13)
+
+
+def test_sticking_state_reports_stick_and_locates_it():
+    """A very permeable particle at a neutral wall sticks at λ_s ≈ 0.21 (coarse
+    grid, BEM map): the run ends `stick`, with converged states up to within
+    1 % of the sticking point and never a false 'converged'."""
+    r = fem_slip.solve(State(lam=0.05, kappa=2.07e-3), "coarse", darcy="bem")
+    rep = r.report
+    assert not r.converged and rep.status == "stick", rep.status
+    assert rep.lam_critical is not None and 0.1 < rep.lam_critical < 0.4, rep.lam_critical
+    assert abs(rep.lam_reached - rep.lam_critical) < 0.01 * rep.lam_critical, (rep.lam_reached, rep.lam_critical)
+    last = r.last_converged
+    assert last is not None and last.converged and last.report.residual <= 1e-8
+    assert last.state.lam == rep.lam_reached and last.H_min < 0.05
+
+
+def test_fold_fit_recovers_square_root_laws():
+    lam = np.array([0.30, 0.25, 0.22])
+    lam_s = 0.2
+    a, h_f = fold_fit(lam, 0.7 * np.sqrt(lam - lam_s))
+    assert a == pytest.approx(lam_s, rel=1e-9) and abs(h_f) < 1e-9, (a, h_f)
+    h = 0.1 + 0.7 * np.sqrt(lam - lam_s)                 # a fold at finite gap
+    a, h_f = fold_fit(lam, h)
+    assert a == pytest.approx(lam_s, rel=1e-9) and h_f == pytest.approx(0.1, rel=1e-9), (a, h_f)
+    assert fold_fit(lam, 1.0 + 0.0 * lam) is None, "no turning point in flat data"
