@@ -69,7 +69,7 @@ def _fem_bem_difference(n, h_cap):
     spec = CapMeshSpec(radius=12.0, h_fine=h_cap, r_fine=4.3, h_far=3.0, grading=8.0)
     X, Y = g.XY
     P = np.exp(-(X**2 + Y**2)).ravel()
-    fem_map, bem_map = DarcyFEM(g, spec, degree=1), DarcyBEM(g)
+    fem_map, bem_map = DarcyFEM(g, spec, degree=1, cache=False), DarcyBEM(g)
     a, b = fem_map.D @ P, bem_map.D @ P
     m = (X**2 + Y**2).ravel() < 1.5**2
     return np.abs(a - b)[m].max() / np.abs(b[m]).max(), fem_map
@@ -82,9 +82,11 @@ def test_fem_and_bem_maps_agree_under_refinement():
     # first order in the P1 cap mesh size
     assert d2 < 0.35, f"FEM vs BEM load difference {d2:.3f} at h = 0.15"
     assert d2 < 0.7 * d1, f"difference does not shrink: {d1:.3f} → {d2:.3f}"
-    # the map was built with one factorisation and one back-solve per film node touching the base
+    # the map was built with one factorisation and the fewest back-solves: one per
+    # base dof (Schur complement) or one per film node touching the base
+    touching = np.count_nonzero(np.diff(fem_map.T.tocsc().indptr))
     assert fem_map.factorizations == 1
-    assert fem_map.solves == np.count_nonzero(np.diff(fem_map.T.tocsc().indptr)) + 1
+    assert fem_map.solves == min(fem_map.base.size, touching + 1), (fem_map.solves, fem_map.base.size, touching)
 
 
 def test_coupled_permeable_state_and_factorisation_reuse():
@@ -99,10 +101,11 @@ def test_coupled_permeable_state_and_factorisation_reuse():
     assert perm.H_min < imp.H_min
     assert perm.darcy.engine == "fem" and perm.darcy.base_dofs > 0
     dmap = darcy_for(perm.grid, "fem", preset="coarse")
-    solves = dmap.solves
+    solves, factorizations = dmap.solves, dmap.factorizations
+    assert factorizations <= 1, "at most one factorisation (none when the map is read from the disk cache)"
     again = fem_slip.solve(s.with_(Cr=1.0), "coarse")          # another state, same mesh
     assert again.converged
-    assert dmap.factorizations == 1 and dmap.solves == solves, "the 3D map must be reused, not rebuilt"
+    assert dmap.factorizations == factorizations and dmap.solves == solves, "the 3D map must be reused, not rebuilt"
     bem = fem_slip.solve(s, "coarse", darcy="bem")
     assert abs(bem.H_min - perm.H_min) < 0.02 * perm.H_min
     assert abs(bem.Q - perm.Q) < 0.1 * perm.Q
