@@ -27,7 +27,7 @@ STEP_ITERATIONS = 20     # Newton iterations allowed per continuation step
 
 
 def solve_state(problem, state: State, tol=1e-8, max_iterations=40, z0=None, z0_state=None,
-                lam_start=1.0, direct=True, guess=None):
+                lam_start=1.0, direct=True, guess=None, continuation=True):
     """Steady state of `state` on `problem`. Returns (z, report); the problem
     is left at `state` (converged) or at the last converged state.
 
@@ -52,6 +52,9 @@ def solve_state(problem, state: State, tol=1e-8, max_iterations=40, z0=None, z0_
             report.converged, report.status, report.residual = True, "converged", rep.residual
             return z, report
         pc.lu = None
+    if not continuation:
+        report.status, report.residual = rep.status, rep.residual
+        return z, report
     lam0 = max(state.lam, lam_start)
     start = state.with_(lam=lam0, Cr=0.0, kappa=0.0)
     problem.set_state(start)

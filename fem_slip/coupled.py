@@ -254,7 +254,7 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
           geometry: str = "halfspace", degree: int = 1, far_bc: str = "robin", cap_spec=None,
           solver: str = "newton", start=None, picard_omega: float = 0.1,
           picard_rule: str = "residual", picard_max_iterations: int = 20000,
-          sequence: bool = True):
+          sequence: bool = True, _fallback: bool = True):
     """Steady state of `state` on a film-grid preset (or an explicit grid).
 
     κ̄ > 0 uses the pore-flow map of engine `darcy` ("fem" on the cap mesh of the
@@ -264,7 +264,8 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
     solver: "newton" (default; direct solve, else continuation, see
     ``continuation``) or "picard" (the published fixed-point baseline from the
     same Hertz-like guess; `picard_omega`, `picard_rule`). `start`: a converged
-    `Result` on the same grid to continue from (sweeps). `sequence`: Newton
+    state on the same grid to continue from (a `Result`, or anything with
+    .state, .P, .H and .converged; sweeps). `sequence`: Newton
     starts from the solution on the grid with half the resolution (recursively,
     grid sequencing), interpolated — far fewer fine-grid iterations than from
     the Hertz-like guess; its iterations are in ``report.coarse_iterations``.
@@ -297,20 +298,22 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
         z0 = z0_state = guess = None
         coarse = coarser_grid(grid) if sequence and start is None else None
         if coarse is not None:
+            # a coarse level only tries direct solves: if its own grid cannot
+            # resolve the state, continuation there would be wasted effort
             cres = solve(state, grid=coarse, tol=tol, max_iterations=max_iterations, darcy=darcy,
-                         geometry=geometry, degree=degree, far_bc=far_bc,
+                         geometry=geometry, degree=degree, far_bc=far_bc, _fallback=False,
                          cap_spec=_coarse_cap(cap_spec, geometry, needs_darcy and darcy == "fem"))
             if cres.converged:
                 problem.set_state(state)
                 guess = problem.pack(*_interpolate(cres, grid, problem.P_boundary))
         if start is not None:
-            if start.grid != grid or not start.converged:
-                raise ValueError("start must be a converged Result on the same grid")
+            if np.shape(start.P) != grid.shape or not getattr(start, "converged", False):
+                raise ValueError("start must be a converged state (state, P, H) on the same grid")
             z0_state = start.state
             problem.set_state(z0_state)
             z0 = problem.pack(start.P.ravel(), start.H.ravel())
         z, report = solve_state(problem, state, tol=tol, max_iterations=max_iterations,
-                                z0=z0, z0_state=z0_state, guess=guess)
+                                z0=z0, z0_state=z0_state, guess=guess, continuation=_fallback)
         if coarse is not None:
             report.coarse_iterations = cres.report.iterations + cres.report.coarse_iterations
     wall = time.perf_counter() - t0
@@ -326,7 +329,7 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
     return res
 
 
-SEQUENCE_MIN_N = 12     # coarsest level of grid sequencing (h = L/12 = 0.25 on L = 3)
+SEQUENCE_MIN_N = 10     # coarsest level of grid sequencing (h = L/10 = 0.3 on L = 3)
 
 
 def coarser_grid(grid: FilmGrid) -> FilmGrid | None:

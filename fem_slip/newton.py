@@ -5,8 +5,9 @@ nodes, gap block r_H on all nodes when C_r > 0). Each Newton step solves
 J dz = −r by GMRES on the exact Jacobian applied matrix-free (sparse film
 blocks, elastic operator by FFT, dense pore-flow map), right-preconditioned by
 an LU factorisation of the Jacobian at an earlier iterate (``ReducedLU``). The
-LU is kept while GMRES converges within `gmres_max` iterations and refreshed
-only when it does not or a step fails. A backtracking line search keeps
+LU is kept while GMRES converges within `gmres_max` iterations and its Krylov
+work costs less than one factorisation (measured), and refreshed otherwise or
+when a step fails. A backtracking line search keeps
 H > min_gap and enforces an Armijo decrease of ‖r‖_∞ (the stopping rule is on
 the same full-system residual).
 
@@ -29,6 +30,8 @@ it is only a preconditioner, GMRES restores full accuracy.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
@@ -44,9 +47,12 @@ class ReducedLU:
     def __init__(self, dtype=np.float32):
         self.dtype = dtype
         self.lu = None
+        self.stale = False
         self.factorizations = 0
+        self.factor_time = 0.0          # wall time of the last refresh [s]
 
     def refresh(self, problem, z):
+        t0 = time.perf_counter()
         s = problem.state
         self._repulsive = s.repulsive
         if not s.repulsive:
@@ -76,6 +82,8 @@ class ReducedLU:
         M[np.abs(M) < 1e-20 * np.abs(M).max()] = 0.0
         self.lu = sla.lu_factor(M, check_finite=False)
         self.factorizations += 1
+        self.stale = False
+        self.factor_time = time.perf_counter() - t0
 
     def _lu_solve(self, rhs):
         return sla.lu_solve(self.lu, rhs.astype(self.dtype), check_finite=False).astype(float)
@@ -132,14 +140,20 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
         report.history.append(rn)
         if rn <= tol:
             break
-        fresh = precond.lu is None
+        fresh = precond.lu is None or precond.stale
         if fresh:
             precond.refresh(problem, z)
         # forcing term: superlinear convergence, floored above the noise of the
         # single-precision preconditioner (GMRES cannot go below ~1e-7 with it)
         eta = min(1e-2, max(0.1 * rn, ETA_FLOOR))
+        t0 = time.perf_counter()
         dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
         report.linear_iterations += nit
+        # cost model: refactorise at the next iteration once the Krylov work of
+        # this step cost more than one factorisation (cheap LUs on small grids
+        # are refreshed every step, expensive ones are kept as long as possible)
+        if dz is not None and time.perf_counter() - t0 > precond.factor_time:
+            precond.stale = True
         if dz is None and not fresh:
             precond.refresh(problem, z)
             fresh = True

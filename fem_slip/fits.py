@@ -1,0 +1,91 @@
+"""Fits of H_min(λ) sweeps (FORMULATION.md, "What the physics should show").
+
+* strong flows:   H_min ≈ C λ^a                       (a ≈ 0.5 for every particle)
+* sticking:       H_min ≈ A (λ − λ_s)^{1/2}           (permeable, neutral wall)
+* repulsive wall: H_min ≈ a λ + b λ^{1/2} + H_r        (plateau H_r at weak flows)
+
+Each fit is linear least squares in suitable variables and returns its
+parameters with one-standard-error uncertainties from the fit covariance
+(scaled by the residual variance), plus the points it used.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Fit:
+    name: str
+    params: dict            # parameter → value
+    errors: dict            # parameter → one standard error
+    n_points: int
+    lam_range: tuple
+
+    def to_dict(self):
+        return asdict(self)
+
+
+def _lstsq(A, y):
+    """Coefficients and their standard errors of y ≈ A c."""
+    c, *_ = np.linalg.lstsq(A, y, rcond=None)
+    dof = max(A.shape[0] - A.shape[1], 1)
+    s2 = float(np.sum((A @ c - y) ** 2)) / dof
+    cov = s2 * np.linalg.pinv(A.T @ A)
+    return c, np.sqrt(np.maximum(np.diag(cov), 0.0)), cov
+
+
+def _check(lam, h, k):
+    lam, h = np.asarray(lam, float), np.asarray(h, float)
+    ok = np.isfinite(lam) & np.isfinite(h) & (lam > 0) & (h > 0)
+    lam, h = lam[ok], h[ok]
+    if lam.size < k:
+        raise ValueError(f"a fit needs at least {k} converged points, got {lam.size}")
+    return lam, h
+
+
+def strong_flow_exponent(lam, h_min, lam_from: float = 0.25) -> Fit:
+    """H_min ≈ C λ^a over the points with λ ≥ lam_from (at least the top three)."""
+    lam, h = _check(lam, h_min, 2)
+    use = lam >= lam_from
+    if use.sum() < 3:
+        use = lam >= np.sort(lam)[-min(3, lam.size)]
+    A = np.vstack([np.log(lam[use]), np.ones(use.sum())]).T
+    c, e, _ = _lstsq(A, np.log(h[use]))
+    return Fit("strong_flow", {"a": float(c[0]), "C": float(np.exp(c[1]))},
+               {"a": float(e[0]), "C": float(np.exp(c[1]) * e[1])}, int(use.sum()),
+               (float(lam[use].min()), float(lam[use].max())))
+
+
+def sticking_point(lam, h_min, n_last: int = 4) -> Fit:
+    """H_min² ≈ A² (λ − λ_s) through the `n_last` lowest-λ converged points
+    (the square-root law holds only close to sticking). λ_s = −c/a of the line
+    H² = a λ + c; its error by the delta method."""
+    lam, h = _check(lam, h_min, 2)
+    order = np.argsort(lam)[: max(2, n_last)]
+    x, y = lam[order], h[order] ** 2
+    A = np.vstack([x, np.ones_like(x)]).T
+    (a, c), _, cov = _lstsq(A, y)
+    if a <= 0:
+        raise ValueError("H_min does not decrease towards sticking: no sticking-point fit")
+    lam_s = -c / a
+    grad = np.array([c / a**2, -1.0 / a])           # ∂λ_s/∂(a, c)
+    err = float(np.sqrt(max(grad @ cov @ grad, 0.0)))
+    return Fit("sticking", {"lambda_s": float(lam_s), "A": float(np.sqrt(a))},
+               {"lambda_s": err, "A": float(np.sqrt(cov[0, 0]) / (2 * np.sqrt(a)))},
+               int(x.size), (float(x.min()), float(x.max())))
+
+
+def plateau(lam, h_min, lam_to: float = 0.5) -> Fit:
+    """H_min ≈ a λ + b λ^{1/2} + H_r over the points with λ ≤ lam_to."""
+    lam, h = _check(lam, h_min, 3)
+    use = lam <= lam_to
+    if use.sum() < 3:
+        use = lam <= np.sort(lam)[min(2, lam.size - 1)]
+    x = lam[use]
+    A = np.vstack([x, np.sqrt(x), np.ones_like(x)]).T
+    c, e, _ = _lstsq(A, h[use])
+    return Fit("plateau", {"a": float(c[0]), "b": float(c[1]), "H_r": float(c[2])},
+               {"a": float(e[0]), "b": float(e[1]), "H_r": float(e[2])}, int(use.sum()),
+               (float(x.min()), float(x.max())))

@@ -1,0 +1,309 @@
+"""λ sweeps: walk the flow strength from strong to weak with continuation,
+stop cleanly at sticking, fit, and resume or distribute the work.
+
+A sweep solves λ_k = geomspace(lam_max, lam_min, n) in order, each state
+continued from the previous converged one (``solve(..., start=...)``). When a
+state does not converge the sweep stops: the row of that λ carries the status
+(``stick``, ``fold``, …) and, if the continuation got closer, a row for the
+last converged λ on the way is added (within ~0.1 % of where it stopped).
+
+Files in the output directory, all written atomically after every state:
+
+* ``sweep.csv``  — lam, H_min, F_D, F_L, Q, status, iterations, residual, wall_time_s
+* ``sweep.json`` — the arguments, the rows, the fits (``fits.py``), the progress
+* ``state.npz``  — fields of the last converged state (the resume point)
+
+Resumable: rerun with the same arguments and the sweep continues from
+``state.npz`` at the next λ; nothing computed is lost or duplicated, and the
+rows are the ones an uninterrupted run writes (wall times aside).
+
+Distributed (mpi4py): ``run_batch`` gives each rank whole sweeps of a list of
+(κ̄, C_r) pairs; a single sweep under K > 1 ranks is split into K contiguous
+λ segments (each starting with a direct solve) and merged by rank 0. Every
+rank solves serially on MPI.COMM_SELF.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import fits
+from .params import State
+
+COLUMNS = ("lam", "H_min", "F_D", "F_L", "Q", "status", "iterations", "residual", "wall_time_s")
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    kappa: float
+    Cr: float
+    Lr: float = 0.1
+    R_over_h0: float = 10.0
+    lam_max: float = 2.0
+    lam_min: float = 1e-4
+    n: int = 20
+    preset: str = "default"
+    darcy: str = "fem"
+    tol: float = 1e-8
+    segment: tuple | None = None      # (i0, i1): only λ_k for i0 ≤ k < i1 (MPI split)
+
+    def __post_init__(self):
+        from .grid import FilmGrid
+        for name in ("lam_max", "lam_min"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name.replace('_', '-')}={v!r} is out of range; valid range: > 0")
+        if not self.lam_min < self.lam_max:
+            raise ValueError(f"lam-min={self.lam_min!r} must be below lam-max={self.lam_max!r} "
+                             "(sweeps walk from strong to weak flow)")
+        if int(self.n) != self.n or self.n < 2:
+            raise ValueError(f"n={self.n!r} is out of range; valid range: integer >= 2")
+        FilmGrid.preset(self.preset)                 # unknown preset → ValueError
+        self.state(self.lam_max)                     # κ̄, C_r, L_r, R/h0 validated by State
+
+    def state(self, lam) -> State:
+        return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
+
+    def lams(self) -> np.ndarray:
+        lam = np.geomspace(self.lam_max, self.lam_min, int(self.n))
+        return lam if self.segment is None else lam[self.segment[0]:self.segment[1]]
+
+    def signature(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+
+def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -> dict:
+    """Run (or resume) one sweep into `out_dir`; returns the sweep.json content."""
+    from . import coupled
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = _load(out, spec)
+    lams = spec.lams()
+    start = _load_start(out, spec) if doc["next"] > 0 else None
+    while not doc["finished"] and doc["next"] < lams.size:
+        k = doc["next"]
+        lam = lams[k]
+        _progress(progress, k, lams.size, lam, doc)
+        res = coupled.solve(spec.state(lam), spec.preset, tol=spec.tol, darcy=spec.darcy,
+                            start=start, **solve_kwargs)
+        if res.converged:
+            doc["rows"].append(_row(res))
+            start = res
+            _save_start(out, res)
+        else:
+            last = res.last_converged
+            if last is not None and last.state.lam < (start.state.lam if start else np.inf):
+                doc["rows"].append(_row(last))
+                _save_start(out, last)
+            doc["rows"].append(_row(res, failed=True))
+            doc.update(finished=True, status=res.report.status,
+                       lam_critical=res.report.lam_critical)
+        doc["next"] = k + 1
+        doc["finished"] = doc["finished"] or doc["next"] == lams.size
+        doc["fits"] = sweep_fits(doc, spec)
+        _write(out, doc)
+    if progress:
+        sys.stderr.write("\n" if sys.stderr.isatty() else "")
+    if doc["status"] is None and doc["finished"]:
+        doc["status"] = "complete"
+        _write(out, doc)
+    return doc
+
+
+def _row(res, failed=False) -> dict:
+    r = res.report
+    row = {"lam": res.state.lam if not failed else res.state.lam, "status": r.status,
+           "iterations": r.iterations + r.coarse_iterations, "residual": r.residual,
+           "wall_time_s": res.wall_time_s}
+    for k in ("H_min", "F_D", "F_L", "Q"):
+        row[k] = None if failed else float(getattr(res, k))
+    return row
+
+
+def converged_rows(doc):
+    return [r for r in doc["rows"] if r["status"] == "converged"]
+
+
+def sweep_fits(doc, spec: SweepSpec) -> dict:
+    """The fits that apply to this sweep (each omitted if its data are insufficient)."""
+    rows = converged_rows(doc)
+    lam = np.array([r["lam"] for r in rows])
+    h = np.array([r["H_min"] for r in rows])
+    out = {}
+    for name, fn, when in (
+            ("strong_flow", lambda: fits.strong_flow_exponent(lam, h), True),
+            ("sticking", lambda: fits.sticking_point(lam, h),
+             doc.get("status") in ("stick", "fold")),
+            ("plateau", lambda: fits.plateau(lam, h), spec.Cr > 0 and doc.get("status") != "stick")):
+        if when:
+            try:
+                out[name] = fn().to_dict()
+            except (ValueError, np.linalg.LinAlgError):
+                pass
+    return out
+
+
+# -- files -----------------------------------------------------------------------
+def _load(out: Path, spec: SweepSpec) -> dict:
+    path = out / "sweep.json"
+    if path.exists():
+        doc = json.loads(path.read_text())
+        if doc.get("args") != spec.signature():
+            raise ValueError(f"out={str(out)!r} holds a sweep with other arguments; "
+                             "use a new --out directory (or the same arguments to resume)")
+        return doc
+    return {"args": spec.signature(), "rows": [], "next": 0, "finished": False, "status": None,
+            "lam_critical": None, "fits": {}}
+
+
+def _write(out: Path, doc: dict):
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for r in doc["rows"]:
+        w.writerow({k: ("" if r[k] is None else (f"{r[k]:.10g}" if isinstance(r[k], float) else r[k]))
+                    for k in COLUMNS})
+    conv = converged_rows(doc)
+    doc["lam_last_converged"] = min((r["lam"] for r in conv), default=None)
+    atomic_write(out / "sweep.csv", buf.getvalue())
+    atomic_write(out / "sweep.json", json.dumps(doc, indent=1))
+
+
+def atomic_write(path: Path, text: str):
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _save_start(out: Path, res):
+    fd, tmp = tempfile.mkstemp(dir=out, prefix="state", suffix=".npz.tmp")
+    with os.fdopen(fd, "wb") as f:
+        np.savez(f, P=res.P, H=res.H, lam=res.state.lam)
+    os.replace(tmp, out / "state.npz")
+
+
+class _Start:
+    """A converged state read back from state.npz (what ``solve(start=…)`` needs)."""
+    converged = True
+
+    def __init__(self, state, P, H):
+        self.state, self.P, self.H = state, P, H
+
+
+def _load_start(out: Path, spec: SweepSpec):
+    with np.load(out / "state.npz") as f:
+        return _Start(spec.state(float(f["lam"])), f["P"], f["H"])
+
+
+def _progress(on, k, n, lam, doc):
+    if not on:
+        return
+    rows = converged_rows(doc)
+    h = f"{rows[-1]['H_min']:.4g}" if rows else "–"
+    width = 24
+    done = int(width * k / n)
+    line = f"[{'#' * done}{'.' * (width - done)}] {k}/{n}  λ={lam:.3e}  last H_min={h}"
+    sys.stderr.write(("\r" + line) if sys.stderr.isatty() else line + "\n")
+    sys.stderr.flush()
+
+
+# -- MPI -------------------------------------------------------------------------
+def _comm():
+    try:
+        from mpi4py import MPI
+        return MPI.COMM_WORLD
+    except ImportError:         # pragma: no cover - mpi4py ships with dolfinx
+        return None
+
+
+def run_distributed(spec: SweepSpec, out_dir, progress=True, **solve_kwargs) -> dict | None:
+    """One sweep on all ranks: K contiguous λ segments, merged by rank 0 into
+    out_dir (rows after the first non-converged one are dropped, as a serial
+    sweep would never compute them). Serial when there is one rank."""
+    comm = _comm()
+    if comm is None or comm.size == 1:
+        return run_sweep(spec, out_dir, progress, **solve_kwargs)
+    out = Path(out_dir)
+    bounds = np.linspace(0, spec.n, comm.size + 1).round().astype(int)
+    seg = replace(spec, segment=(int(bounds[comm.rank]), int(bounds[comm.rank + 1])))
+    part = run_sweep(seg, out / f"segment{comm.rank}", progress and comm.rank == 0, **solve_kwargs)
+    parts = comm.gather(part, root=0)
+    if comm.rank != 0:
+        return None
+    doc = {"args": spec.signature(), "rows": [], "next": spec.n, "finished": True, "status": "complete",
+           "lam_critical": None, "segments": comm.size}
+    for p in parts:
+        for r in p["rows"]:
+            doc["rows"].append(r)
+            if r["status"] != "converged":
+                doc.update(status=r["status"], lam_critical=p["lam_critical"])
+                break
+        if doc["status"] != "complete":
+            break
+    doc["fits"] = sweep_fits(doc, spec)
+    _write(out, doc)
+    return doc
+
+
+def run_batch(pairs, base: SweepSpec, out_dir, progress=False, **solve_kwargs) -> list | None:
+    """Whole sweeps of many (κ̄, C_r) pairs, pair i on rank i mod K, each into
+    out_dir/kappa=<κ̄>_Cr=<C_r>/; rank 0 writes out_dir/batch.csv (one line per
+    pair: status, last converged λ, fitted λ_s / H_r / exponent)."""
+    comm = _comm()
+    rank, size = (0, 1) if comm is None else (comm.rank, comm.size)
+    out = Path(out_dir)
+    mine = []
+    for i, (kappa, Cr) in enumerate(pairs):
+        if i % size == rank:
+            spec = replace(base, kappa=float(kappa), Cr=float(Cr))
+            doc = run_sweep(spec, out / pair_dir(kappa, Cr), progress, **solve_kwargs)
+            mine.append((i, kappa, Cr, doc))
+    alldocs = [mine] if comm is None else comm.gather(mine, root=0)
+    if rank != 0:
+        return None
+    rows = sorted((x for part in alldocs for x in part), key=lambda x: x[0])
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["kappa", "Cr", "status", "lam_last_converged", "lambda_s", "H_r", "a_strong_flow"])
+    for _, kappa, Cr, doc in rows:
+        f = doc["fits"]
+        w.writerow([f"{kappa:g}", f"{Cr:g}", doc["status"], doc.get("lam_last_converged"),
+                    f.get("sticking", {}).get("params", {}).get("lambda_s", ""),
+                    f.get("plateau", {}).get("params", {}).get("H_r", ""),
+                    f.get("strong_flow", {}).get("params", {}).get("a", "")])
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "batch.csv", buf.getvalue())
+    return [d for *_, d in rows]
+
+
+def pair_dir(kappa, Cr) -> str:
+    return f"kappa={kappa:g}_Cr={Cr:g}"
+
+
+def read_pairs(path) -> list[tuple[float, float]]:
+    """(κ̄, C_r) pairs from a batch file: one 'kappa, Cr' per line (commas or
+    spaces; '#' comments and a 'kappa,Cr' header allowed)."""
+    pairs = []
+    for lineno, line in enumerate(Path(path).read_text().splitlines(), 1):
+        line = line.split("#")[0].replace(",", " ").split()
+        if not line or line[0].lower() == "kappa":
+            continue
+        try:
+            kappa, Cr = float(line[0]), float(line[1])
+        except (ValueError, IndexError):
+            raise ValueError(f"batch file {path}, line {lineno}: expected 'kappa, Cr'") from None
+        State(lam=1.0, kappa=kappa, Cr=Cr)       # validated like any state
+        pairs.append((kappa, Cr))
+    if not pairs:
+        raise ValueError(f"batch file {path} lists no (kappa, Cr) pairs")
+    return pairs
