@@ -15,7 +15,9 @@
 # * the deflection (E) is the exact integral of the Q1 load against 1/r,
 #   applied by zero-padded FFT;
 # * Newton's method (GMRES on the exact Jacobian, preconditioned by a lagged
-#   dense LU) solves (R)+(G)+(E)+(D), walking down in λ from λ = 1.
+#   single-precision LU of a reduced Jacobian) solves (R)+(G)+(E)+(D), starting
+#   from the solution on a grid of half the resolution (grid sequencing) and
+#   falling back to continuation in λ when a direct solve fails.
 
 import argparse
 import logging

@@ -49,6 +49,34 @@ def _parser():
     c.add_argument("--bem-file", default=None,
                    help="compare the FEM result against this file (fields.npz format) instead of the built-in BEM")
     _darcy_args(c, engine=False)
+
+    w = sub.add_parser("sweep", help="walk λ from strong to weak flow (continuation), stop at sticking, fit")
+    w.add_argument("--kappa", type=float, default=None, help="permeability κ̄ (>= 0; or use --batch)")
+    w.add_argument("--Cr", type=float, default=None, help="repulsion strength C_r (>= 0; or use --batch)")
+    w.add_argument("--batch", default=None, help="file of 'kappa, Cr' lines: one sweep per pair (MPI: pairs over ranks)")
+    w.add_argument("--Lr", type=float, default=0.1)
+    w.add_argument("--R-over-h0", type=float, default=10.0)
+    w.add_argument("--lam-max", type=float, default=2.0)
+    w.add_argument("--lam-min", type=float, default=1e-4)
+    w.add_argument("--n", type=int, default=20, help="number of λ values (log-spaced, >= 2)")
+    w.add_argument("--preset", default="default")
+    w.add_argument("--darcy", choices=["fem", "bem"], default="fem")
+    w.add_argument("--tol", type=float, default=1e-8)
+    w.add_argument("--out", required=True, help="output directory (sweep.csv, sweep.json; resumable)")
+    w.add_argument("--figures", action="store_true", help="also write H_min(λ), F_D(λ) figures (PNG + CSV)")
+    w.add_argument("--no-progress", action="store_true")
+
+    k = sub.add_parser("critical", help="critical repulsion C_r*(κ̄): estimate by the published route, check by sweeps")
+    k.add_argument("--kappa", type=float, required=True)
+    k.add_argument("--Lr", type=float, default=0.1)
+    k.add_argument("--R-over-h0", type=float, default=10.0)
+    k.add_argument("--lam-max", type=float, default=2.0)
+    k.add_argument("--lam-min", type=float, default=1e-3)
+    k.add_argument("--n", type=int, default=16)
+    k.add_argument("--preset", default="coarse")
+    k.add_argument("--darcy", choices=["fem", "bem"], default="fem")
+    k.add_argument("--bisections", type=int, default=3)
+    k.add_argument("--out", required=True)
     return p
 
 
@@ -183,6 +211,52 @@ def _compare(args) -> int:
     return EXIT_OK
 
 
+def _sweep(args) -> int:
+    from . import sweep as sw
+    logging.getLogger().setLevel(logging.WARNING)
+    if args.batch is None and (args.kappa is None or args.Cr is None):
+        raise ValueError("sweep needs --kappa and --Cr (or --batch FILE)")
+    kappa = 0.0 if args.kappa is None else args.kappa
+    Cr = 0.0 if args.Cr is None else args.Cr
+    spec = sw.SweepSpec(kappa=kappa, Cr=Cr, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
+                        lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy, tol=args.tol)
+    if args.batch:
+        docs = sw.run_batch(sw.read_pairs(args.batch), spec, args.out, progress=not args.no_progress)
+        if docs is not None:
+            print(f"batch    {len(docs)} sweeps → {Path(args.out) / 'batch.csv'}")
+        return EXIT_OK
+    doc = sw.run_distributed(spec, args.out, progress=not args.no_progress)
+    if doc is None:                     # an MPI rank other than 0
+        return EXIT_OK
+    print(_sweep_summary(doc))
+    if args.figures:
+        from .figures import sweep_figures
+        print("wrote    " + ", ".join(str(p) for p in sweep_figures([doc], Path(args.out))))
+    return EXIT_OK
+
+
+def _sweep_summary(doc) -> str:
+    a = doc["args"]
+    conv = [r for r in doc["rows"] if r["status"] == "converged"]
+    lines = [f"sweep    kappa={a['kappa']:g} Cr={a['Cr']:g} λ {a['lam_max']:g} → {a['lam_min']:g} "
+             f"({a['n']} values, preset {a['preset']}): {doc['status']}, {len(conv)} converged states",
+             f"         last converged λ={doc['lam_last_converged']}"]
+    for name, fit in doc["fits"].items():
+        ps = ", ".join(f"{k}={v:.5g} ± {fit['errors'][k]:.1e}" for k, v in fit["params"].items())
+        lines.append(f"fit      {name}: {ps}  ({fit['n_points']} points)")
+    return "\n".join(lines)
+
+
+def _critical(args) -> int:
+    from .critical import critical_repulsion
+    logging.getLogger().setLevel(logging.WARNING)
+    critical_repulsion(args.kappa, args.out, preset=args.preset, Lr=args.Lr, R_over_h0=args.R_over_h0,
+                       lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, darcy=args.darcy,
+                       bisections=args.bisections)
+    print(f"wrote    {Path(args.out) / 'critical.json'}")
+    return EXIT_OK
+
+
 def _field_on(ref, name, X, Y):
     """Reference field bilinearly interpolated onto the points X × Y."""
     from scipy.interpolate import RegularGridInterpolator
@@ -198,6 +272,13 @@ def main(argv=None) -> int:
             return _solve(args)
         if args.command == "compare-bem":
             return _compare(args)
+        if args.command == "sweep":
+            return _sweep(args)
+        if args.command == "critical":
+            return _critical(args)
+    except RuntimeError as e:                        # a workflow that found no answer
+        print(f"fem-slip: {e}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     except (ValueError, OSError, KeyError) as e:    # ParameterError is a ValueError
         print(f"fem-slip: error: {e}", file=sys.stderr)
         return EXIT_INPUT

@@ -1,7 +1,8 @@
 """Fits of H_min(λ) sweeps (FORMULATION.md, "What the physics should show").
 
 * strong flows:   H_min ≈ C λ^a                       (a ≈ 0.5 for every particle)
-* sticking:       H_min ≈ A (λ − λ_s)^{1/2}           (permeable, neutral wall)
+* sticking:       H_min ≈ A (λ − λ_s)^{1/2}           (permeable, neutral wall;
+                  also with a free exponent β, to test the law)
 * repulsive wall: H_min ≈ a λ + b λ^{1/2} + H_r        (plateau H_r at weak flows)
 
 Each fit is linear least squares in suitable variables and returns its
@@ -75,6 +76,28 @@ def sticking_point(lam, h_min, n_last: int = 4) -> Fit:
     return Fit("sticking", {"lambda_s": float(lam_s), "A": float(np.sqrt(a))},
                {"lambda_s": err, "A": float(np.sqrt(cov[0, 0]) / (2 * np.sqrt(a)))},
                int(x.size), (float(x.min()), float(x.max())))
+
+
+def sticking_power(lam, h_min, n_last: int = 4) -> Fit:
+    """H_min ≈ A (λ − λ_s)^β with a free exponent β through the `n_last`
+    lowest-λ points (nonlinear least squares, λ_s below the lowest λ): tells
+    whether the data really follow the square-root law near sticking."""
+    from scipy.optimize import curve_fit
+    lam, h = _check(lam, h_min, 3)
+    order = np.argsort(lam)[: max(3, n_last)]
+    x, y = lam[order], h[order]
+    lo = x.min()
+    try:
+        base = sticking_point(x, y, n_last).params["lambda_s"]
+    except ValueError:
+        base = lo - 0.1 * np.ptp(x)
+    p0 = [min(base, lo - 1e-6 * lo), 0.5, max(y.max(), 1e-12) / np.sqrt(max(x.max() - min(base, lo), 1e-12))]
+    f = lambda l, ls, beta, A: A * np.clip(l - ls, 1e-300, None) ** beta
+    p, cov = curve_fit(f, x, y, p0=p0, bounds=([0.0, 0.05, 0.0], [lo * (1 - 1e-9), 3.0, np.inf]), maxfev=20000)
+    e = np.sqrt(np.maximum(np.diag(cov), 0.0)) if np.all(np.isfinite(cov)) else np.full(3, np.inf)
+    return Fit("sticking_power", {"lambda_s": float(p[0]), "beta": float(p[1]), "A": float(p[2])},
+               {"lambda_s": float(e[0]), "beta": float(e[1]), "A": float(e[2])}, int(x.size),
+               (float(x.min()), float(x.max())))
 
 
 def plateau(lam, h_min, lam_to: float = 0.5) -> Fit:

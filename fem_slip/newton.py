@@ -50,6 +50,7 @@ class ReducedLU:
         self.stale = False
         self.factorizations = 0
         self.factor_time = 0.0          # wall time of the last refresh [s]
+        self.size = None                # number of unknowns it was built for
 
     def refresh(self, problem, z):
         t0 = time.perf_counter()
@@ -83,6 +84,7 @@ class ReducedLU:
         self.lu = sla.lu_factor(M, check_finite=False)
         self.factorizations += 1
         self.stale = False
+        self.size = problem.n_unknowns()
         self.factor_time = time.perf_counter() - t0
 
     def _lu_solve(self, rhs):
@@ -140,7 +142,7 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
         report.history.append(rn)
         if rn <= tol:
             break
-        fresh = precond.lu is None or precond.stale
+        fresh = precond.lu is None or precond.stale or precond.size != z.size
         if fresh:
             precond.refresh(problem, z)
         # forcing term: superlinear convergence, floored above the noise of the

@@ -4,8 +4,10 @@ stop cleanly at sticking, fit, and resume or distribute the work.
 A sweep solves λ_k = geomspace(lam_max, lam_min, n) in order, each state
 continued from the previous converged one (``solve(..., start=...)``). When a
 state does not converge the sweep stops: the row of that λ carries the status
-(``stick``, ``fold``, …) and, if the continuation got closer, a row for the
-last converged λ on the way is added (within ~0.1 % of where it stopped).
+(``stick``, ``fold``, …); if the continuation got closer, rows for the last
+converged λ on the way (within ~0.1 % of where it stopped) and for REFINE
+states between it and the last swept λ are added, so the sticking fit has
+converged states right up to the sticking point.
 
 Files in the output directory, all written atomically after every state:
 
@@ -38,6 +40,8 @@ import numpy as np
 
 from . import fits
 from .params import State
+
+REFINE = 3          # extra states between the last swept λ and the sticking point
 
 COLUMNS = ("lam", "H_min", "F_D", "F_L", "Q", "status", "iterations", "residual", "wall_time_s")
 
@@ -102,6 +106,16 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -
         else:
             last = res.last_converged
             if last is not None and last.state.lam < (start.state.lam if start else np.inf):
+                # states right up to the sticking point: a few between the last
+                # swept λ and the last converged one (for the square-root fit)
+                if start is not None and res.report.status in ("stick", "fold"):
+                    for lam_j in np.geomspace(start.state.lam, last.state.lam, REFINE + 2)[1:-1]:
+                        rj = coupled.solve(spec.state(lam_j), spec.preset, tol=spec.tol,
+                                           darcy=spec.darcy, start=start, **solve_kwargs)
+                        if not rj.converged:
+                            break
+                        doc["rows"].append(_row(rj))
+                        start = rj
                 doc["rows"].append(_row(last))
                 _save_start(out, last)
             doc["rows"].append(_row(res, failed=True))
@@ -143,11 +157,13 @@ def sweep_fits(doc, spec: SweepSpec) -> dict:
             ("strong_flow", lambda: fits.strong_flow_exponent(lam, h), True),
             ("sticking", lambda: fits.sticking_point(lam, h),
              doc.get("status") in ("stick", "fold")),
+            ("sticking_power", lambda: fits.sticking_power(lam, h),
+             doc.get("status") in ("stick", "fold")),
             ("plateau", lambda: fits.plateau(lam, h), spec.Cr > 0 and doc.get("status") != "stick")):
         if when:
             try:
                 out[name] = fn().to_dict()
-            except (ValueError, np.linalg.LinAlgError):
+            except (ValueError, RuntimeError, np.linalg.LinAlgError):
                 pass
     return out
 

@@ -1,0 +1,84 @@
+# # Slip or stick? Sweeps, fits and the regime map of a permeable particle
+#
+# A permeable particle at a neutral wall sticks: as the flow weakens, fluid
+# drains into its pores, the film cannot hold the gap open and H_min → 0 at a
+# finite λ_s (H_min ≈ A (λ − λ_s)^{1/2}). A repulsive wall can prevent that:
+# above a critical repulsion C_r* the particle slips at every λ and H_min ends
+# on a plateau H_r at weak flow (H_min ≈ a λ + b λ^{1/2} + H_r).
+#
+# This demo maps that behaviour for one permeability with a handful of sweeps
+# on the coarse film preset (a few minutes on two cores):
+#
+# 1. λ sweeps from strong (λ = 2) to weak flow (λ = 1e-3) for several C_r,
+#    each walked by continuation and stopped cleanly where the gap closes;
+# 2. the fits written with every sweep (strong-flow exponent, sticking point,
+#    plateau);
+# 3. figures: H_min(λ) and F_D(λ) families, the slip/stick regime map over
+#    (λ, C_r), and the fields of one state (profiles, V map, deflection split).
+#
+# Run: `.venv/bin/python demos/slip_stick_map.py --out out/slip_stick`
+# (the same sweeps from the command line: `fem-slip sweep --kappa … --Cr …`).
+
+import argparse
+import logging
+from pathlib import Path
+
+import fem_slip
+from fem_slip.figures import regime_map, state_figures, sweep_figures
+from fem_slip.sweep import SweepSpec, run_sweep
+
+parser = argparse.ArgumentParser(description="slip/stick map of a permeable particle")
+parser.add_argument("--kappa", type=float, default=2.07e-3, help="permeability κ̄")
+parser.add_argument("--Cr", default="0,0.15,0.3,1,3", help="repulsion strengths C_r (comma list)")
+parser.add_argument("--preset", default="coarse")
+parser.add_argument("--darcy", default="bem", choices=["fem", "bem"],
+                    help="pore-flow engine (bem: the fast built-in half-space reference)")
+parser.add_argument("--n", type=int, default=14, help="λ values per sweep")
+parser.add_argument("--out", default="out/slip_stick")
+args = parser.parse_args()
+logging.getLogger().setLevel(logging.WARNING)
+out = Path(args.out)
+
+# ## The sweeps
+#
+# `run_sweep` writes sweep.csv / sweep.json into its own directory after every
+# state, so rerunning this demo resumes (and finishes instantly once done).
+docs = []
+for Cr in (float(c) for c in args.Cr.split(",")):
+    spec = SweepSpec(kappa=args.kappa, Cr=Cr, lam_max=2.0, lam_min=1e-3, n=args.n,
+                     preset=args.preset, darcy=args.darcy)
+    doc = run_sweep(spec, out / f"Cr={Cr:g}", progress=False)
+    docs.append(doc)
+    fits = doc["fits"]
+    line = f"C_r={Cr:<5g} {doc['status']:>8s}, last converged λ={doc['lam_last_converged']:.4g}"
+    if "sticking" in fits:
+        p, e = fits["sticking"]["params"], fits["sticking"]["errors"]
+        line += f" | λ_s = {p['lambda_s']:.4g} ± {e['lambda_s']:.1e}"
+    if "sticking_power" in fits:
+        p = fits["sticking_power"]["params"]
+        line += f" (free exponent: β = {p['beta']:.2f}, λ_s = {p['lambda_s']:.4g})"
+    if "plateau" in fits:
+        p, e = fits["plateau"]["params"], fits["plateau"]["errors"]
+        line += f" | H_r = {p['H_r']:.4f} ± {e['H_r']:.1e}"
+    if "strong_flow" in fits:
+        line += f" | strong-flow exponent a = {fits['strong_flow']['params']['a']:.3f}"
+    print(line)
+
+# ## Figures
+#
+# Every PNG has a CSV with the numbers behind it. The H_min(λ) family shows
+# the λ^{1/2} guide; sticking sweeps end at a dashed line at their fitted λ_s.
+written = sweep_figures(docs, out, stem="sweeps")
+written += regime_map(docs, out)
+
+# ## One state in detail
+#
+# The strongest repulsion at λ = 0.05: the pressure is nearly symmetric, the
+# particle is held up by repulsion, and the pore inflow V concentrates where
+# the film pressure is high.
+res = fem_slip.solve(fem_slip.State(lam=0.05, kappa=args.kappa, Cr=docs[-1]["args"]["Cr"]),
+                     args.preset, darcy=args.darcy)
+if res.converged:
+    written += state_figures(res, out, stem="state")
+    res.save(out / "state")
+print("wrote " + ", ".join(str(p) for p in written))

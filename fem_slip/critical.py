@@ -1,0 +1,104 @@
+"""Critical repulsion C_r*(κ̄): above it a permeable particle slips at all λ.
+
+Two numbers, as a user needs both:
+
+1. The published route (an estimate): the impermeable plateau H_r(C_r) from
+   plateau fits of short impermeable sweeps for a ladder of C_r; the closest
+   gap before sticking, H_close = H_min at the last converged λ of the sweep
+   grid of the permeable particle at a neutral wall (C_r = 0); invert
+   H_r(C_r*) = H_close (piecewise-linear in ln C_r; the log-linear fit
+   H_r ≈ α + β ln C_r is reported too).
+2. The check: full permeable sweeps at C_r bracketing the estimate, bisected in
+   ln C_r, give the bracket [C_stick, C_slip] — "slips" meaning converged down
+   to lam_min.
+
+Each sweep is a ``sweep.run_sweep`` into its own directory under `out`, so the
+whole workflow is resumable and every sweep behind the numbers is on disk.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .sweep import SweepSpec, atomic_write, converged_rows, run_sweep
+
+LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
+
+
+def critical_repulsion(kappa: float, out_dir, preset="coarse", Lr=0.1, R_over_h0=10.0,
+                       lam_max=2.0, lam_min=1e-3, n=16, ladder=LADDER, bisections=3,
+                       darcy="fem", progress=False, log=print) -> dict:
+    import json
+    if not kappa > 0:
+        raise ValueError(f"kappa={kappa!r} is out of range; valid range for critical: kappa > 0")
+    out = Path(out_dir)
+    base = SweepSpec(kappa=kappa, Cr=0.0, Lr=Lr, R_over_h0=R_over_h0, lam_max=lam_max,
+                     lam_min=lam_min, n=n, preset=preset, darcy=darcy)
+
+    # 1a. impermeable plateaus
+    plateaus = []
+    for Cr in ladder:
+        doc = run_sweep(replace(base, kappa=0.0, Cr=Cr, lam_max=0.1, n=6), out / f"plateau_Cr={Cr:g}", progress)
+        fit = doc["fits"].get("plateau")
+        if doc["status"] == "complete" and fit is not None:
+            plateaus.append((Cr, fit["params"]["H_r"], fit["errors"]["H_r"]))
+            log(f"plateau  C_r={Cr:<5g} H_r={fit['params']['H_r']:.5f} ± {fit['errors']['H_r']:.1e}")
+    if len(plateaus) < 2:
+        raise RuntimeError("fewer than two impermeable plateaus converged; no H_r(C_r) to invert")
+    C, Hr, _ = map(np.array, zip(*plateaus))
+    beta, alpha = np.polyfit(np.log(C), Hr, 1)
+
+    # 1b. closest gap before sticking at a neutral wall
+    neutral = run_sweep(base, out / "neutral_Cr=0", progress)
+    rows = [r for r in converged_rows(neutral) if r["lam"] in set(base.lams())]
+    if neutral["status"] == "complete" or not rows:
+        raise RuntimeError(f"the permeable particle (kappa={kappa:g}) did not stick at C_r = 0 down to "
+                           f"lam={lam_min:g}: no critical repulsion in this λ range")
+    H_close = rows[-1]["H_min"]
+    order = np.argsort(Hr)
+    estimate = float(np.exp(np.interp(H_close, Hr[order], np.log(C[order]),
+                                      left=np.nan, right=np.nan)))
+    if not np.isfinite(estimate):
+        estimate = float(np.exp((H_close - alpha) / beta))     # outside the ladder: the log fit
+    log(f"neutral  sticks near λ={neutral['lam_last_converged']:.4g} "
+        f"(fit λ_s={neutral['fits'].get('sticking', {}).get('params', {}).get('lambda_s', float('nan')):.4g}); "
+        f"closest grid gap H_close={H_close:.5f}")
+    log(f"estimate C_r* = {estimate:.4g}  (H_r(C_r) = {alpha:.4f} + {beta:.4f} ln C_r)")
+
+    # 2. bracketing sweeps, bisected in ln C_r
+    sweeps = {}
+
+    def slips(Cr):
+        doc = run_sweep(replace(base, Cr=float(Cr)), out / f"check_Cr={Cr:.6g}", progress)
+        sweeps[f"{Cr:.6g}"] = {"status": doc["status"], "lam_last_converged": doc["lam_last_converged"]}
+        ok = doc["status"] == "complete"
+        log(f"check    C_r={Cr:<8.4g} {'slips' if ok else 'sticks (' + doc['status'] + ')'} "
+            f"down to λ={doc['lam_last_converged']:.4g}")
+        return ok
+
+    lo, hi = estimate / 2.0, estimate * 2.0
+    for _ in range(3):
+        if not slips(lo):
+            break
+        lo /= 2.0
+    for _ in range(3):
+        if slips(hi):
+            break
+        hi *= 2.0
+    for _ in range(bisections):
+        mid = float(np.sqrt(lo * hi))
+        if slips(mid):
+            hi = mid
+        else:
+            lo = mid
+    result = {
+        "kappa": kappa, "preset": preset, "Lr": Lr, "R_over_h0": R_over_h0,
+        "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
+                     "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
+        "sweeps": {"Cr_stick": lo, "Cr_slip": hi, "Cr_star": float(np.sqrt(lo * hi)), "runs": sweeps},
+    }
+    log(f"sweeps   C_r* in [{lo:.4g}, {hi:.4g}] → {np.sqrt(lo * hi):.4g} (estimate {estimate:.4g})")
+    atomic_write(out / "critical.json", json.dumps(result, indent=1))
+    return result
