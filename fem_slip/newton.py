@@ -6,8 +6,8 @@ J dz = −r by GMRES on the exact Jacobian applied matrix-free (sparse film
 blocks, elastic operator by FFT, dense pore-flow map), right-preconditioned by
 an LU factorisation of the Jacobian at an earlier iterate (``ReducedLU``). The
 LU is kept while GMRES converges within `gmres_max` iterations and its Krylov
-work costs less than one factorisation (measured), and refreshed otherwise or
-when a step fails. A backtracking line search keeps
+work costs less than one factorisation (an operation count), and refreshed
+otherwise or when a step fails. A backtracking line search keeps
 H > min_gap and enforces an Armijo decrease of ‖r‖_∞ (the stopping rule is on
 the same full-system residual).
 
@@ -50,6 +50,7 @@ class ReducedLU:
         self.stale = False
         self.factorizations = 0
         self.factor_time = 0.0          # wall time of the last refresh [s]
+        self.lu_size = 0                # dimension of the factorised matrix
         self.size = None                # number of unknowns it was built for
 
     def refresh(self, problem, z):
@@ -82,6 +83,7 @@ class ReducedLU:
         # and make the LU three times slower
         M[np.abs(M) < 1e-20 * np.abs(M).max()] = 0.0
         self.lu = sla.lu_factor(M, check_finite=False)
+        self.lu_size = M.shape[0]
         self.factorizations += 1
         self.stale = False
         self.size = problem.n_unknowns()
@@ -148,13 +150,13 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
         # forcing term: superlinear convergence, floored above the noise of the
         # single-precision preconditioner (GMRES cannot go below ~1e-7 with it)
         eta = min(1e-2, max(0.1 * rn, ETA_FLOOR))
-        t0 = time.perf_counter()
         dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
         report.linear_iterations += nit
         # cost model: refactorise at the next iteration once the Krylov work of
-        # this step cost more than one factorisation (cheap LUs on small grids
-        # are refreshed every step, expensive ones are kept as long as possible)
-        if dz is not None and time.perf_counter() - t0 > precond.factor_time:
+        # this step exceeds about one factorisation — (2/3) m³ flops at BLAS-3
+        # speed against 2 m² per iteration at BLAS-2 speed, ≈ m/60 iterations
+        # on this hardware. Counted, not timed, so runs are reproducible.
+        if dz is not None and nit > max(8, precond.lu_size / 60):
             precond.stale = True
         if dz is None and not fresh:
             precond.refresh(problem, z)

@@ -13,10 +13,10 @@ Files in the output directory, all written atomically after every state:
 
 * ``sweep.csv``  — lam, H_min, F_D, F_L, Q, status, iterations, residual, wall_time_s
 * ``sweep.json`` — the arguments, the rows, the fits (``fits.py``), the progress
-* ``state.npz``  — fields of the last converged state (the resume point)
+* ``state-<k>.npz`` — fields of the last converged state (the resume point)
 
 Resumable: rerun with the same arguments and the sweep continues from
-``state.npz`` at the next λ; nothing computed is lost or duplicated, and the
+the last converged state at the next λ; nothing computed is lost or duplicated, and the
 rows are the ones an uninterrupted run writes (wall times aside).
 
 Distributed (mpi4py): ``run_batch`` gives each rank whole sweeps of a list of
@@ -92,7 +92,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -
     out.mkdir(parents=True, exist_ok=True)
     doc = _load(out, spec)
     lams = spec.lams()
-    start = _load_start(out, spec) if doc["next"] > 0 else None
+    start = _load_start(out, spec, doc) if doc.get("start") else None
     while not doc["finished"] and doc["next"] < lams.size:
         k = doc["next"]
         lam = lams[k]
@@ -102,7 +102,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -
         if res.converged:
             doc["rows"].append(_row(res))
             start = res
-            _save_start(out, res)
+            doc["start"] = _save_start(out, res, k)
         else:
             last = res.last_converged
             if last is not None and last.state.lam < (start.state.lam if start else np.inf):
@@ -117,14 +117,15 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -
                         doc["rows"].append(_row(rj))
                         start = rj
                 doc["rows"].append(_row(last))
-                _save_start(out, last)
+                doc["start"] = _save_start(out, last, k)
             doc["rows"].append(_row(res, failed=True))
             doc.update(finished=True, status=res.report.status,
                        lam_critical=res.report.lam_critical)
         doc["next"] = k + 1
         doc["finished"] = doc["finished"] or doc["next"] == lams.size
         doc["fits"] = sweep_fits(doc, spec)
-        _write(out, doc)
+        _write(out, doc)              # the commit point of state k
+        _remove_stale_starts(out, doc.get("start"))
     if progress:
         sys.stderr.write("\n" if sys.stderr.isatty() else "")
     if doc["status"] is None and doc["finished"]:
@@ -178,7 +179,7 @@ def _load(out: Path, spec: SweepSpec) -> dict:
                              "use a new --out directory (or the same arguments to resume)")
         return doc
     return {"args": spec.signature(), "rows": [], "next": 0, "finished": False, "status": None,
-            "lam_critical": None, "fits": {}}
+            "lam_critical": None, "fits": {}, "start": None}
 
 
 def _write(out: Path, doc: dict):
@@ -201,11 +202,22 @@ def atomic_write(path: Path, text: str):
     os.replace(tmp, path)
 
 
-def _save_start(out: Path, res):
+def _save_start(out: Path, res, k: int) -> str:
+    """Fields of the converged state of step k, as state-<k>.npz. sweep.json,
+    written after it, names the file: a run killed in between resumes from the
+    previous step's file, which is still there."""
+    name = f"state-{k}.npz"
     fd, tmp = tempfile.mkstemp(dir=out, prefix="state", suffix=".npz.tmp")
     with os.fdopen(fd, "wb") as f:
         np.savez(f, P=res.P, H=res.H, lam=res.state.lam)
-    os.replace(tmp, out / "state.npz")
+    os.replace(tmp, out / name)
+    return name
+
+
+def _remove_stale_starts(out: Path, keep):
+    for p in out.glob("state-*.npz"):
+        if p.name != keep:
+            p.unlink()
 
 
 class _Start:
@@ -216,8 +228,8 @@ class _Start:
         self.state, self.P, self.H = state, P, H
 
 
-def _load_start(out: Path, spec: SweepSpec):
-    with np.load(out / "state.npz") as f:
+def _load_start(out: Path, spec: SweepSpec, doc):
+    with np.load(out / doc["start"]) as f:
         return _Start(spec.state(float(f["lam"])), f["P"], f["H"])
 
 
@@ -282,7 +294,7 @@ def run_batch(pairs, base: SweepSpec, out_dir, progress=False, **solve_kwargs) -
     for i, (kappa, Cr) in enumerate(pairs):
         if i % size == rank:
             spec = replace(base, kappa=float(kappa), Cr=float(Cr))
-            doc = run_sweep(spec, out / pair_dir(kappa, Cr), progress, **solve_kwargs)
+            doc = run_sweep(spec, out / pair_dir(kappa, Cr), progress and rank == 0, **solve_kwargs)
             mine.append((i, kappa, Cr, doc))
     alldocs = [mine] if comm is None else comm.gather(mine, root=0)
     if rank != 0:

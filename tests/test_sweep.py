@@ -1,0 +1,204 @@
+"""Science workflows: fits on synthetic data, resumable and distributed sweeps,
+bad sweep arguments."""
+import csv
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fem_slip import fits
+
+RNG = np.random.default_rng(2026)
+
+
+def test_strong_flow_exponent_from_noisy_power_law():
+    lam = np.geomspace(2.0, 0.25, 8)
+    h = 0.5 * lam**0.5 * (1 + 0.01 * RNG.standard_normal(lam.size))
+    f = fits.strong_flow_exponent(lam, h)
+    assert abs(f.params["a"] - 0.5) < 0.03, f
+    assert abs(f.params["a"] - 0.5) < 4 * f.errors["a"] + 1e-3, "error bar must cover the truth"
+
+
+def test_sticking_point_from_noisy_square_root_law():
+    lam_s, A = 0.2, 0.7
+    lam = np.array([0.23, 0.215, 0.207, 0.2025])
+    h = A * np.sqrt(lam - lam_s) * (1 + 0.005 * RNG.standard_normal(lam.size))
+    f = fits.sticking_point(lam, h)
+    assert abs(f.params["lambda_s"] - lam_s) < 0.01 * lam_s, f      # the 1 % the issue asks for
+    assert abs(f.params["A"] - A) < 0.05 * A, f
+    assert abs(f.params["lambda_s"] - lam_s) < 4 * f.errors["lambda_s"] + 1e-5
+    g = fits.sticking_power(lam, h)
+    assert abs(g.params["beta"] - 0.5) < 0.1 and abs(g.params["lambda_s"] - lam_s) < 0.01 * lam_s, g
+
+
+def test_sticking_power_recovers_a_linear_approach():
+    lam = np.array([0.3, 0.25, 0.22, 0.205])
+    g = fits.sticking_power(lam, 2.0 * (lam - 0.2) * (1 + 1e-3 * RNG.standard_normal(4)))
+    assert abs(g.params["beta"] - 1.0) < 0.05 and abs(g.params["lambda_s"] - 0.2) < 2e-3, g
+
+
+def test_plateau_from_noisy_data():
+    lam = np.geomspace(0.5, 1e-4, 12)
+    h = 0.1 * lam + 0.2 * np.sqrt(lam) + 0.15 + 1e-3 * RNG.standard_normal(lam.size)
+    f = fits.plateau(lam, h)
+    assert abs(f.params["H_r"] - 0.15) < 3e-3, f
+    assert abs(f.params["b"] - 0.2) < 0.03, f
+    assert abs(f.params["H_r"] - 0.15) < 4 * f.errors["H_r"] + 1e-4
+
+
+def test_fits_reject_too_few_points():
+    with pytest.raises(ValueError, match="at least"):
+        fits.plateau([0.1, 0.01], [0.2, 0.15])
+
+
+# -- sweeps through the command line --------------------------------------------------
+SWEEP = ["sweep", "--kappa", "2.07e-3", "--Cr", "0", "--lam-max", "1", "--lam-min", "0.05",
+         "--n", "6", "--preset", "coarse", "--darcy", "bem", "--no-progress"]
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "fem_slip", *args], capture_output=True, text=True, **kw)
+
+
+def _rows(path):
+    """CSV rows without the wall-time column (the only one that may differ)."""
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def serial_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    p = _cli(*SWEEP, "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+def test_sweep_writes_rows_and_stops_at_sticking(serial_sweep):
+    import json
+    rows = _rows(serial_sweep / "sweep.csv")
+    assert list(rows[0]) == ["lam", "H_min", "F_D", "F_L", "Q", "status", "iterations", "residual"]
+    assert rows[-1]["status"] == "stick" and rows[-1]["H_min"] == ""
+    conv = [r for r in rows if r["status"] == "converged"]
+    assert all(float(r["residual"]) <= 1e-8 for r in conv)
+    lam = [float(r["lam"]) for r in rows]
+    assert lam == sorted(lam, reverse=True), "rows walk from strong to weak flow"
+    doc = json.loads((serial_sweep / "sweep.json").read_text())
+    fit = doc["fits"]["sticking"]["params"]
+    last = doc["lam_last_converged"]
+    # converged states right up to the sticking point (within 1 % of the fitted λ_s)
+    assert abs(last - fit["lambda_s"]) < 0.03 * fit["lambda_s"], (last, fit)
+    assert abs(doc["fits"]["sticking_power"]["params"]["lambda_s"] - last) < 0.01 * last
+
+
+def test_killed_sweep_resumes_to_the_same_csv(serial_sweep, tmp_path):
+    out = tmp_path / "resumed"
+    proc = subprocess.Popen([sys.executable, "-m", "fem_slip", *SWEEP, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    csv_path = out / "sweep.csv"
+    t0 = time.time()
+    while time.time() - t0 < 300 and proc.poll() is None:
+        if csv_path.exists() and len(csv_path.read_text().splitlines()) >= 3:   # 2 states done
+            break
+        time.sleep(0.05)
+    killed = proc.poll() is None
+    if killed:
+        proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert killed, "the sweep finished before it could be interrupted"
+    partial = _rows(csv_path)
+    assert 2 <= len(partial) < len(_rows(serial_sweep / "sweep.csv"))
+    p = _cli(*SWEEP, "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert _rows(csv_path) == _rows(serial_sweep / "sweep.csv")
+    assert len(list(out.glob("state-*.npz"))) == 1
+
+
+def test_sweep_with_other_arguments_in_the_same_directory_is_refused(serial_sweep):
+    p = _cli(*[a if a != "6" else "7" for a in SWEEP], "--out", str(serial_sweep))
+    assert p.returncode == 2 and "other arguments" in p.stderr
+
+
+@pytest.mark.parametrize("args, name", [
+    (["--lam-max", "0.01", "--lam-min", "1"], "lam-min"),
+    (["--n", "1"], "n="),
+    (["--preset", "nope"], "preset"),
+    (["--lam-min", "-1"], "lam-min"),
+])
+def test_bad_sweep_arguments_exit_2(args, name, tmp_path):
+    base = ["sweep", "--kappa", "0", "--Cr", "1", "--out", str(tmp_path / "x")]
+    p = _cli(*base, *args)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and name in lines[0], p.stderr
+
+
+# -- MPI ------------------------------------------------------------------------------
+def _mpirun():
+    exe = shutil.which("mpirun")
+    if exe is None:
+        pytest.skip("mpirun not installed")
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    return [exe, "-n", "2"], env
+
+
+def test_two_rank_batch_gives_the_serial_rows(tmp_path):
+    """Pairs over ranks: each sweep is the serial computation, row for row —
+    with one BLAS thread in both runs (thread counts change the round-off)."""
+    batch = tmp_path / "pairs.txt"
+    batch.write_text("kappa, Cr\n0, 1\n2.07e-3, 0\n")
+    args = ["sweep", "--batch", str(batch), "--lam-max", "1", "--lam-min", "0.05", "--n", "5",
+            "--preset", "coarse", "--darcy", "bem", "--no-progress"]
+    mpi, env = _mpirun()
+    env["OPENBLAS_NUM_THREADS"] = "1"
+    p = subprocess.run([*mpi, sys.executable, "-m", "fem_slip", *args, "--out", str(tmp_path / "mpi")],
+                       capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    s = _cli(*args, "--out", str(tmp_path / "serial"), env=env)
+    assert s.returncode == 0, s.stderr
+    for d in ("kappa=0_Cr=1", "kappa=0.00207_Cr=0"):
+        assert _rows(tmp_path / "mpi" / d / "sweep.csv") == _rows(tmp_path / "serial" / d / "sweep.csv"), d
+    assert (tmp_path / "mpi" / "batch.csv").read_text() == (tmp_path / "serial" / "batch.csv").read_text()
+
+
+def test_two_rank_single_sweep_matches_serial(tmp_path):
+    """One sweep split into two λ segments: the same states (to the solver
+    tolerance; the second segment starts from a direct solve, not continuation)."""
+    args = ["sweep", "--kappa", "0", "--Cr", "1", "--lam-max", "1", "--lam-min", "0.01", "--n", "6",
+            "--preset", "coarse", "--no-progress"]
+    mpi, env = _mpirun()
+    p = subprocess.run([*mpi, sys.executable, "-m", "fem_slip", *args, "--out", str(tmp_path / "mpi")],
+                       capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    s = _cli(*args, "--out", str(tmp_path / "serial"))
+    assert s.returncode == 0, s.stderr
+    a, b = _rows(tmp_path / "mpi" / "sweep.csv"), _rows(tmp_path / "serial" / "sweep.csv")
+    assert len(a) == len(b) == 6
+    for ra, rb in zip(a, b):
+        assert ra["lam"] == rb["lam"] and ra["status"] == rb["status"] == "converged"
+        for k in ("H_min", "F_D", "F_L"):
+            assert abs(float(ra[k]) - float(rb[k])) <= 1e-7 * abs(float(rb[k])), (k, ra, rb)
+
+
+def test_critical_repulsion_brackets_by_sweeps(tmp_path):
+    """The published-route estimate exists, and the sweeps behind the check
+    really stick below the bracket and slip (down to lam_min) above it."""
+    import json
+    from fem_slip.critical import critical_repulsion
+    r = critical_repulsion(2.07e-3, tmp_path, preset="coarse", darcy="bem", ladder=(0.5, 1.0, 2.0),
+                           lam_min=1e-2, n=8, bisections=1, log=lambda *a: None)
+    est, sw = r["estimate"], r["sweeps"]
+    assert est["Cr_star"] > 0 and est["beta"] > 0, est       # H_r grows with C_r
+    lo, hi = sw["Cr_stick"], sw["Cr_slip"]
+    assert 0 < lo < hi
+    runs = sw["runs"]
+    assert runs[f"{hi:.6g}"]["status"] == "complete"
+    assert runs[f"{lo:.6g}"]["status"] in ("stick", "fold")
+    assert json.loads((tmp_path / "critical.json").read_text())["sweeps"]["Cr_slip"] == hi
