@@ -196,18 +196,10 @@ def _compare(args) -> int:
     if not fem_res.converged or ref is None:
         print("fem-slip: a state did not converge; no comparison", file=sys.stderr)
         return EXIT_NOT_CONVERGED
+    from .compare import differences, markdown
     mine = {**fem_res.full_fields(), **fem_res.observable_dict()}
     print(f"\nFEM vs {label} (relative differences)")
-    print("| quantity | FEM | reference | rel. diff |\n|---|---|---|---|")
-    for k in ("H_min", "F_D", "F_L", "Q"):
-        if k in ref:
-            print(f"| {k} | {mine[k]:.6g} | {float(ref[k]):.6g} | {abs(mine[k] - ref[k]) / max(abs(ref[k]), 1e-300):.2e} |")
-    for k in ("P", "V"):
-        if k in ref:
-            d = _field_on(ref, k, mine["X"], mine["Y"]) - mine[k]
-            scale = np.abs(mine[k]).max()
-            print(f"| {k} max diff / max|{k}| | | | {np.abs(d).max() / scale:.2e} |")
-            print(f"| {k} L2 diff / L2 {k} | | | {np.sqrt(np.mean(d**2) / np.mean(mine[k]**2)):.2e} |")
+    print(markdown(differences(mine, ref), label="reference"))
     return EXIT_OK
 
 
@@ -255,14 +247,6 @@ def _critical(args) -> int:
                        bisections=args.bisections)
     print(f"wrote    {Path(args.out) / 'critical.json'}")
     return EXIT_OK
-
-
-def _field_on(ref, name, X, Y):
-    """Reference field bilinearly interpolated onto the points X × Y."""
-    from scipy.interpolate import RegularGridInterpolator
-    f = RegularGridInterpolator((ref["X"], ref["Y"]), ref[name], bounds_error=False, fill_value=None)
-    XX, YY = np.meshgrid(X, Y, indexing="ij")
-    return f(np.stack([XX.ravel(), YY.ravel()], axis=1)).reshape(XX.shape)
 
 
 def main(argv=None) -> int:

@@ -27,17 +27,18 @@ STEP_ITERATIONS = 20     # Newton iterations allowed per continuation step
 
 
 def solve_state(problem, state: State, tol=1e-8, max_iterations=40, z0=None, z0_state=None,
-                lam_start=1.0, direct=True, guess=None, continuation=True):
+                lam_start=1.0, direct=True, guess=None, continuation=True, precond=None):
     """Steady state of `state` on `problem`. Returns (z, report); the problem
     is left at `state` (converged) or at the last converged state.
 
     z0/z0_state: a converged solution to continue from (sweeps); otherwise a
     direct Newton solve from `guess` (e.g. an interpolated coarse-grid
     solution) is tried first, else from the Hertz-like guess, then the path
-    neutral wall (λ0 = max(λ, lam_start)) → C_r → κ̄ → λ."""
+    neutral wall (λ0 = max(λ, lam_start)) → C_r → κ̄ → λ. `precond`: a factory
+    of the Newton preconditioner (default ``ReducedLU``)."""
     from .coupled import SolverReport
     report = SolverReport(False, np.inf, 0, "max_iterations")
-    pc = ReducedLU()
+    pc = precond() if precond is not None else ReducedLU()
     if z0 is not None:
         problem.set_state(z0_state)
         return _walk(problem, z0, z0_state, state, tol, report, pc, max_iterations)

@@ -283,10 +283,19 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
         raise ValueError(f"solver={solver!r} is unknown; valid: newton, picard")
     grid = grid or FilmGrid.preset(preset)
     problem = problem_for(grid)          # start-up: meshes, forms, elastic matrix
-    problem.K
     needs_darcy = state.permeable or (start is not None and start.state.permeable)
     dmap = darcy_for(grid, darcy, geometry, degree, far_bc, grid.name, cap_spec) if needs_darcy else None
     problem.set_darcy(dmap)
+    precond = None
+    if grid.size > DENSE_MAX and coarser_grid(grid) is not None:
+        # large grid: two-level preconditioner, no dense fine-grid matrix at all
+        from .twolevel import TwoLevel
+        cpb = problem_for(coarser_grid(grid))
+        cpb.set_darcy(darcy_for(cpb.grid, darcy, geometry, degree, far_bc, cpb.grid.name,
+                                _coarse_cap(cap_spec, geometry, darcy == "fem")) if needs_darcy else None)
+        precond = lambda: TwoLevel(cpb)
+    else:
+        problem.K
     t0 = time.perf_counter()
     if solver == "picard":
         problem.set_state(state)
@@ -313,7 +322,8 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
             problem.set_state(z0_state)
             z0 = problem.pack(start.P.ravel(), start.H.ravel())
         z, report = solve_state(problem, state, tol=tol, max_iterations=max_iterations,
-                                z0=z0, z0_state=z0_state, guess=guess, continuation=_fallback)
+                                z0=z0, z0_state=z0_state, guess=guess, continuation=_fallback,
+                                precond=precond)
         if coarse is not None:
             report.coarse_iterations = cres.report.iterations + cres.report.coarse_iterations
     wall = time.perf_counter() - t0
@@ -329,6 +339,7 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
     return res
 
 
+DENSE_MAX = 3000        # grid nodes up to which Newton uses the dense reduced LU (default preset: 2145)
 SEQUENCE_MIN_N = 10     # coarsest level of grid sequencing (h = L/10 = 0.3 on L = 3)
 
 
@@ -367,7 +378,7 @@ def _result(problem, state, z, report, wall, dmap):
     s = problem.state
     P_r = repulsion.pressure(H, s.Cr, s.Lr)
     U_Z = problem.deflection(P, H)
-    V = problem.film.mass_solve(problem.pore_load(P)) if s.permeable else np.zeros_like(P)
+    V = problem.film.flux_field(problem.pore_load(P)) if s.permeable else np.zeros_like(P)
     obs = problem.observables.evaluate(P, H, V, s.R_over_h0)
     shape = problem.grid.shape
     return Result(state=state, grid=problem.grid, report=report, observables=obs,

@@ -17,7 +17,7 @@ available on the half grid Y ≥ 0 with the mirror image added (Y → −Y symme
 from __future__ import annotations
 
 import numpy as np
-from numpy.fft import irfft2, rfft2
+from scipy.fft import irfft2, next_fast_len, rfft2
 
 
 def _xlog(a, b):
@@ -90,8 +90,10 @@ class ElasticOperator:
     def __init__(self, nx: int, ny: int, h: float):
         self.nx, self.ny, self.h = nx, ny, h
         self.kernel = influence_kernel(nx, ny, h)
-        # padded size ≥ (2nx−1) × (2ny−1); kernel centred by a circular shift
-        self._shape = (2 * nx, 2 * ny)
+        # padded size ≥ (2nx−1) × (2ny−1), rounded up to a 5-smooth FFT length
+        # (2·97 = 194 has the prime factor 97: four times slower); kernel
+        # centred by a circular shift
+        self._shape = (next_fast_len(2 * nx - 1, real=True), next_fast_len(2 * ny - 1, real=True))
         kpad = np.zeros(self._shape)
         kpad[: 2 * nx - 1, : 2 * ny - 1] = self.kernel
         kpad = np.roll(kpad, (-(nx - 1), -(ny - 1)), axis=(0, 1))

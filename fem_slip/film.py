@@ -108,9 +108,16 @@ class FilmProblem:
             self._mass = self._to_grid(dfx.assemble_csr(fem.form(u * v * ufl.dx)))
         return self._mass
 
-    def mass_solve(self, load):
-        """Nodal Q1 field v with ∫ v φ_i = load_i (consistent mass; grid order)."""
-        import scipy.sparse.linalg as spla
-        if not hasattr(self, "_mass_lu"):
-            self._mass_lu = spla.splu(self.mass_matrix().tocsc())
-        return self._mass_lu.solve(np.asarray(load, float))
+    def flux_field(self, load):
+        """Nodal field v from a load vector b_i = ∫ v φ_i by the lumped mass,
+        v_i = b_i / ∫ φ_i (grid order).
+
+        The pore inflow V is recovered this way: the load b is what enters (R),
+        and it comes from the pore-flow mesh, whose base may be coarser than
+        the film grid — the consistent-mass inverse then turns the unresolved
+        part into node-to-node oscillations (measured: 40 % max difference to
+        the BEM field at λ = 0.1, κ̄ = 2.07e-4 on `default`), the lumped one
+        does not. Both keep ∫ v = Σ b_i, so Q is the same."""
+        if not hasattr(self, "_lumped"):
+            self._lumped = np.asarray(self.mass_matrix().sum(axis=1)).ravel()
+        return np.asarray(load, float) / self._lumped

@@ -72,7 +72,7 @@ def picard(problem, z0, tol=1e-8, omega=0.1, pore_every=2, max_iterations=20000,
                 report.status = "converged"
                 break
         else:
-            obs = problem.observables.evaluate(P, H, problem.film.mass_solve(b), s.R_over_h0)
+            obs = problem.observables.evaluate(P, H, problem.film.flux_field(b), s.R_over_h0)
             forces = np.array([obs.F_D, obs.F_L])
             steady = forces_old is not None and np.all(
                 np.abs(forces - forces_old) <= FORCE_DIGITS * np.abs(forces))

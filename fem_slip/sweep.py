@@ -228,6 +228,17 @@ class _Start:
         self.state, self.P, self.H = state, P, H
 
 
+def last_converged(out_dir):
+    """The last converged state of the sweep in `out_dir` (state, P, H), usable
+    as ``solve(state, start=…)`` — e.g. to get the full Result right before
+    sticking."""
+    out = Path(out_dir)
+    doc = json.loads((out / "sweep.json").read_text())
+    args = {k: v for k, v in doc["args"].items()}
+    args["segment"] = tuple(args["segment"]) if args.get("segment") else None
+    return _load_start(out, SweepSpec(**args), doc)
+
+
 def _load_start(out: Path, spec: SweepSpec, doc):
     with np.load(out / doc["start"]) as f:
         return _Start(spec.state(float(f["lam"])), f["P"], f["H"])

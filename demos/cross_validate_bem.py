@@ -1,0 +1,89 @@
+# # Cross-validating the FEM pore flow against a boundary element method
+#
+# The published model computed the pore flow with a BEM on the flat base of a
+# half-space particle. fem_slip solves it with 3D finite elements on a cap
+# mesh instead, and ships a half-space BEM of its own for exactly this check:
+# on a plane the double-layer term vanishes and the boundary integral equation
+# is ∬ q(Y)/|X − Y| dS = −2π P(X) with q = ∂p/∂z — the 1/r kernel of the
+# elastic convolution, with the same exact bilinear influence coefficients.
+#
+# This demo solves one permeable state with both engines, prints the table of
+# relative differences (observables and the max/L2 differences of the P and
+# V fields), then writes the BEM result in the `fields.npz` format and reads
+# it back — the path for BEM results computed elsewhere
+# (`fem-slip compare-bem --bem-file FILE`). It writes VTK files (film fields
+# of both engines, the 3D pore pressure of the FEM) and a PNG of P and V
+# along the sliding direction.
+#
+# Run: `.venv/bin/python demos/cross_validate_bem.py --out out/cross_validate`
+
+import argparse
+import logging
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+import fem_slip
+from fem_slip.compare import differences, markdown
+from fem_slip.coupled import darcy_for
+from fem_slip.io import write_pore_xdmf
+from fem_slip.result import load_fields
+
+parser = argparse.ArgumentParser(description="FEM vs BEM pore flow for one state")
+parser.add_argument("--lam", type=float, default=0.1)
+parser.add_argument("--kappa", type=float, default=2.07e-4)
+parser.add_argument("--Cr", type=float, default=0.5)
+parser.add_argument("--preset", default="default")
+parser.add_argument("--out", default="out/cross_validate")
+args = parser.parse_args()
+logging.getLogger().setLevel(logging.WARNING)
+out = Path(args.out)
+
+state = fem_slip.State(lam=args.lam, kappa=args.kappa, Cr=args.Cr)
+fem = fem_slip.solve(state, args.preset, darcy="fem")
+bem = fem_slip.solve(state, args.preset, darcy="bem")
+for name, r in (("FEM", fem), ("BEM", bem)):
+    print(f"{name}: {r.report.status}, residual {r.report.residual:.1e}, H_min={r.H_min:.6f} "
+          f"F_D={r.F_D:.6f} F_L={r.F_L:.6f} Q={r.Q:.6f}  (map: {r.darcy.engine}, {r.darcy.base_dofs} base dofs)")
+    if not r.converged:
+        raise SystemExit(f"{name} state did not converge; nothing written")
+
+# ## The comparison table
+mine = {**fem.full_fields(), **fem.observable_dict()}
+print("\n" + markdown(differences(mine, {**bem.full_fields(), **bem.observable_dict()}), "BEM"))
+
+# ## The exchange format
+#
+# `save` writes fields.npz: X (nx,), Y (ny,) node coordinates in r0, fields
+# (nx, ny) on X × Y (P in P_c, V in V_c, …) and the observables as scalars.
+# Any code can write this file; `load_fields` checks and reads it.
+bem.save(out / "bem")
+ref = load_fields(out / "bem" / "fields.npz")
+rows = differences(mine, ref)
+assert rows == differences(mine, {**bem.full_fields(), **bem.observable_dict()}), "file round trip"
+print(f"\nread back {out / 'bem' / 'fields.npz'}: the same table (checked)")
+
+# ## Files for ParaView and a figure
+fem.save(out / "fem")
+fem.write_vtk(out / "fem")
+bem.write_vtk(out / "bem")
+dmap = darcy_for(fem.grid, "fem", preset=args.preset)
+write_pore_xdmf(out / "fem" / "pore.xdmf", dmap.pore_pressure(fem.P))
+
+fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+for name, r, ls in (("FEM", fem, "-"), ("BEM", bem, "--")):
+    a1.plot(r.grid.x, r.P[:, 0], ls, label=name)
+    a2.plot(r.grid.x, r.V[:, 0], ls, label=name)
+a1.set_ylabel("P [P_c]")
+a2.set_ylabel("V [V_c]")
+a2.set_xlabel("X [r0]")
+a1.set_title(f"λ={args.lam:g}, κ̄={args.kappa:g}, C_r={args.Cr:g}: FEM vs BEM pore flow")
+for a in (a1, a2):
+    a.legend()
+    a.grid(alpha=0.3)
+fig.tight_layout()
+fig.savefig(out / "P_V_fem_bem.png", dpi=120)
+print(f"wrote {out}/fem (film.xdmf, pore.xdmf), {out}/bem (film.xdmf, fields.npz), {out / 'P_V_fem_bem.png'}")

@@ -1,0 +1,94 @@
+# # A permeable particle at a neutral wall: approaching the sticking point
+#
+# Fluid in the lubricating film can leave through the particle's pores
+# (Darcy flow, FORMULATION.md (P)). The pore flow is a 3D Laplace problem in
+# the particle, solved here by finite elements on a gmsh mesh of a large cap of
+# the half-space z > 0, with the film pressure as Dirichlet data on its flat
+# base. Its variationally consistent flux (the weak-form residual at the base
+# dofs) is the inflow V that enters the film equation (R).
+#
+# As the flow weakens (λ ↓) the film pressure that holds the particle up
+# drains into the pores: H_min falls faster than λ^{1/2} and the gap closes at
+# a finite λ_s — the particle sticks. This demo walks λ down to that point
+# with a sweep, then writes, for three states on the way (strong flow, half
+# way, and the last converged state right before sticking):
+#
+# * `film.xdmf` (P, H, U_Z, P_r, V on Ω₂) and `pore.xdmf` (the 3D pore
+#   pressure in the cap) for ParaView,
+# * PNGs of P and V along the sliding direction (Y = 0).
+#
+# Run: `.venv/bin/python demos/permeable_neutral_wall.py --out out/permeable`
+# (a first run meshes the cap and builds the pore-flow map, ~10 s; both are
+# cached on disk for later runs).
+
+import argparse
+import logging
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+import fem_slip
+from fem_slip.coupled import darcy_for
+from fem_slip.io import write_pore_xdmf
+from fem_slip.sweep import SweepSpec, last_converged, run_sweep
+
+parser = argparse.ArgumentParser(description="permeable particle approaching sticking")
+parser.add_argument("--kappa", type=float, default=1.03e-3, help="permeability κ̄ = κ/h0²")
+parser.add_argument("--preset", default="coarse", help="film grid and cap mesh preset")
+parser.add_argument("--n", type=int, default=12, help="λ values of the sweep")
+parser.add_argument("--out", default="out/permeable")
+args = parser.parse_args()
+logging.getLogger().setLevel(logging.WARNING)
+out = Path(args.out)
+
+# ## The sweep
+#
+# From λ = 2 down to 0.01 with continuation. It stops cleanly where the gap
+# closes (status `stick`), after adding states right up to the sticking point;
+# the fits estimate λ_s.
+spec = SweepSpec(kappa=args.kappa, Cr=0.0, lam_max=2.0, lam_min=0.01, n=args.n, preset=args.preset)
+doc = run_sweep(spec, out / "sweep", progress=False)
+for r in doc["rows"]:
+    h = "" if r["H_min"] is None else f"H_min={r['H_min']:.5f}  Q={r['Q']:.5f}"
+    print(f"λ={r['lam']:.5g}  {r['status']:>9s}  {h}")
+fit = doc["fits"].get("sticking")
+if fit:
+    print(f"sticking point λ_s = {fit['params']['lambda_s']:.5g} ± {fit['errors']['lambda_s']:.1e} "
+          f"(√ law); last converged λ = {doc['lam_last_converged']:.5g}")
+
+# ## Three states in detail
+#
+# The last converged state is read back from the sweep (it is its resume
+# point), the others are solved directly.
+conv = [r for r in doc["rows"] if r["status"] == "converged"]
+picks = [conv[0]["lam"], conv[len(conv) // 2]["lam"]]
+results = [fem_slip.solve(spec.state(lam), args.preset) for lam in picks]
+last = last_converged(out / "sweep")
+results.append(fem_slip.solve(last.state, args.preset, start=last))
+
+dmap = darcy_for(results[0].grid, "fem", preset=args.preset)
+fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+for res in results:
+    if not res.converged:
+        raise SystemExit(f"state λ={res.state.lam:g} did not converge; nothing written")
+    d = out / f"lam={res.state.lam:.5g}"
+    res.save(d)
+    res.write_vtk(d)
+    write_pore_xdmf(d / "pore.xdmf", dmap.pore_pressure(res.P))   # 3D pore pressure in the cap
+    X = res.grid.x
+    lab = f"λ={res.state.lam:.4g}, H_min={res.H_min:.4f}"
+    a1.plot(X, res.P[:, 0], label=lab)
+    a2.plot(X, res.V[:, 0], label=lab)
+a1.set_ylabel("P [P_c]")
+a2.set_ylabel("V [V_c] (into the particle)")
+a2.set_xlabel("X [r0] (sliding direction)")
+a1.legend(fontsize=8)
+for a in (a1, a2):
+    a.grid(alpha=0.3)
+a1.set_title(f"permeable particle, neutral wall, κ̄={args.kappa:g}")
+fig.tight_layout()
+fig.savefig(out / "P_V_profiles.png", dpi=120)
+print(f"wrote {out}/lam=*/film.xdmf, pore.xdmf, result.json; {out / 'P_V_profiles.png'}")

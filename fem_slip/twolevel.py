@@ -1,0 +1,117 @@
+"""Two-level preconditioner for large film grids: no dense fine-grid matrix.
+
+The dense reduced LU of ``newton.ReducedLU`` costs O(m³) flops and O(m²)
+memory — fine up to a few thousand nodes. On larger grids the Jacobian is
+split by scale instead:
+
+* smooth error components are governed by the elastic coupling (the 1/r
+  kernel is smoothing) and the pore-flow map: they are corrected on the grid
+  of half the resolution, where ``ReducedLU`` factorises the full coupled
+  Jacobian (the coarse state is the fine state injected at the coarse nodes);
+* oscillatory components are governed by the sparse film operator A (order 2,
+  while λ B K is of order 0): they are smoothed by an exact sparse LU of the
+  film block, with the gap block's diagonal (I − K_ii d_i) for C_r > 0.
+
+One application is a symmetric two-grid cycle on the strong (point-wise)
+residuals, which are level-independent by the scaling of ``CoupledProblem``:
+
+    e₁ = S⁻¹ r,  e₂ = e₁ + Π J_c⁻¹ W (r − J e₁),  e = e₂ + S⁻¹ (r − J e₂)
+
+with Π bilinear prolongation of nested grids and W full weighting (Πᵀ with
+rows averaged). GMRES on the exact matrix-free Jacobian (FFT) does the rest.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from . import repulsion
+from .newton import ReducedLU
+
+
+def _interp_1d(nc: int) -> sp.csr_matrix:
+    """Linear interpolation from nc nodes to 2 nc − 1 nested nodes."""
+    nf = 2 * nc - 1
+    even, odd = np.arange(0, nf, 2), np.arange(1, nf, 2)
+    rows = np.concatenate([even, odd, odd])
+    cols = np.concatenate([even // 2, odd // 2, odd // 2 + 1])
+    vals = np.concatenate([np.ones(even.size), np.full(2 * odd.size, 0.5)])
+    return sp.csr_matrix((vals, (rows, cols)), shape=(nf, nc))
+
+
+class TwoLevel:
+    """Preconditioner with the interface of ReducedLU (refresh / solve / stale)."""
+
+    def __init__(self, coarse_problem):
+        self.coarse = coarse_problem
+        gc = coarse_problem.grid
+        self.Pi = sp.kron(_interp_1d(gc.nx), _interp_1d(gc.ny), format="csr")   # fine nodes × coarse nodes
+        W = self.Pi.T.tocsr()
+        self.W = sp.diags(1.0 / np.asarray(W.sum(axis=1)).ravel()) @ W
+        self.inject = None
+        self.lu = None
+        self.stale = False
+        self.factorizations = 0
+        self.lu_size = 0
+        self.size = None
+        self._lu_c = ReducedLU(dtype=np.float64)     # small; single precision would cap GMRES at ~1e-6
+
+    def refresh(self, problem, z):
+        g, gc = problem.grid, self.coarse.grid
+        if self.inject is None:
+            i, j = np.divmod(np.arange(gc.size), gc.ny)
+            self.inject = (2 * i) * g.ny + 2 * j          # fine node of each coarse node
+        s = problem.state
+        P, H = problem.fields(z)
+        self.coarse.set_state(s)
+        self._lu_c.refresh(self.coarse, self.coarse.pack(P[self.inject], H[self.inject]))
+        H_, A, B = problem._film_blocks(z)
+        self._A_lu = spla.splu(A.tocsc())
+        self._B = B
+        self._repulsive = s.repulsive
+        if s.repulsive:
+            kii = problem.elastic.apply(_unit_at_centre(g)).ravel().max()   # self-influence K_ii
+            self._dH = 1.0 - kii * repulsion.derivative(H_, s.Cr, s.Lr)
+        self._matvec, _ = problem.jacobian_operator(z)
+        self._g, self._n = g, problem.n_free
+        self.lu = True
+        self.lu_size = self._lu_c.lu_size
+        self.factorizations += 1
+        self.stale = False
+        self.size = problem.n_unknowns()
+
+    # -- pieces ---------------------------------------------------------------------
+    def _smooth(self, r):
+        n = self._n
+        if not self._repulsive:
+            return self._A_lu.solve(r)
+        v2 = r[n:] / self._dH
+        return np.concatenate([self._A_lu.solve(r[:n] - self._B @ v2), v2])
+
+    def _coarse(self, r):
+        g, gc, n = self._g, self.coarse.grid, self._n
+        full = np.zeros(g.size)
+        full[g.free] = r[:n]
+        rc = (self.W @ full)[gc.free]
+        if self._repulsive:
+            rc = np.concatenate([rc, self.W @ r[n:]])
+        ec = self._lu_c.solve(rc)
+        nc = gc.free.size
+        full_c = np.zeros(gc.size)
+        full_c[gc.free] = ec[:nc]
+        e = (self.Pi @ full_c)[g.free]
+        if self._repulsive:
+            e = np.concatenate([e, self.Pi @ ec[nc:]])
+        return e
+
+    def solve(self, r):
+        e = self._smooth(r)
+        e = e + self._coarse(r - self._matvec(e))
+        return e + self._smooth(r - self._matvec(e))
+
+
+def _unit_at_centre(g):
+    q = np.zeros(g.shape)
+    q[g.nx // 2, 0 if g.symmetric else g.ny // 2] = 1.0
+    return q
