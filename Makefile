@@ -4,7 +4,8 @@ SYS_PY   := /usr/bin/python3
 VENV     := .venv
 PY       := $(VENV)/bin/python
 APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshio python3-venv \
-            python3-pip python3-setuptools python3-wheel python3-scipy python3-matplotlib python3-pytest
+            python3-pip python3-setuptools python3-wheel python3-scipy python3-matplotlib python3-pytest \
+            python3-mpi4py openmpi-bin
 STAMP    := $(VENV)/.fem_slip-installed
 
 .PHONY: setup demo test bench clean
@@ -12,7 +13,8 @@ setup: $(STAMP)
 
 # Debian's FEniCSx is built for /usr/bin/python3; install it with apt when missing.
 .apt-done:
-	@if ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest, setuptools, ensurepip" 2>/dev/null || ! test -e /usr/lib/x86_64-linux-gnu/openblas-pthread; then \
+	@if ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest, setuptools, ensurepip, mpi4py" 2>/dev/null \
+	    || ! test -e /usr/lib/x86_64-linux-gnu/openblas-pthread || ! command -v mpirun >/dev/null; then \
 	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(APT_PKGS); \
 	fi
 	@touch $@
@@ -30,8 +32,13 @@ demo: setup
 test: setup
 	$(PY) -m pytest -q tests
 
+# the benchmark tables of the README (tens of minutes; results in benchmarks/results/)
 bench: setup
-	$(PY) benchmarks/bench_presets.py
+	mkdir -p benchmarks/results
+	$(PY) benchmarks/bench_presets.py --picard | tee benchmarks/results/presets.md
+	$(PY) benchmarks/bench_critical.py | tee benchmarks/results/critical.md
+	$(PY) benchmarks/bench_darcy.py | tee benchmarks/results/darcy.md
+	$(PY) benchmarks/stress.py --out benchmarks/results/stress.csv | tee benchmarks/results/stress.md
 
 clean:
 	rm -rf $(VENV) .apt-done out

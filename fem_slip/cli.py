@@ -165,6 +165,7 @@ _STATUS_HINTS = {
     "fold": " (a turning point of the solution branch)",
     "under_resolved": " (the gap closes at a neutral wall: refine the film grid, e.g. --preset fine)",
     "diverged": " (picard: lower --picard-omega)",
+    "stagnated": " (picard: the iteration oscillates; lower --picard-omega)",
 }
 
 

@@ -42,7 +42,7 @@ class SolverReport:
     residual: float
     iterations: int           # Newton iterations summed over all continuation steps
     status: str               # converged | max_iterations | line_search_failed | stick | fold
-    #                           | under_resolved | diverged (picard)
+    #                           | under_resolved | diverged, stagnated (picard)
     continuation_steps: int = 0
     factorizations: int = 0
     linear_iterations: int = 0         # GMRES iterations (Newton)

@@ -27,6 +27,7 @@ import scipy.sparse.linalg as spla
 from . import repulsion
 from .newton import residual_norm
 
+STAGNATION = 1000       # iterations without a new best residual → "stagnated" (residual rule)
 PRESSURE_CHANGE = 1e-7
 FORCE_DIGITS = 1e-5
 
@@ -34,7 +35,8 @@ FORCE_DIGITS = 1e-5
 def picard(problem, z0, tol=1e-8, omega=0.1, pore_every=2, max_iterations=20000,
            rule="residual", report=None):
     """Fixed-point iteration from z0 at the problem's state. Returns (z, report);
-    status converged | max_iterations | diverged (gap ≤ 0 or non-finite)."""
+    status converged | max_iterations | diverged (gap ≤ 0 or non-finite) |
+    stagnated (residual rule: no new best residual in STAGNATION iterations)."""
     from .coupled import SolverReport
     if rule not in ("residual", "published"):
         raise ValueError(f"rule={rule!r} is unknown; valid: residual, published")
@@ -47,6 +49,7 @@ def picard(problem, z0, tol=1e-8, omega=0.1, pore_every=2, max_iterations=20000,
     U = H - problem.H_rigid
     b = problem.pore_load(P)
     forces_old = None
+    best, k_best = np.inf, 0
     for k in range(1, max_iterations + 1):
         if s.permeable and k % pore_every == 0:
             b = problem.pore_load(P)
@@ -70,6 +73,11 @@ def picard(problem, z0, tol=1e-8, omega=0.1, pore_every=2, max_iterations=20000,
             report.history.append(rn)
             if rn <= tol:
                 report.status = "converged"
+                break
+            if rn < best:
+                best, k_best = rn, k
+            elif k - k_best > STAGNATION:
+                report.status = "stagnated"      # oscillating: no new best residual for a long time
                 break
         else:
             obs = problem.observables.evaluate(P, H, problem.film.flux_field(b), s.R_over_h0)
