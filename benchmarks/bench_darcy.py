@@ -40,31 +40,44 @@ def _diff(a, ref):
 
 
 def part_a():
+    """Truncation with a smooth film pressure P = exp(−ρ²) (so that mesh noise
+    does not hide it): for each cap radius the far condition's effect on the
+    same mesh, and the change against the R_cap = 24 Robin cap (this one also
+    contains the change of the mesh itself, non-nested), for V and Q = ∫V."""
     from fem_slip.coupled import problem_for
     grid = FilmGrid.preset("default")
-    res = fem_slip.solve(STATE, "default")
-    P = res.P.ravel()
+    X, Y = grid.XY
+    P = np.exp(-(X**2 + Y**2)).ravel()
+    P[grid.boundary] = 0.0
     film = problem_for(grid).film
+    w = grid.weights.ravel()
     base = CapMeshSpec.preset("default")
     maps = {}
     for R in (6.0, 12.0, 24.0):
         for bc in ("dirichlet", "robin"):
             t0 = time.perf_counter()
             spec = CapMeshSpec(**{**base.__dict__, "radius": R})
-            maps[(R, bc)] = (_V(DarcyFEM(grid, spec, 1, bc), film, P), time.perf_counter() - t0)
-    ref = maps[(24.0, "robin")][0]
-    print("\nA. truncation: V on Ω₂ against the R_cap = 24 Robin cap (default cap mesh, P1)\n")
-    print("| R_cap | far condition | max ΔV / max V | L2 ΔV / L2 V | map set-up [s] |")
-    print("|---|---|---|---|---|")
-    for (R, bc), (V, t) in maps.items():
-        mx, l2 = _diff(V, ref)
-        print(f"| {R:g} | {bc} | {mx:.2e} | {l2:.2e} | {t:.1f} |")
-    fine = _V(DarcyFEM(grid, CapMeshSpec.preset("fine"), 1, "robin"), film, P)
-    mx, l2 = _diff(maps[(12.0, "robin")][0], fine)
-    print(f"| 12 | robin, default vs fine cap mesh (discretisation) | {mx:.2e} | {l2:.2e} | |")
-    bem = _V(DarcyBEM(grid), film, P)
-    mx, l2 = _diff(bem, ref)
-    print(f"| ∞ | BEM (half-space, film grid) | {mx:.2e} | {l2:.2e} | |")
+            dmap = DarcyFEM(grid, spec, 1, bc)
+            V = film.flux_field(dmap.D @ P)               # d0 (outer solution) left out: P alone
+            maps[(R, bc)] = (V, float(w @ V), time.perf_counter() - t0)
+    ref, Qref, _ = maps[(24.0, "robin")]
+    print("\nA. truncation: V on Ω₂ for P = exp(−ρ²), default cap mesh size, P1\n")
+    print("| R_cap | far condition | ΔV robin↔dirichlet (same mesh), max / L2 | ΔV vs R=24 robin, max / L2 | Q | ΔQ vs R=24 robin | map set-up [s] |")
+    print("|---|---|---|---|---|---|---|")
+    for (R, bc), (V, Q, t) in maps.items():
+        other = maps[(R, "dirichlet" if bc == "robin" else "robin")][0]
+        m1, l1 = _diff(other, V)
+        m2, l2 = _diff(V, ref)
+        print(f"| {R:g} | {bc} | {m1:.1e} / {l1:.1e} | {m2:.1e} / {l2:.1e} | {Q:.6f} | {abs(Q - Qref) / abs(Qref):.1e} | {t:.1f} |")
+    fine = DarcyFEM(grid, CapMeshSpec.preset("fine"), 1, "robin")
+    Vf = film.flux_field(fine.D @ P)
+    m, l = _diff(maps[(12.0, "robin")][0], Vf)
+    print(f"| 12 | robin: default vs fine cap mesh (discretisation) | | {m:.1e} / {l:.1e} | {w @ Vf:.6f} | "
+          f"{abs(w @ Vf - maps[(12.0, 'robin')][1]) / abs(w @ Vf):.1e} | |")
+    bem = DarcyBEM(grid)
+    Vb = film.flux_field(bem.D @ P)
+    m, l = _diff(Vb, ref)
+    print(f"| ∞ | BEM (half-space, film grid) | | {m:.1e} / {l:.1e} | {w @ Vb:.6f} | {abs(w @ Vb - Qref) / abs(Qref):.1e} | |")
 
 
 def part_b():

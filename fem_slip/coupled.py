@@ -287,8 +287,8 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
     dmap = darcy_for(grid, darcy, geometry, degree, far_bc, grid.name, cap_spec) if needs_darcy else None
     problem.set_darcy(dmap)
     precond = None
-    if grid.size > DENSE_MAX and coarser_grid(grid) is not None:
-        # large grid: two-level preconditioner, no dense fine-grid matrix at all
+    if (grid.size > DENSE_MAX or needs_two_level(state)) and coarser_grid(grid) is not None:
+        # two-level preconditioner, no dense fine-grid matrix at all
         from .twolevel import TwoLevel
         cpb = problem_for(coarser_grid(grid))
         cpb.set_darcy(darcy_for(cpb.grid, darcy, geometry, degree, far_bc, cpb.grid.name,
@@ -339,7 +339,16 @@ def solve(state: State, preset: str = "default", *, grid: FilmGrid | None = None
     return res
 
 
-DENSE_MAX = 3000        # grid nodes up to which Newton uses the dense reduced LU (default preset: 2145)
+DENSE_MAX = 3000        # grid nodes above which Newton never uses the dense reduced LU
+
+
+def needs_two_level(state: State) -> bool:
+    """Two-level rather than dense reduced LU on grids up to DENSE_MAX: with
+    repulsion (its m × m reduction costs m³ per refresh, the two-level cycle a
+    coarse LU and sparse solves — 1.5–4× faster from `coarse` up, measured);
+    at C_r = 0 the dense Schur LU is faster (default: 0.5 vs 0.7 s, and
+    0.8 vs 3.8 s with the dense pore-flow map, which the sparse smoother misses)."""
+    return state.repulsive
 SEQUENCE_MIN_N = 10     # coarsest level of grid sequencing (h = L/10 = 0.3 on L = 3)
 
 

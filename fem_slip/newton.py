@@ -163,8 +163,16 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
             fresh = True
             dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
             report.linear_iterations += nit
+        fb = getattr(precond, "fallback", None)
+        if dz is None and fb is not None:
+            # an approximate preconditioner failed even fresh (near a fold or
+            # sticking point): the dense reduced LU for this step
+            fb.refresh(problem, z)
+            precond.factorizations += 1
+            dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
+            report.linear_iterations += nit
         if dz is None:
-            dz = -precond.solve(r)          # fresh LU: the (single-precision) Newton step
+            dz = -(fb or precond).solve(r)  # fresh LU: the (single-precision) Newton step
         t, accepted = 1.0, False
         while t > 1e-4:
             zt = z + t * dz

@@ -19,6 +19,9 @@ residuals, which are level-independent by the scaling of ``CoupledProblem``:
 
 with Π bilinear prolongation of nested grids and W full weighting (Πᵀ with
 rows averaged). GMRES on the exact matrix-free Jacobian (FFT) does the rest.
+Where GMRES still fails with a fresh cycle (near a fold or sticking point,
+where J is nearly singular), Newton uses the dense ``ReducedLU`` for that
+step if the grid is small enough (``fallback``).
 """
 from __future__ import annotations
 
@@ -55,10 +58,14 @@ class TwoLevel:
         self.factorizations = 0
         self.lu_size = 0
         self.size = None
+        self.fallback = None            # dense ReducedLU for hard steps (small grids only)
         self._lu_c = ReducedLU(dtype=np.float64)     # small; single precision would cap GMRES at ~1e-6
 
     def refresh(self, problem, z):
+        from .coupled import DENSE_MAX
         g, gc = problem.grid, self.coarse.grid
+        if self.fallback is None and g.size <= DENSE_MAX:
+            self.fallback = ReducedLU()
         if self.inject is None:
             i, j = np.divmod(np.arange(gc.size), gc.ny)
             self.inject = (2 * i) * g.ny + 2 * j          # fine node of each coarse node
