@@ -130,3 +130,35 @@ def test_fold_fit_recovers_square_root_laws():
     a, h_f = fold_fit(lam, h)
     assert a == pytest.approx(lam_s, rel=1e-9) and h_f == pytest.approx(0.1, rel=1e-9), (a, h_f)
     assert fold_fit(lam, 1.0 + 0.0 * lam) is None, "no turning point in flat data"
+
+
+@pytest.mark.parametrize("state", [State(lam=0.05), State(lam=0.05, Cr=1.0)], ids=["Cr=0", "Cr=1"])
+def test_two_level_and_dense_preconditioners_give_the_same_state(state, monkeypatch):
+    """The preconditioner changes the path, never the answer: forcing the
+    two-level cycle (or the dense reduced LU) reproduces the other's solution."""
+    from fem_slip import coupled
+    grid = FilmGrid(3.0, 24)
+    monkeypatch.setattr(coupled, "needs_two_level", lambda s: True)
+    a = fem_slip.solve(state, grid=grid)
+    monkeypatch.setattr(coupled, "needs_two_level", lambda s: False)
+    b = fem_slip.solve(state, grid=grid)
+    assert a.converged and b.converged
+    assert abs(a.H_min - b.H_min) < 1e-8 and np.abs(a.P - b.P).max() < 1e-6 * np.abs(b.P).max()
+
+
+def test_two_level_cycle_is_a_good_preconditioner():
+    """On a grid of 49 × 25 nodes the cycle alone reduces the residual of
+    J x = r by an h-independent factor (checked against the exact solve)."""
+    from fem_slip.coupled import coarser_grid, problem_for
+    from fem_slip.twolevel import TwoLevel
+    grid = FilmGrid(3.0, 24)
+    pb = problem_for(grid)
+    pb.set_state(State(lam=0.1, Cr=1.0))
+    z = pb.initial_guess()
+    tl = TwoLevel(problem_for(coarser_grid(grid)))
+    tl.refresh(pb, z)
+    matvec, n = pb.jacobian_operator(z)
+    r = np.random.default_rng(5).standard_normal(n)
+    x = tl.solve(r)
+    reduction = np.linalg.norm(r - matvec(x)) / np.linalg.norm(r)
+    assert reduction < 0.5, f"one two-grid cycle leaves {reduction:.2f} of the residual"

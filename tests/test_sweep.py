@@ -202,3 +202,25 @@ def test_critical_repulsion_brackets_by_sweeps(tmp_path):
     assert runs[f"{hi:.6g}"]["status"] == "complete"
     assert runs[f"{lo:.6g}"]["status"] in ("stick", "fold")
     assert json.loads((tmp_path / "critical.json").read_text())["sweeps"]["Cr_slip"] == hi
+
+
+def test_figures_write_png_and_the_data_behind_them(serial_sweep, tmp_path):
+    import json
+    import fem_slip
+    from fem_slip.figures import regime_map, state_figures, sweep_figures
+    from fem_slip.sweep import last_converged
+    doc = json.loads((serial_sweep / "sweep.json").read_text())
+    files = sweep_figures([doc], tmp_path) + regime_map([doc], tmp_path)
+    last = last_converged(serial_sweep)
+    res = fem_slip.solve(last.state, "coarse", darcy="bem", start=last)
+    assert res.converged and res.state.lam == doc["lam_last_converged"]
+    files += state_figures(res, tmp_path)
+    for f in files:
+        assert f.exists() and f.stat().st_size > 0, f
+    prof = np.loadtxt(tmp_path / "state_profiles.csv", delimiter=",", skiprows=1)
+    assert np.allclose(prof[:, 1], res.H[:, 0]) and np.allclose(prof[:, 4], res.V[:, 0])
+    defl = np.loadtxt(tmp_path / "state_deflection.csv", delimiter=",", skiprows=1)
+    # U_Z = K(λP) + K(P_r): the split adds up
+    assert np.allclose(defl[:, 1], defl[:, 2] + defl[:, 3], atol=1e-10)
+    reg = np.loadtxt(tmp_path / "regime_map.csv", delimiter=",", skiprows=1)
+    assert set(reg[:, 2]) == {0.0, 1.0}, "a sticking sweep has slip and stick points"
