@@ -75,6 +75,7 @@ class CoupledProblem:
         self.state: State | None = None
         self.darcy = None                # a DarcyFEM/DarcyBEM map (dense D, d0) for κ̄ > 0
         self._D_ff = None
+        self._blocks = None              # (state, z, blocks) of the last _film_blocks call
 
     def set_darcy(self, darcy):
         self.darcy = darcy
@@ -149,11 +150,18 @@ class CoupledProblem:
 
     def _film_blocks(self, z):
         """(H, A/h², B/h²): the film's Jacobian blocks at z, free rows (A also
-        free columns), assembled with the fields of z."""
+        free columns), assembled with the fields of z. The last result is kept:
+        a Newton step asks for the blocks of the same iterate twice (the
+        preconditioner and the matrix-free Jacobian)."""
+        c = self._blocks
+        if c is not None and c[0] == self.state and np.array_equal(c[1], z):
+            return c[2]
         f, h2 = self.grid.free, self.grid.h**2
         P, H = self.fields(z)
         self.film.set_fields(P, H)
-        return H, self.film.jacobian_P()[f][:, f] / h2, self.film.jacobian_H()[f] / h2
+        out = (H, self.film.jacobian_P()[f][:, f] / h2, self.film.jacobian_H()[f] / h2)
+        self._blocks = (self.state, z.copy(), out)
+        return out
 
     def jacobian(self, z):
         """Dense exact Jacobian at z."""

@@ -30,8 +30,6 @@ it is only a preconditioner, GMRES restores full accuracy.
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
@@ -49,18 +47,16 @@ class ReducedLU:
         self.lu = None
         self.stale = False
         self.factorizations = 0
-        self.factor_time = 0.0          # wall time of the last refresh [s]
         self.lu_size = 0                # dimension of the factorised matrix
         self.size = None                # number of unknowns it was built for
 
     def refresh(self, problem, z):
-        t0 = time.perf_counter()
         s = problem.state
         self._repulsive = s.repulsive
         if not s.repulsive:
             M = problem.jacobian(z)
         else:
-            f, b = problem.grid.free, problem.grid.boundary
+            f = problem.grid.free
             H, A, B = problem._film_blocks(z)
             K = problem.K
             d = repulsion.derivative(H, s.Cr, s.Lr)
@@ -76,7 +72,7 @@ class ReducedLU:
             M[f] = Mf
             self._A = pore_film_block(problem, A)
             self._B, self._d, self._K, self._lam = B, d, K, s.lam
-            self._f, self._b, self._n = f, b, f.size
+            self._f, self._n = f, f.size
         M = M.astype(self.dtype, copy=False)
         # entries below 1e-20 of the largest (exp(−H/L_r) far from contact) are
         # noise to this preconditioner but turn into denormals in the elimination
@@ -87,7 +83,6 @@ class ReducedLU:
         self.factorizations += 1
         self.stale = False
         self.size = problem.n_unknowns()
-        self.factor_time = time.perf_counter() - t0
 
     def _lu_solve(self, rhs):
         return sla.lu_solve(self.lu, rhs.astype(self.dtype), check_finite=False).astype(float)

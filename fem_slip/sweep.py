@@ -32,7 +32,6 @@ import json
 import os
 import sys
 import tempfile
-import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -136,7 +135,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -
 
 def _row(res, failed=False) -> dict:
     r = res.report
-    row = {"lam": res.state.lam if not failed else res.state.lam, "status": r.status,
+    row = {"lam": res.state.lam, "status": r.status,
            "iterations": r.iterations + r.coarse_iterations, "residual": r.residual,
            "wall_time_s": res.wall_time_s}
     for k in ("H_min", "F_D", "F_L", "Q"):
