@@ -7,8 +7,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-
-import numpy as np
 from pathlib import Path
 
 EXIT_OK, EXIT_INPUT, EXIT_NOT_CONVERGED = 0, 2, 3

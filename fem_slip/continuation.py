@@ -120,8 +120,11 @@ def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations):
             pc.lu = None
             problem.set_state(path[-1][1])
             if step * scale < MIN_STEP:
-                report.status, report.residual = _status(path, rep.status, b), rep.residual
-                report.lam_critical = _critical_lambda(path)
+                lam = np.array([p[1].lam for p in path])
+                hmin = np.array([p[3].min() for p in path])
+                fit = fold_fit(lam[-3:], hmin[-3:])
+                report.status, report.residual = _status(lam, hmin, fit, rep.status, b), rep.residual
+                report.lam_critical = None if fit is None else fit[0]
                 return z, path[-1][1], False
     return z, b, True
 
@@ -144,24 +147,17 @@ def _predict(problem, path, t_next, s_next):
     return problem.pack(P, H)
 
 
-def _status(path, newton_status, target: State):
-    """Why the continuation stopped (see the module docstring)."""
-    lam = np.array([p[1].lam for p in path])
-    hmin = np.array([p[3].min() for p in path])
-    if len(path) >= 2 and lam[-1] != lam[-2] and hmin[-1] < hmin[-2]:
+def _status(lam, hmin, fit, newton_status, target: State):
+    """Why the continuation stopped (see the module docstring), from the
+    (λ, H_min) of its converged states and their fold fit."""
+    if lam.size >= 2 and lam[-1] != lam[-2] and hmin[-1] < hmin[-2]:
         slope = np.log(hmin[-2] / hmin[-1]) / abs(np.log(lam[-2] / lam[-1]))
         if slope > 1.5:              # steeper than any slipping branch (≈ 0.5 … 1)
             if not target.permeable and not target.repulsive:
                 return "under_resolved"
-            fit = fold_fit(lam[-3:], hmin[-3:])
             h_f = 0.0 if fit is None else fit[1]
             return "stick" if h_f <= 0.25 * hmin[-1] else "fold"
     return newton_status
-
-
-def _critical_lambda(path):
-    fit = fold_fit([p[1].lam for p in path[-3:]], [p[3].min() for p in path[-3:]])
-    return None if fit is None else fit[0]
 
 
 def fold_fit(lam, hmin):

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import SweepSpec, atomic_write, converged_rows, run_sweep
+from .io import atomic_write
+from .sweep import SweepSpec, converged_rows, run_sweep
 
 LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
 

@@ -281,9 +281,8 @@ MAP_VERSION = 1      # bump when the reduction changes: invalidates cached maps
 def _cached_map(key: str, build):
     """(D, d0) from meshes/cache/dtn-<sha1>.npz, or built and stored atomically."""
     import hashlib
-    import os
-    import tempfile
 
+    from .io import atomic_write
     from .meshes import CACHE_DIR
     CACHE_DIR.mkdir(parents=True, exist_ok=True)
     path = CACHE_DIR / f"dtn-{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
@@ -292,10 +291,7 @@ def _cached_map(key: str, build):
             if str(f["key"]) == key:
                 return f["D"], f["d0"]
     D, d0 = build()
-    fd, tmp = tempfile.mkstemp(dir=CACHE_DIR, suffix=".npz.tmp")
-    with os.fdopen(fd, "wb") as f:
-        np.savez(f, D=D, d0=d0, key=np.array(key))
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: np.savez(f, D=D, d0=d0, key=np.array(key)))
     return D, d0
 
 

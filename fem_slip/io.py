@@ -1,6 +1,9 @@
-"""Field output for ParaView: the film fields on a full-domain Q1 mesh as XDMF."""
+"""Output: the film fields on a full-domain Q1 mesh as XDMF (ParaView), the 3D
+pore pressure, and the atomic file writer every result file goes through."""
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +12,25 @@ from dolfinx import fem
 
 from . import _dolfinx as dfx
 from .film import grid_node_of_dof
+
+
+def atomic_write(path: Path, data):
+    """Write `data` (str, bytes, or a function writing to a binary file) to
+    `path` through a temporary file in the same directory and a rename, so a
+    killed run leaves the old file or the new one, never half of one."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            if callable(data):
+                data(f)
+            else:
+                f.write(data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return path
 
 
 def write_film_xdmf(path: Path, fields: dict) -> Path:

@@ -103,20 +103,21 @@ class ReducedLU:
 
 
 def pore_film_block(problem, A):
-    """A + (c/h²) D_ff as an operator (the permeable film block)."""
+    """A + (c/h²) D_ff as an operator (the permeable film block); the dense map
+    is scaled per product, not copied (it is n × n)."""
     if not problem.state.permeable:
         return A
-    return _SumOperator(A, (problem.pore_factor / problem.grid.h**2) * problem._D_ff)
+    return _SumOperator(A, problem._D_ff, problem.pore_factor / problem.grid.h**2)
 
 
 class _SumOperator:
-    """sparse + dense, applied to vectors."""
+    """sparse + scale · dense, applied to vectors."""
 
-    def __init__(self, sparse, dense):
-        self.sparse, self.dense = sparse, dense
+    def __init__(self, sparse, dense, scale):
+        self.sparse, self.dense, self.scale = sparse, dense, scale
 
     def __matmul__(self, v):
-        return self.sparse @ v + self.dense @ v
+        return self.sparse @ v + self.scale * (self.dense @ v)
 
 
 def residual_norm(r) -> float:

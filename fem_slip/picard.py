@@ -24,7 +24,6 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from . import repulsion
 from .newton import residual_norm
 
 STAGNATION = 1000       # iterations without a new best residual → "stagnated" (residual rule)
@@ -60,8 +59,7 @@ def picard(problem, z0, tol=1e-8, omega=0.1, pore_every=2, max_iterations=20000,
         P_new[f] -= spla.splu(A.tocsc()).solve(r[f])      # exact: (R) is linear in P
         dP = np.abs(P_new - P).max() / max(np.abs(P_new).max(), 1e-300)
         P = P_new
-        load = s.lam * P + (repulsion.pressure(H, s.Cr, s.Lr) if s.repulsive else 0.0)
-        U = (1.0 - omega) * U + omega * problem.elastic_apply(load)
+        U = (1.0 - omega) * U + omega * problem.deflection(P, H)
         H = problem.H_rigid + U
         report.iterations = k
         if not np.all(np.isfinite(H)) or H.min() <= 0.0:

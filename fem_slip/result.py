@@ -7,14 +7,13 @@ F_D, F_L in 6 η R U; Q in V_c r0²."""
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .coupled import SolverReport
+from .io import atomic_write
 from .grid import FilmGrid
 from .observables import Observables
 from .params import State
@@ -95,9 +94,9 @@ class Result:
             raise RuntimeError("refusing to save a non-converged state as a result")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        _atomic_write(out / "fields.npz", lambda f: np.savez_compressed(
+        atomic_write(out / "fields.npz", lambda f: np.savez_compressed(
             f, **self.full_fields(), **{k: np.float64(v) for k, v in self.observable_dict().items()}))
-        _atomic_write(out / "result.json", lambda f: f.write(self.to_json().encode()))
+        atomic_write(out / "result.json", self.to_json())
         return [out / "result.json", out / "fields.npz"]
 
     def write_vtk(self, out_dir) -> Path:
@@ -109,17 +108,6 @@ class Result:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         return write_film_xdmf(out / "film.xdmf", self.full_fields())
-
-
-def _atomic_write(path: Path, write):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
 
 
 def load_fields(path) -> dict:

@@ -29,15 +29,14 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import sys
-import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from . import fits
+from .io import atomic_write
 from .params import State
 
 REFINE = 3          # extra states between the last swept λ and the sticking point
@@ -194,22 +193,12 @@ def _write(out: Path, doc: dict):
     atomic_write(out / "sweep.json", json.dumps(doc, indent=1))
 
 
-def atomic_write(path: Path, text: str):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def _save_start(out: Path, res, k: int) -> str:
     """Fields of the converged state of step k, as state-<k>.npz. sweep.json,
     written after it, names the file: a run killed in between resumes from the
     previous step's file, which is still there."""
     name = f"state-{k}.npz"
-    fd, tmp = tempfile.mkstemp(dir=out, prefix="state", suffix=".npz.tmp")
-    with os.fdopen(fd, "wb") as f:
-        np.savez(f, P=res.P, H=res.H, lam=res.state.lam)
-    os.replace(tmp, out / name)
+    atomic_write(out / name, lambda f: np.savez(f, P=res.P, H=res.H, lam=res.state.lam))
     return name
 
 

@@ -69,17 +69,18 @@ class TwoLevel:
         if self.inject is None:
             i, j = np.divmod(np.arange(gc.size), gc.ny)
             self.inject = (2 * i) * g.ny + 2 * j          # fine node of each coarse node
+            # self-influence K_ii of the grid (the largest coefficient, at the node itself)
+            self._kii = problem.elastic.apply(_unit_at_centre(g)).ravel().max()
         s = problem.state
-        P, H = problem.fields(z)
+        H, A, B = problem._film_blocks(z)
+        P = problem.pressure(z)
         self.coarse.set_state(s)
         self._lu_c.refresh(self.coarse, self.coarse.pack(P[self.inject], H[self.inject]))
-        H_, A, B = problem._film_blocks(z)
         self._A_lu = spla.splu(A.tocsc())
         self._B = B
         self._repulsive = s.repulsive
         if s.repulsive:
-            kii = problem.elastic.apply(_unit_at_centre(g)).ravel().max()   # self-influence K_ii
-            self._dH = 1.0 - kii * repulsion.derivative(H_, s.Cr, s.Lr)
+            self._dH = 1.0 - self._kii * repulsion.derivative(H, s.Cr, s.Lr)
         self._matvec, _ = problem.jacobian_operator(z)
         self._g, self._n = g, problem.n_free
         self.lu = True
