@@ -1,18 +1,32 @@
 """fem_slip: finite-element soft lubrication of (permeable) particles near
-(repulsive) walls. See FORMULATION.md for equations and scalings.
+(repulsive) walls. Equations and scalings: docs/formulation.md.
 
     >>> import fem_slip
     >>> res = fem_slip.solve(fem_slip.State(lam=0.1, Cr=2.0))
     >>> res.converged, res.H_min
+
+Layers (each imports only from the layers below it; tests/test_layers.py):
+``params``/``options``/``storage``/``analytic`` → ``fem`` (dolfinx backend) →
+``model`` (one module per equation) → ``solvers`` → ``io`` → ``driver``
+(``solve``) → ``workflows`` (sweeps, fits, critical repulsion, figures) →
+``cli``. The heavy layers are imported on first use of ``solve``.
 """
+from .options import PoreFlowOptions, SolverOptions
 from .params import ParameterError, PhysicalInputs, Scales, State
-from .grid import FilmGrid
+
+__version__ = "0.2.0"
+
+_LAZY = {"solve": "driver", "Cache": "driver", "clear_cache": "driver",
+         "FilmGrid": "model.grid", "Result": "io.result"}
 
 
-def solve(state, preset="default", **kwargs):
-    """Steady state of `state` (see fem_slip.coupled.solve)."""
-    from .coupled import solve as _solve
-    return _solve(state, preset, **kwargs)
+def __getattr__(name):
+    # the driver pulls in dolfinx: import it when first asked for, not on `import fem_slip`
+    if name in _LAZY:
+        import importlib
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'fem_slip' has no attribute {name!r}")
 
 
-__all__ = ["State", "PhysicalInputs", "Scales", "ParameterError", "FilmGrid", "solve"]
+__all__ = ["State", "PhysicalInputs", "Scales", "ParameterError", "SolverOptions",
+           "PoreFlowOptions", "FilmGrid", "Result", "Cache", "solve", "clear_cache"]

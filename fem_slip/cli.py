@@ -20,7 +20,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser():
+    from . import __version__
     p = _Parser(prog="fem-slip", description="Soft lubrication of permeable particles near repulsive walls (FEM).")
+    p.add_argument("--version", action="version", version=f"fem-slip {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("solve", help="one steady state (λ, κ̄, C_r)")
     s.add_argument("--lam", type=float, required=True, help="flow strength λ (> 0; study range 1e-4 … 2)")
@@ -88,11 +90,12 @@ def _solver_args(p):
                    help="picard stopping rule: full-system residual <= tol, or the published pressure-change/forces rule")
 
 
-def _solver_kwargs(args):
-    if not 0.0 < args.picard_omega <= 1.0:
-        raise ValueError(f"picard-omega={args.picard_omega!r} is out of range; valid range: 0 < omega <= 1")
-    return dict(solver=args.solver, picard_omega=args.picard_omega, picard_rule=args.picard_rule,
-                picard_max_iterations=max(args.max_iterations, 20000))
+def _solver_options(args, picard=True):
+    """SolverOptions from the flags (validated there: a bad value → exit 2)."""
+    from .options import SolverOptions
+    extra = (dict(solver=args.solver, picard_omega=args.picard_omega, picard_rule=args.picard_rule,
+                  picard_max_iterations=max(args.max_iterations, 20000)) if picard else {})
+    return SolverOptions(tol=args.tol, max_iterations=args.max_iterations, **extra)
 
 
 def _darcy_args(p, engine=True):
@@ -120,20 +123,19 @@ def _summary(res) -> str:
     return "\n".join(lines)
 
 
-def _solve(args) -> int:
+def _state(args):
     from .params import State
-    from .grid import FilmGrid
-    from . import coupled
+    return State(lam=args.lam, kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0)
+
+
+def _solve(args) -> int:
+    from . import driver
 
     logging.getLogger().setLevel(logging.WARNING)   # ffcx's compiler chatter
-    state = State(lam=args.lam, kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0)
-    if not (args.tol > 0 and args.tol < 1):
-        raise ValueError(f"tol={args.tol!r} is out of range; valid range: 0 < tol < 1")
-    if args.max_iterations < 1:
-        raise ValueError(f"max-iterations={args.max_iterations!r} is out of range; valid range: >= 1")
-    grid = FilmGrid.auto(state) if args.preset == "auto" else FilmGrid.preset(args.preset)
-    res = coupled.solve(state, grid=grid, tol=args.tol, max_iterations=args.max_iterations,
-                        **_darcy_kwargs(args, args.darcy), **_solver_kwargs(args))
+    state = _state(args)
+    solver, pore = _solver_options(args), _pore_options(args, args.darcy)
+    grid = driver.resolve_grid(args.preset, state)
+    res = driver.solve(state, grid, solver, pore)
     print(_summary(res))
     if not res.converged:
         r = res.report
@@ -153,9 +155,9 @@ def _solve(args) -> int:
         written = res.save(out)
         if args.vtk:
             written.append(res.write_vtk(out))
-            if state.permeable and args.darcy == "fem":
-                from .io import write_pore_xdmf
-                dmap = coupled.darcy_for(grid, "fem", args.geometry, args.degree, args.far_bc, grid.name)
+            if state.permeable and pore.engine == "fem":
+                from .io.files import write_pore_xdmf
+                dmap = driver.CACHE.pore_map(grid, pore)
                 written.append(write_pore_xdmf(out / "pore.xdmf", dmap.pore_pressure(res.P)))
         print("wrote    " + ", ".join(str(w) for w in written))
     return EXIT_OK
@@ -171,23 +173,22 @@ _STATUS_HINTS = {
 }
 
 
-def _darcy_kwargs(args, engine):
-    return dict(darcy=engine, geometry=args.geometry, degree=args.degree, far_bc=args.far_bc)
+def _pore_options(args, engine):
+    from .options import PoreFlowOptions
+    return PoreFlowOptions(engine=engine, geometry=args.geometry, degree=args.degree, far_bc=args.far_bc)
 
 
 def _compare(args) -> int:
-    from . import coupled
-    from .grid import FilmGrid
-    from .params import State
-    from .result import load_fields
+    from . import driver
+    from .io.files import load_fields
 
     logging.getLogger().setLevel(logging.WARNING)
-    state = State(lam=args.lam, kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0)
+    state = _state(args)
     if not state.permeable:
         raise ValueError(f"kappa={args.kappa!r} is out of range; valid range for compare-bem: kappa > 0")
-    grid = FilmGrid.preset(args.preset)
-    solve = lambda engine: coupled.solve(state, grid=grid, tol=args.tol, max_iterations=args.max_iterations,
-                                         **_darcy_kwargs(args, engine))
+    grid = driver.resolve_grid(args.preset, state)
+    solver = _solver_options(args, picard=False)
+    solve = lambda engine: driver.solve(state, grid, solver, _pore_options(args, engine))
     fem_res = solve("fem")
     print(_summary(fem_res))
     if args.bem_file:
@@ -199,7 +200,7 @@ def _compare(args) -> int:
     if not fem_res.converged or ref is None:
         print("fem-slip: a state did not converge; no comparison", file=sys.stderr)
         return EXIT_NOT_CONVERGED
-    from .compare import differences, markdown
+    from .io.compare import differences, markdown
     mine = {**fem_res.full_fields(), **fem_res.observable_dict()}
     print(f"\nFEM vs {label} (relative differences)")
     print(markdown(differences(mine, ref), label="reference"))
@@ -207,7 +208,7 @@ def _compare(args) -> int:
 
 
 def _sweep(args) -> int:
-    from . import sweep as sw
+    from .workflows import sweep as sw
     logging.getLogger().setLevel(logging.WARNING)
     if args.batch is None and (args.kappa is None or args.Cr is None):
         raise ValueError("sweep needs --kappa and --Cr (or --batch FILE)")
@@ -225,7 +226,7 @@ def _sweep(args) -> int:
         return EXIT_OK
     print(_sweep_summary(doc))
     if args.figures:
-        from .figures import sweep_figures
+        from .workflows.figures import sweep_figures
         print("wrote    " + ", ".join(str(p) for p in sweep_figures([doc], Path(args.out))))
     return EXIT_OK
 
@@ -243,11 +244,12 @@ def _sweep_summary(doc) -> str:
 
 
 def _critical(args) -> int:
-    from .critical import critical_repulsion
+    from .workflows.critical import CriticalSpec, critical_repulsion
     logging.getLogger().setLevel(logging.WARNING)
-    critical_repulsion(args.kappa, args.out, preset=args.preset, Lr=args.Lr, R_over_h0=args.R_over_h0,
-                       lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, darcy=args.darcy,
-                       bisections=args.bisections)
+    spec = CriticalSpec(kappa=args.kappa, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
+                        lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy,
+                        bisections=args.bisections)
+    critical_repulsion(spec, args.out)
     print(f"wrote    {Path(args.out) / 'critical.json'}")
     return EXIT_OK
 

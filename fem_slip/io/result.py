@@ -1,7 +1,7 @@
 """The outcome of a solve: fields on the film grid, observables and the solver
 report, with JSON / NPZ / VTK output.
 
-Units (FORMULATION.md): X, Y in r0; H, U_Z in h0; P in P_c; P_r in elastic
+Units (docs/formulation.md §1): X, Y in r0; H, U_Z in h0; P in P_c; P_r in elastic
 units G_p h0^{1/2}/R^{1/2} (λ P is the film load in the same units); V in V_c;
 F_D, F_L in 6 η R U; Q in V_c r0²."""
 from __future__ import annotations
@@ -12,11 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .coupled import SolverReport
-from .io import atomic_write
-from .grid import FilmGrid
-from .observables import Observables
-from .params import State
+from ..model.grid import FilmGrid, lam_res
+from ..model.observables import Observables
+from ..params import State
+from ..solvers.report import SolverReport
+from ..storage import atomic_write
+from .files import write_film_xdmf
 
 FIELDS = ("P", "H", "U_Z", "P_r", "V")
 # λ / λ_res(h) above which a neutral-wall H_min is within ~10–20 % of the
@@ -69,7 +70,6 @@ class Result:
     @property
     def warnings(self) -> list[str]:
         """Accuracy caveats of this state on its grid (empty when none apply)."""
-        from .grid import lam_res
         s, h = self.state, self.grid.h
         lam_ok = H_MIN_RESOLVED * lam_res(h)
         if s.permeable or s.repulsive or s.lam >= lam_ok:
@@ -118,29 +118,8 @@ class Result:
     def write_vtk(self, out_dir) -> Path:
         """ParaView-readable XDMF (+HDF5) of the whole Ω₂ with point fields
         P, H, U_Z, P_r, V."""
-        from .io import write_film_xdmf
         if not self.converged:
             raise RuntimeError("refusing to write a non-converged state as a result")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         return write_film_xdmf(out / "film.xdmf", self.full_fields())
-
-
-def load_fields(path) -> dict:
-    """Read a fields file (the format of ``fields.npz``, also the --bem-file format):
-
-    X (nx,), Y (ny,) node coordinates [r0]; any of P [P_c], V [V_c], H, U_Z [h0],
-    P_r as (nx, ny) arrays on X × Y; optional scalars H_min, F_D, F_L, Q.
-    Fields must be given on a rectilinear point set covering the film domain."""
-    with np.load(path) as f:
-        d = {k: f[k] for k in f.files}
-    for k in ("X", "Y"):
-        if k not in d or d[k].ndim != 1:
-            raise ValueError(f"fields file {path}: '{k}' must be a 1D array of node coordinates")
-    for k in ("P", "V", "H", "U_Z", "P_r"):
-        if k in d and d[k].shape != (d["X"].size, d["Y"].size):
-            raise ValueError(f"fields file {path}: '{k}' must have shape (len(X), len(Y))")
-    for k in ("H_min", "F_D", "F_L", "Q"):
-        if k in d:
-            d[k] = float(d[k])
-    return d

@@ -1,7 +1,6 @@
 """The published fixed-point scheme — the baseline every benchmark compares against.
 
-One iteration, as in the published procedure (FORMULATION.md, "What the
-published numerics did"), on the same FE film, FFT convolution and pore-flow
+One iteration, as in the published procedure (docs/formulation.md §8), on the same FE film, FFT convolution and pore-flow
 map as Newton (so only the nonlinear solver differs):
 
   1. pore flow: every `pore_every`-th iteration, b = c (D P + d0) from the
@@ -23,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .film import sparse_lu
-from .newton import residual_norm
+from ..model.film import sparse_lu
+from .report import SolverReport, residual_norm
 
 STAGNATION = 1000       # iterations without a new best residual → "stagnated" (residual rule)
 PRESSURE_CHANGE = 1e-7
@@ -36,14 +35,13 @@ def picard(problem, z0, tol=1e-8, omega=0.1, pore_every=2, max_iterations=20000,
     """Fixed-point iteration from z0 at the problem's state. Returns (z, report);
     status converged | max_iterations | diverged (gap ≤ 0 or non-finite) |
     stagnated (residual rule: no new best residual in STAGNATION iterations)."""
-    from .coupled import SolverReport
     if rule not in ("residual", "published"):
         raise ValueError(f"rule={rule!r} is unknown; valid: residual, published")
     if not 0.0 < omega <= 1.0:
         raise ValueError(f"omega={omega!r} is out of range; valid range: 0 < omega <= 1")
     s, g, film = problem.state, problem.grid, problem.film
     f = g.free
-    report = report or SolverReport(False, np.inf, 0, "max_iterations")
+    report = report or SolverReport()
     P, H = problem.fields(z0)
     U = H - problem.H_rigid
     b = problem.pore_load(P)

@@ -17,26 +17,63 @@ whole workflow is resumable and every sweep behind the numbers is on disk.
 """
 from __future__ import annotations
 
-from dataclasses import replace
+import json
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write
+from ..storage import atomic_write
 from .sweep import SweepSpec, converged_rows, run_sweep
 
 LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
 
 
-def critical_repulsion(kappa: float, out_dir, preset="coarse", Lr=0.1, R_over_h0=10.0,
-                       lam_max=2.0, lam_min=1e-3, n=16, ladder=LADDER, bisections=3,
-                       darcy="fem", progress=False, log=print) -> dict:
-    import json
-    if not kappa > 0:
-        raise ValueError(f"kappa={kappa!r} is out of range; valid range for critical: kappa > 0")
+@dataclass(frozen=True)
+class CriticalSpec:
+    """What ``critical_repulsion`` computes: the permeable particle κ̄ (> 0) at
+    L_r, R/h0; its sweeps walk λ from lam_max to lam_min in n log-spaced
+    values on film-grid `preset` with pore-flow engine `darcy`; the
+    impermeable plateaus use the C_r values of `ladder`; the bracket of C_r*
+    is bisected `bisections` times (in ln C_r)."""
+    kappa: float
+    Lr: float = 0.1
+    R_over_h0: float = 10.0
+    lam_max: float = 2.0
+    lam_min: float = 1e-3
+    n: int = 16
+    preset: str = "coarse"
+    darcy: str = "fem"
+    ladder: tuple = LADDER
+    bisections: int = 3
+
+    def __post_init__(self):
+        if not self.kappa > 0:
+            raise ValueError(f"kappa={self.kappa!r} is out of range; valid range for critical: kappa > 0")
+        if int(self.bisections) != self.bisections or self.bisections < 0:
+            raise ValueError(f"bisections={self.bisections!r} is out of range; valid range: integer >= 0")
+        if len(self.ladder) < 2 or min(self.ladder) <= 0:
+            raise ValueError(f"ladder={self.ladder!r} needs at least two C_r values > 0")
+        self.sweep()                              # λ range, n, preset, engine validated there
+
+    def sweep(self) -> SweepSpec:
+        """The sweep of the permeable particle at a neutral wall."""
+        return SweepSpec(kappa=self.kappa, Cr=0.0, Lr=self.Lr, R_over_h0=self.R_over_h0,
+                         lam_max=self.lam_max, lam_min=self.lam_min, n=self.n,
+                         preset=self.preset, darcy=self.darcy)
+
+
+def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -> dict:
+    """C_r*(κ̄) by the published route (estimate) and by bracketing sweeps
+    (check); see the module docstring. Every sweep is resumable in its own
+    directory under `out_dir`; the result is also written to
+    `out_dir`/critical.json. Returns {kappa, preset, Lr, R_over_h0,
+    estimate {Cr_star, H_close, alpha, beta, plateaus}, sweeps {Cr_stick,
+    Cr_slip, Cr_star, runs}}. Raises RuntimeError when there is no critical
+    repulsion to find (too few plateaus, or no sticking at C_r = 0 in range)."""
     out = Path(out_dir)
-    base = SweepSpec(kappa=kappa, Cr=0.0, Lr=Lr, R_over_h0=R_over_h0, lam_max=lam_max,
-                     lam_min=lam_min, n=n, preset=preset, darcy=darcy)
+    kappa, ladder, bisections = spec.kappa, spec.ladder, spec.bisections
+    base = spec.sweep()
 
     # 1a. impermeable plateaus
     plateaus = []
@@ -56,7 +93,7 @@ def critical_repulsion(kappa: float, out_dir, preset="coarse", Lr=0.1, R_over_h0
     rows = [r for r in converged_rows(neutral) if r["lam"] in set(base.lams())]
     if neutral["status"] == "complete" or not rows:
         raise RuntimeError(f"the permeable particle (kappa={kappa:g}) did not stick at C_r = 0 down to "
-                           f"lam={lam_min:g}: no critical repulsion in this λ range")
+                           f"lam={spec.lam_min:g}: no critical repulsion in this λ range")
     H_close = rows[-1]["H_min"]
     order = np.argsort(Hr)
     estimate = float(np.exp(np.interp(H_close, Hr[order], np.log(C[order]),
@@ -95,7 +132,7 @@ def critical_repulsion(kappa: float, out_dir, preset="coarse", Lr=0.1, R_over_h0
         else:
             lo = mid
     result = {
-        "kappa": kappa, "preset": preset, "Lr": Lr, "R_over_h0": R_over_h0,
+        "kappa": kappa, "preset": spec.preset, "Lr": spec.Lr, "R_over_h0": spec.R_over_h0,
         "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
                      "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
         "sweeps": {"Cr_stick": lo, "Cr_slip": hi, "Cr_star": float(np.sqrt(lo * hi)), "runs": sweeps},

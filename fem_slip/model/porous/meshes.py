@@ -20,11 +20,13 @@ Geometries:
 The mesh size is h_fine inside the radius r_fine around the contact (where the
 film pressure varies) and grows linearly to h_far over the distance `grading`
 (gmsh Distance → Threshold background field). Generated meshes are cached in
-``meshes/cache`` keyed by all their parameters.
+the on-disk cache (``fem_slip.storage.cache_dir()``) keyed by all their
+parameters.
 """
 from __future__ import annotations
 
 import hashlib
+import os
 import json
 import tomllib
 from dataclasses import asdict, dataclass
@@ -32,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-MESH_DIR = Path(__file__).resolve().parent.parent / "meshes"
-CACHE_DIR = MESH_DIR / "cache"
+from ...fem import backend as fx
+from ...storage import cache_dir, preset_dir
 BASE, FAR, SYMMETRY = 1, 2, 3
 
 
@@ -57,7 +59,7 @@ class CapMeshSpec:
 
     @classmethod
     def preset(cls, name: str, geometry: str = "halfspace", **overrides) -> "CapMeshSpec":
-        with open(MESH_DIR / "cap_presets.toml", "rb") as f:
+        with open(preset_dir() / "cap_presets.toml", "rb") as f:
             presets = tomllib.load(f)
         if name not in presets:
             raise ValueError(f"preset={name!r} is unknown; valid presets: {', '.join(presets)}")
@@ -69,10 +71,11 @@ class CapMeshSpec:
 
 def cap_mesh_file(spec: CapMeshSpec) -> Path:
     """Path of the cached .msh for `spec`, generating it with gmsh if needed."""
-    CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    path = CACHE_DIR / f"{spec.geometry}-{spec.key()}.msh"
+    directory = cache_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"{spec.geometry}-{spec.key()}.msh"
     if not path.exists():
-        tmp = path.with_suffix(".tmp.msh")
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.msh")   # per process: no race
         _generate(spec, tmp)
         tmp.replace(path)            # atomic: a killed run leaves no half file
     return path
@@ -145,5 +148,4 @@ def _generate(spec: CapMeshSpec, path: Path):
 
 def read_cap_mesh(spec: CapMeshSpec):
     """(mesh, cell_tags, facet_tags) of the cached cap mesh (serial)."""
-    from . import _dolfinx as dfx
-    return dfx.read_gmsh(cap_mesh_file(spec))
+    return fx.read_gmsh(cap_mesh_file(spec))

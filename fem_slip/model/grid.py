@@ -9,11 +9,9 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
-
 import numpy as np
 
-PRESET_FILE = Path(__file__).resolve().parent.parent / "meshes" / "film_presets.toml"
+from ..storage import preset_dir
 
 
 # Neutral wall, impermeable particle: the discrete gap closes below
@@ -36,7 +34,7 @@ def resolving_spacing(lam: float) -> float:
 
 
 def load_presets() -> dict[str, dict]:
-    with open(PRESET_FILE, "rb") as f:
+    with open(preset_dir() / "film_presets.toml", "rb") as f:
         return tomllib.load(f)
 
 

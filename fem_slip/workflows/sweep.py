@@ -2,7 +2,9 @@
 stop cleanly at sticking, fit, and resume or distribute the work.
 
 A sweep solves λ_k = geomspace(lam_max, lam_min, n) in order, each state
-continued from the previous converged one (``solve(..., start=...)``). When a
+continued from the previous converged one (``solve(..., start=...)``), all on
+one film grid: the preset's, or with preset ``auto`` the grid that resolves
+lam_min (``FilmGrid.auto``), so every state of the sweep is resolved too. When a
 state does not converge the sweep stops: the row of that λ carries the status
 (``stick``, ``fold``, …); if the continuation got closer, rows for the last
 converged λ on the way (within ~0.1 % of where it stopped) and for REFINE
@@ -35,9 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import driver
+from ..model.grid import FilmGrid
+from ..options import PoreFlowOptions, SolverOptions
+from ..params import State
+from ..storage import atomic_write
 from . import fits
-from .io import atomic_write
-from .params import State
 
 REFINE = 3          # extra states between the last swept λ and the sticking point
 
@@ -59,7 +64,6 @@ class SweepSpec:
     segment: tuple | None = None      # (i0, i1): only λ_k for i0 ≤ k < i1 (MPI split)
 
     def __post_init__(self):
-        from .grid import FilmGrid
         for name in ("lam_max", "lam_min"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -69,11 +73,25 @@ class SweepSpec:
                              "(sweeps walk from strong to weak flow)")
         if int(self.n) != self.n or self.n < 2:
             raise ValueError(f"n={self.n!r} is out of range; valid range: integer >= 2")
-        grid = FilmGrid.preset(self.preset)          # unknown preset → ValueError
+        self.state(self.lam_max)                     # κ̄, C_r, L_r, R/h0 validated by State
+        grid = self.grid()                           # unknown preset → ValueError
         if self.lam_max > grid.lam_max:
             raise ValueError(f"lam-max={self.lam_max!r} is out of range for preset {self.preset!r}; "
                              f"valid range: <= {grid.lam_max:g}")
-        self.state(self.lam_max)                     # κ̄, C_r, L_r, R/h0 validated by State
+        SolverOptions(tol=self.tol)
+        PoreFlowOptions(engine=self.darcy)
+
+    def grid(self) -> FilmGrid:
+        """The one film grid of the sweep (``auto``: the one resolving lam_min)."""
+        if self.preset == "auto":
+            return FilmGrid.auto(self.state(self.lam_min))
+        return FilmGrid.preset(self.preset)
+
+    def solver(self) -> SolverOptions:
+        return SolverOptions(tol=self.tol)
+
+    def pore(self) -> PoreFlowOptions:
+        return PoreFlowOptions(engine=self.darcy)
 
     def state(self, lam) -> State:
         return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
@@ -86,10 +104,14 @@ class SweepSpec:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 
 
-def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -> dict:
+def run_sweep(spec: SweepSpec, out_dir, progress: bool = True) -> dict:
     """Run (or resume) one sweep into `out_dir`; returns the sweep.json content."""
-    from . import coupled
     out = Path(out_dir)
+    grid, solver, pore = spec.grid(), spec.solver(), spec.pore()
+
+    def solve(lam, start):
+        return driver.solve(spec.state(lam), grid, solver, pore, start=start)
+
     out.mkdir(parents=True, exist_ok=True)
     doc = _load(out, spec)
     lams = spec.lams()
@@ -98,8 +120,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -
         k = doc["next"]
         lam = lams[k]
         _progress(progress, k, lams.size, lam, doc)
-        res = coupled.solve(spec.state(lam), spec.preset, tol=spec.tol, darcy=spec.darcy,
-                            start=start, **solve_kwargs)
+        res = solve(lam, start)
         if res.converged:
             doc["rows"].append(_row(res))
             start = res
@@ -111,8 +132,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, **solve_kwargs) -
                 # swept λ and the last converged one (for the square-root fit)
                 if start is not None and res.report.status in ("stick", "fold"):
                     for lam_j in np.geomspace(start.state.lam, last.state.lam, REFINE + 2)[1:-1]:
-                        rj = coupled.solve(spec.state(lam_j), spec.preset, tol=spec.tol,
-                                           darcy=spec.darcy, start=start, **solve_kwargs)
+                        rj = solve(lam_j, start)
                         if not rj.converged:
                             break
                         doc["rows"].append(_row(rj))
@@ -256,17 +276,17 @@ def _comm():
         return None
 
 
-def run_distributed(spec: SweepSpec, out_dir, progress=True, **solve_kwargs) -> dict | None:
+def run_distributed(spec: SweepSpec, out_dir, progress=True) -> dict | None:
     """One sweep on all ranks: K contiguous λ segments, merged by rank 0 into
     out_dir (rows after the first non-converged one are dropped, as a serial
     sweep would never compute them). Serial when there is one rank."""
     comm = _comm()
     if comm is None or comm.size == 1:
-        return run_sweep(spec, out_dir, progress, **solve_kwargs)
+        return run_sweep(spec, out_dir, progress)
     out = Path(out_dir)
     bounds = np.linspace(0, spec.n, comm.size + 1).round().astype(int)
     seg = replace(spec, segment=(int(bounds[comm.rank]), int(bounds[comm.rank + 1])))
-    part = run_sweep(seg, out / f"segment{comm.rank}", progress and comm.rank == 0, **solve_kwargs)
+    part = run_sweep(seg, out / f"segment{comm.rank}", progress and comm.rank == 0)
     parts = comm.gather(part, root=0)
     if comm.rank != 0:
         return None
@@ -285,7 +305,7 @@ def run_distributed(spec: SweepSpec, out_dir, progress=True, **solve_kwargs) -> 
     return doc
 
 
-def run_batch(pairs, base: SweepSpec, out_dir, progress=False, **solve_kwargs) -> list | None:
+def run_batch(pairs, base: SweepSpec, out_dir, progress=False) -> list | None:
     """Whole sweeps of many (κ̄, C_r) pairs, pair i on rank i mod K, each into
     out_dir/kappa=<κ̄>_Cr=<C_r>/; rank 0 writes out_dir/batch.csv (one line per
     pair: status, last converged λ, fitted λ_s / H_r / exponent)."""
@@ -296,7 +316,7 @@ def run_batch(pairs, base: SweepSpec, out_dir, progress=False, **solve_kwargs) -
     for i, (kappa, Cr) in enumerate(pairs):
         if i % size == rank:
             spec = replace(base, kappa=float(kappa), Cr=float(Cr))
-            doc = run_sweep(spec, out / pair_dir(kappa, Cr), progress and rank == 0, **solve_kwargs)
+            doc = run_sweep(spec, out / pair_dir(kappa, Cr), progress and rank == 0)
             mine.append((i, kappa, Cr, doc))
     alldocs = [mine] if comm is None else comm.gather(mine, root=0)
     if rank != 0:

@@ -17,58 +17,79 @@ run ends with the last converged state and a status saying why:
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Callable
+
 import numpy as np
 
-from .newton import ReducedLU, newton, residual_norm
-from .params import State
+from ..params import State
+from .newton import newton
+from .precond import ReducedLU
+from .report import SolverReport, residual_norm
 
 MIN_STEP = 1e-3          # smallest continuation step (log λ, or fraction of the C_r range)
 STEP_ITERATIONS = 20     # Newton iterations allowed per continuation step
 
 
-def solve_state(problem, state: State, tol=1e-8, max_iterations=40, z0=None, z0_state=None,
-                lam_start=1.0, direct=True, guess=None, continuation=True, precond=None,
-                start_guess=None):
+@dataclass
+class Start:
+    """Where a solve starts (all optional):
+
+    z0, state   a converged solution at `state` to continue from (sweeps);
+    guess       a guess for a direct Newton solve (e.g. the prolonged
+                coarse-grid solution), tried before the Hertz-like guess;
+    path_guess  a callable giving a guess for the first state of the
+                continuation path (e.g. its coarse-grid solution), or None;
+    lam_start   the path starts at λ0 = max(λ, lam_start).
+    """
+    z0: np.ndarray | None = None
+    state: State | None = None
+    guess: np.ndarray | None = None
+    path_guess: Callable | None = None
+    lam_start: float = 1.0
+
+
+def solve_state(problem, state: State, start: Start | None = None, tol=1e-8, max_iterations=40,
+                continuation=True, precond=None):
     """Steady state of `state` on `problem`. Returns (z, report); the problem
     is left at `state` (converged) or at the last converged state.
 
-    z0/z0_state: a converged solution to continue from (sweeps); otherwise a
-    direct Newton solve from `guess` (e.g. an interpolated coarse-grid
-    solution) is tried first, else from the Hertz-like guess, then the path
-    neutral wall (λ0 = max(λ, lam_start)) → C_r → κ̄ → λ, its first state
-    solved from `start_guess` (a callable giving z for that state, e.g. from
-    the coarser grid) or the Hertz-like guess. `precond`: a factory of the
+    From ``start.z0`` (at ``start.state``) a continuation walks to `state`;
+    otherwise a direct Newton solve from ``start.guess`` is tried first, then
+    from the Hertz-like guess, then (if `continuation`) the path neutral wall
+    (λ0 = max(λ, lam_start)) → C_r → κ̄ → λ, its first state solved from
+    ``start.path_guess`` or the Hertz-like guess. `precond`: a factory of the
     Newton preconditioner (default ``ReducedLU``)."""
-    from .coupled import SolverReport
-    report = SolverReport(False, np.inf, 0, "max_iterations")
+    start = start or Start()
+    z0, z0_state, guess = start.z0, start.state, start.guess
+    report = SolverReport()
     pc = precond() if precond is not None else ReducedLU()
     if z0 is not None:
         problem.set_state(z0_state)
         return _walk(problem, z0, z0_state, state, tol, report, pc, max_iterations)
-    starts = ([guess] if guess is not None else []) + ([None] if direct else [])
-    for z_start in starts:
+    for z_start in ([guess] if guess is not None else []) + [None]:
         problem.set_state(state)
         z_start = problem.initial_guess() if z_start is None else z_start
         z, rep = newton(problem, z_start, tol, max_iterations, precond=pc)
-        _merge(report, rep)
+        report.merge(rep)
         if rep.converged:
             report.lam_reached = state.lam
             report.converged, report.status, report.residual = True, "converged", rep.residual
             return z, report
-        pc.lu = None
+        pc.invalidate()
     if not continuation:
         report.status, report.residual = rep.status, rep.residual
         return z, report
-    start = continuation_start(state, lam_start)
-    zs = start_guess(start) if start_guess is not None else None
-    problem.set_state(start)
+    first = continuation_start(state, start.lam_start)
+    zs = start.path_guess(first) if start.path_guess is not None else None
+    problem.set_state(first)
     z, rep = newton(problem, problem.initial_guess() if zs is None else zs, tol, max_iterations,
                     precond=pc)
-    _merge(report, rep)
+    report.merge(rep)
     if not rep.converged:
         report.status, report.residual = rep.status, rep.residual
         return z, report
-    return _walk(problem, z, start, state, tol, report, pc, max_iterations)
+    return _walk(problem, z, first, state, tol, report, pc, max_iterations)
 
 
 def continuation_start(state: State, lam_start=1.0) -> State:
@@ -115,7 +136,7 @@ def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations):
         zp = _predict(problem, path, t_next, s_next)
         problem.set_state(s_next)
         zt, rep = newton(problem, zp, tol, max_iterations, precond=pc)
-        _merge(report, rep)
+        report.merge(rep)
         report.continuation_steps += 1
         if rep.converged:
             z, t = zt, t_next
@@ -126,7 +147,7 @@ def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations):
                 step = min(step * 1.5, np.log(10.0) / scale)
         else:
             step *= 0.5
-            pc.lu = None
+            pc.invalidate()
             problem.set_state(path[-1][1])
             if step * scale < MIN_STEP:
                 lam = np.array([p[1].lam for p in path])
@@ -187,10 +208,3 @@ def fold_fit(lam, hmin):
                 return float(c0 - c1**2 / (4 * c2)), float(h_f)
     a, c = np.polyfit(lam, h**2, 1)      # H² = a (λ − λ_c)
     return (float(-c / a), 0.0) if a > 0 else None
-
-
-def _merge(total, part):
-    total.iterations += part.iterations
-    total.linear_iterations += part.linear_iterations
-    total.factorizations += part.factorizations
-    total.history.extend(part.history)

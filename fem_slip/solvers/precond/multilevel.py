@@ -1,6 +1,6 @@
 """Two-level preconditioner for large film grids: no dense fine-grid matrix.
 
-The dense reduced LU of ``newton.ReducedLU`` costs O(m³) flops and O(m²)
+The dense reduced LU of ``dense.ReducedLU`` costs O(m³) flops and O(m²)
 memory — fine up to a few thousand nodes. On larger grids the Jacobian is
 split by scale instead:
 
@@ -23,66 +23,56 @@ residuals, which are level-independent by the scaling of ``CoupledProblem``:
     e₁ = S⁻¹ r,  e₂ = e₁ + Π J_c⁻¹ W (r − J e₁),  e = e₂ + S⁻¹ (r − J e₂)
 
 with Π bilinear prolongation of nested grids and W full weighting (Πᵀ with
-rows averaged). Where the coarse grid itself is too large for a dense LU,
+rows averaged; ``model.transfer``). Where the coarse grid itself is too large for a dense LU,
 J_c⁻¹ is one cycle of the next level (a V-cycle over the hierarchy). GMRES on
 the exact matrix-free Jacobian (FFT) does the rest.
 Where GMRES still fails with a fresh cycle (near a fold or sticking point,
-where J is nearly singular), Newton uses the dense ``ReducedLU`` for that
-step if the grid is small enough (``fallback``).
+where J is nearly singular), Newton uses the ``fallback`` given at
+construction (the driver passes a dense ``ReducedLU`` on grids small enough
+for it) for that step.
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
 
-from . import repulsion
-from .film import sparse_lu
-from .newton import ReducedLU
+from ...model import repulsion
+from ...model.film import sparse_lu
+from ...model.transfer import injection, prolongation, restriction
+from .dense import ReducedLU
+from .protocol import Preconditioner
 
 NEAR_WIDTH = 1          # near-field window of the smoother [grid steps]
 
 
-def _interp_1d(nc: int) -> sp.csr_matrix:
-    """Linear interpolation from nc nodes to 2 nc − 1 nested nodes."""
-    nf = 2 * nc - 1
-    even, odd = np.arange(0, nf, 2), np.arange(1, nf, 2)
-    rows = np.concatenate([even, odd, odd])
-    cols = np.concatenate([even // 2, odd // 2, odd // 2 + 1])
-    vals = np.concatenate([np.ones(even.size), np.full(2 * odd.size, 0.5)])
-    return sp.csr_matrix((vals, (rows, cols)), shape=(nf, nc))
+class TwoLevel(Preconditioner):
+    """Two-grid (or, nested, multigrid) cycle on a coarse CoupledProblem."""
 
-
-class TwoLevel:
-    """Preconditioner with the interface of ReducedLU (refresh / solve / stale)."""
-
-    def __init__(self, coarse_problem, coarse_solver=None):
+    def __init__(self, coarse_problem, coarse_solver: Preconditioner | None = None,
+                 fallback: Preconditioner | None = None):
+        """coarse_problem: the CoupledProblem of the nested grid of half the
+        resolution (its pore-flow map set when permeable); coarse_solver: the
+        coarse Jacobian's inverse — by default its dense reduced LU in double
+        precision, or another TwoLevel (one cycle of it: the hierarchy becomes
+        a V-cycle); fallback: for hard steps (see the protocol)."""
+        super().__init__()
         self.coarse = coarse_problem
         gc = coarse_problem.grid
-        self.Pi = sp.kron(_interp_1d(gc.nx), _interp_1d(gc.ny), format="csr")   # fine nodes × coarse nodes
-        W = self.Pi.T.tocsr()
-        self.W = sp.diags(1.0 / np.asarray(W.sum(axis=1)).ravel()) @ W
+        self.Pi = prolongation(gc)                 # fine nodes × coarse nodes
+        self.W = restriction(gc)
         self.inject = None
-        self.lu = None
-        self.stale = False
-        self.factorizations = 0
-        self.lu_size = 0
-        self.size = None
-        self.fallback = None            # dense ReducedLU for hard steps (small grids only)
-        # the coarse Jacobian: its dense reduced LU (double: single precision would
-        # cap GMRES at ~1e-6), or on large coarse grids another TwoLevel (one
-        # cycle of it: the hierarchy becomes a V-cycle)
+        self._fallback = fallback
         self._lu_c = coarse_solver or ReducedLU(dtype=np.float64)
 
-    def refresh(self, problem, z):
-        from .coupled import DENSE_MAX
-        g, gc = problem.grid, self.coarse.grid
-        if self.fallback is None and g.size <= DENSE_MAX:
-            self.fallback = ReducedLU()
+    def fallback(self):
+        return self._fallback
+
+    def _build(self, problem, z) -> int:
+        g = problem.grid
         if self.inject is None:
-            i, j = np.divmod(np.arange(gc.size), gc.ny)
-            self.inject = (2 * i) * g.ny + 2 * j          # fine node of each coarse node
+            self.inject = injection(self.coarse.grid, g)
         s = problem.state
-        H, A, B = problem._film_blocks(z)
+        H, A, B = problem.film_blocks(z)
         P = problem.pressure(z)
         self.coarse.set_state(s)
         self._lu_c.refresh(self.coarse, self.coarse.pack(P[self.inject], H[self.inject]))
@@ -97,11 +87,7 @@ class TwoLevel:
             self._S_lu = sparse_lu(near_jacobian(problem, z, NEAR_WIDTH))
         self._matvec, _ = problem.jacobian_operator(z)
         self._g, self._n = g, problem.n_free
-        self.lu = True
-        self.lu_size = self._lu_c.lu_size
-        self.factorizations += 1
-        self.stale = False
-        self.size = problem.n_unknowns()
+        return self._lu_c.cost
 
     # -- pieces ---------------------------------------------------------------------
     def _smooth(self, r):
@@ -118,7 +104,7 @@ class TwoLevel:
         rc = (self.W @ full)[gc.free]
         if self._repulsive:
             rc = np.concatenate([rc, self.W @ r[n:]])
-        ec = self._lu_c.solve(rc)
+        ec = self._lu_c.apply(rc)
         nc = gc.free.size
         full_c = np.zeros(gc.size)
         full_c[gc.free] = ec[:nc]
@@ -127,7 +113,7 @@ class TwoLevel:
             e = np.concatenate([e, self.Pi @ ec[nc:]])
         return e
 
-    def solve(self, r):
+    def apply(self, r):
         e = self._smooth(r)
         e = e + self._coarse(r - self._matvec(e))
         return e + self._smooth(r - self._matvec(e))
@@ -139,14 +125,13 @@ def near_jacobian(problem, z, w):
     oscillatory error components, which see only nearby nodes."""
     s, g = problem.state, problem.grid
     f = g.free
-    H, A, B = problem._film_blocks(z)
+    H, A, B = problem.film_blocks(z)
     Kn = problem.K_near(w)
     App = A
     if s.permeable:
         pattern = Kn[f][:, f].tocoo()
-        Dn = sp.csr_matrix((problem._D_ff[pattern.row, pattern.col], (pattern.row, pattern.col)),
-                           shape=pattern.shape)
-        App = App + (problem.pore_factor / g.h**2) * Dn
+        App = App + sp.csr_matrix((problem.pore_block_entries(pattern.row, pattern.col),
+                                   (pattern.row, pattern.col)), shape=pattern.shape)
     if not s.repulsive:
         return (App + s.lam * (B @ Kn[:, f])).tocsr()
     d = repulsion.derivative(H, s.Cr, s.Lr)

@@ -32,7 +32,7 @@ def _csv(path: Path, header: list[str], cols) -> Path:
 
 def state_figures(res, out_dir, stem="state") -> list[Path]:
     """Profiles at Y = 0, the V map and the deflection split of a converged Result."""
-    from .coupled import problem_for
+    from ..driver import CACHE
     plt = _plt()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -73,7 +73,7 @@ def state_figures(res, out_dir, stem="state") -> list[Path]:
     plt.close(fig)
     written.append(_csv(out / f"{stem}_V_map.csv", ["X", "Y", "V"], [XX.ravel(), YY.ravel(), full["V"].ravel()]))
 
-    pb = problem_for(g)
+    pb = CACHE.problem(g)
     U_hyd = pb.elastic_apply(s.lam * res.P.ravel()).reshape(g.shape)
     U_rep = pb.elastic_apply(res.P_r.ravel()).reshape(g.shape)
     fig, a = plt.subplots(figsize=(6, 4))

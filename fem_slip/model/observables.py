@@ -1,4 +1,4 @@
-"""Observables of a steady state (FORMULATION.md), integrated with the film's
+"""Observables of a steady state (docs/formulation.md §6), integrated with the film's
 finite-element fields (Q1 P and H, exact quadrature of the Q1 products):
 
     H_min = min H                                    (units h0; nodal minimum)
@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import ufl
-from dolfinx import fem
 
+from ..fem import backend as fx
 from .film import FilmProblem
 
 
@@ -37,9 +37,9 @@ class ObservableForms:
         self.film = film
         P, H, V = film.P, film.H, film.V
         dx = ufl.dx(metadata={"quadrature_degree": 4})
-        self._drag = fem.form(-(P * H.dx(0) + 0.5 * H * P.dx(0) - 1.0 / (6.0 * H)) * dx)
-        self._load = fem.form(P * dx)
-        self._inflow = fem.form(V * dx)
+        self._drag = fx.compile_form(-(P * H.dx(0) + 0.5 * H * P.dx(0) - 1.0 / (6.0 * H)) * dx)
+        self._load = fx.compile_form(P * dx)
+        self._inflow = fx.compile_form(V * dx)
 
     def evaluate(self, P, H, V, R_over_h0: float) -> Observables:
         film, g = self.film, self.film.grid
@@ -49,7 +49,7 @@ class ObservableForms:
         i = int(np.argmin(H))
         return Observables(
             H_min=float(np.ravel(H)[i]), X_min=float(X.ravel()[i]), Y_min=float(Y.ravel()[i]),
-            F_D=factor * fem.assemble_scalar(self._drag),
-            F_L=factor * np.sqrt(R_over_h0) * fem.assemble_scalar(self._load),
-            Q=factor * fem.assemble_scalar(self._inflow),
+            F_D=factor * fx.assemble_scalar(self._drag),
+            F_L=factor * np.sqrt(R_over_h0) * fx.assemble_scalar(self._load),
+            Q=factor * fx.assemble_scalar(self._inflow),
         )

@@ -1,6 +1,6 @@
 """Reynolds film equation (R) by Q1 finite elements on the film grid.
 
-Strong form (dimensionless, FORMULATION.md):
+Strong form (dimensionless, docs/formulation.md §2):
 
     ∇·(H³ ∇P) = −∂H/∂X + V      in Ω₂,      P = P_B on ∂Ω₂ (B)
 
@@ -22,31 +22,29 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import ufl
-from dolfinx import fem
 
-from . import _dolfinx as dfx
+from ..fem import backend as fx
 from .grid import FilmGrid
 
 QUADRATURE_DEGREE = 4   # exact for the Q1 stiffness with a Q1 H³ up to O(h⁴) in smooth H
 
 
+def rigid_gap(X, Y):
+    """Gap of the undeformed particle, −1 + (X² + Y²)/2 (units h0; X, Y in r0)."""
+    return -1.0 + 0.5 * (np.asarray(X) ** 2 + np.asarray(Y) ** 2)
+
+
 def boundary_pressure(X, Y):
     """(B): outer solution of a rigid sphere sliding along a wall, P = X / (5 H²)
-    with the rigid gap H = −1 + (X² + Y²)/2 (U_Z = 0 there)."""
-    H = -1.0 + 0.5 * (X**2 + Y**2)
-    return X / (5.0 * H**2)
-
-
-def rigid_gap(X, Y):
-    """Gap of the undeformed particle, −1 + (X² + Y²)/2 (units h0)."""
-    return -1.0 + 0.5 * (X**2 + Y**2)
+    with the rigid gap H (U_Z = 0 there); units P_c."""
+    return X / (5.0 * rigid_gap(X, Y) ** 2)
 
 
 def grid_node_of_dof(space, x0: float, y0: float, h: float, ny: int) -> np.ndarray:
     """Row-major grid node index (i * ny + j) of every dof of a Q1 space on a
     uniform rectangle with lower-left corner (x0, y0) and spacing h (the dof
     coordinates are exact multiples of h)."""
-    xy = space.tabulate_dof_coordinates()[:, :2]
+    xy = fx.dof_coordinates(space)[:, :2]
     i = np.rint((xy[:, 0] - x0) / h).astype(int)
     j = np.rint((xy[:, 1] - y0) / h).astype(int)
     return i * ny + j
@@ -58,22 +56,22 @@ class FilmProblem:
     def __init__(self, grid: FilmGrid):
         self.grid = grid
         g = grid
-        self.mesh = dfx.rectangle_quads(-g.L, g.L, g.y0, g.L, g.nx - 1, g.ny - 1)
-        self.space = dfx.lagrange_space(self.mesh, 1)
+        self.mesh = fx.rectangle_quads(-g.L, g.L, g.y0, g.L, g.nx - 1, g.ny - 1)
+        self.space = fx.lagrange_space(self.mesh, 1)
         self.node_of_dof = grid_node_of_dof(self.space, -g.L, g.y0, g.h, g.ny)
         assert np.array_equal(np.sort(self.node_of_dof), np.arange(g.size)), "dof map is not a bijection"
 
-        self.P = fem.Function(self.space, name="P")
-        self.H = fem.Function(self.space, name="H")
-        self.V = fem.Function(self.space, name="V")
+        self.P = fx.function(self.space, "P")
+        self.H = fx.function(self.space, "H")
+        self.V = fx.function(self.space, "V")
         phi = ufl.TestFunction(self.space)
         du = ufl.TrialFunction(self.space)
         dx = ufl.dx(metadata={"quadrature_degree": QUADRATURE_DEGREE})
         P, H, V = self.P, self.H, self.V
         F = (H**3 * ufl.inner(ufl.grad(P), ufl.grad(phi)) + H * phi.dx(0) + V * phi) * dx
-        self._F = fem.form(F)
-        self._dFdP = fem.form(ufl.derivative(F, P, du))
-        self._dFdH = fem.form(ufl.derivative(F, H, du))
+        self._F = fx.compile_form(F)
+        self._dFdP = fx.MatrixAssembler(fx.compile_form(ufl.derivative(F, P, du)))
+        self._dFdH = fx.MatrixAssembler(fx.compile_form(ufl.derivative(F, H, du)))
         # permutation matrix dof → node, applied to assembled matrices
         n = g.size
         self._perm = sp.csr_matrix((np.ones(n), (self.node_of_dof, np.arange(n))), shape=(n, n))
@@ -81,23 +79,23 @@ class FilmProblem:
     # -- nodal values in grid order -------------------------------------------------
     def set_fields(self, P, H, V=None):
         """Copy nodal arrays (grid order, any shape with g.size entries) into the FE functions."""
-        self.P.x.array[:] = np.ravel(P)[self.node_of_dof]
-        self.H.x.array[:] = np.ravel(H)[self.node_of_dof]
-        self.V.x.array[:] = 0.0 if V is None else np.ravel(V)[self.node_of_dof]
+        fx.values(self.P)[:] = np.ravel(P)[self.node_of_dof]
+        fx.values(self.H)[:] = np.ravel(H)[self.node_of_dof]
+        fx.values(self.V)[:] = 0.0 if V is None else np.ravel(V)[self.node_of_dof]
 
     def residual(self) -> np.ndarray:
         """F(P, H; φ_i) for every node i (grid order; Dirichlet rows included)."""
         out = np.empty(self.grid.size)
-        out[self.node_of_dof] = dfx.assemble_vector(self._F)
+        out[self.node_of_dof] = fx.assemble_vector(self._F)
         return out
 
     def jacobian_P(self) -> sp.csr_matrix:
         """∂F_i/∂P_j (grid order): the H³-weighted stiffness matrix."""
-        return self._to_grid(dfx.assemble_csr(self._dFdP))
+        return self._to_grid(self._dFdP.csr())
 
     def jacobian_H(self) -> sp.csr_matrix:
         """∂F_i/∂H_j (grid order): 3H² ∇P·∇φ_i ψ_j + ψ_j ∂φ_i/∂X."""
-        return self._to_grid(dfx.assemble_csr(self._dFdH))
+        return self._to_grid(self._dFdH.csr())
 
     def _to_grid(self, m):
         return (self._perm @ m @ self._perm.T).tocsr()
@@ -106,7 +104,7 @@ class FilmProblem:
         """Consistent Q1 mass matrix ∫ φ_i φ_j (grid order), assembled once."""
         if not hasattr(self, "_mass"):
             u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
-            self._mass = self._to_grid(dfx.assemble_csr(fem.form(u * v * ufl.dx)))
+            self._mass = self._to_grid(fx.assemble_csr(fx.compile_form(u * v * ufl.dx)))
         return self._mass
 
     def flux_field(self, load):

@@ -1,0 +1,337 @@
+"""The driver: ``solve(state, grid, solver, pore)`` — one steady state, from
+options to a ``Result``. It owns the policy (which preconditioner, which
+start), the grid hierarchy of grid sequencing and the in-memory cache of
+problems and pore-flow maps; the numerics are below it (``model``,
+``solvers``).
+
+Policy, measured (docs/solver.md, docs/performance.md):
+
+* Newton starts from the solution on the grid of half the resolution,
+  solved the same way, recursively down to SEQUENCE_MIN_N — a loop over the
+  grid hierarchy, coarsest first; a level solves to SEQUENCE_TOL only (it is
+  just a guess) and by direct Newton only. If a level fails, the next one
+  starts from the Hertz-like guess; if the finest level's direct solve fails,
+  continuation takes over (``solvers.continuation``), its first state guessed
+  from the coarser levels.
+* Preconditioner: the dense reduced LU (``precond.ReducedLU``) up to
+  DENSE_MAX nodes at C_r = 0 below TWO_LEVEL_MIN nodes; else the multilevel
+  cycle (``precond.TwoLevel``) with the dense LU as its fallback for hard
+  steps on grids up to DENSE_MAX.
+* A permeable state builds its pore-flow map once per (grid, options) and
+  keeps it in the cache; an impermeable one never builds one; coarse
+  sequencing levels and preconditioner levels use the `coarse` cap.
+"""
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from dataclasses import replace
+
+import numpy as np
+
+from .io.result import Result
+from .model import repulsion
+from .model.coupled import CoupledProblem
+from .model.grid import FilmGrid
+from .model.porous.bem_map import DarcyBEM
+from .model.porous.fem_map import DarcyFEM
+from .model.porous.meshes import CapMeshSpec
+from .model.transfer import prolong_field
+from .options import CAP_PRESETS, PoreFlowOptions, SolverOptions
+from .params import ParameterError, State
+from .solvers.continuation import Start, solve_state
+from .solvers.picard import picard
+from .solvers.precond import ReducedLU, TwoLevel
+from .solvers.report import residual_norm
+
+DENSE_MAX = 3000        # grid nodes above which Newton never uses the dense reduced LU
+TWO_LEVEL_MIN = 1500    # grid nodes from which C_r = 0 uses the two-level preconditioner
+SEQUENCE_MIN_N = 10     # coarsest level of grid sequencing (h = L/10 = 0.3 on L = 3)
+SEQUENCE_TOL = 1e-6     # residual of a sequencing level: only a starting guess, whose
+                        # interpolation error (residual ~5 on the next grid) dwarfs it
+
+
+# -- the in-memory cache ------------------------------------------------------------
+class Cache:
+    """Problems (compiled film forms, elastic operator and its dense matrix) per
+    film grid and pore-flow maps per (grid, engine, cap, degree, far condition),
+    each kept in least-recently-used order up to its size limit. A problem is
+    reused by every state on its grid, a map by every permeable state; neither
+    depends on λ, κ̄ or C_r. ``clear()`` empties both (the on-disk map store,
+    ``fem_slip.model.porous.fem_map.MAP_STORE``, is separate)."""
+
+    def __init__(self, max_problems: int = 12, max_maps: int = 8):
+        for name, v in (("max_problems", max_problems), ("max_maps", max_maps)):
+            if int(v) != v or v < 1:
+                raise ParameterError(f"{name}={v!r} is out of range; valid range: integer >= 1")
+        self.max_problems, self.max_maps = int(max_problems), int(max_maps)
+        self._problems: OrderedDict = OrderedDict()
+        self._maps: OrderedDict = OrderedDict()
+
+    @staticmethod
+    def _get(store, key, limit, build):
+        if key in store:
+            store.move_to_end(key)
+            return store[key]
+        value = store[key] = build()
+        while len(store) > limit:
+            store.popitem(last=False)
+        return value
+
+    def problem(self, grid: FilmGrid) -> CoupledProblem:
+        """The CoupledProblem of `grid` (built on first use)."""
+        return self._get(self._problems, grid, self.max_problems, lambda: CoupledProblem(grid))
+
+    def pore_map(self, grid: FilmGrid, pore: PoreFlowOptions):
+        """The pore-flow map of `grid` for options `pore` (built on first use)."""
+        spec = cap_spec(grid, pore) if pore.engine == "fem" else None
+        key = (grid, pore.engine, spec, pore.degree, pore.far_bc)
+        if pore.engine == "bem":
+            build = lambda: DarcyBEM(grid, film=self.problem(grid).film)
+        else:
+            build = lambda: DarcyFEM(grid, spec, pore.degree, pore.far_bc)
+        return self._get(self._maps, key, self.max_maps, build)
+
+    def clear(self):
+        self._problems.clear()
+        self._maps.clear()
+
+    def info(self) -> dict:
+        return {"problems": [g.name for g in self._problems],
+                "pore_maps": [f"{k[0].name}/{k[1]}" for k in self._maps],
+                "max_problems": self.max_problems, "max_maps": self.max_maps}
+
+
+CACHE = Cache()
+
+
+def clear_cache():
+    """Empty the default in-memory cache (problems and pore-flow maps)."""
+    CACHE.clear()
+
+
+def cap_spec(grid: FilmGrid, pore: PoreFlowOptions) -> CapMeshSpec:
+    """The cap mesh of a FEM pore-flow map: pore.cap (a preset name or a
+    CapMeshSpec), else the cap preset named like the film grid, else `default`."""
+    if isinstance(pore.cap, CapMeshSpec):
+        return pore.cap
+    name = pore.cap or (grid.name if grid.name in CAP_PRESETS else "default")
+    return CapMeshSpec.preset(name, geometry=pore.geometry)
+
+
+# -- grids --------------------------------------------------------------------------
+def resolve_grid(grid, state: State) -> FilmGrid:
+    """A FilmGrid from a preset name, "auto" (``FilmGrid.auto``: `default`,
+    refined for a neutral-wall weak flow it cannot resolve) or a FilmGrid;
+    checks that λ is in the grid's range."""
+    if isinstance(grid, str):
+        grid = FilmGrid.auto(state) if grid == "auto" else FilmGrid.preset(grid)
+    elif not isinstance(grid, FilmGrid):
+        raise TypeError("grid must be a preset name, 'auto' or a FilmGrid")
+    if state.lam > grid.lam_max:
+        raise ParameterError(f"lam={state.lam:g} is out of range for the film grid {grid.name!r}; "
+                             f"valid range: lam <= {grid.lam_max:g} (use a larger domain, e.g. preset default)")
+    return grid
+
+
+def coarser_grid(grid: FilmGrid) -> FilmGrid | None:
+    """The next level of grid sequencing: same domain, half the resolution (its
+    nodes are every other node of `grid`), or None below SEQUENCE_MIN_N."""
+    if grid.n % 2 or grid.n // 2 < SEQUENCE_MIN_N:
+        return None
+    return FilmGrid(grid.L, grid.n // 2, grid.symmetric, name=f"{grid.name}/2", lam_max=grid.lam_max)
+
+
+def hierarchy(grid: FilmGrid) -> list[FilmGrid]:
+    """[grid, coarser_grid(grid), …] down to the coarsest sequencing level."""
+    levels = [grid]
+    while (c := coarser_grid(levels[-1])) is not None:
+        levels.append(c)
+    return levels
+
+
+def uses_two_level(state: State, grid: FilmGrid) -> bool:
+    """Multilevel rather than dense reduced LU: on grids above DENSE_MAX;
+    with repulsion always (its m × m reduction costs m³ per refresh, the
+    two-level cycle a coarse LU and sparse solves — 1.5–4× faster from
+    `coarse` up, measured); at C_r = 0 from TWO_LEVEL_MIN nodes (`default`:
+    2–3× faster than the dense Schur LU; on `coarse` the dense LU is 15–50 %
+    faster). Needs a coarser grid."""
+    return ((grid.size > DENSE_MAX or state.repulsive or grid.size >= TWO_LEVEL_MIN)
+            and coarser_grid(grid) is not None)
+
+
+def coarse_pore(pore: PoreFlowOptions) -> PoreFlowOptions:
+    """Pore-flow options of a coarse level (sequencing or preconditioner): the
+    coarse cap, as it only serves a guess or a correction."""
+    return pore.with_(cap="coarse") if pore.engine == "fem" else pore
+
+
+# -- one level ------------------------------------------------------------------------
+class _Level:
+    """A grid of the hierarchy set up for a state: its problem (with the
+    pore-flow map when needed) and its preconditioner factory."""
+
+    def __init__(self, grid, state, pore, needs_map, cache):
+        self.grid, self.state = grid, state
+        self.problem = cache.problem(grid)
+        self.map = cache.pore_map(grid, pore) if needs_map else None
+        if self.map is not None:          # impermeable states never read the map: keep it
+            self.problem.set_darcy(self.map)
+        if uses_two_level(state, grid):
+            cpore = coarse_pore(pore)
+            self.precond = lambda: _multilevel(grid, cpore, needs_map, cache)
+        else:
+            self.problem.K                # the dense elastic matrix, before the timer starts
+            self.precond = None
+
+
+def _multilevel(grid, pore, needs_map, cache) -> TwoLevel:
+    """TwoLevel on the coarser grid, nested (a V-cycle) while that grid is too
+    large for a dense LU; the dense LU as fallback on grids small enough."""
+    cg = coarser_grid(grid)
+    cpb = cache.problem(cg)
+    if needs_map:
+        cpb.set_darcy(cache.pore_map(cg, pore))
+    inner = (_multilevel(cg, pore, needs_map, cache)
+             if cg.size > DENSE_MAX and coarser_grid(cg) is not None else None)
+    return TwoLevel(cpb, inner, fallback=ReducedLU() if grid.size <= DENSE_MAX else None)
+
+
+def _prolonged(problem, res_problem, z_coarse):
+    """The converged coarse state z_coarse of res_problem prolonged onto the
+    nested finer grid of `problem` (at its current state) as an unknown vector.
+
+    Cubic midpoint interpolation: the fine-grid residual of the guess is 5×
+    smaller than with bilinear interpolation (4.8 → 0.96 on `default`,
+    C_r = 2), which saves a fine Newton iteration with repulsion. A cubic gap
+    that undershoots (below half the coarse minimum near contact) falls back
+    to bilinear. The Dirichlet data (B) are exact."""
+    grid, sym = problem.grid, problem.grid.symmetric
+    Pc, Hc = (a.reshape(res_problem.grid.shape) for a in res_problem.fields(z_coarse))
+    P = prolong_field(Pc, sym, cubic=True)
+    H = prolong_field(Hc, sym, cubic=True)
+    if H.min() <= 0.5 * Hc.min():
+        H = prolong_field(Hc, sym, cubic=False)
+    P, H = P.ravel(), H.ravel()
+    P[grid.boundary] = problem.P_boundary[grid.boundary]
+    return problem.pack(P, H)
+
+
+def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, continuation, start=None):
+    """Solve `state` on levels (coarsest first), each level started from the
+    previous one's converged solution. Only the last level may continue
+    (`continuation`), and only it uses `start` and the full tolerance.
+    Returns (level, z, report) of the last level."""
+    prev = None                                   # (problem, z) of the last converged level
+    coarse_iterations = 0
+    for k, grid in enumerate(levels):
+        top = k == len(levels) - 1
+        level = _Level(grid, state, pore if top else coarse_pore(pore), needs_map, cache)
+        problem = level.problem
+        tol = solver.tol if top else max(solver.tol, SEQUENCE_TOL)
+        tol_guess = max(solver.tol, SEQUENCE_TOL)
+        begin = Start(lam_start=min(1.0, grid.lam_max))
+        if prev is not None:
+            problem.set_state(state)
+            begin.guess = _prolonged(problem, *prev)
+        elif top and k > 0:
+            # the coarse levels failed: the first state of a continuation path
+            # (impermeable, neutral wall) is guessed from them instead
+            begin.path_guess = _path_guess(problem, levels[:-1], solver.with_(tol=tol_guess), cache)
+        if top and start is not None:
+            if np.shape(start.P) != grid.shape or not getattr(start, "converged", False):
+                raise ValueError("start must be a converged state (state, P, H) on the same grid")
+            begin.state = start.state
+            problem.set_state(start.state)
+            begin.z0 = problem.pack(np.ravel(start.P), np.ravel(start.H))
+        z, report = solve_state(problem, state, begin, tol=tol, max_iterations=solver.max_iterations,
+                                continuation=continuation and top, precond=level.precond)
+        if not top:
+            coarse_iterations += report.iterations
+            prev = (problem, z) if report.converged else None
+    report.coarse_iterations = coarse_iterations
+    return level, z, report
+
+
+def _path_guess(problem, levels, solver, cache):
+    """Guess for the first state of a continuation path (impermeable, neutral
+    wall: no pore-flow map) from its solution on the coarser levels."""
+    def guess(start):
+        level, z, report = _sequence(start, levels, solver, PoreFlowOptions(), False, cache, False)
+        if not report.converged:
+            return None
+        problem.set_state(start)
+        return _prolonged(problem, level.problem, z)
+    return guess
+
+
+# -- the public entry point --------------------------------------------------------------
+def solve(state: State, grid="default", solver: SolverOptions | None = None,
+          pore: PoreFlowOptions | None = None, *, start=None, cache: Cache | None = None) -> Result:
+    """Steady state of `state` (docs/formulation.md) on a film grid.
+
+    grid    a preset name (``meshes/film_presets.toml``: coarse, default, fine,
+            xfine, weak), "auto" (`default`, refined when a neutral-wall weak
+            flow needs it) or a ``FilmGrid``
+    solver  ``SolverOptions`` (Newton by default; Picard as the published baseline)
+    pore    ``PoreFlowOptions`` of the pore-flow map (used for κ̄ > 0 only: an
+            impermeable state does no 3D work)
+    start   a converged state on the same grid to continue from (a Result, or
+            anything with .state, .P, .H, .converged; sweeps use it)
+    cache   where problems and maps are kept (default: the module's ``CACHE``)
+
+    Returns a ``Result`` (fields, observables, solver report). A
+    non-converged result has ``converged == False`` and must not be used as
+    a solution (the CLI writes nothing then); its ``last_converged`` is the
+    last converged state of a continuation path (or None)."""
+    if not isinstance(state, State):
+        raise TypeError("state must be a fem_slip.State")
+    solver = SolverOptions() if solver is None else solver
+    pore = PoreFlowOptions() if pore is None else pore
+    if not isinstance(solver, SolverOptions) or not isinstance(pore, PoreFlowOptions):
+        raise TypeError("solver must be SolverOptions and pore PoreFlowOptions")
+    cache = CACHE if cache is None else cache
+    grid = resolve_grid(grid, state)
+    needs_map = state.permeable or (start is not None and start.state.permeable)
+    if solver.solver == "picard":
+        level = _Level(grid, state, pore, needs_map, cache)
+        problem = level.problem
+        t0 = time.perf_counter()
+        problem.set_state(state)
+        z0 = problem.initial_guess() if start is None else problem.pack(start.P.ravel(), start.H.ravel())
+        z, report = picard(problem, z0, solver.tol, omega=solver.picard_omega, rule=solver.picard_rule,
+                           max_iterations=solver.picard_max_iterations)
+        report.solver = "picard"
+    else:
+        levels = hierarchy(grid)[::-1] if solver.sequence and start is None else [grid]
+        # set up the finest level first (its forms, map and dense K before the timer)
+        _Level(grid, state, pore, needs_map, cache)
+        t0 = time.perf_counter()
+        level, z, report = _sequence(state, levels, solver, pore, needs_map, cache,
+                                     solver.continuation, start)
+        problem = level.problem
+    wall = time.perf_counter() - t0
+    res = _result(problem, state, z, report, wall, level.map)
+    if not res.converged and problem.state != state and report.lam_reached is not None:
+        # the path stopped early: problem sits at its last converged state
+        rn = residual_norm(problem.residual(z))
+        if rn <= solver.tol:
+            rep = replace(report, converged=True, status="converged", residual=rn, history=[])
+            res.last_converged = _result(problem, problem.state, z, rep, wall, level.map)
+    return res
+
+
+def _result(problem, state, z, report, wall, dmap) -> Result:
+    P, H = problem.fields(z)
+    s = problem.state
+    P_r = repulsion.pressure(H, s.Cr, s.Lr)
+    U_Z = problem.deflection(P, H)
+    V = problem.film.flux_field(problem.pore_load(P)) if s.permeable else 0.0 * P
+    obs = problem.observables.evaluate(P, H, V, s.R_over_h0)
+    shape = problem.grid.shape
+    return Result(state=state, grid=problem.grid, report=report, observables=obs,
+                  P=P.reshape(shape), H=H.reshape(shape), U_Z=U_Z.reshape(shape),
+                  P_r=P_r.reshape(shape), V=V.reshape(shape),
+                  wall_time_s=wall, n_unknowns=problem.n_unknowns(),
+                  darcy=None if dmap is None else dmap.info)

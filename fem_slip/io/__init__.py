@@ -1,0 +1,3 @@
+"""Input and output of results: ``result.Result`` (fields, observables,
+solver report; JSON/NPZ/XDMF), ``files`` (field files, XDMF writers),
+``compare`` (cross-validation of two solutions)."""

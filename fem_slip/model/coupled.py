@@ -1,0 +1,264 @@
+"""Coupled steady state of film (R), gap (G), deflection (E), repulsion (D) and
+pore flow (P): the discrete system — residual, exact Jacobian (dense and
+matrix-free) and the blocks a solver or preconditioner needs
+(docs/formulation.md; docs/solver.md for the solvers built on it).
+
+Unknowns (nodal values on the film grid):
+  * C_r = 0: z = P on the free nodes. The gap is then an affine function of P,
+    H = H_rigid + λ K P, so it is eliminated exactly (no repulsion work at all).
+  * C_r > 0: z = (P_free, H) with the gap equation as a second block.
+
+Residual (both blocks O(1) for all λ):
+  r_P = [F(P, H; φ_i) + c (D P + d0)_i] / h²      film (+ pore-flow load), free nodes
+  r_H = H − H_rigid − K (λ P + P_r(H))            gap, in units of h0, all nodes
+
+Exact Jacobian
+  [ (A + c D)/h²  B/h²             ]   A = ∂F/∂P (H³ stiffness), B = ∂F/∂H (sparse),
+  [ −λ K_{:,f}    I − K diag(P_r')  ]   K the dense elastic matrix (half grid),
+                                       c D the pore-flow map (κ̄ > 0 only)
+(for C_r = 0 the Schur form (A + c D + λ B K_{:,f}) / h²), available dense
+(``jacobian``) and matrix-free with K applied by FFT (``jacobian_operator``).
+
+Accessors for solvers (nothing outside reads a private attribute):
+``film_blocks(z)`` (H, A/h², B/h² of an iterate), ``pore_scale`` (c/h²),
+``pore_block()`` ((c/h²) D_ff dense), ``pore_block_entries(rows, cols)``,
+``film_pressure_block(A)`` (A/h² + (c/h²) D_ff as an operator), ``K``,
+``K_near(w)``.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..analytic import hertz_load
+from ..params import State
+from . import repulsion
+from .elastic import ElasticOperator, SymmetricElasticOperator
+from .film import FilmProblem, boundary_pressure, rigid_gap
+from .grid import FilmGrid
+from .observables import ObservableForms
+
+
+class FilmBlocks(NamedTuple):
+    """The film's Jacobian blocks at an iterate, in residual units (/h²)."""
+    H: np.ndarray            # the gap of the iterate (all nodes)
+    A: sp.csr_matrix         # ∂r_P/∂P without pore flow: free rows × free columns
+    B: sp.csr_matrix         # ∂r_P/∂H: free rows × all nodes
+
+
+class CoupledProblem:
+    """Residual and Jacobian of the coupled system for one grid; the film forms,
+    the elastic operator and its dense matrix are built once per grid and
+    reused for every state."""
+
+    def __init__(self, grid: FilmGrid):
+        self.grid = grid
+        self.film = FilmProblem(grid)
+        self.observables = ObservableForms(self.film)
+        # on the half grid the mirror image is folded into the operator
+        Op = SymmetricElasticOperator if grid.symmetric else ElasticOperator
+        self.elastic = Op(grid.nx, grid.ny, grid.h)
+        X, Y = grid.XY
+        self.H_rigid = rigid_gap(X, Y).ravel()
+        b = grid.boundary
+        self.P_boundary = np.zeros(grid.size)
+        self.P_boundary[b] = boundary_pressure(X.ravel()[b], Y.ravel()[b])
+        self._K = None
+        self._K_near = {}
+        self.state: State | None = None
+        self.darcy = None                # a DarcyFEM/DarcyBEM map (dense D, d0) for κ̄ > 0
+        self._D_ff = None
+        self._blocks = None              # (state, z, blocks) of the last film_blocks call
+
+    def set_darcy(self, darcy):
+        """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0."""
+        if darcy is self.darcy and (darcy is None or self._D_ff is not None):
+            return
+        self.darcy = darcy
+        self._D_ff = None if darcy is None else darcy.D[np.ix_(self.grid.free, self.grid.free)]
+
+    @property
+    def pore_factor(self) -> float:
+        """c = 12 κ̄ (R/h0)^{1/2}; the pore-flow load is b = c (D P + d0)."""
+        s = self.state
+        return 12.0 * s.kappa * np.sqrt(s.R_over_h0)
+
+    @property
+    def pore_scale(self) -> float:
+        """c / h²: the pore-flow block of the scaled film residual is (c/h²) D_ff."""
+        return self.pore_factor / self.grid.h**2
+
+    def _need_map(self):
+        if self.darcy is None:
+            raise RuntimeError("κ̄ > 0 needs a pore-flow map: CoupledProblem.set_darcy(...)")
+
+    def pore_block(self) -> np.ndarray:
+        """(c/h²) D_ff, dense (free × free): ∂(pore load)/∂P in residual units."""
+        self._need_map()
+        return self.pore_scale * self._D_ff
+
+    def pore_block_entries(self, rows, cols) -> np.ndarray:
+        """Entries (c/h²) D_ff[rows, cols] (free-node indices), for sparse windows."""
+        self._need_map()
+        return self.pore_scale * self._D_ff[rows, cols]
+
+    def film_pressure_block(self, A):
+        """∂r_P/∂P at the current state as an operator: the film block A (from
+        ``film_blocks``) plus the dense pore-flow block, which is scaled per
+        product rather than copied (it is n × n). A itself when impermeable."""
+        if not self.state.permeable:
+            return A
+        self._need_map()
+        return _SumOperator(A, self._D_ff, self.pore_scale)
+
+    def pore_load(self, P):
+        """b_j = ∫ V φ_j for film pressure P (zeros for κ̄ = 0: no 3D work)."""
+        if not self.state.permeable:
+            return np.zeros(self.grid.size)
+        self._need_map()
+        return self.pore_factor * (self.darcy.D @ P + self.darcy.d0)
+
+    @property
+    def K(self) -> np.ndarray:
+        if self._K is None:
+            self._K = self.elastic.dense()
+        return self._K
+
+    def K_near(self, w: int):
+        """Sparse near field (|Δi|, |Δj| ≤ w) of K, cached per width."""
+        if w not in self._K_near:
+            self._K_near[w] = self.elastic.near(w)
+        return self._K_near[w]
+
+    def set_state(self, state: State):
+        self.state = state
+
+    # -- unknowns ↔ fields -------------------------------------------------------
+    @property
+    def n_free(self) -> int:
+        return self.grid.free.size
+
+    def n_unknowns(self) -> int:
+        return self.n_free + (self.grid.size if self.state.repulsive else 0)
+
+    def pressure(self, z):
+        P = self.P_boundary.copy()
+        P[self.grid.free] = z[: self.n_free]
+        return P
+
+    def deflection(self, P, H=None):
+        s = self.state
+        q = s.lam * P + (repulsion.pressure(H, s.Cr, s.Lr) if s.repulsive else 0.0)
+        return self.elastic_apply(q)
+
+    def fields(self, z):
+        """(P, H) nodal arrays for the unknown vector z."""
+        P = self.pressure(z)
+        if self.state.repulsive:
+            H = z[self.n_free:].copy()
+        else:
+            H = self.H_rigid + self.deflection(P)
+        return P, H
+
+    def pack(self, P, H):
+        z = P[self.grid.free]
+        return np.concatenate([z, H]) if self.state.repulsive else z.copy()
+
+    # -- residual and Jacobian ----------------------------------------------------
+    def residual(self, z):
+        P, H = self.fields(z)
+        self.film.set_fields(P, H)
+        r = self.film.residual()
+        if self.state.permeable:
+            r += self.pore_load(P)
+        r_P = r[self.grid.free] / self.grid.h**2
+        if not self.state.repulsive:
+            return r_P
+        r_H = H - self.H_rigid - self.deflection(P, H)
+        return np.concatenate([r_P, r_H])
+
+    def film_blocks(self, z) -> FilmBlocks:
+        """(H, A/h², B/h²): the film's Jacobian blocks at z, free rows (A also
+        free columns), assembled with the fields of z. The last result is kept:
+        a Newton step asks for the blocks of the same iterate twice (the
+        preconditioner and the matrix-free Jacobian)."""
+        c = self._blocks
+        if c is not None and c[0] == self.state and np.array_equal(c[1], z):
+            return c[2]
+        f, h2 = self.grid.free, self.grid.h**2
+        P, H = self.fields(z)
+        self.film.set_fields(P, H)
+        out = FilmBlocks(H, self.film.jacobian_P()[f][:, f] / h2, self.film.jacobian_H()[f] / h2)
+        self._blocks = (self.state, z.copy(), out)
+        return out
+
+    def jacobian(self, z):
+        """Dense exact Jacobian at z."""
+        s, f = self.state, self.grid.free
+        H, A, B = self.film_blocks(z)
+        K = self.K
+        App = A.toarray()
+        if s.permeable:
+            App += self.pore_block()
+        if not s.repulsive:
+            J = B @ (s.lam * K[:, f])
+            J += App
+            return J
+        n, m = f.size, self.grid.size
+        J = np.empty((n + m, n + m))
+        J[:n, :n] = App
+        J[:n, n:] = B.toarray()
+        J[n:, :n] = -s.lam * K[:, f]
+        J[n:, n:] = -K * repulsion.derivative(H, s.Cr, s.Lr)[None, :]
+        J[n:, n:][np.diag_indices(m)] += 1.0
+        return J
+
+    def jacobian_operator(self, z):
+        """Exact Jacobian-vector product at z, matrix-free: sparse film blocks
+        and the elastic operator by FFT (nothing dense)."""
+        s, f = self.state, self.grid.free
+        H, A, B = self.film_blocks(z)
+        n, m = f.size, self.grid.size
+        A = self.film_pressure_block(A)
+
+        def embed(v):
+            e = np.zeros(m)
+            e[f] = v
+            return e
+
+        if not s.repulsive:
+            def matvec(v):
+                return A @ v + B @ (s.lam * self.elastic_apply(embed(v)))
+            return matvec, n
+        dPr = repulsion.derivative(H, s.Cr, s.Lr)
+
+        def matvec(v):
+            v1, v2 = v[:n], v[n:]
+            return np.concatenate([A @ v1 + B @ v2,
+                                   v2 - self.elastic_apply(s.lam * embed(v1) + dPr * v2)])
+        return matvec, n + m
+
+    def elastic_apply(self, q):
+        return self.elastic.apply(np.reshape(q, self.grid.shape)).ravel()
+
+    # -- initial guess -------------------------------------------------------------
+    def initial_guess(self, eps: float = 1.0):
+        """Hertz-like start: the Hertz load (contact radius 1, indentation 1)
+        scaled by (1 + eps) lifts the gap to ≥ eps/2 > 0 everywhere."""
+        X, Y = self.grid.XY
+        q = (1.0 + eps) * hertz_load(np.hypot(X, Y)).ravel()
+        P = self.P_boundary.copy()
+        P[self.grid.free] = q[self.grid.free] / self.state.lam
+        return self.pack(P, self.H_rigid + self.elastic_apply(q))
+
+
+class _SumOperator:
+    """sparse + scale · dense, applied to vectors."""
+
+    def __init__(self, sparse, dense, scale):
+        self.sparse, self.dense, self.scale = sparse, dense, scale
+
+    def __matmul__(self, v):
+        return self.sparse @ v + self.scale * (self.dense @ v)

@@ -1,0 +1,106 @@
+"""How to solve a state: small immutable option objects, validated once.
+
+``SolverOptions`` say which nonlinear solver runs and when it stops;
+``PoreFlowOptions`` say how the pore-flow map (P) of a permeable particle is
+built. Both are plain data (layer 0: no numerics imported); the driver
+(``fem_slip.driver.solve``) reads them, the CLI builds them from its flags.
+Every invalid value raises ``ParameterError`` naming the option and its range.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from .params import ParameterError, _check
+
+SOLVERS = ("newton", "picard")
+PICARD_RULES = ("residual", "published")
+ENGINES = ("fem", "bem")
+GEOMETRIES = ("halfspace", "sphere")
+FAR_BCS = ("robin", "dirichlet")
+CAP_PRESETS = ("coarse", "default", "fine")
+
+
+def _choice(name, value, valid):
+    if value not in valid:
+        raise ParameterError(f"{name}={value!r} is unknown; valid: {', '.join(valid)}")
+    return value
+
+
+def _integer(name, value, low):
+    if isinstance(value, bool) or int(value) != value or value < low:
+        raise ParameterError(f"{name}={value!r} is out of range; valid range: integer >= {low}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Nonlinear solver and stopping rule.
+
+    solver          newton (Newton–GMRES, continuation when a direct solve fails)
+                    | picard (the published under-relaxed fixed point, baseline)
+    tol             full-system residual (max norm of the scaled residual) at
+                    which a state counts as converged, 0 < tol < 1
+    max_iterations  Newton iterations per solve / continuation step, >= 1
+    picard_omega    under-relaxation of the deflection, 0 < omega <= 1
+    picard_rule     residual (tol, as Newton) | published (pressure change / forces)
+    picard_max_iterations  fixed-point iterations, >= 1
+    sequence        Newton starts from the solution on the grid of half the
+                    resolution (recursively: grid sequencing)
+    continuation    when the direct solve fails, continue from an easy state
+                    (natural-parameter continuation in C_r, κ̄, log λ)
+    """
+    solver: str = "newton"
+    tol: float = 1e-8
+    max_iterations: int = 40
+    picard_omega: float = 0.1
+    picard_rule: str = "residual"
+    picard_max_iterations: int = 20000
+    sequence: bool = True
+    continuation: bool = True
+
+    def __post_init__(self):
+        _choice("solver", self.solver, SOLVERS)
+        _choice("picard_rule", self.picard_rule, PICARD_RULES)
+        object.__setattr__(self, "tol", _check("tol", self.tol, lambda v: 0 < v < 1, "0 < tol < 1"))
+        object.__setattr__(self, "picard_omega", _check("picard_omega", self.picard_omega,
+                                                        lambda v: 0 < v <= 1, "0 < omega <= 1"))
+        object.__setattr__(self, "max_iterations", _integer("max_iterations", self.max_iterations, 1))
+        object.__setattr__(self, "picard_max_iterations",
+                           _integer("picard_max_iterations", self.picard_max_iterations, 1))
+
+    def with_(self, **changes) -> "SolverOptions":
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class PoreFlowOptions:
+    """The pore-flow map of a permeable particle (κ̄ > 0 only; an impermeable
+    state never builds one).
+
+    engine     fem (3D Lagrange FE on a gmsh cap) | bem (half-space BEM on the base plane)
+    geometry   halfspace (half ball of radius R_cap) | sphere (the particle itself) — fem
+    degree     Lagrange degree of the pore pressure, 1 | 2 — fem
+    far_bc     robin (monopole decay) | dirichlet (p = 0) on the far boundary — fem halfspace
+    cap        cap mesh: None (the preset of the same name as the film grid, else
+               `default`), a preset name (coarse, default, fine), or an explicit
+               ``fem_slip.model.porous.meshes.CapMeshSpec``
+    """
+    engine: str = "fem"
+    geometry: str = "halfspace"
+    degree: int = 1
+    far_bc: str = "robin"
+    cap: object = None
+
+    def __post_init__(self):
+        _choice("engine", self.engine, ENGINES)
+        _choice("geometry", self.geometry, GEOMETRIES)
+        _choice("far_bc", self.far_bc, FAR_BCS)
+        if self.degree not in (1, 2) or isinstance(self.degree, bool):
+            raise ParameterError(f"degree={self.degree!r} is out of range; valid: 1, 2")
+        if isinstance(self.cap, str):
+            _choice("cap", self.cap, CAP_PRESETS)
+        elif self.cap is not None and not hasattr(self.cap, "key"):
+            raise ParameterError(f"cap={self.cap!r} is not a cap preset name or CapMeshSpec")
+
+    def with_(self, **changes) -> "PoreFlowOptions":
+        return replace(self, **changes)

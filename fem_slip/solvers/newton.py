@@ -1,0 +1,115 @@
+"""Newton–Krylov solver for the coupled system of ``model.coupled.CoupledProblem``
+(the problem supplies the residual and the Jacobian, this module owns the
+iteration and its options).
+
+Unknowns z and residual r(z) are the problem's (film block r_P on the free
+nodes, gap block r_H on all nodes when C_r > 0). Each Newton step solves
+J dz = −r by GMRES on the exact Jacobian applied matrix-free (sparse film
+blocks, elastic operator by FFT, dense pore-flow map), right-preconditioned
+by a preconditioner of the protocol of ``precond.protocol`` (by default the
+dense ``precond.dense.ReducedLU``; the driver picks the multilevel one on
+large grids and with repulsion). The preconditioner is kept while GMRES
+converges within `gmres_max` iterations and its Krylov work costs less than
+one factorisation (an operation count), and refreshed otherwise or when a
+step fails. A backtracking line search keeps H > min_gap and enforces an
+Armijo decrease of ‖r‖_∞ (the stopping rule is on the same full-system
+residual).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from .precond import Preconditioner, ReducedLU
+from .report import SolverReport, residual_norm
+
+ETA_FLOOR = 1e-5
+
+
+def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
+           precond: Preconditioner | None = None, gmres_max=60):
+    """Inexact Newton from z0 on `problem` (its current state). Returns (z, report);
+    report.status is converged | max_iterations | line_search_failed."""
+    report = report or SolverReport()
+    precond = precond or ReducedLU()
+    nfact0 = precond.factorizations
+    z = z0.copy()
+    r = problem.residual(z)
+    rn = residual_norm(r)
+    for _ in range(max_iterations):
+        report.history.append(rn)
+        if rn <= tol:
+            break
+        fresh = precond.needs_refresh(z.size)
+        if fresh:
+            precond.refresh(problem, z)
+        # forcing term: superlinear convergence, floored above the noise of the
+        # single-precision preconditioner (GMRES cannot go below ~1e-7 with it)
+        eta = min(1e-2, max(0.1 * rn, ETA_FLOOR))
+        dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
+        report.linear_iterations += nit
+        # cost model: refactorise at the next iteration once the Krylov work of
+        # this step exceeds about one factorisation — (2/3) m³ flops at BLAS-3
+        # speed against 2 m² per iteration at BLAS-2 speed, ≈ m/60 iterations
+        # on this hardware. Counted, not timed, so runs are reproducible.
+        if dz is not None and nit > max(8, precond.cost / 60):
+            precond.invalidate()
+        if dz is None and not fresh:
+            precond.refresh(problem, z)
+            fresh = True
+            dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
+            report.linear_iterations += nit
+        fb = precond.fallback()
+        if dz is None and fb is not None:
+            # an approximate preconditioner failed even fresh (near a fold or
+            # sticking point): the dense reduced LU for this step
+            fb.refresh(problem, z)
+            precond.factorizations += 1
+            dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
+            report.linear_iterations += nit
+        if dz is None:
+            dz = -(fb or precond).apply(r)  # fresh LU: the (single-precision) Newton step
+        t, accepted = 1.0, False
+        while t > 1e-4:
+            zt = z + t * dz
+            _, Ht = problem.fields(zt)
+            if np.all(np.isfinite(Ht)) and Ht.min() > min_gap:
+                rt = problem.residual(zt)
+                rtn = residual_norm(rt)
+                if np.isfinite(rtn) and rtn <= (1.0 - 1e-4 * t) * rn:
+                    accepted = True
+                    break
+            t *= 0.5
+        report.iterations += 1
+        if not accepted:
+            if fresh:
+                report.status = "line_search_failed"
+                break
+            precond.invalidate()
+            continue
+        z, r, rn = zt, rt, rtn
+    else:
+        report.history.append(rn)
+    report.residual = rn
+    report.converged = rn <= tol
+    if report.converged:
+        report.status = "converged"
+    elif report.status != "line_search_failed":
+        report.status = "max_iterations"
+    report.factorizations += precond.factorizations - nfact0
+    return z, report
+
+
+def _gmres(problem, z, r, precond, maxiter, rtol):
+    """Right-preconditioned GMRES for J dz = −r: (dz or None if not converged
+    within `maxiter` iterations, iterations used)."""
+    matvec, n = problem.jacobian_operator(z)
+    count = [0]
+
+    def op(v):
+        count[0] += 1
+        return matvec(precond.apply(v))
+
+    A = spla.LinearOperator((n, n), matvec=op, dtype=float)   # dtype: no probe product
+    y, info = spla.gmres(A, -r, tol=rtol, atol=0.0, restart=maxiter, maxiter=1)
+    return (None if info != 0 else precond.apply(y)), count[0]

@@ -1,0 +1,61 @@
+"""The preconditioner protocol: what Newton may ask of a preconditioner.
+
+A preconditioner approximates J(z)⁻¹ for the Jacobian J of a
+``CoupledProblem`` at its current state. Newton drives it so:
+
+* ``needs_refresh(n)`` — True before the first ``refresh``, after
+  ``invalidate()``, and when the number of unknowns n is not the one it was
+  built for (the state changed from C_r = 0 to C_r > 0 or back);
+* ``refresh(problem, z)`` — build it from the Jacobian of `problem` at the
+  iterate z (the problem's blocks through its public accessors only; the
+  problem is at the state to solve). Counts one factorisation;
+* ``apply(r)`` — e ≈ J(z_refresh)⁻¹ r, for r of the length of z; no side
+  effects (GMRES calls it many times);
+* ``invalidate()`` — the next ``needs_refresh`` is True: Newton calls it when
+  the Krylov work of a step has exceeded a factorisation, or when a step
+  failed; continuation calls it when the state jumps;
+* ``cost`` — dimension of its largest dense factorisation; Newton keeps a
+  preconditioner while a step's GMRES iterations stay below max(8, cost/60)
+  (an operation count of Krylov work against one factorisation);
+* ``fallback()`` — a stronger, more expensive preconditioner for a step
+  where GMRES failed even right after a refresh (near folds), or None. Newton
+  refreshes it, uses it for that step only and adds one to ``factorizations``.
+
+``Preconditioner`` implements the bookkeeping; a subclass writes ``_build``
+(returning its cost) and ``apply``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class Preconditioner:
+    """Base class: refresh bookkeeping of the protocol above."""
+
+    def __init__(self):
+        self.factorizations = 0
+        self.cost = 0
+        self._valid = False
+        self._size = None            # number of unknowns at the last refresh
+
+    def needs_refresh(self, n_unknowns: int) -> bool:
+        return not self._valid or self._size != n_unknowns
+
+    def refresh(self, problem, z) -> None:
+        self.cost = self._build(problem, z)
+        self.factorizations += 1
+        self._valid = True
+        self._size = problem.n_unknowns()
+
+    def invalidate(self) -> None:
+        self._valid = False
+
+    def fallback(self) -> "Preconditioner | None":
+        return None
+
+    # -- to implement --------------------------------------------------------------
+    def _build(self, problem, z) -> int:           # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def apply(self, r: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError

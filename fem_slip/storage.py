@@ -1,0 +1,107 @@
+"""Files that must never be half-written, and the on-disk cache.
+
+Layer 0 of fem_slip (imports nothing of the package): results, sweeps and the
+cached meshes and pore-flow maps all go through ``atomic_write``; the cached
+pore-flow maps through a ``DiskStore``.
+
+The cache directory is ``$FEM_SLIP_CACHE`` if set, else
+``$XDG_CACHE_HOME/fem_slip`` (default ``~/.cache/fem_slip``) — never inside
+the installed package.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def atomic_write(path: Path, data):
+    """Write `data` (str, bytes, or a function writing to a binary file) to
+    `path` through a temporary file in the same directory and a rename, so a
+    killed run leaves the old file or the new one, never half of one (and two
+    processes writing the same file both succeed: the last rename wins)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            if callable(data):
+                data(f)
+            else:
+                f.write(data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return path
+
+
+def cache_dir() -> Path:
+    """The on-disk cache directory (created on first use)."""
+    env = os.environ.get("FEM_SLIP_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(xdg) / "fem_slip"
+
+
+class DiskStore:
+    """Arrays keyed by a string, one ``<prefix>-<sha1>.npz`` per key in
+    ``directory`` (default: ``cache_dir()``). The full key is stored in the
+    file and compared on load, so a hash collision or a stale file is a miss;
+    an unreadable (truncated, corrupt) file is logged and treated as a miss,
+    then overwritten atomically. ``enabled=False`` makes every get a miss and
+    every put a no-op (an in-memory-only run)."""
+
+    def __init__(self, directory: Path | None = None, prefix: str = "entry", enabled: bool = True):
+        self._directory = None if directory is None else Path(directory)
+        self.prefix, self.enabled = prefix, enabled
+
+    @property
+    def directory(self) -> Path:
+        return self._directory or cache_dir()
+
+    def path(self, key: str) -> Path:
+        return self.directory / f"{self.prefix}-{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
+
+    def get(self, key: str) -> dict | None:
+        if not self.enabled:
+            return None
+        path = self.path(key)
+        if not path.exists():
+            return None
+        try:
+            with np.load(path) as f:
+                if str(f["key"]) != key:
+                    return None
+                return {k: f[k] for k in f.files if k != "key"}
+        except Exception as e:          # truncated or corrupt: rebuild, never crash a run
+            log.warning("cache entry %s is unreadable (%s); rebuilding it", path, e)
+            return None
+
+    def put(self, key: str, **arrays) -> Path | None:
+        if not self.enabled:
+            return None
+        path = self.path(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return atomic_write(path, lambda f: np.savez(f, key=np.array(key), **arrays))
+
+    def entries(self) -> list[Path]:
+        return sorted(self.directory.glob(f"{self.prefix}-*.npz")) if self.directory.exists() else []
+
+    def clear(self) -> int:
+        files = self.entries()
+        for p in files:
+            p.unlink(missing_ok=True)
+        return len(files)
+
+
+def preset_dir() -> Path:
+    """The folder of the preset definitions (film_presets.toml, cap_presets.toml):
+    the repository's top-level ``meshes/``."""
+    return Path(__file__).resolve().parent.parent / "meshes"
