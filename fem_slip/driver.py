@@ -156,9 +156,8 @@ def uses_two_level(state: State, grid: FilmGrid) -> bool:
     two-level cycle a coarse LU and sparse solves — 1.5–4× faster from
     `coarse` up, measured); at C_r = 0 from TWO_LEVEL_MIN nodes (`default`:
     2–3× faster than the dense Schur LU; on `coarse` the dense LU is 15–50 %
-    faster). Needs a coarser grid."""
-    return ((grid.size > DENSE_MAX or state.repulsive or grid.size >= TWO_LEVEL_MIN)
-            and coarser_grid(grid) is not None)
+    faster). Used only where the grid has a coarser level."""
+    return grid.size > DENSE_MAX or state.repulsive or grid.size >= TWO_LEVEL_MIN
 
 
 def coarse_pore(pore: PoreFlowOptions) -> PoreFlowOptions:
@@ -178,7 +177,7 @@ class _Level:
         self.map = cache.pore_map(grid, pore) if needs_map else None
         if self.map is not None:          # impermeable states never read the map: keep it
             self.problem.set_darcy(self.map)
-        if uses_two_level(state, grid):
+        if coarser_grid(grid) is not None and uses_two_level(state, grid):
             cpore = coarse_pore(pore)
             self.precond = lambda: _multilevel(grid, cpore, needs_map, cache)
         else:

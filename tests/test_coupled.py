@@ -9,7 +9,7 @@ import pytest
 import fem_slip
 from fem_slip import FilmGrid, State
 from fem_slip.analytic import SOFT_EHL_FILM_EXPONENT
-from fem_slip.coupled import CoupledProblem
+from fem_slip.model.coupled import CoupledProblem
 
 
 def _solve(lam, Cr=0.0, preset="coarse", **kw):
@@ -35,8 +35,8 @@ def test_coupled_jacobian_matches_finite_difference(Cr):
 
 def test_symmetry_full_grid():
     """Solved on the whole Ω₂, P(X, −Y) = P(X, Y); the half-grid solve agrees."""
-    full = fem_slip.solve(State(lam=0.3, Cr=1.0), grid=FilmGrid(3.0, 12, symmetric=False))
-    half = fem_slip.solve(State(lam=0.3, Cr=1.0), grid=FilmGrid(3.0, 12))
+    full = fem_slip.solve(State(lam=0.3, Cr=1.0), FilmGrid(3.0, 12, symmetric=False))
+    half = fem_slip.solve(State(lam=0.3, Cr=1.0), FilmGrid(3.0, 12))
     assert full.converged and half.converged
     scale = np.abs(full.P).max()
     assert np.abs(full.P - full.P[:, ::-1]).max() < 1e-9 * scale
@@ -79,7 +79,7 @@ def test_neutral_wall_converges_at_the_weakest_flow():
 def test_auto_grid_resolves_the_neutral_wall():
     """--preset auto: `default` unless a neutral-wall weak flow needs a finer
     spacing, then the same domain with λ_res(h) ≤ λ/1.25 (n a multiple of 8)."""
-    from fem_slip.grid import AUTO_SAFETY, LAM_RES_COEF, LAM_RES_EXP
+    from fem_slip.model.grid import AUTO_SAFETY, LAM_RES_COEF, LAM_RES_EXP
     base = FilmGrid.preset("default")
     for s in (State(lam=0.1), State(lam=1e-4, Cr=1.0), State(lam=1e-4, kappa=1e-3)):
         assert FilmGrid.auto(s) == base
@@ -108,7 +108,7 @@ def test_central_film_follows_the_soft_ehl_law():
     grid = FilmGrid(2.0, 48)
     H0 = []
     for lam in (1e-3, 3e-4):
-        res = fem_slip.solve(State(lam=lam), grid=grid)
+        res = fem_slip.solve(State(lam=lam), grid)
         assert res.converged, res.report
         H0.append(res.H[grid.n, 0])                      # node X = 0, Y = 0
     slope = np.log(H0[0] / H0[1]) / np.log(1e-3 / 3e-4)

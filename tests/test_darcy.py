@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
 import ufl
-from dolfinx import fem
 
-from fem_slip import _dolfinx as dfx
 from fem_slip.analytic import point_source_flux, point_source_pressure
-from fem_slip.darcy import DarcyBEM, DarcyFEM
-from fem_slip.grid import FilmGrid
-from fem_slip.meshes import BASE, CapMeshSpec, read_cap_mesh
+from fem_slip.fem import backend as fx
+from fem_slip.model.grid import FilmGrid
+from fem_slip.model.porous.bem_map import DarcyBEM
+from fem_slip.model.porous.fem_map import DarcyFEM
+from fem_slip.model.porous.meshes import BASE, CapMeshSpec, read_cap_mesh
 
 
 def _point_source_flux_error(h, degree, a=2.0):
@@ -18,13 +18,13 @@ def _point_source_flux_error(h, degree, a=2.0):
     far boundary: RMS error of −∂p/∂z over ρ < 1 (base mass solve for point values)."""
     spec = CapMeshSpec(radius=3.0, h_fine=h, r_fine=1.5, h_far=2 * h, grading=1.5)
     d = DarcyFEM(FilmGrid(3.0, 4), spec, degree=degree, far_bc="dirichlet", reduce=False)
-    xyz = d.space.tabulate_dof_coordinates()
+    xyz = fx.dof_coordinates(d.space)
     pf = point_source_pressure(xyz[d.fixed, 0], xyz[d.fixed, 1], xyz[d.fixed, 2], a)
     R = d.consistent_flux(pf[:, None])[:, 0]
     _, _, facets = read_cap_mesh(spec)
     u, v = ufl.TrialFunction(d.space), ufl.TestFunction(d.space)
     ds = ufl.Measure("ds", domain=d.mesh, subdomain_data=facets)
-    Mb = dfx.assemble_csr(fem.form(u * v * ds(BASE)))[d.base][:, d.base]
+    Mb = fx.assemble_csr(fx.compile_form(u * v * ds(BASE)))[d.base][:, d.base]
     flux = spla.spsolve(Mb.tocsc(), R)        # ∂p/∂n = −∂p/∂z on the base
     xb = xyz[d.base]
     m = xb[:, 0] ** 2 + xb[:, 1] ** 2 < 1.0
@@ -69,7 +69,7 @@ def _fem_bem_difference(n, h_cap):
     spec = CapMeshSpec(radius=12.0, h_fine=h_cap, r_fine=4.3, h_far=3.0, grading=8.0)
     X, Y = g.XY
     P = np.exp(-(X**2 + Y**2)).ravel()
-    fem_map, bem_map = DarcyFEM(g, spec, degree=1, cache=False), DarcyBEM(g)
+    fem_map, bem_map = DarcyFEM(g, spec, degree=1, store=None), DarcyBEM(g)
     a, b = fem_map.D @ P, bem_map.D @ P
     m = (X**2 + Y**2).ravel() < 1.5**2
     return np.abs(a - b)[m].max() / np.abs(b[m]).max(), fem_map
@@ -89,23 +89,48 @@ def test_fem_and_bem_maps_agree_under_refinement():
     assert fem_map.solves == min(fem_map.base.size, touching + 1), (fem_map.solves, fem_map.base.size, touching)
 
 
-def test_coupled_permeable_state_and_factorisation_reuse():
+def test_coupled_permeable_state_and_factorisation_reuse(tmp_path, monkeypatch):
+    """A permeable state builds its map with exactly one 3D factorisation (empty
+    disk cache); a second state on the same mesh reuses it (no new
+    factorisation or solve); a new process (a fresh in-memory cache) reads the
+    same map from the disk cache without any 3D work."""
     import fem_slip
-    from fem_slip import State
-    from fem_slip.coupled import darcy_for
+    from fem_slip import PoreFlowOptions, State
+    from fem_slip.driver import Cache
+    monkeypatch.setenv("FEM_SLIP_CACHE", str(tmp_path))       # an empty disk cache
+    cache = Cache()
     s = State(lam=0.3, kappa=2.07e-4)
-    perm = fem_slip.solve(s, "coarse")
-    imp = fem_slip.solve(s.with_(kappa=0.0), "coarse")
+    perm = fem_slip.solve(s, "coarse", cache=cache)
+    imp = fem_slip.solve(s.with_(kappa=0.0), "coarse", cache=cache)
     assert perm.converged and perm.report.residual <= 1e-8
     assert perm.Q > 0, "net inflow into the particle"
     assert perm.H_min < imp.H_min
     assert perm.darcy.engine == "fem" and perm.darcy.base_dofs > 0
-    dmap = darcy_for(perm.grid, "fem", preset="coarse")
+    dmap = cache.pore_map(perm.grid, PoreFlowOptions())
     solves, factorizations = dmap.solves, dmap.factorizations
-    assert factorizations <= 1, "at most one factorisation (none when the map is read from the disk cache)"
-    again = fem_slip.solve(s.with_(Cr=1.0), "coarse")          # another state, same mesh
+    assert factorizations == 1 and solves > 0, (factorizations, solves)
+    again = fem_slip.solve(s.with_(Cr=1.0), "coarse", cache=cache)          # another state, same mesh
     assert again.converged
     assert dmap.factorizations == factorizations and dmap.solves == solves, "the 3D map must be reused, not rebuilt"
-    bem = fem_slip.solve(s, "coarse", darcy="bem")
+    fresh = Cache().pore_map(perm.grid, PoreFlowOptions())
+    assert fresh.factorizations == 0 and fresh.solves == 0, "the map must come from the disk cache"
+    assert np.array_equal(fresh.D, dmap.D) and np.array_equal(fresh.d0, dmap.d0)
+    bem = fem_slip.solve(s, "coarse", pore=PoreFlowOptions(engine="bem"), cache=cache)
     assert abs(bem.H_min - perm.H_min) < 0.02 * perm.H_min
     assert abs(bem.Q - perm.Q) < 0.1 * perm.Q
+
+
+def test_corrupt_map_cache_entry_is_rebuilt(tmp_path, monkeypatch):
+    """A truncated cache file is a miss (logged), never a crash, and is rewritten."""
+    from fem_slip.storage import DiskStore
+    store = DiskStore(tmp_path, prefix="dtn")
+    g = FilmGrid(3.0, 4)
+    spec = CapMeshSpec(radius=3.0, h_fine=0.8, r_fine=1.5, h_far=1.6, grading=1.5)
+    monkeypatch.setenv("FEM_SLIP_CACHE", str(tmp_path))
+    a = DarcyFEM(g, spec, store=store)
+    path = store.path(a._map_key())
+    path.write_bytes(path.read_bytes()[:100])                # truncated by a killed writer
+    b = DarcyFEM(g, spec, store=store)
+    assert b.factorizations == 1 and np.array_equal(a.D, b.D), "corrupt entry must be rebuilt"
+    c = DarcyFEM(g, spec, store=store)
+    assert c.factorizations == 0 and np.array_equal(a.D, c.D), "and the rebuilt entry stored again"

@@ -4,7 +4,7 @@ import pytest
 from scipy import integrate
 
 from fem_slip.analytic import hertz_deflection, hertz_load
-from fem_slip.elastic import ElasticOperator, SymmetricElasticOperator, influence_kernel
+from fem_slip.model.elastic import ElasticOperator, SymmetricElasticOperator, influence_kernel
 
 
 @pytest.mark.parametrize("m, n", [(0, 0), (1, 0), (2, 3), (4, -1)])

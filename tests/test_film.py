@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
 
-from fem_slip.film import FilmProblem
-from fem_slip.grid import FilmGrid
+from fem_slip.model.film import FilmProblem
+from fem_slip.model.grid import FilmGrid
 
 
 def _manufactured(X, Y):

@@ -5,10 +5,14 @@ import numpy as np
 import pytest
 
 import fem_slip
-from fem_slip import FilmGrid, State
-from fem_slip.coupled import CoupledProblem, darcy_for
-from fem_slip.continuation import fold_fit
-from fem_slip.newton import ReducedLU
+from fem_slip import FilmGrid, PoreFlowOptions, SolverOptions, State
+from fem_slip.driver import CACHE, coarser_grid
+from fem_slip.model.coupled import CoupledProblem
+from fem_slip.solvers.continuation import fold_fit
+from fem_slip.solvers.precond import ReducedLU, TwoLevel, near_jacobian
+from fem_slip.solvers.report import residual_norm
+
+BEM = PoreFlowOptions(engine="bem")
 
 GRID = FilmGrid(3.0, 8)
 
@@ -17,7 +21,7 @@ def _problem(state):
     pb = CoupledProblem(GRID)
     pb.set_state(state)
     if state.permeable:
-        pb.set_darcy(darcy_for(GRID, "bem"))
+        pb.set_darcy(CACHE.pore_map(GRID, BEM))
     return pb
 
 
@@ -57,7 +61,7 @@ def test_reduced_preconditioner_inverts_the_jacobian(state):
     pc = ReducedLU(dtype=np.float64)
     pc.refresh(pb, z)
     r = np.random.default_rng(1).standard_normal(pb.n_unknowns())
-    x = pc.solve(r)
+    x = pc.apply(r)
     J = pb.jacobian(z)
     assert np.abs(J @ x - r).max() < 1e-8 * np.abs(r).max() * np.linalg.cond(J) ** 0.5, "J x ≠ r"
 
@@ -66,7 +70,7 @@ def test_newton_and_picard_reach_the_same_state():
     """Same grid, same full-system tolerance: the same discrete solution."""
     s = State(lam=0.1, Cr=2.0)
     newton = fem_slip.solve(s, "coarse")
-    picard = fem_slip.solve(s, "coarse", solver="picard", picard_omega=0.2)
+    picard = fem_slip.solve(s, "coarse", SolverOptions(solver="picard", picard_omega=0.2))
     assert newton.converged and picard.converged
     assert picard.report.residual <= 1e-8 and picard.report.iterations > 10 * newton.report.iterations
     assert abs(newton.H_min - picard.H_min) < 1e-6 * newton.H_min
@@ -74,14 +78,23 @@ def test_newton_and_picard_reach_the_same_state():
 
 
 def test_picard_published_rule_reports_its_true_residual():
-    r = fem_slip.solve(State(lam=0.3, Cr=1.0), "coarse", solver="picard", picard_omega=0.2,
-                       picard_rule="published")
+    """The published stopping rule (pressure change / steady forces) says
+    nothing about the equations; the report must carry the full-system
+    residual of the state it stopped at — recomputed here from its fields."""
+    s = State(lam=0.3, Cr=1.0)
+    r = fem_slip.solve(s, "coarse", SolverOptions(solver="picard", picard_omega=0.2,
+                                                  picard_rule="published"))
     assert r.converged and r.report.status == "converged"
-    assert np.isfinite(r.report.residual) and r.report.residual > 0
+    pb = CACHE.problem(r.grid)
+    pb.set_state(s)
+    true = residual_norm(pb.residual(pb.pack(r.P.ravel(), r.H.ravel())))
+    assert r.report.residual == pytest.approx(true, rel=1e-10), (r.report.residual, true)
+    # the rule stops well before the residual rule would: its residual is not ~0
+    assert true > 1e-8, f"published rule residual {true:.1e} should exceed Newton's tol"
 
 
 def test_picard_too_large_relaxation_diverges_cleanly():
-    r = fem_slip.solve(State(lam=0.01), "coarse", solver="picard", picard_omega=0.5)
+    r = fem_slip.solve(State(lam=0.01), "coarse", SolverOptions(solver="picard", picard_omega=0.5))
     assert not r.converged and r.report.status == "diverged"
 
 
@@ -90,7 +103,7 @@ def test_prolongation_orders(symmetric):
     """Coarse → nested fine grid: bilinear midpoints are second order, the cubic
     rule (quadratic at the ends, the mirror ghost on the symmetry line) third;
     log-error against log-h fitted over three grids."""
-    from fem_slip.coupled import _refine
+    from fem_slip.model.transfer import prolong_field
 
     def f(X, Y):
         return np.cos(X) * np.cos(0.7 * Y) + X**3 / 10 + 0.2 * np.cos(1.3 * Y) * X
@@ -99,7 +112,7 @@ def test_prolongation_orders(symmetric):
     for n in (8, 16, 32):
         gc, gf = FilmGrid(3.0, n, symmetric), FilmGrid(3.0, 2 * n, symmetric)
         for cubic in errs:
-            errs[cubic].append(np.abs(_refine(f(*gc.XY), symmetric, cubic) - f(*gf.XY)).max())
+            errs[cubic].append(np.abs(prolong_field(f(*gc.XY), symmetric, cubic) - f(*gf.XY)).max())
         hs.append(gf.h)
     for cubic, order in ((False, 2.0), (True, 3.0)):
         slope = np.polyfit(np.log(hs), np.log(errs[cubic]), 1)[0]
@@ -109,8 +122,8 @@ def test_prolongation_orders(symmetric):
 def test_grid_sequencing_gives_the_same_solution_with_fewer_fine_iterations():
     s = State(lam=0.02, Cr=1.0)
     grid = FilmGrid(3.0, 24)
-    a = fem_slip.solve(s, grid=grid, sequence=True)
-    b = fem_slip.solve(s, grid=grid, sequence=False)
+    a = fem_slip.solve(s, grid, SolverOptions(sequence=True))
+    b = fem_slip.solve(s, grid, SolverOptions(sequence=False))
     assert a.converged and b.converged
     assert abs(a.H_min - b.H_min) < 1e-8 and np.abs(a.P - b.P).max() < 1e-6 * np.abs(b.P).max()
     assert a.report.coarse_iterations > 0 and a.report.iterations < b.report.iterations
@@ -120,8 +133,7 @@ def test_determinism():
     """Same inputs → the same outputs to round-off (fresh problem caches too)."""
     s = State(lam=0.05, Cr=0.5)
     a = fem_slip.solve(s, "coarse")
-    from fem_slip import coupled
-    coupled._PROBLEMS.clear()
+    fem_slip.clear_cache()
     b = fem_slip.solve(s, "coarse")
     assert a.report.iterations == b.report.iterations
     assert np.abs(a.P - b.P).max() <= 1e-12 * np.abs(a.P).max()
@@ -132,7 +144,7 @@ def test_sticking_state_reports_stick_and_locates_it():
     """A very permeable particle at a neutral wall sticks at λ_s ≈ 0.21 (coarse
     grid, BEM map): the run ends `stick`, with converged states up to within
     1 % of the sticking point and never a false 'converged'."""
-    r = fem_slip.solve(State(lam=0.05, kappa=2.07e-3), "coarse", darcy="bem")
+    r = fem_slip.solve(State(lam=0.05, kappa=2.07e-3), "coarse", pore=BEM)
     rep = r.report
     assert not r.converged and rep.status == "stick", rep.status
     assert rep.lam_critical is not None and 0.1 < rep.lam_critical < 0.4, rep.lam_critical
@@ -157,12 +169,12 @@ def test_fold_fit_recovers_square_root_laws():
 def test_two_level_and_dense_preconditioners_give_the_same_state(state, monkeypatch):
     """The preconditioner changes the path, never the answer: forcing the
     two-level cycle (or the dense reduced LU) reproduces the other's solution."""
-    from fem_slip import coupled
+    from fem_slip import driver
     grid = FilmGrid(3.0, 24)
-    monkeypatch.setattr(coupled, "needs_two_level", lambda s, g: True)
-    a = fem_slip.solve(state, grid=grid)
-    monkeypatch.setattr(coupled, "needs_two_level", lambda s, g: False)
-    b = fem_slip.solve(state, grid=grid)
+    monkeypatch.setattr(driver, "uses_two_level", lambda s, g: True)
+    a = fem_slip.solve(state, grid)
+    monkeypatch.setattr(driver, "uses_two_level", lambda s, g: False)
+    b = fem_slip.solve(state, grid)
     assert a.converged and b.converged
     assert abs(a.H_min - b.H_min) < 1e-8 and np.abs(a.P - b.P).max() < 1e-6 * np.abs(b.P).max()
 
@@ -174,17 +186,15 @@ def test_two_level_cycle_is_a_good_preconditioner(state):
     J x = r by an h-independent factor (checked against the exact solve). At
     C_r = 0 this needs the near-field smoother: with the film block alone the
     cycle amplified the residual."""
-    from fem_slip.coupled import coarser_grid, problem_for
-    from fem_slip.twolevel import TwoLevel
     grid = FilmGrid(3.0, 24)
-    pb = problem_for(grid)
+    pb = CACHE.problem(grid)
     pb.set_state(state)
     z = pb.initial_guess()
-    tl = TwoLevel(problem_for(coarser_grid(grid)))
+    tl = TwoLevel(CACHE.problem(coarser_grid(grid)))
     tl.refresh(pb, z)
     matvec, n = pb.jacobian_operator(z)
     r = np.random.default_rng(5).standard_normal(n)
-    x = tl.solve(r)
+    x = tl.apply(r)
     reduction = np.linalg.norm(r - matvec(x)) / np.linalg.norm(r)
     assert reduction < 0.5, f"one two-grid cycle leaves {reduction:.2f} of the residual"
 
@@ -197,22 +207,41 @@ class _RandomPoreMap:
         self.D, self.d0 = a + a.T, np.zeros(n)
 
 
-@pytest.mark.parametrize("state", [State(lam=0.1), State(lam=0.1, Cr=1.0), State(lam=0.1, kappa=1e-3)],
-                         ids=["Cr=0", "Cr=1", "permeable"])
-def test_near_jacobian_is_the_jacobian_for_a_wide_window(state):
-    """The smoother's sparse near-field Jacobian: exact entries inside the
-    window (a window covering the grid gives the dense Jacobian to round-off),
-    nothing outside it."""
-    from fem_slip.coupled import CoupledProblem
-    from fem_slip.twolevel import near_jacobian
+@pytest.mark.parametrize("state", [State(lam=0.1), State(lam=0.1, Cr=1.0), State(lam=0.1, kappa=1e-3),
+                                   State(lam=0.1, kappa=1e-3, Cr=1.0)],
+                         ids=["Cr=0", "Cr=1", "permeable", "permeable-Cr=1"])
+def test_near_jacobian_is_the_jacobian_with_windowed_couplings(state):
+    """The smoother's sparse near-field Jacobian is the exact Jacobian with K
+    and D cut to the window |Δi|, |Δj| ≤ w: built here by hand from the public
+    blocks and the dense K, D masked to the window, it agrees to round-off —
+    for a window covering the grid (then it is the dense Jacobian) and for
+    w = 1 (then it must drop the far entries the dense one has)."""
     grid = FilmGrid(2.0, 6)
     pb = CoupledProblem(grid)
-    pb.set_darcy(_RandomPoreMap(grid.size) if state.permeable else None)
+    dmap = _RandomPoreMap(grid.size) if state.permeable else None
+    pb.set_darcy(dmap)
     pb.set_state(state)
     z = pb.initial_guess()
     J = pb.jacobian(z)
-    wide = near_jacobian(pb, z, grid.nx).toarray()
-    assert np.abs(wide - J).max() < 1e-12 * np.abs(J).max(), "wide window ≠ dense Jacobian"
-    narrow = near_jacobian(pb, z, 1)
-    dense_part = J[: pb.n_free, : pb.n_free] if not state.repulsive else J[pb.n_free:, : pb.n_free]
-    assert narrow.nnz < J.size / 2 and np.abs(dense_part).min() > 0, "the window must cut the dense blocks"
+    f, n = grid.free, pb.n_free
+    i, j = np.divmod(np.arange(grid.size), grid.ny)
+    for w in (grid.nx, 1):
+        mask = (np.abs(i[:, None] - i[None, :]) <= w) & (np.abs(j[:, None] - j[None, :]) <= w)
+        K_w = pb.K * mask
+        H, A, B = pb.film_blocks(z)
+        App = A.toarray()
+        if state.permeable:
+            App += pb.pore_scale * (dmap.D * mask)[np.ix_(f, f)]
+        if not state.repulsive:
+            J_w = App + state.lam * (B @ K_w[:, f])
+        else:
+            from fem_slip.model import repulsion
+            d = repulsion.derivative(H, state.Cr, state.Lr)
+            J_w = np.block([[App, B.toarray()], [-state.lam * K_w[:, f], np.eye(grid.size) - K_w * d[None, :]]])
+        near = near_jacobian(pb, z, w).toarray()
+        assert np.abs(near - J_w).max() < 1e-12 * np.abs(J).max(), f"w={w}: near ≠ windowed Jacobian"
+        if w == grid.nx:
+            assert np.abs(near - J).max() < 1e-12 * np.abs(J).max(), "wide window ≠ dense Jacobian"
+        else:
+            dropped = np.abs(J - near) > 1e-12 * np.abs(J).max()
+            assert dropped.sum() > J.size / 4, f"w=1 must cut the dense blocks ({dropped.sum()} of {J.size} dropped)"

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fem_slip import fits
+from fem_slip.workflows import fits
 
 RNG = np.random.default_rng(2026)
 
@@ -192,9 +192,10 @@ def test_critical_repulsion_brackets_by_sweeps(tmp_path):
     """The published-route estimate exists, and the sweeps behind the check
     really stick below the bracket and slip (down to lam_min) above it."""
     import json
-    from fem_slip.critical import critical_repulsion
-    r = critical_repulsion(2.07e-3, tmp_path, preset="coarse", darcy="bem", ladder=(0.5, 1.0, 2.0),
-                           lam_min=1e-2, n=8, bisections=1, log=lambda *a: None)
+    from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
+    spec = CriticalSpec(2.07e-3, preset="coarse", darcy="bem", ladder=(0.5, 1.0, 2.0),
+                        lam_min=1e-2, n=8, bisections=1)
+    r = critical_repulsion(spec, tmp_path, log=lambda *a: None)
     est, sw = r["estimate"], r["sweeps"]
     assert est["Cr_star"] > 0 and est["beta"] > 0, est       # H_r grows with C_r
     lo, hi = sw["Cr_stick"], sw["Cr_slip"]
@@ -208,12 +209,12 @@ def test_critical_repulsion_brackets_by_sweeps(tmp_path):
 def test_figures_write_png_and_the_data_behind_them(serial_sweep, tmp_path):
     import json
     import fem_slip
-    from fem_slip.figures import regime_map, state_figures, sweep_figures
-    from fem_slip.sweep import last_converged
+    from fem_slip.workflows.figures import regime_map, state_figures, sweep_figures
+    from fem_slip.workflows.sweep import last_converged
     doc = json.loads((serial_sweep / "sweep.json").read_text())
     files = sweep_figures([doc], tmp_path) + regime_map([doc], tmp_path)
     last = last_converged(serial_sweep)
-    res = fem_slip.solve(last.state, "coarse", darcy="bem", start=last)
+    res = fem_slip.solve(last.state, "coarse", pore=fem_slip.PoreFlowOptions(engine="bem"), start=last)
     assert res.converged and res.state.lam == doc["lam_last_converged"]
     files += state_figures(res, tmp_path)
     for f in files:
