@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from fem_slip.grid import FilmGrid
-from fem_slip.sweep import SweepSpec, run_sweep
+from fem_slip.model.grid import FilmGrid
+from fem_slip.workflows.sweep import SweepSpec, run_sweep
 
 TARGETS = [(2.07e-4, 0.5, 0.02), (1.03e-3, 2.0, 0.08), (2.07e-3, 3.0, 0.1)]
 

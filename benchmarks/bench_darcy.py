@@ -24,9 +24,12 @@ import numpy as np
 
 import fem_slip
 from fem_slip import FilmGrid, State
-from fem_slip.darcy import DarcyBEM, DarcyFEM
-from fem_slip.meshes import CapMeshSpec
-from fem_slip.sweep import SweepSpec, run_sweep
+from fem_slip import PoreFlowOptions
+from fem_slip.driver import CACHE
+from fem_slip.model.porous.bem_map import DarcyBEM
+from fem_slip.model.porous.fem_map import DarcyFEM
+from fem_slip.model.porous.meshes import CapMeshSpec
+from fem_slip.workflows.sweep import SweepSpec, run_sweep
 
 STATE = State(lam=0.1, kappa=2.07e-4)
 
@@ -44,12 +47,11 @@ def part_a():
     does not hide it): for each cap radius the far condition's effect on the
     same mesh, and the change against the R_cap = 24 Robin cap (this one also
     contains the change of the mesh itself, non-nested), for V and Q = ∫V."""
-    from fem_slip.coupled import problem_for
     grid = FilmGrid.preset("default")
     X, Y = grid.XY
     P = np.exp(-(X**2 + Y**2)).ravel()
     P[grid.boundary] = 0.0
-    film = problem_for(grid).film
+    film = CACHE.problem(grid).film
     w = grid.weights.ravel()
     base = CapMeshSpec.preset("default")
     maps = {}
@@ -90,14 +92,14 @@ def part_b():
         spec = (CapMeshSpec.preset("default", h_fine=grid.h) if preset == "matched"
                 else CapMeshSpec.preset(preset))
         t0 = time.perf_counter()
-        dmap = DarcyFEM(grid, spec, degree, "robin", cache=False)
+        dmap = DarcyFEM(grid, spec, degree, "robin", store=None)
         setup = time.perf_counter() - t0
-        r = fem_slip.solve(STATE, grid=grid, cap_spec=spec, degree=degree)
+        r = fem_slip.solve(STATE, grid, pore=PoreFlowOptions(cap=spec, degree=degree))
         runs[(preset, degree)] = (r, setup, dmap.info)
     t0 = time.perf_counter()
     DarcyBEM(grid)
     setup = time.perf_counter() - t0
-    runs[("BEM", None)] = (fem_slip.solve(STATE, grid=grid, darcy="bem"), setup, None)
+    runs[("BEM", None)] = (fem_slip.solve(STATE, grid, pore=PoreFlowOptions(engine="bem")), setup, None)
     ref = runs[("default", 2)][0]
     print("| engine | cap preset | degree | volume dofs | base dofs | map set-up [s] | solve [s] | "
           "max ΔV/max V | L2 ΔV/L2 V | ΔH_min/H_min | ΔQ/Q |")

@@ -45,15 +45,16 @@ def _one(lam, Cr, kappa, preset, n=None, picard=False):
     logging.getLogger().setLevel(logging.WARNING)
     t0 = time.perf_counter()
     import fem_slip
-    from fem_slip import FilmGrid, State
-    from fem_slip.meshes import CapMeshSpec
+    from fem_slip import FilmGrid, PoreFlowOptions, SolverOptions, State
+    from fem_slip.model.porous.meshes import CapMeshSpec
     s = State(lam=lam, Cr=Cr, kappa=kappa)
     grid = FilmGrid(3.0, n, name=f"n{n}") if n else FilmGrid.preset(preset)
     cap = CapMeshSpec.preset("fine") if n else None
-    r1 = fem_slip.solve(s, grid=grid, cap_spec=cap)
+    pore = PoreFlowOptions(cap=cap)
+    r1 = fem_slip.solve(s, grid, pore=pore)
     cold = time.perf_counter() - t0
     # warm: the best of three (this VM's throughput varies by ±30 %)
-    warm = [fem_slip.solve(s, grid=grid, cap_spec=cap) for _ in range(3 if n is None else 0)]
+    warm = [fem_slip.solve(s, grid, pore=pore) for _ in range(3 if n is None else 0)]
     r2 = min(warm, key=lambda r: r.wall_time_s) if warm else r1
     d = r2.to_dict()
     d.update(cold_s=cold, warm_s=r2.wall_time_s, coarse_iterations=r2.report.coarse_iterations)
@@ -73,10 +74,10 @@ def _one(lam, Cr, kappa, preset, n=None, picard=False):
 def _picard(fem_slip, s, grid, om):
     """Picard at under-relaxation om: best of two runs (Newton's warm time is a
     best of three), or None if it does not converge."""
-    p = fem_slip.solve(s, grid=grid, solver="picard", picard_omega=om)
+    p = fem_slip.solve(s, grid, SolverOptions(solver="picard", picard_omega=om))
     if not p.converged:
         return None
-    p = min(p, fem_slip.solve(s, grid=grid, solver="picard", picard_omega=om), key=lambda r: r.wall_time_s)
+    p = min(p, fem_slip.solve(s, grid, SolverOptions(solver="picard", picard_omega=om)), key=lambda r: r.wall_time_s)
     return dict(omega=om, iterations=p.report.iterations, time_s=p.wall_time_s, residual=p.report.residual)
 
 

@@ -21,9 +21,9 @@ import time
 import numpy as np
 
 import fem_slip
-from fem_slip import FilmGrid, State
+from fem_slip import FilmGrid, SolverOptions, State
 from fem_slip.analytic import SOFT_EHL_FILM_EXPONENT
-from fem_slip.grid import lam_res
+from fem_slip.model.grid import lam_res
 
 # (L, n): the default domain L = 3 and the weak-flow domain L = 2
 GRIDS = [(3.0, 32), (3.0, 48), (2.0, 48), (3.0, 96), (2.0, 80), (2.0, 96), (2.0, 128)]
@@ -32,7 +32,7 @@ LAMS = [1e-3, 3e-4, 1e-4]
 
 def _solve(lam, grid):
     t = time.perf_counter()
-    r = fem_slip.solve(State(lam=lam), grid=grid, _fallback=False)
+    r = fem_slip.solve(State(lam=lam), grid, SolverOptions(continuation=False))
     return r, time.perf_counter() - t
 
 

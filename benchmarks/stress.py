@@ -20,7 +20,7 @@ import traceback
 import numpy as np
 
 import fem_slip
-from fem_slip import State
+from fem_slip import PoreFlowOptions, SolverOptions, State
 
 KAPPAS = (0.0, 2.07e-4, 1.03e-3, 2.07e-3)
 CRS = (0.0, 0.5, 1.0, 2.0, 3.0, 10.0)
@@ -47,7 +47,8 @@ def main():
                     t0 = time.perf_counter()
                     try:
                         r = fem_slip.solve(State(lam=float(lam), kappa=kappa, Cr=Cr, Lr=Lr),
-                                           args.preset, darcy=args.darcy, tol=TOL)
+                                           args.preset, SolverOptions(tol=TOL),
+                                           PoreFlowOptions(engine=args.darcy))
                         rep = r.report
                         status, it, res = rep.status, rep.iterations + rep.coarse_iterations, rep.residual
                         h = r.H_min if r.converged else (r.last_converged.H_min if r.last_converged else math.nan)

@@ -27,10 +27,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 import fem_slip
-from fem_slip.compare import differences, markdown
-from fem_slip.coupled import darcy_for
-from fem_slip.io import write_pore_xdmf
-from fem_slip.result import load_fields
+from fem_slip import PoreFlowOptions
+from fem_slip.driver import CACHE
+from fem_slip.io.compare import differences, markdown
+from fem_slip.io.files import load_fields, write_pore_xdmf
 
 parser = argparse.ArgumentParser(description="FEM vs BEM pore flow for one state")
 parser.add_argument("--lam", type=float, default=0.1)
@@ -43,8 +43,8 @@ logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)
 
 state = fem_slip.State(lam=args.lam, kappa=args.kappa, Cr=args.Cr)
-fem = fem_slip.solve(state, args.preset, darcy="fem")
-bem = fem_slip.solve(state, args.preset, darcy="bem")
+fem = fem_slip.solve(state, args.preset, pore=PoreFlowOptions(engine="fem"))
+bem = fem_slip.solve(state, args.preset, pore=PoreFlowOptions(engine="bem"))
 for name, r in (("FEM", fem), ("BEM", bem)):
     print(f"{name}: {r.report.status}, residual {r.report.residual:.1e}, H_min={r.H_min:.6f} "
           f"F_D={r.F_D:.6f} F_L={r.F_L:.6f} Q={r.Q:.6f}  (map: {r.darcy.engine}, {r.darcy.base_dofs} base dofs)")
@@ -70,7 +70,7 @@ print(f"\nread back {out / 'bem' / 'fields.npz'}: the same table (checked)")
 fem.save(out / "fem")
 fem.write_vtk(out / "fem")
 bem.write_vtk(out / "bem")
-dmap = darcy_for(fem.grid, "fem", preset=args.preset)
+dmap = CACHE.pore_map(fem.grid, PoreFlowOptions(engine="fem"))
 write_pore_xdmf(out / "fem" / "pore.xdmf", dmap.pore_pressure(fem.P))
 
 fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)

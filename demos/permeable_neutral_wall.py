@@ -31,9 +31,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 import fem_slip
-from fem_slip.coupled import darcy_for
-from fem_slip.io import write_pore_xdmf
-from fem_slip.sweep import SweepSpec, last_converged, run_sweep
+from fem_slip import PoreFlowOptions
+from fem_slip.driver import CACHE
+from fem_slip.io.files import write_pore_xdmf
+from fem_slip.workflows.sweep import SweepSpec, last_converged, run_sweep
 
 parser = argparse.ArgumentParser(description="permeable particle approaching sticking")
 parser.add_argument("--kappa", type=float, default=1.03e-3, help="permeability κ̄ = κ/h0²")
@@ -69,7 +70,7 @@ results = [fem_slip.solve(spec.state(lam), args.preset) for lam in picks]
 last = last_converged(out / "sweep")
 results.append(fem_slip.solve(last.state, args.preset, start=last))
 
-dmap = darcy_for(results[0].grid, "fem", preset=args.preset)
+dmap = CACHE.pore_map(results[0].grid, PoreFlowOptions(engine="fem"))
 fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
 for res in results:
     if not res.converged:

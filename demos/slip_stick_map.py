@@ -24,8 +24,8 @@ import logging
 from pathlib import Path
 
 import fem_slip
-from fem_slip.figures import regime_map, state_figures, sweep_figures
-from fem_slip.sweep import SweepSpec, run_sweep
+from fem_slip.workflows.figures import regime_map, state_figures, sweep_figures
+from fem_slip.workflows.sweep import SweepSpec, run_sweep
 
 parser = argparse.ArgumentParser(description="slip/stick map of a permeable particle")
 parser.add_argument("--kappa", type=float, default=2.07e-3, help="permeability κ̄")
@@ -77,7 +77,7 @@ written += regime_map(docs, out)
 # particle is held up by repulsion, and the pore inflow V concentrates where
 # the film pressure is high.
 res = fem_slip.solve(fem_slip.State(lam=0.05, kappa=args.kappa, Cr=docs[-1]["args"]["Cr"]),
-                     args.preset, darcy=args.darcy)
+                     args.preset, pore=fem_slip.PoreFlowOptions(engine=args.darcy))
 if res.converged:
     written += state_figures(res, out, stem="state")
     res.save(out / "state")
