@@ -43,8 +43,9 @@ def _weak_reference(a):
 
 def test_consistent_flux_converges_P1(order):
     """P1 on graded unstructured tets: the load-vector (weak) flux error, which is
-    what the film sees, converges at ≈ h^1.6–1.9; point values (mass solve) only
-    at ≈ h^0.45 (measured: 0.033, 0.025, 0.018 at h = 0.4, 0.2, 0.1)."""
+    what the film sees, converges at ≈ h^1.6 (measured 5.3e-3, 2.2e-3, 5.9e-4;
+    asserted > 1.5); point values (mass solve) only at ≈ h^0.45 (measured:
+    0.033, 0.025, 0.018 at h = 0.4, 0.2, 0.1; asserted > 0.35)."""
     hs = [0.4, 0.2, 0.1]
     rows = np.array([_point_source_flux_error(h, 1) for h in hs])
     p_l2, p_weak = order(hs, rows[:, 0]), order(hs, rows[:, 1])
@@ -54,12 +55,14 @@ def test_consistent_flux_converges_P1(order):
 
 def test_consistent_flux_converges_P2(order):
     """P2: point-value flux error ≈ h^1.4 (0.0090, 0.0041, 0.0012 at h = 0.5,
-    0.25, 0.125); weak flux error below 1e-5 once h ≤ 0.25."""
+    0.25, 0.125); weak flux error 2.7e-4, 5.1e-6, 8.7e-6 (at the level of the
+    quadrature of the reference: no further decrease), asserted below 1.5e-5
+    once h ≤ 0.25."""
     hs = [0.5, 0.25, 0.125]
     rows = np.array([_point_source_flux_error(h, 2) for h in hs])
     p_l2 = order(hs, rows[:, 0])
     assert p_l2 > 1.2 and rows[-1, 0] < 2e-3, f"P2 L2 flux order {p_l2:.2f}, errors {rows[:, 0]}"
-    assert rows[1:, 1].max() < 2e-5, f"P2 weak flux errors {rows[:, 1]}"
+    assert rows[1:, 1].max() < 1.5e-5, f"P2 weak flux errors {rows[:, 1]}"
     assert rows[-1, 0] < 0.2 * _point_source_flux_error(0.125, 1)[0], "P2 must beat P1"
 
 
@@ -128,7 +131,7 @@ def test_corrupt_map_cache_entry_is_rebuilt(tmp_path, monkeypatch):
     spec = CapMeshSpec(radius=3.0, h_fine=0.8, r_fine=1.5, h_far=1.6, grading=1.5)
     monkeypatch.setenv("FEM_SLIP_CACHE", str(tmp_path))
     a = DarcyFEM(g, spec, store=store)
-    path = store.path(a._map_key())
+    path = store.path(a.map_key())
     path.write_bytes(path.read_bytes()[:100])                # truncated by a killed writer
     b = DarcyFEM(g, spec, store=store)
     assert b.factorizations == 1 and np.array_equal(a.D, b.D), "corrupt entry must be rebuilt"

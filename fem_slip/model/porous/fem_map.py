@@ -88,13 +88,13 @@ class DarcyFEM:
                               degree, far_bc, base.size, A.shape[0], self.factorizations,
                               time.perf_counter() - t0)
 
-    def _map_key(self) -> str:
+    def map_key(self) -> str:
         g = self.grid
         return f"{self.spec.key()}-L{g.L:g}-n{g.n}-s{int(g.symmetric)}-p{self.degree}-{self.far_bc}-v{MAP_VERSION}"
 
     def _stored_map(self, store):
         """(D, d0) from `store`, or reduced here and stored (atomically)."""
-        key = self._map_key()
+        key = self.map_key()
         entry = None if store is None else store.get(key)
         if entry is not None and {"D", "d0"} <= entry.keys():
             return entry["D"], entry["d0"]
