@@ -8,6 +8,7 @@ presets, and the observed order from the three presets (h = 0.15, 0.094, 0.0625)
 
     .venv/bin/python benchmarks/bench_critical.py [--presets coarse,default,fine]
 """
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
 import logging
 import tempfile
@@ -26,6 +27,7 @@ def main():
     ap.add_argument("--presets", default="coarse,default,fine")
     ap.add_argument("--n", type=int, default=10)
     args = ap.parse_args()
+    print(stamp(__file__.split("/")[-1]))
     logging.getLogger().setLevel(logging.WARNING)
     presets = args.presets.split(",")
     print("| κ̄ | C_r | λ* | preset | h | status | states | max residual | H_min(λ*) | F_D(λ*) | sweep time [s] |")

@@ -15,6 +15,7 @@ C. Sticking point λ_s (κ̄ = 2.07e-3, C_r = 0) on the coarse film grid per
 
     .venv/bin/python benchmarks/bench_darcy.py [--parts A,B,C]
 """
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
 import logging
 import tempfile
@@ -138,6 +139,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--parts", default="A,B,C")
     args = ap.parse_args()
+    print(stamp(__file__.split("/")[-1]))
     logging.getLogger().setLevel(logging.WARNING)
     for p in args.parts.split(","):
         {"A": part_a, "B": part_b, "C": part_c}[p]()

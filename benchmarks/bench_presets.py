@@ -21,6 +21,7 @@ benchmarks/bench_darcy.py).
 
     .venv/bin/python benchmarks/bench_presets.py [--presets coarse,default,fine] [--picard]
 """
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
 import json
 import logging
@@ -115,6 +116,7 @@ def main():
     ap.add_argument("--picard", action="store_true")
     ap.add_argument("--states", default=None, help="indices into STATES, e.g. 0,2")
     args = ap.parse_args()
+    print(stamp(__file__.split("/")[-1]))
     states = STATES if args.states is None else [STATES[int(i)] for i in args.states.split(",")]
     head = "| λ | C_r | κ̄ | preset | unknowns | Newton it. | cold [s] | warm [s] |"
     if args.picard:

@@ -14,6 +14,7 @@ the CLI solves it too; continuation is only its fallback.
 
     .venv/bin/python benchmarks/bench_weak_flow.py [--quick]
 """
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
 import logging
 import time
@@ -51,6 +52,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="grids up to 9000 nodes only")
     args = ap.parse_args()
+    print(stamp(__file__.split("/")[-1]))
     logging.getLogger().setLevel(logging.WARNING)
     grids = [FilmGrid(L, n, name=f"L{L:g}n{n}") for L, n in GRIDS]
     if args.quick:

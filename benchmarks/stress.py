@@ -9,6 +9,7 @@ with a residual above the tolerance.
 
     .venv/bin/python benchmarks/stress.py [--preset coarse] [--n-lam 7] [--out benchmarks/stress.csv]
 """
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
 import collections
 import csv
@@ -35,6 +36,7 @@ def main():
     ap.add_argument("--darcy", default="fem")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    print(stamp(__file__.split("/")[-1]))
     logging.getLogger().setLevel(logging.WARNING)
     lams = np.geomspace(2.0, 1e-4, args.n_lam)
     rows, bad = [], []
