@@ -1,5 +1,7 @@
 # fem_slip: one command sets up and runs the main demo (`make demo`),
 # one sets up and runs the tests (`make test`). Set-up is idempotent.
+SHELL    := /bin/bash
+.SHELLFLAGS := -eo pipefail -c
 SYS_PY   := /usr/bin/python3
 VENV     := .venv
 PY       := $(VENV)/bin/python

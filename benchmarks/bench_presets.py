@@ -75,10 +75,10 @@ def _one(lam, Cr, kappa, preset, n=None, picard=False):
 def _picard(fem_slip, s, grid, om):
     """Picard at under-relaxation om: best of two runs (Newton's warm time is a
     best of three), or None if it does not converge."""
-    p = fem_slip.solve(s, grid, SolverOptions(solver="picard", picard_omega=om))
+    p = fem_slip.solve(s, grid, fem_slip.SolverOptions(solver="picard", picard_omega=om))
     if not p.converged:
         return None
-    p = min(p, fem_slip.solve(s, grid, SolverOptions(solver="picard", picard_omega=om)), key=lambda r: r.wall_time_s)
+    p = min(p, fem_slip.solve(s, grid, fem_slip.SolverOptions(solver="picard", picard_omega=om)), key=lambda r: r.wall_time_s)
     return dict(omega=om, iterations=p.report.iterations, time_s=p.wall_time_s, residual=p.report.residual)
 
 

@@ -18,7 +18,7 @@ def stamp(script: str) -> str:
         except OSError:
             return ""
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    if git("status", "--porcelain", "--untracked-files=no"):
+    if git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results", ":!docs"):
         commit += " (+ uncommitted changes)"
     versions = []
     for mod in ("fem_slip", "dolfinx", "basix", "ufl", "petsc4py", "numpy", "scipy"):
