@@ -1,6 +1,6 @@
 # # An impermeable soft particle sliding near a neutral and a repulsive wall
 #
-# This demo solves the steady soft-lubrication problem of FORMULATION.md for an
+# This demo solves the steady soft-lubrication problem of docs/formulation.md for an
 # impermeable particle (κ̄ = 0) at one flow strength λ, once near a neutral wall
 # (C_r = 0) and once near a repulsive wall (C_r = 2, L_r = 0.1), and compares the
 # gap H and film pressure P along the sliding direction (the line Y = 0).

@@ -1,7 +1,7 @@
 # # A permeable particle at a neutral wall: approaching the sticking point
 #
 # Fluid in the lubricating film can leave through the particle's pores
-# (Darcy flow, FORMULATION.md (P)). The pore flow is a 3D Laplace problem in
+# (Darcy flow, docs/formulation.md §5). The pore flow is a 3D Laplace problem in
 # the particle, solved here by finite elements on a gmsh mesh of a large cap of
 # the half-space z > 0, with the film pressure as Dirichlet data on its flat
 # base. Its variationally consistent flux (the weak-form residual at the base

@@ -1,7 +1,7 @@
 """Reference analytic solutions used by the tests (and nothing else).
 
 Each function cites where the closed form comes from; lengths in r0, gaps and
-deflections in h0, loads in elastic units (FORMULATION.md)."""
+deflections in h0, loads in elastic units (docs/formulation.md §1)."""
 from __future__ import annotations
 
 import numpy as np

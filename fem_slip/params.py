@@ -1,6 +1,6 @@
 """The dimensionless state and its physical (SI) counterpart.
 
-Scalings (FORMULATION.md): in-plane lengths r0 = sqrt(R h0); gap and deflection
+Scalings (docs/formulation.md §1): in-plane lengths r0 = sqrt(R h0); gap and deflection
 h0; film pressure P_c = 6 η U R^{1/2} / h0^{3/2}; pore inflow
 V_c = U h0^{1/2} / (2 R^{1/2}); forces 6 η R U. With G_p = π E / (1 − ν²):
 

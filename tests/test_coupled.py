@@ -1,4 +1,4 @@
-"""Coupled steady states: symmetry, limits and trends of FORMULATION.md."""
+"""Coupled steady states: symmetry, limits and trends of docs/formulation.md."""
 import json
 import subprocess
 import sys

@@ -52,7 +52,7 @@ def _hertz_error(n):
 
 
 def test_hertz_deflection_converges(order):
-    """λP = (2/π²) sqrt(1 − ρ²) gives U_Z = 1 − ρ²/2 inside (FORMULATION.md,
+    """λP = (2/π²) sqrt(1 − ρ²) gives U_Z = 1 − ρ²/2 inside (docs/formulation.md §3,
     Johnson 1985 §4.2). The load has a square-root edge: measured orders are
     ≈ 1.4 in the max norm (the edge) and ≈ 1.9 in the RMS inside the contact."""
     rows = np.array([_hertz_error(n) for n in (16, 32, 64, 128)])

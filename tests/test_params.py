@@ -25,7 +25,7 @@ def test_state_is_immutable():
 
 
 def test_physical_round_trip_reference_system():
-    # FORMULATION.md reference: water, G_p = 1e5 Pa, R = 220 nm, h0 = 22 nm, κ = 1e-18 m²,
+    # docs/formulation.md §1 reference: water, G_p = 1e5 Pa, R = 220 nm, h0 = 22 nm, κ = 1e-18 m²,
     # electrostatic repulsion c_r = 7e4 Pa, l_r = 5 nm
     phys = PhysicalInputs(eta=1e-3, U=1e-3, R=220e-9, h0=22e-9, G_p=1e5, kappa=1e-18,
                           c_r=7e4, l_r=5e-9)

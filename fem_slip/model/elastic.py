@@ -3,7 +3,7 @@
     U_Z(X, Y) = ∬ q(Ξ, Θ) / sqrt((X−Ξ)² + (Y−Θ)²) dΞ dΘ,   q = λ P + P_r,
 
 lengths in units of r0, U_Z in units of h0, q in elastic units G_p h0^{1/2} / R^{1/2}
-(FORMULATION.md). The load q is represented by its **bilinear** (Q1) interpolant
+(docs/formulation.md §3). The load q is represented by its **bilinear** (Q1) interpolant
 on the uniform film grid – exactly the film's finite-element pressure – so the
 influence coefficient of node j on node i is the exact integral of the Q1 hat
 function of node j against 1/r. With the closed-form rectangle integrals below

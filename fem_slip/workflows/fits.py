@@ -1,4 +1,4 @@
-"""Fits of H_min(λ) sweeps (FORMULATION.md, "What the physics should show").
+"""Fits of H_min(λ) sweeps (docs/formulation.md §7).
 
 * strong flows:   H_min ≈ C λ^a                       (a ≈ 0.5 for every particle)
 * sticking:       H_min ≈ A (λ − λ_s)^{1/2}           (permeable, neutral wall;
