@@ -34,7 +34,7 @@ demo: setup
 test: setup
 	$(PY) -m pytest -q tests
 
-# the benchmark tables of the README (tens of minutes; results in benchmarks/results/)
+# the benchmark tables of docs/ (tens of minutes; results in benchmarks/results/, copied into docs/*.md)
 bench: setup
 	mkdir -p benchmarks/results
 	$(PY) benchmarks/bench_presets.py --picard | tee benchmarks/results/presets.md
@@ -42,6 +42,7 @@ bench: setup
 	$(PY) benchmarks/bench_weak_flow.py | tee benchmarks/results/weak_flow.md
 	$(PY) benchmarks/bench_darcy.py | tee benchmarks/results/darcy.md
 	$(PY) benchmarks/stress.py --out benchmarks/results/stress.csv | tee benchmarks/results/stress.md
+	$(PY) benchmarks/update_docs.py
 
 clean:
 	rm -rf $(VENV) .apt-done out

@@ -97,8 +97,9 @@ class Cache:
         self._maps.clear()
 
     def info(self) -> dict:
-        return {"problems": [g.name for g in self._problems],
-                "pore_maps": [f"{k[0].name}/{k[1]}" for k in self._maps],
+        label = lambda g: f"{g.name}(L={g.L:g}, n={g.n})"
+        return {"problems": [label(g) for g in self._problems],
+                "pore_maps": [f"{label(k[0])}/{k[1]}" for k in self._maps],
                 "max_problems": self.max_problems, "max_maps": self.max_maps}
 
 

@@ -1,0 +1,74 @@
+"""The driver's interface: validated options, the cache object, grid
+resolution ("auto" in the library and in sweeps), the version flag."""
+import subprocess
+import sys
+
+import pytest
+
+import fem_slip
+from fem_slip import FilmGrid, ParameterError, PoreFlowOptions, SolverOptions, State
+from fem_slip.driver import Cache, hierarchy, resolve_grid
+
+
+@pytest.mark.parametrize("kw,name", [
+    (dict(tol=0.0), "tol"), (dict(tol=1.5), "tol"), (dict(tol=float("nan")), "tol"),
+    (dict(max_iterations=0), "max_iterations"), (dict(max_iterations=2.5), "max_iterations"),
+    (dict(solver="bfgs"), "solver"), (dict(picard_omega=0.0), "picard_omega"),
+    (dict(picard_omega=1.5), "picard_omega"), (dict(picard_rule="fast"), "picard_rule"),
+    (dict(picard_max_iterations=0), "picard_max_iterations")])
+def test_solver_options_reject_bad_values_by_name(kw, name):
+    with pytest.raises(ParameterError, match=f"^{name}="):
+        SolverOptions(**kw)
+
+
+@pytest.mark.parametrize("kw,name", [
+    (dict(engine="fmm"), "engine"), (dict(geometry="cube"), "geometry"), (dict(degree=3), "degree"),
+    (dict(degree=True), "degree"), (dict(far_bc="neumann"), "far_bc"), (dict(cap="huge"), "cap"),
+    (dict(cap=3.0), "cap")])
+def test_pore_flow_options_reject_bad_values_by_name(kw, name):
+    with pytest.raises(ParameterError, match=f"^{name}="):
+        PoreFlowOptions(**kw)
+
+
+def test_solve_rejects_loose_keywords_and_wrong_types():
+    with pytest.raises(TypeError):
+        fem_slip.solve(State(lam=0.1), "coarse", "picard")
+    with pytest.raises(TypeError):
+        fem_slip.solve(State(lam=0.1), 42)
+
+
+def test_cache_keeps_at_most_its_limit_and_clears():
+    cache = Cache(max_problems=2, max_maps=1)
+    grids = [FilmGrid(3.0, n) for n in (4, 6, 8)]
+    first = cache.problem(grids[0])
+    assert cache.problem(grids[0]) is first, "a cached problem is reused"
+    cache.problem(grids[1])
+    cache.problem(grids[0])                       # most recently used again
+    cache.problem(grids[2])                       # evicts grids[1], the least recently used
+    assert cache.info()["problems"] == ["custom(L=3, n=4)", "custom(L=3, n=8)"], cache.info()
+    assert cache.problem(grids[0]) is first, "the recently used problem must survive eviction"
+    cache.clear()
+    assert cache.info()["problems"] == [] and cache.problem(grids[0]) is not first
+    with pytest.raises(ParameterError, match="max_problems"):
+        Cache(max_problems=0)
+
+
+def test_auto_grid_in_the_library_and_in_sweeps():
+    from fem_slip.workflows.sweep import SweepSpec
+    default = FilmGrid.preset("default")
+    assert resolve_grid("auto", State(lam=0.1)) == default
+    weak = resolve_grid("auto", State(lam=1e-3))
+    assert weak.n > default.n and weak.L == default.L
+    spec = SweepSpec(kappa=0.0, Cr=0.0, lam_max=0.1, lam_min=1e-3, n=3, preset="auto")
+    assert spec.grid() == weak, "a sweep's auto grid resolves its weakest flow"
+    assert [g.n for g in hierarchy(default)] == [32, 16]
+
+
+def test_grid_range_is_checked_before_any_work():
+    with pytest.raises(ParameterError, match="lam=0.5 is out of range"):
+        fem_slip.solve(State(lam=0.5), "weak")
+
+
+def test_cli_version():
+    p = subprocess.run([sys.executable, "-m", "fem_slip", "--version"], capture_output=True, text=True)
+    assert p.returncode == 0 and p.stdout.strip() == f"fem-slip {fem_slip.__version__}"
