@@ -1,4 +1,5 @@
-"""Reference analytic solutions used by the tests (and nothing else).
+"""Reference analytic solutions: the closed forms the tests check against (and
+the Hertz load, also the initial guess of ``model.coupled``).
 
 Each function cites where the closed form comes from; lengths in r0, gaps and
 deflections in h0, loads in elastic units (docs/formulation.md §1)."""

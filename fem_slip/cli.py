@@ -246,9 +246,9 @@ def _sweep_summary(doc) -> str:
 def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
     logging.getLogger().setLevel(logging.WARNING)
-    spec = CriticalSpec(kappa=args.kappa, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
-                        lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy,
-                        bisections=args.bisections)
+    spec = CriticalSpec.of(args.kappa, bisections=args.bisections, Lr=args.Lr, R_over_h0=args.R_over_h0,
+                           lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, preset=args.preset,
+                           darcy=args.darcy)
     critical_repulsion(spec, args.out)
     print(f"wrote    {Path(args.out) / 'critical.json'}")
     return EXIT_OK

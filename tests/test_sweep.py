@@ -193,8 +193,8 @@ def test_critical_repulsion_brackets_by_sweeps(tmp_path):
     really stick below the bracket and slip (down to lam_min) above it."""
     import json
     from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
-    spec = CriticalSpec(2.07e-3, preset="coarse", darcy="bem", ladder=(0.5, 1.0, 2.0),
-                        lam_min=1e-2, n=8, bisections=1)
+    spec = CriticalSpec.of(2.07e-3, ladder=(0.5, 1.0, 2.0), bisections=1, preset="coarse", darcy="bem",
+                           lam_min=1e-2, n=8)
     r = critical_repulsion(spec, tmp_path, log=lambda *a: None)
     est, sw = r["estimate"], r["sweeps"]
     assert est["Cr_star"] > 0 and est["beta"] > 0, est       # H_r grows with C_r

@@ -31,36 +31,32 @@ LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
 
 @dataclass(frozen=True)
 class CriticalSpec:
-    """What ``critical_repulsion`` computes: the permeable particle κ̄ (> 0) at
-    L_r, R/h0; its sweeps walk λ from lam_max to lam_min in n log-spaced
-    values on film-grid `preset` with pore-flow engine `darcy`; the
-    impermeable plateaus use the C_r values of `ladder`; the bracket of C_r*
-    is bisected `bisections` times (in ln C_r)."""
-    kappa: float
-    Lr: float = 0.1
-    R_over_h0: float = 10.0
-    lam_max: float = 2.0
-    lam_min: float = 1e-3
-    n: int = 16
-    preset: str = "coarse"
-    darcy: str = "fem"
+    """What ``critical_repulsion`` computes: `sweep` is the permeable
+    particle's λ sweep at a neutral wall (κ̄ > 0, C_r = 0; its λ range, n,
+    film preset and pore-flow engine are used by every sweep of the
+    workflow); the impermeable plateaus use the C_r values of `ladder`; the
+    bracket of C_r* is bisected `bisections` times (in ln C_r). Build it with
+    ``CriticalSpec.of(kappa, ...)`` for the workflow's defaults."""
+    sweep: SweepSpec
     ladder: tuple = LADDER
     bisections: int = 3
 
     def __post_init__(self):
-        if not self.kappa > 0:
-            raise ValueError(f"kappa={self.kappa!r} is out of range; valid range for critical: kappa > 0")
+        if not self.sweep.kappa > 0:
+            raise ValueError(f"kappa={self.sweep.kappa!r} is out of range; valid range for critical: kappa > 0")
+        if self.sweep.Cr != 0.0:
+            raise ValueError(f"Cr={self.sweep.Cr!r}: the sweep of critical is the neutral wall, Cr = 0")
         if int(self.bisections) != self.bisections or self.bisections < 0:
             raise ValueError(f"bisections={self.bisections!r} is out of range; valid range: integer >= 0")
         if len(self.ladder) < 2 or min(self.ladder) <= 0:
             raise ValueError(f"ladder={self.ladder!r} needs at least two C_r values > 0")
-        self.sweep()                              # λ range, n, preset, engine validated there
 
-    def sweep(self) -> SweepSpec:
-        """The sweep of the permeable particle at a neutral wall."""
-        return SweepSpec(kappa=self.kappa, Cr=0.0, Lr=self.Lr, R_over_h0=self.R_over_h0,
-                         lam_max=self.lam_max, lam_min=self.lam_min, n=self.n,
-                         preset=self.preset, darcy=self.darcy)
+    @classmethod
+    def of(cls, kappa, ladder=LADDER, bisections=3, **sweep) -> "CriticalSpec":
+        """Defaults of the workflow: λ 2 → 1e-3 in 16 values on `coarse`;
+        `sweep` overrides any SweepSpec field (Lr, R_over_h0, lam_max, …)."""
+        args = {"lam_max": 2.0, "lam_min": 1e-3, "n": 16, "preset": "coarse", **sweep}
+        return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections)
 
 
 def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -> dict:
@@ -72,8 +68,8 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     Cr_slip, Cr_star, runs}}. Raises RuntimeError when there is no critical
     repulsion to find (too few plateaus, or no sticking at C_r = 0 in range)."""
     out = Path(out_dir)
-    kappa, ladder, bisections = spec.kappa, spec.ladder, spec.bisections
-    base = spec.sweep()
+    base, ladder, bisections = spec.sweep, spec.ladder, spec.bisections
+    kappa = base.kappa
 
     # 1a. impermeable plateaus
     plateaus = []
@@ -93,7 +89,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     rows = [r for r in converged_rows(neutral) if r["lam"] in set(base.lams())]
     if neutral["status"] == "complete" or not rows:
         raise RuntimeError(f"the permeable particle (kappa={kappa:g}) did not stick at C_r = 0 down to "
-                           f"lam={spec.lam_min:g}: no critical repulsion in this λ range")
+                           f"lam={base.lam_min:g}: no critical repulsion in this λ range")
     H_close = rows[-1]["H_min"]
     order = np.argsort(Hr)
     estimate = float(np.exp(np.interp(H_close, Hr[order], np.log(C[order]),
@@ -132,7 +128,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
         else:
             lo = mid
     result = {
-        "kappa": kappa, "preset": spec.preset, "Lr": spec.Lr, "R_over_h0": spec.R_over_h0,
+        "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
         "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
                      "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
         "sweeps": {"Cr_stick": lo, "Cr_slip": hi, "Cr_star": float(np.sqrt(lo * hi)), "runs": sweeps},
