@@ -218,11 +218,13 @@ def _prolonged(problem, res_problem, z_coarse):
     return problem.pack(P, H)
 
 
-def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, continuation, start=None):
+def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, continuation, start=None,
+              deadline=None):
     """Solve `state` on levels (coarsest first), each level started from the
     previous one's converged solution. Only the last level may continue
     (`continuation`), and only it uses `start` and the full tolerance.
-    Returns (level, z, report) of the last level."""
+    Returns (level, z, report) of the last level solved (the finest unless
+    the `deadline` passed)."""
     prev = None                                   # (problem, z) of the last converged level
     coarse_iterations = 0
     for k, grid in enumerate(levels):
@@ -238,7 +240,8 @@ def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, cont
         elif top and k > 0:
             # the coarse levels failed: the first state of a continuation path
             # (impermeable, neutral wall) is guessed from them instead
-            begin.path_guess = _path_guess(problem, levels[:-1], solver.with_(tol=tol_guess), cache)
+            begin.path_guess = _path_guess(problem, levels[:-1], solver.with_(tol=tol_guess), cache,
+                                            deadline)
         if top and start is not None:
             if np.shape(start.P) != grid.shape or not getattr(start, "converged", False):
                 raise ValueError("start must be a converged state (state, P, H) on the same grid")
@@ -246,7 +249,10 @@ def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, cont
             problem.set_state(start.state)
             begin.z0 = problem.pack(np.ravel(start.P), np.ravel(start.H))
         z, report = solve_state(problem, state, begin, tol=tol, max_iterations=solver.max_iterations,
-                                continuation=continuation and top, precond=level.precond)
+                                continuation=continuation and top, precond=level.precond,
+                                deadline=deadline)
+        if report.status == "time_limit":
+            break
         if not top:
             coarse_iterations += report.iterations
             prev = (problem, z) if report.converged else None
@@ -254,11 +260,12 @@ def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, cont
     return level, z, report
 
 
-def _path_guess(problem, levels, solver, cache):
+def _path_guess(problem, levels, solver, cache, deadline):
     """Guess for the first state of a continuation path (impermeable, neutral
     wall: no pore-flow map) from its solution on the coarser levels."""
     def guess(start):
-        level, z, report = _sequence(start, levels, solver, PoreFlowOptions(), False, cache, False)
+        level, z, report = _sequence(start, levels, solver, PoreFlowOptions(), False, cache, False,
+                                     deadline=deadline)
         if not report.converged:
             return None
         problem.set_state(start)
@@ -298,18 +305,20 @@ def solve(state: State, grid="default", solver: SolverOptions | None = None,
         level = _Level(grid, state, pore, needs_map, cache)
         problem = level.problem
         t0 = time.perf_counter()
+        deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
         problem.set_state(state)
         z0 = problem.initial_guess() if start is None else problem.pack(start.P.ravel(), start.H.ravel())
         z, report = picard(problem, z0, solver.tol, omega=solver.picard_omega, rule=solver.picard_rule,
-                           max_iterations=solver.picard_max_iterations)
+                           max_iterations=solver.picard_max_iterations, deadline=deadline)
         report.solver = "picard"
     else:
         levels = hierarchy(grid)[::-1] if solver.sequence and start is None else [grid]
         # set up the finest level first (its forms, map and dense K before the timer)
         _Level(grid, state, pore, needs_map, cache)
         t0 = time.perf_counter()
+        deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
         level, z, report = _sequence(state, levels, solver, pore, needs_map, cache,
-                                     solver.continuation, start)
+                                     solver.continuation, start, deadline)
         problem = level.problem
     wall = time.perf_counter() - t0
     res = _result(problem, state, z, report, wall, level.map)

@@ -48,6 +48,9 @@ class SolverOptions:
                     resolution (recursively: grid sequencing)
     continuation    when the direct solve fails, continue from an easy state
                     (natural-parameter continuation in C_r, κ̄, log λ)
+    max_time        wall-clock budget of one solve [s] (None: none); past it
+                    the solve stops with status time_limit and its last
+                    converged state (checked before every Newton iteration)
     """
     solver: str = "newton"
     tol: float = 1e-8
@@ -57,6 +60,7 @@ class SolverOptions:
     picard_max_iterations: int = 20000
     sequence: bool = True
     continuation: bool = True
+    max_time: float | None = None
 
     def __post_init__(self):
         _choice("solver", self.solver, SOLVERS)
@@ -67,6 +71,9 @@ class SolverOptions:
         object.__setattr__(self, "max_iterations", _integer("max_iterations", self.max_iterations, 1))
         object.__setattr__(self, "picard_max_iterations",
                            _integer("picard_max_iterations", self.picard_max_iterations, 1))
+        if self.max_time is not None:
+            object.__setattr__(self, "max_time", _check("max_time", self.max_time, lambda v: v > 0,
+                                                        "max_time > 0 seconds (or None)"))
 
     def with_(self, **changes) -> "SolverOptions":
         return replace(self, **changes)

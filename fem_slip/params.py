@@ -29,6 +29,21 @@ def _check(name, value, ok, valid):
     return v
 
 
+# The ranges the model is meant for (refused up front outside them, before any
+# work): the study's ranges with margins of orders of magnitude. Beyond them
+# the lubrication scalings fail (λ ≫ 1: the gap is no longer thin against the
+# facet; κ̄ ~ 1: the pore flow empties the film) or the repulsion overflows
+# exp(−H/L_r) / dominates by > 1e4 (C_r, L_r); measured failures outside them
+# took minutes before a solver status (--kappa 10: 109 s, --Cr 1e10: 8 s).
+RANGES = (
+    ("lam", lambda v: 0 < v <= 1e3, "0 < lam <= 1e3 (study range 1e-4 … 2)"),
+    ("kappa", lambda v: 0 <= v <= 1.0, "0 <= kappa <= 1 (study range 0 … 2.07e-3)"),
+    ("Cr", lambda v: 0 <= v <= 1e4, "0 <= Cr <= 1e4 (study range 0 … 10)"),
+    ("Lr", lambda v: 1e-3 <= v <= 10.0, "1e-3 <= Lr <= 10 (study value 0.1)"),
+    ("R_over_h0", lambda v: 1 < v <= 1e6, "1 < R_over_h0 <= 1e6 (study value 10)"),
+)
+
+
 @dataclass(frozen=True)
 class State:
     """Dimensionless steady state (λ, κ̄, C_r, L_r, R/h0); immutable and validated."""
@@ -39,13 +54,7 @@ class State:
     R_over_h0: float = 10.0
 
     def __post_init__(self):
-        for name, ok, valid in (
-            ("lam", lambda v: v > 0, "lam > 0 (study range 1e-4 … 2)"),
-            ("kappa", lambda v: v >= 0, "kappa >= 0"),
-            ("Cr", lambda v: v >= 0, "Cr >= 0 (study range 0 … 10)"),
-            ("Lr", lambda v: v > 0, "Lr > 0"),
-            ("R_over_h0", lambda v: v > 1, "R_over_h0 > 1"),
-        ):
+        for name, ok, valid in RANGES:
             object.__setattr__(self, name, _check(name, getattr(self, name), ok, valid))
 
     def as_dict(self) -> dict:

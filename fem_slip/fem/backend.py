@@ -69,6 +69,18 @@ def interpolate(dst, src):
     return dst
 
 
+def p1_point_data(f):
+    """(points (n, 3), cells (n_cells, vertices per cell), values (n,)) of the
+    Function f interpolated to P1 on its mesh: a point cloud with its cells,
+    for writing VTK (for P1 the dofs are the vertices)."""
+    msh = f.function_space.mesh
+    V1 = fem.FunctionSpace(msh, ("Lagrange", 1))
+    q = fem.Function(V1)
+    q.interpolate(f)
+    cells = V1.dofmap.list.array.reshape(-1, V1.dofmap.dof_layout.num_dofs)
+    return V1.tabulate_dof_coordinates().copy(), cells.astype(np.int64), q.x.array.copy()
+
+
 def tagged_entities(tags, value) -> np.ndarray:
     """Indices of the mesh entities carrying tag `value`."""
     return tags.find(value)

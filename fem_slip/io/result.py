@@ -18,6 +18,7 @@ from ..params import State
 from ..solvers.report import SolverReport
 from ..storage import atomic_write
 from .files import write_film_xdmf
+from .vtk import write_film_vtu
 
 FIELDS = ("P", "H", "U_Z", "P_r", "V")
 # λ / λ_res(h) above which a neutral-wall H_min is within ~10–20 % of the
@@ -115,11 +116,25 @@ class Result:
         atomic_write(out / "result.json", self.to_json())
         return [out / "result.json", out / "fields.npz"]
 
-    def write_vtk(self, out_dir) -> Path:
-        """ParaView-readable XDMF (+HDF5) of the whole Ω₂ with point fields
-        P, H, U_Z, P_r, V."""
+    def _out(self, out_dir) -> Path:
         if not self.converged:
             raise RuntimeError("refusing to write a non-converged state as a result")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        return write_film_xdmf(out / "film.xdmf", self.full_fields())
+        return out
+
+    def write_vtk(self, out_dir) -> Path:
+        """film.vtu: the whole Ω₂ as one quadrilateral mesh with point data
+        P, H, U_Z, P_r, V (units in film.units.json), for ParaView/pyvista."""
+        return write_film_vtu(self._out(out_dir) / "film.vtu", self.full_fields())
+
+    def write_xdmf(self, out_dir) -> Path:
+        """film.xdmf (+ .h5), written by dolfinx: the mesh and one function per field."""
+        return write_film_xdmf(self._out(out_dir) / "film.xdmf", self.full_fields())
+
+    def render(self, out_dir) -> list[Path]:
+        """Off-screen PNGs (pyvista): film_fields.png (coloured maps) and
+        surface.png (the particle surface coloured by P)."""
+        from .render import film_pictures
+        s = self.state
+        return film_pictures(self.full_fields(), self._out(out_dir), f"lam={s.lam:g} kappa={s.kappa:g} Cr={s.Cr:g}")

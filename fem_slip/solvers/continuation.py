@@ -12,8 +12,9 @@ run ends with the last converged state and a status saying why:
 * ``under_resolved`` — the gap closes for an impermeable particle at a neutral
   wall, which physically always slips: the film grid cannot resolve the
   outlet constriction (refine it);
+* ``time_limit`` — the time budget (``SolverOptions.max_time``) ran out;
 * otherwise the Newton status of the failed step (``max_iterations``,
-  ``line_search_failed``).
+  ``line_search_failed``, ``linear_solver_failed``).
 """
 from __future__ import annotations
 
@@ -50,7 +51,7 @@ class Start:
 
 
 def solve_state(problem, state: State, start: Start | None = None, tol=1e-8, max_iterations=40,
-                continuation=True, precond=None):
+                continuation=True, precond=None, deadline=None):
     """Steady state of `state` on `problem`. Returns (z, report); the problem
     is left at `state` (converged) or at the last converged state.
 
@@ -59,37 +60,41 @@ def solve_state(problem, state: State, start: Start | None = None, tol=1e-8, max
     from the Hertz-like guess, then (if `continuation`) the path neutral wall
     (λ0 = max(λ, lam_start)) → C_r → κ̄ → λ, its first state solved from
     ``start.path_guess`` or the Hertz-like guess. `precond`: a factory of the
-    Newton preconditioner (default ``ReducedLU``)."""
+    Newton preconditioner (default ``ReducedLU``). `deadline`: a
+    ``time.monotonic()`` value after which the solve stops with status
+    ``time_limit`` (and its last converged state)."""
     start = start or Start()
     z0, z0_state, guess = start.z0, start.state, start.guess
     report = SolverReport()
     pc = precond() if precond is not None else ReducedLU()
     if z0 is not None:
         problem.set_state(z0_state)
-        return _walk(problem, z0, z0_state, state, tol, report, pc, max_iterations)
+        return _walk(problem, z0, z0_state, state, tol, report, pc, max_iterations, deadline)
     for z_start in ([guess] if guess is not None else []) + [None]:
         problem.set_state(state)
         z_start = problem.initial_guess() if z_start is None else z_start
-        z, rep = newton(problem, z_start, tol, max_iterations, precond=pc)
+        z, rep = newton(problem, z_start, tol, max_iterations, precond=pc, deadline=deadline)
         report.merge(rep)
         if rep.converged:
             report.lam_reached = state.lam
             report.converged, report.status, report.residual = True, "converged", rep.residual
             return z, report
         pc.invalidate()
-    if not continuation:
+        if rep.status == "time_limit":
+            break
+    if not continuation or rep.status == "time_limit":
         report.status, report.residual = rep.status, rep.residual
         return z, report
     first = continuation_start(state, start.lam_start)
     zs = start.path_guess(first) if start.path_guess is not None else None
     problem.set_state(first)
     z, rep = newton(problem, problem.initial_guess() if zs is None else zs, tol, max_iterations,
-                    precond=pc)
+                    precond=pc, deadline=deadline)
     report.merge(rep)
     if not rep.converged:
         report.status, report.residual = rep.status, rep.residual
         return z, report
-    return _walk(problem, z, first, state, tol, report, pc, max_iterations)
+    return _walk(problem, z, first, state, tol, report, pc, max_iterations, deadline)
 
 
 def continuation_start(state: State, lam_start=1.0) -> State:
@@ -97,7 +102,7 @@ def continuation_start(state: State, lam_start=1.0) -> State:
     return state.with_(lam=max(state.lam, lam_start), Cr=0.0, kappa=0.0)
 
 
-def _walk(problem, z, frm: State, to: State, tol, report, pc, max_iterations):
+def _walk(problem, z, frm: State, to: State, tol, report, pc, max_iterations, deadline=None):
     """Continue a converged z at `frm` to `to`: C_r first, then κ̄ (both linear),
     then λ (in log λ)."""
     cur = frm
@@ -105,7 +110,7 @@ def _walk(problem, z, frm: State, to: State, tol, report, pc, max_iterations):
         target = cur.with_(**stage)
         if target != cur:
             z, cur, ok = _continue(problem, z, cur, target, tol, report, pc,
-                                       min(max_iterations, STEP_ITERATIONS))
+                                   min(max_iterations, STEP_ITERATIONS), deadline)
             if not ok:
                 return z, report
     report.residual = residual_norm(problem.residual(z))
@@ -123,7 +128,7 @@ def _path(a: State, b: State):
     return at, scale
 
 
-def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations):
+def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations, deadline=None):
     """Natural-parameter continuation a → b with adaptive steps. Returns
     (z, state reached, reached b?)."""
     at, scale = _path(a, b)
@@ -135,9 +140,13 @@ def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations):
         s_next = at(t_next)
         zp = _predict(problem, path, t_next, s_next)
         problem.set_state(s_next)
-        zt, rep = newton(problem, zp, tol, max_iterations, precond=pc)
+        zt, rep = newton(problem, zp, tol, max_iterations, precond=pc, deadline=deadline)
         report.merge(rep)
         report.continuation_steps += 1
+        if rep.status == "time_limit":         # out of time: stop at the last converged state
+            problem.set_state(path[-1][1])
+            report.status, report.residual = rep.status, rep.residual
+            return z, path[-1][1], False
         if rep.converged:
             z, t = zt, t_next
             P, H = problem.fields(z)

@@ -17,6 +17,8 @@ residual).
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.sparse.linalg as spla
 
@@ -26,10 +28,18 @@ from .report import SolverReport, residual_norm
 ETA_FLOOR = 1e-5
 
 
+# failures of the linear algebra inside a step (e.g. SuperLU's "Factor is
+# exactly singular"): the solve ends with status linear_solver_failed
+LINALG_ERRORS = (np.linalg.LinAlgError, RuntimeError, FloatingPointError)
+STOPPED = ("line_search_failed", "linear_solver_failed", "time_limit")
+
+
 def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
-           precond: Preconditioner | None = None, gmres_max=60):
+           precond: Preconditioner | None = None, gmres_max=60, deadline=None):
     """Inexact Newton from z0 on `problem` (its current state). Returns (z, report);
-    report.status is converged | max_iterations | line_search_failed."""
+    report.status is converged | max_iterations | line_search_failed |
+    linear_solver_failed (report.message says what failed) | time_limit
+    (``time.monotonic()`` passed `deadline` before an iteration)."""
     report = report or SolverReport()
     precond = precond or ReducedLU()
     nfact0 = precond.factorizations
@@ -40,35 +50,14 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
         report.history.append(rn)
         if rn <= tol:
             break
-        fresh = precond.needs_refresh(z.size)
-        if fresh:
-            precond.refresh(problem, z)
-        # forcing term: superlinear convergence, floored above the noise of the
-        # single-precision preconditioner (GMRES cannot go below ~1e-7 with it)
-        eta = min(1e-2, max(0.1 * rn, ETA_FLOOR))
-        dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
-        report.linear_iterations += nit
-        # cost model: refactorise at the next iteration once the Krylov work of
-        # this step exceeds about one factorisation — (2/3) m³ flops at BLAS-3
-        # speed against 2 m² per iteration at BLAS-2 speed, ≈ m/60 iterations
-        # on this hardware. Counted, not timed, so runs are reproducible.
-        if dz is not None and nit > max(8, precond.cost / 60):
-            precond.invalidate()
-        if dz is None and not fresh:
-            precond.refresh(problem, z)
-            fresh = True
-            dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
-            report.linear_iterations += nit
-        fb = precond.fallback()
-        if dz is None and fb is not None:
-            # an approximate preconditioner failed even fresh (near a fold or
-            # sticking point): the dense reduced LU for this step
-            fb.refresh(problem, z)
-            precond.factorizations += 1
-            dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
-            report.linear_iterations += nit
-        if dz is None:
-            dz = -(fb or precond).apply(r)  # fresh LU: the (single-precision) Newton step
+        if deadline is not None and time.monotonic() > deadline:
+            report.status = "time_limit"
+            break
+        try:
+            dz, fresh = _direction(problem, z, r, rn, precond, gmres_max, report)
+        except LINALG_ERRORS as e:
+            report.status, report.message = "linear_solver_failed", f"{type(e).__name__}: {e}"
+            break
         t, accepted = 1.0, False
         while t > 1e-4:
             zt = z + t * dz
@@ -94,10 +83,44 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
     report.converged = rn <= tol
     if report.converged:
         report.status = "converged"
-    elif report.status != "line_search_failed":
+    elif report.status not in STOPPED:
         report.status = "max_iterations"
     report.factorizations += precond.factorizations - nfact0
     return z, report
+
+
+def _direction(problem, z, r, rn, precond, gmres_max, report):
+    """The Newton direction at z: (dz, whether the preconditioner was fresh)."""
+    fresh = precond.needs_refresh(z.size)
+    if fresh:
+        precond.refresh(problem, z)
+    # forcing term: superlinear convergence, floored above the noise of the
+    # single-precision preconditioner (GMRES cannot go below ~1e-7 with it)
+    eta = min(1e-2, max(0.1 * rn, ETA_FLOOR))
+    dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
+    report.linear_iterations += nit
+    # cost model: refactorise at the next iteration once the Krylov work of
+    # this step exceeds about one factorisation — (2/3) m³ flops at BLAS-3
+    # speed against 2 m² per iteration at BLAS-2 speed, ≈ m/60 iterations
+    # on this hardware. Counted, not timed, so runs are reproducible.
+    if dz is not None and nit > max(8, precond.cost / 60):
+        precond.invalidate()
+    if dz is None and not fresh:
+        precond.refresh(problem, z)
+        fresh = True
+        dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
+        report.linear_iterations += nit
+    fb = precond.fallback()
+    if dz is None and fb is not None:
+        # an approximate preconditioner failed even fresh (near a fold or
+        # sticking point): the dense reduced LU for this step
+        fb.refresh(problem, z)
+        precond.factorizations += 1
+        dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
+        report.linear_iterations += nit
+    if dz is None:
+        dz = -(fb or precond).apply(r)  # fresh LU: the (single-precision) Newton step
+    return dz, fresh
 
 
 def _gmres(problem, z, r, precond, maxiter, rtol):

@@ -20,6 +20,8 @@ The report always carries the full-system residual of the final state, so a
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ..model.film import sparse_lu
@@ -31,10 +33,11 @@ FORCE_DIGITS = 1e-5
 
 
 def picard(problem, z0, tol=1e-8, omega=0.1, pore_every=2, max_iterations=20000,
-           rule="residual", report=None):
+           rule="residual", report=None, deadline=None):
     """Fixed-point iteration from z0 at the problem's state. Returns (z, report);
     status converged | max_iterations | diverged (gap ≤ 0 or non-finite) |
-    stagnated (residual rule: no new best residual in STAGNATION iterations)."""
+    stagnated (residual rule: no new best residual in STAGNATION iterations) |
+    time_limit (``time.monotonic()`` passed `deadline`)."""
     if rule not in ("residual", "published"):
         raise ValueError(f"rule={rule!r} is unknown; valid: residual, published")
     if not 0.0 < omega <= 1.0:
@@ -48,6 +51,9 @@ def picard(problem, z0, tol=1e-8, omega=0.1, pore_every=2, max_iterations=20000,
     forces_old = None
     best, k_best = np.inf, 0
     for k in range(1, max_iterations + 1):
+        if deadline is not None and time.monotonic() > deadline:
+            report.status = "time_limit"
+            break
         if s.permeable and k % pore_every == 0:
             b = problem.pore_load(P)
         film.set_fields(P, H)

@@ -5,11 +5,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# Statuses: converged | max_iterations | line_search_failed (Newton) | stick |
-# fold | under_resolved (continuation: why a path stopped) | diverged |
-# stagnated (Picard)
-STATUSES = ("converged", "max_iterations", "line_search_failed", "stick", "fold",
-            "under_resolved", "diverged", "stagnated")
+# Statuses: converged | max_iterations | line_search_failed |
+# linear_solver_failed | time_limit (Newton) | stick | fold | under_resolved
+# (continuation: why a path stopped) | diverged | stagnated (Picard)
+STATUSES = ("converged", "max_iterations", "line_search_failed", "linear_solver_failed", "time_limit",
+            "stick", "fold", "under_resolved", "diverged", "stagnated")
 
 
 @dataclass
@@ -26,6 +26,7 @@ class SolverReport:
     lam_reached: float | None = None   # last λ with a converged state on the path
     lam_critical: float | None = None  # sticking/fold λ estimated from the path (stick, fold)
     solver: str = "newton"
+    message: str = ""                  # what failed, in one line (linear_solver_failed)
     history: list = field(default_factory=list)
 
     def merge(self, part: "SolverReport"):
@@ -34,6 +35,7 @@ class SolverReport:
         self.linear_iterations += part.linear_iterations
         self.factorizations += part.factorizations
         self.history.extend(part.history)
+        self.message = part.message or self.message
 
 
 def residual_norm(r) -> float:

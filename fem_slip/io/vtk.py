@@ -1,0 +1,70 @@
+"""VTK output through meshio: one ``film.vtu`` per state (the whole Ω₂ as one
+quadrilateral mesh with point data P, H, U_Z, P_r, V), ``pore.vtu`` (the 3D
+pore pressure p on the cap's tetrahedra, interpolated to P1) and ``.pvd``
+collections that step through a sweep in ParaView or pyvista.
+
+Units of the point data (docs/formulation.md §1) are written beside each
+file as ``<name>.units.json``; the geometry is in r0 (Z = 0 for the film)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import meshio
+import numpy as np
+
+from ..storage import atomic_write
+
+FILM_FIELDS = ("P", "H", "U_Z", "P_r", "V")
+UNITS = {"P": "P_c", "H": "h0", "U_Z": "h0", "P_r": "G_p (h0/R)^1/2", "V": "V_c", "p": "P_c",
+         "X, Y, Z": "r0"}
+
+
+def film_mesh(X, Y):
+    """(points (nx·ny, 3), quads) of the rectilinear grid X × Y, node (i, j) at
+    index i·ny + j (the order of the (nx, ny) field arrays)."""
+    XX, YY = np.meshgrid(X, Y, indexing="ij")
+    points = np.column_stack([XX.ravel(), YY.ravel(), np.zeros(XX.size)])
+    ny = Y.size
+    i, j = np.meshgrid(np.arange(X.size - 1), np.arange(ny - 1), indexing="ij")
+    n0 = (i * ny + j).ravel()
+    quads = np.column_stack([n0, n0 + ny, n0 + ny + 1, n0 + 1])     # counter-clockwise
+    return points, quads
+
+
+def _write(path: Path, mesh: meshio.Mesh, units: dict) -> Path:
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)        # meshio picks the format by suffix
+    meshio.write(tmp, mesh)
+    tmp.replace(path)
+    atomic_write(path.with_suffix(".units.json"), json.dumps(units, indent=1))
+    return path
+
+
+def write_film_vtu(path, fields: dict) -> Path:
+    """`fields`: X (nx,), Y (ny,) and (nx, ny) arrays P, H, U_Z, P_r, V (the
+    whole Ω₂, as ``Result.full_fields``)."""
+    points, quads = film_mesh(fields["X"], fields["Y"])
+    data = {k: np.ravel(fields[k]).astype(float) for k in FILM_FIELDS}
+    return _write(path, meshio.Mesh(points, [("quad", quads)], point_data=data),
+                  {k: UNITS[k] for k in (*FILM_FIELDS, "X, Y, Z")})
+
+
+def write_pore_vtu(path, p) -> Path:
+    """The 3D pore pressure p (a P1 or P2 Function on the cap) as P1 point data."""
+    from ..fem import backend as fx       # here, not above: the renderer imports this module without dolfinx
+    points, cells, values = fx.p1_point_data(p)
+    return _write(path, meshio.Mesh(points, [("tetra", cells)], point_data={"p": values}),
+                  {"p": UNITS["p"], "X, Y, Z": "r0"})
+
+
+def write_pvd(path, entries) -> Path:
+    """A ParaView collection: entries (timestep, file relative to `path`'s
+    folder). A sweep uses the step index as timestep and names λ in the file."""
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
+    for t, f in entries:
+        lines.append(f'    <DataSet timestep="{t}" group="" part="0" file={quoteattr(str(f))}/>')
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    return atomic_write(Path(path), "\n".join(lines))
