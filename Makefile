@@ -9,6 +9,7 @@ APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshi
             python3-pip python3-setuptools python3-wheel python3-scipy python3-matplotlib python3-pytest \
             python3-mpi4py openmpi-bin
 STAMP    := $(VENV)/.fem_slip-installed
+RENDER   := pyvista==0.49.0 vtk==9.7.2      # off-screen pictures (PyPI), Debian's numpy kept
 
 .PHONY: setup demo test bench clean
 setup: $(STAMP)
@@ -26,6 +27,7 @@ $(STAMP): .apt-done pyproject.toml
 	@test -x $(PY) || $(SYS_PY) -m venv --system-site-packages $(VENV)
 	@$(SYS_PY) -c "import numpy; print('numpy==' + numpy.__version__)" > $(VENV)/constraints.txt
 	$(PY) -m pip install -q --no-build-isolation --no-deps -e . -c $(VENV)/constraints.txt
+	$(PY) -m pip install -q $(RENDER) -c $(VENV)/constraints.txt
 	@touch $@
 
 demo: setup

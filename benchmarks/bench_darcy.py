@@ -123,10 +123,11 @@ def part_c():
              ("fem", "default", 2)]
     cases.append(("bem", None, None))
     for engine, preset, degree in cases:
-        spec = SweepSpec(kappa=2.07e-3, Cr=0.0, lam_max=2.0, lam_min=0.05, n=10, preset="coarse", darcy=engine)
-        kw = {} if engine == "bem" else dict(cap_spec=CapMeshSpec.preset(preset), degree=degree)
+        kw = {} if engine == "bem" else dict(cap=preset, degree=degree)
+        spec = SweepSpec(kappa=2.07e-3, Cr=0.0, lam_max=2.0, lam_min=0.05, n=10, preset="coarse", darcy=engine,
+                         **kw)
         with tempfile.TemporaryDirectory() as d:
-            doc = run_sweep(spec, d, progress=False, **kw)
+            doc = run_sweep(spec, d, progress=False)
         f = doc["fits"]
         s = f.get("sticking", {}).get("params", {})
         pw = f.get("sticking_power", {}).get("params", {})

@@ -30,7 +30,8 @@ import fem_slip
 from fem_slip import PoreFlowOptions
 from fem_slip.driver import CACHE
 from fem_slip.io.compare import differences, markdown
-from fem_slip.io.files import load_fields, write_pore_xdmf
+from fem_slip.io.reference import Reference
+from fem_slip.io.vtk import write_pore_vtu
 
 parser = argparse.ArgumentParser(description="FEM vs BEM pore flow for one state")
 parser.add_argument("--lam", type=float, default=0.1)
@@ -53,17 +54,19 @@ for name, r in (("FEM", fem), ("BEM", bem)):
 
 # ## The comparison table
 mine = {**fem.full_fields(), **fem.observable_dict()}
-print("\n" + markdown(differences(mine, {**bem.full_fields(), **bem.observable_dict()}), "BEM"))
+bem_ref = Reference.from_fields({**bem.full_fields(), **bem.observable_dict()}, "built-in BEM")
+print("\n" + markdown(differences(mine, bem_ref), "BEM"))
 
 # ## The exchange format
 #
 # `save` writes fields.npz: X (nx,), Y (ny,) node coordinates in r0, fields
 # (nx, ny) on X × Y (P in P_c, V in V_c, …) and the observables as scalars.
-# Any code can write this file; `load_fields` checks and reads it.
+# Any code can write this file; `Reference.read` checks and reads it (and also
+# VTU/XDMF point data and CSV tables X,Y,P[,V]).
 bem.save(out / "bem")
-ref = load_fields(out / "bem" / "fields.npz")
+ref = Reference.read(out / "bem" / "fields.npz")
 rows = differences(mine, ref)
-assert rows == differences(mine, {**bem.full_fields(), **bem.observable_dict()}), "file round trip"
+assert rows == differences(mine, bem_ref), "file round trip"
 print(f"\nread back {out / 'bem' / 'fields.npz'}: the same table (checked)")
 
 # ## Files for ParaView and a figure
@@ -71,7 +74,7 @@ fem.save(out / "fem")
 fem.write_vtk(out / "fem")
 bem.write_vtk(out / "bem")
 dmap = CACHE.pore_map(fem.grid, PoreFlowOptions(engine="fem"))
-write_pore_xdmf(out / "fem" / "pore.xdmf", dmap.pore_pressure(fem.P))
+write_pore_vtu(out / "fem" / "pore.vtu", dmap.pore_pressure(fem.P))
 
 fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
 for name, r, ls in (("FEM", fem, "-"), ("BEM", bem, "--")):
@@ -86,4 +89,4 @@ for a in (a1, a2):
     a.grid(alpha=0.3)
 fig.tight_layout()
 fig.savefig(out / "P_V_fem_bem.png", dpi=120)
-print(f"wrote {out}/fem (film.xdmf, pore.xdmf), {out}/bem (film.xdmf, fields.npz), {out / 'P_V_fem_bem.png'}")
+print(f"wrote {out}/fem (film.vtu, pore.vtu), {out}/bem (film.vtu, fields.npz), {out / 'P_V_fem_bem.png'}")

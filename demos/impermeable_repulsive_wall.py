@@ -54,7 +54,8 @@ for label, Cr in (("neutral", 0.0), ("repulsive", args.Cr)):
     if not res.converged:
         raise SystemExit(f"{label} state did not converge; nothing written")
     res.save(out / label)
-    res.write_vtk(out / label)        # film.xdmf: open in ParaView
+    res.write_vtk(out / label)        # film.vtu: open in ParaView or pyvista
+    res.render(out / label)           # film_fields.png, surface.png (off-screen pyvista)
     results[label] = res
 
 # ## Profiles along the sliding direction
@@ -79,4 +80,4 @@ ax_p.legend()
 ax_h.set_title(f"λ = {args.lam:g}, κ̄ = 0, preset {args.preset}")
 fig.tight_layout()
 fig.savefig(out / "profiles.png", dpi=120)
-print(f"wrote {out}/profiles.png and neutral/, repulsive/ (result.json, fields.npz, film.xdmf)")
+print(f"wrote {out}/profiles.png and neutral/, repulsive/ (result.json, fields.npz, film.vtu, film_fields.png, surface.png)")

@@ -13,8 +13,10 @@
 # with a sweep, then writes, for three states on the way (strong flow, half
 # way, and the last converged state right before sticking):
 #
-# * `film.xdmf` (P, H, U_Z, P_r, V on Ω₂) and `pore.xdmf` (the 3D pore
-#   pressure in the cap) for ParaView,
+# * `film.vtu` (P, H, U_Z, P_r, V on Ω₂) and `pore.vtu` (the 3D pore
+#   pressure in the cap) for ParaView or pyvista,
+# * off-screen pictures (pyvista) of the film fields, the particle surface and
+#   the pore pressure in the cap with the base inflow, right before sticking,
 # * PNGs of P and V along the sliding direction (Y = 0).
 #
 # Run: `.venv/bin/python demos/permeable_neutral_wall.py --out out/permeable`
@@ -33,7 +35,9 @@ import matplotlib.pyplot as plt
 import fem_slip
 from fem_slip import PoreFlowOptions
 from fem_slip.driver import CACHE
-from fem_slip.io.files import write_pore_xdmf
+from fem_slip.fem import backend
+from fem_slip.io.render import pore_picture
+from fem_slip.io.vtk import write_pore_vtu
 from fem_slip.workflows.sweep import SweepSpec, last_converged, run_sweep
 
 parser = argparse.ArgumentParser(description="permeable particle approaching sticking")
@@ -78,7 +82,8 @@ for res in results:
     d = out / f"lam={res.state.lam:.5g}"
     res.save(d)
     res.write_vtk(d)
-    write_pore_xdmf(d / "pore.xdmf", dmap.pore_pressure(res.P))   # 3D pore pressure in the cap
+    p = dmap.pore_pressure(res.P)                                  # 3D pore pressure in the cap
+    write_pore_vtu(d / "pore.vtu", p)
     X = res.grid.x
     lab = f"λ={res.state.lam:.4g}, H_min={res.H_min:.4f}"
     a1.plot(X, res.P[:, 0], label=lab)
@@ -92,4 +97,13 @@ for a in (a1, a2):
 a1.set_title(f"permeable particle, neutral wall, κ̄={args.kappa:g}")
 fig.tight_layout()
 fig.savefig(out / "P_V_profiles.png", dpi=120)
-print(f"wrote {out}/lam=*/film.xdmf, pore.xdmf, result.json; {out / 'P_V_profiles.png'}")
+# ## Pictures right before sticking
+#
+# The last state: film maps and the particle surface (`Result.render`), and
+# the pore pressure in the cap with the inflow V on its base.
+last_res = results[-1]
+pictures = last_res.render(out / "pictures")
+pictures.append(pore_picture(*backend.p1_point_data(p), last_res.full_fields(), out / "pictures" / "pore.png",
+                             title=f"lam={last_res.state.lam:.4g}"))
+print(f"wrote {out}/lam=*/film.vtu, pore.vtu, result.json; {out / 'P_V_profiles.png'}; "
+      + ", ".join(str(q) for q in pictures))

@@ -19,73 +19,115 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_INPUT)
 
 
+class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults shown after every help string; the examples epilog kept as written."""
+
+
+def _sub(sub, name, help, example):
+    return sub.add_parser(name, help=help, description=help, formatter_class=_Help,
+                          epilog=f"example:\n  {example}")
+
+
+def _state_args(p, lam=True, kappa_required=False):
+    if lam:
+        p.add_argument("--lam", type=float, required=True,
+                       help="flow strength λ = 6ηUR/(G_p h0²); range 0 < lam <= 1e3 (study range 1e-4 … 2)")
+    p.add_argument("--kappa", type=float, required=kappa_required, default=None if kappa_required else 0.0,
+                   help="permeability κ̄ = κ/h0²; range 0 <= kappa <= 1 (0: impermeable, no pore-flow work)")
+    p.add_argument("--Cr", type=float, default=0.0,
+                   help="repulsion strength C_r = c_r R^1/2/(G_p h0^1/2); range 0 <= Cr <= 1e4 (0: neutral wall)")
+    p.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r = l_r/h0; range 1e-3 <= Lr <= 10")
+    p.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; range 1 < R/h0 <= 1e6")
+
+
+def _grid_args(p, default="default"):
+    p.add_argument("--preset", default=default,
+                   help="film grid: coarse, default, fine, xfine, weak (meshes/film_presets.toml) or auto "
+                        "(default, refined for a neutral-wall weak flow it cannot resolve)")
+    p.add_argument("--tol", type=float, default=1e-8,
+                   help="convergence: max norm of the scaled full-system residual; range 0 < tol < 1")
+
+
 def _parser():
     from . import __version__
-    p = _Parser(prog="fem-slip", description="Soft lubrication of permeable particles near repulsive walls (FEM).")
+    p = _Parser(prog="fem-slip", formatter_class=_Help,
+                description="Soft lubrication of permeable particles near repulsive walls (finite elements).",
+                epilog="example:\n  fem-slip solve --lam 0.01 --Cr 2 --out out/state --vtk --png")
     p.add_argument("--version", action="version", version=f"fem-slip {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
-    s = sub.add_parser("solve", help="one steady state (λ, κ̄, C_r)")
-    s.add_argument("--lam", type=float, required=True, help="flow strength λ (> 0; study range 1e-4 … 2)")
-    s.add_argument("--kappa", type=float, default=0.0, help="permeability κ̄ = κ/h0² (>= 0)")
-    s.add_argument("--Cr", type=float, default=0.0, help="repulsion strength C_r (>= 0)")
-    s.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r = l_r/h0 (> 0)")
-    s.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0 (> 1)")
-    s.add_argument("--preset", default="default",
-                   help="film grid preset (meshes/film_presets.toml), or auto: default, refined for a "
-                        "neutral-wall weak flow it cannot resolve")
-    s.add_argument("--tol", type=float, default=1e-8, help="full-system residual tolerance (max norm)")
-    s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per continuation step")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = _sub(sub, "solve", "one steady state (λ, κ̄, C_r): fields, observables, solver report",
+             "fem-slip solve --lam 0.01 --kappa 2.07e-4 --Cr 1 --preset default --out out/x --vtk --png")
+    _state_args(s)
+    _grid_args(s)
+    s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per solve or continuation "
+                   "step (>= 1)")
+    s.add_argument("--max-time", type=float, default=600.0,
+                   help="time budget of the solve [s] (> 0): past it the solve stops with status time_limit "
+                        "and its last converged state")
     _solver_args(s)
-    s.add_argument("--out", default=None, help="output directory (result.json, fields.npz)")
-    s.add_argument("--vtk", action="store_true", help="also write film.xdmf (and pore.xdmf) for ParaView")
     _darcy_args(s)
-    c = sub.add_parser("compare-bem", help="the same state with the FEM and BEM pore-flow engines")
-    c.add_argument("--lam", type=float, required=True)
-    c.add_argument("--kappa", type=float, required=True)
-    c.add_argument("--Cr", type=float, default=0.0)
-    c.add_argument("--Lr", type=float, default=0.1)
-    c.add_argument("--R-over-h0", type=float, default=10.0)
-    c.add_argument("--preset", default="default")
-    c.add_argument("--tol", type=float, default=1e-8)
-    c.add_argument("--max-iterations", type=int, default=40)
+    s.add_argument("--out", default=None, help="output directory (result.json, fields.npz); refused before "
+                   "solving if it cannot be written")
+    s.add_argument("--vtk", action="store_true", help="also write film.vtu (and pore.vtu for the FEM pore flow)")
+    s.add_argument("--xdmf", action="store_true", help="also write film.xdmf (+ .h5) through dolfinx")
+    s.add_argument("--png", action="store_true", help="also render film_fields.png, surface.png (and pore.png) "
+                   "off-screen with pyvista")
+
+    c = _sub(sub, "compare-bem", "the same state with the FEM and BEM pore-flow engines, or FEM against a file",
+             "fem-slip compare-bem --lam 0.1 --kappa 2.07e-4 --preset coarse --bem-file ref.vtu")
+    _state_args(c, kappa_required=True)
+    _grid_args(c)
+    c.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per step (>= 1)")
     c.add_argument("--bem-file", default=None,
-                   help="compare the FEM result against this file (fields.npz format) instead of the built-in BEM")
+                   help="compare against this reference instead of the built-in BEM: fields.npz, any meshio "
+                        "format (VTU/VTK/XDMF, point data P and/or V at points with Z = 0) or CSV with header "
+                        "X,Y,P[,V]; X, Y in r0, P in P_c, V in V_c")
     _darcy_args(c, engine=False)
 
-    w = sub.add_parser("sweep", help="walk λ from strong to weak flow (continuation), stop at sticking, fit")
-    w.add_argument("--kappa", type=float, default=None, help="permeability κ̄ (>= 0; or use --batch)")
-    w.add_argument("--Cr", type=float, default=None, help="repulsion strength C_r (>= 0; or use --batch)")
-    w.add_argument("--batch", default=None, help="file of 'kappa, Cr' lines: one sweep per pair (MPI: pairs over ranks)")
-    w.add_argument("--Lr", type=float, default=0.1)
-    w.add_argument("--R-over-h0", type=float, default=10.0)
-    w.add_argument("--lam-max", type=float, default=2.0)
-    w.add_argument("--lam-min", type=float, default=1e-4)
-    w.add_argument("--n", type=int, default=20, help="number of λ values (log-spaced, >= 2)")
-    w.add_argument("--preset", default="default")
-    w.add_argument("--darcy", choices=["fem", "bem"], default="fem")
-    w.add_argument("--tol", type=float, default=1e-8)
+    w = _sub(sub, "sweep", "walk λ from strong to weak flow (continuation), stop at sticking, fit",
+             "fem-slip sweep --kappa 2.07e-3 --Cr 0 --lam-max 2 --lam-min 1e-2 --n 12 --preset coarse --out out/sw")
+    w.add_argument("--kappa", type=float, default=None, help="permeability κ̄, 0 <= kappa <= 1 (or use --batch)")
+    w.add_argument("--Cr", type=float, default=None, help="repulsion strength C_r, 0 <= Cr <= 1e4 (or use --batch)")
+    w.add_argument("--batch", default=None,
+                   help="file of 'kappa, Cr' lines: one sweep per pair (under MPI the pairs go over the ranks)")
+    w.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r; 1e-3 <= Lr <= 10")
+    w.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; 1 < R/h0 <= 1e6")
+    w.add_argument("--lam-max", type=float, default=2.0, help="first (strongest) λ of the sweep, > lam-min")
+    w.add_argument("--lam-min", type=float, default=1e-4, help="last (weakest) λ of the sweep, > 0")
+    w.add_argument("--n", type=int, default=20, help="number of λ values, log-spaced (>= 2)")
+    _grid_args(w)
+    w.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine (κ̄ > 0)")
     w.add_argument("--out", required=True, help="output directory (sweep.csv, sweep.json; resumable)")
     w.add_argument("--figures", action="store_true", help="also write H_min(λ), F_D(λ) figures (PNG + CSV)")
-    w.add_argument("--no-progress", action="store_true")
+    w.add_argument("--vtk", action="store_true",
+                   help="also write vtk/film-<k>.vtu for every converged state and sweep.pvd (ParaView time series)")
+    w.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
 
-    k = sub.add_parser("critical", help="critical repulsion C_r*(κ̄): estimate by the published route, check by sweeps")
-    k.add_argument("--kappa", type=float, required=True)
-    k.add_argument("--Lr", type=float, default=0.1)
-    k.add_argument("--R-over-h0", type=float, default=10.0)
-    k.add_argument("--lam-max", type=float, default=2.0)
-    k.add_argument("--lam-min", type=float, default=1e-3)
-    k.add_argument("--n", type=int, default=16)
-    k.add_argument("--preset", default="coarse")
-    k.add_argument("--darcy", choices=["fem", "bem"], default="fem")
-    k.add_argument("--bisections", type=int, default=3)
-    k.add_argument("--out", required=True)
+    k = _sub(sub, "critical", "critical repulsion C_r*(κ̄): estimate by the published route, check by sweeps",
+             "fem-slip critical --kappa 2.07e-3 --preset coarse --darcy bem --out out/crit")
+    k.add_argument("--kappa", type=float, required=True, help="permeability κ̄, 0 < kappa <= 1")
+    k.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r; 1e-3 <= Lr <= 10")
+    k.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; 1 < R/h0 <= 1e6")
+    k.add_argument("--lam-max", type=float, default=2.0, help="first λ of every sweep, > lam-min")
+    k.add_argument("--lam-min", type=float, default=1e-3, help="last λ of every sweep, > 0")
+    k.add_argument("--n", type=int, default=16, help="λ values per sweep (>= 2)")
+    k.add_argument("--preset", default="coarse", help="film grid preset of every sweep")
+    k.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine")
+    k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* bracket (>= 0)")
+    k.add_argument("--out", required=True, help="output directory (critical.json and every sweep; resumable)")
+
+    h = _sub(sub, "cache", "show or empty the on-disk cache (gmsh cap meshes, pore-flow maps)",
+             "fem-slip cache info")
+    h.add_argument("action", choices=["info", "clear"], help="info: where it is and what it holds; clear: empty it")
     return p
 
 
 def _solver_args(p):
     p.add_argument("--solver", choices=["newton", "picard"], default="newton",
-                   help="newton (default: Newton-GMRES + continuation) or picard (the published fixed-point baseline)")
-    p.add_argument("--picard-omega", type=float, default=0.1, help="picard: under-relaxation factor of U_Z (0 < omega <= 1)")
+                   help="newton (Newton-GMRES + continuation) or picard (the published fixed-point baseline)")
+    p.add_argument("--picard-omega", type=float, default=0.1,
+                   help="picard: under-relaxation factor of U_Z, 0 < omega <= 1")
     p.add_argument("--picard-rule", choices=["residual", "published"], default="residual",
                    help="picard stopping rule: full-system residual <= tol, or the published pressure-change/forces rule")
 
@@ -95,15 +137,33 @@ def _solver_options(args, picard=True):
     from .options import SolverOptions
     extra = (dict(solver=args.solver, picard_omega=args.picard_omega, picard_rule=args.picard_rule,
                   picard_max_iterations=max(args.max_iterations, 20000)) if picard else {})
-    return SolverOptions(tol=args.tol, max_iterations=args.max_iterations, **extra)
+    return SolverOptions(tol=args.tol, max_iterations=args.max_iterations,
+                         max_time=getattr(args, "max_time", None), **extra)
 
 
 def _darcy_args(p, engine=True):
     if engine:
-        p.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine (κ̄ > 0)")
-    p.add_argument("--geometry", choices=["halfspace", "sphere"], default="halfspace", help="cap geometry (fem)")
-    p.add_argument("--degree", type=int, choices=[1, 2], default=1, help="Lagrange degree of the 3D pore pressure (fem)")
-    p.add_argument("--far-bc", choices=["robin", "dirichlet"], default="robin", help="far-boundary condition (fem, halfspace)")
+        p.add_argument("--darcy", choices=["fem", "bem"], default="fem",
+                       help="pore-flow engine (κ̄ > 0): 3D FEM on a gmsh cap, or half-space BEM")
+    p.add_argument("--geometry", choices=["halfspace", "sphere"], default="halfspace",
+                   help="fem: the cap is a half ball of the half-space, or the particle itself")
+    p.add_argument("--degree", type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure")
+    p.add_argument("--far-bc", choices=["robin", "dirichlet"], default="robin",
+                   help="fem, halfspace: far-boundary condition (robin: monopole decay; dirichlet: p = 0)")
+
+
+def _writable(out):
+    """Refuse an output directory that cannot be written, before any work."""
+    if out is None:
+        return
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        import tempfile
+        with tempfile.NamedTemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise ValueError(f"out={str(out)!r} cannot be written ({e.strerror or e})") from None
 
 
 def _summary(res) -> str:
@@ -135,6 +195,7 @@ def _solve(args) -> int:
     state = _state(args)
     solver, pore = _solver_options(args), _pore_options(args, args.darcy)
     grid = driver.resolve_grid(args.preset, state)
+    _writable(args.out)
     res = driver.solve(state, grid, solver, pore)
     print(_summary(res))
     if not res.converged:
@@ -143,6 +204,8 @@ def _solve(args) -> int:
         if r.lam_critical is not None:
             hint += f"; estimated lam_c={r.lam_critical:.6g}"
         hint += _STATUS_HINTS.get(r.status, "")
+        if r.message:
+            hint += f"; {r.message}"
         written = ""
         if args.out and res.last_converged is not None:
             d = Path(args.out) / "last_converged"
@@ -153,13 +216,28 @@ def _solve(args) -> int:
     if args.out:
         out = Path(args.out)
         written = res.save(out)
+        pore_p = (driver.CACHE.pore_map(grid, pore).pore_pressure(res.P)
+                  if state.permeable and pore.engine == "fem" and (args.vtk or args.png or args.xdmf) else None)
         if args.vtk:
+            from .io.vtk import write_pore_vtu
             written.append(res.write_vtk(out))
-            if state.permeable and pore.engine == "fem":
-                from .io.files import write_pore_xdmf
-                dmap = driver.CACHE.pore_map(grid, pore)
-                written.append(write_pore_xdmf(out / "pore.xdmf", dmap.pore_pressure(res.P)))
+            if pore_p is not None:
+                written.append(write_pore_vtu(out / "pore.vtu", pore_p))
+        if args.xdmf:
+            from .io.files import write_pore_xdmf
+            written.append(res.write_xdmf(out))
+            if pore_p is not None:
+                written.append(write_pore_xdmf(out / "pore.xdmf", pore_p))
+        if args.png:
+            from .fem.backend import p1_point_data
+            from .io.render import pore_picture
+            written += res.render(out)
+            if pore_p is not None:
+                written.append(pore_picture(*p1_point_data(pore_p), res.full_fields(), out / "pore.png",
+                                            title=f"lam={state.lam:g} kappa={state.kappa:g} Cr={state.Cr:g}"))
         print("wrote    " + ", ".join(str(w) for w in written))
+    elif args.vtk or args.png or args.xdmf:
+        print("note     --vtk/--xdmf/--png need --out DIR; nothing written", file=sys.stderr)
     return EXIT_OK
 
 
@@ -170,6 +248,8 @@ _STATUS_HINTS = {
                        " constriction; --preset auto picks one that can)"),
     "diverged": " (picard: lower --picard-omega)",
     "stagnated": " (picard: the iteration oscillates; lower --picard-omega)",
+    "time_limit": " (the --max-time budget ran out; raise it, or use a coarser --preset)",
+    "linear_solver_failed": " (a linear solve inside Newton failed)",
 }
 
 
@@ -180,9 +260,10 @@ def _pore_options(args, engine):
 
 def _compare(args) -> int:
     from . import driver
-    from .io.files import load_fields
+    from .io.reference import Reference
 
     logging.getLogger().setLevel(logging.WARNING)
+    ref_file = Reference.read(args.bem_file) if args.bem_file else None     # a bad file: exit 2 before solving
     state = _state(args)
     if not state.permeable:
         raise ValueError(f"kappa={args.kappa!r} is out of range; valid range for compare-bem: kappa > 0")
@@ -191,12 +272,14 @@ def _compare(args) -> int:
     solve = lambda engine: driver.solve(state, grid, solver, _pore_options(args, engine))
     fem_res = solve("fem")
     print(_summary(fem_res))
-    if args.bem_file:
-        ref, label = load_fields(args.bem_file), args.bem_file
+    if ref_file is not None:
+        ref, label = ref_file, args.bem_file
     else:
         bem_res = solve("bem")
         print(_summary(bem_res))
-        ref, label = ({**bem_res.full_fields(), **bem_res.observable_dict()} if bem_res.converged else None), "built-in BEM"
+        ref = (Reference.from_fields({**bem_res.full_fields(), **bem_res.observable_dict()}, "built-in BEM")
+               if bem_res.converged else None)
+        label = "built-in BEM"
     if not fem_res.converged or ref is None:
         print("fem-slip: a state did not converge; no comparison", file=sys.stderr)
         return EXIT_NOT_CONVERGED
@@ -221,7 +304,10 @@ def _sweep(args) -> int:
         if docs is not None:
             print(f"batch    {len(docs)} sweeps → {Path(args.out) / 'batch.csv'}")
         return EXIT_OK
-    doc = sw.run_distributed(spec, args.out, progress=not args.no_progress)
+    if args.vtk:
+        doc = sw.run_sweep(spec, args.out, progress=not args.no_progress, vtk=True)
+    else:
+        doc = sw.run_distributed(spec, args.out, progress=not args.no_progress)
     if doc is None:                     # an MPI rank other than 0
         return EXIT_OK
     print(_sweep_summary(doc))
@@ -254,6 +340,24 @@ def _critical(args) -> int:
     return EXIT_OK
 
 
+def _cache(args) -> int:
+    from .storage import cache_dir
+    d = cache_dir()
+    files = sorted(p for p in d.glob("*") if p.is_file()) if d.exists() else []
+    if args.action == "clear":
+        for p in files:
+            p.unlink(missing_ok=True)
+        print(f"cache    {d}: removed {len(files)} files")
+        return EXIT_OK
+    kinds = {"gmsh cap meshes (*.msh)": [p for p in files if p.suffix == ".msh"],
+             "pore-flow maps (dtn-*.npz)": [p for p in files if p.name.startswith("dtn-")]}
+    other = [p for p in files if not any(p in v for v in kinds.values())]
+    print(f"cache    {d} (set FEM_SLIP_CACHE to move it)")
+    for name, ps in {**kinds, "other": other}.items():
+        print(f"         {name}: {len(ps)} files, {sum(p.stat().st_size for p in ps) / 1e6:.1f} MB")
+    return EXIT_OK
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -265,6 +369,8 @@ def main(argv=None) -> int:
             return _sweep(args)
         if args.command == "critical":
             return _critical(args)
+        if args.command == "cache":
+            return _cache(args)
     except RuntimeError as e:                        # a workflow that found no answer
         print(f"fem-slip: {e}", file=sys.stderr)
         return EXIT_NOT_CONVERGED

@@ -103,5 +103,11 @@ class DiskStore:
 
 def preset_dir() -> Path:
     """The folder of the preset definitions (film_presets.toml, cap_presets.toml):
-    the repository's top-level ``meshes/``."""
-    return Path(__file__).resolve().parent.parent / "meshes"
+    ``fem_slip/_meshes`` in an installed package (the wheel ships the
+    repository's ``meshes/`` there), else the checkout's top-level ``meshes/``."""
+    here = Path(__file__).resolve().parent
+    for d in (here / "_meshes", here.parent / "meshes"):
+        if (d / "film_presets.toml").exists():
+            return d
+    raise FileNotFoundError(f"no film_presets.toml in {here / '_meshes'} or {here.parent / 'meshes'}: "
+                            "a broken installation")

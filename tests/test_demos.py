@@ -9,9 +9,10 @@ import pytest
 DEMOS = Path(__file__).resolve().parent.parent / "demos"
 CASES = {
     "impermeable_repulsive_wall.py": (["--preset", "coarse"], ["profiles.png", "neutral/result.json",
-                                                               "repulsive/film.xdmf"]),
-    "cross_validate_bem.py": (["--preset", "coarse"], ["P_V_fem_bem.png", "fem/pore.xdmf", "bem/fields.npz"]),
-    "permeable_neutral_wall.py": (["--preset", "coarse", "--n", "6"], ["P_V_profiles.png"]),
+                                                               "repulsive/film.vtu", "repulsive/surface.png"]),
+    "cross_validate_bem.py": (["--preset", "coarse"], ["P_V_fem_bem.png", "fem/pore.vtu", "bem/fields.npz"]),
+    "permeable_neutral_wall.py": (["--preset", "coarse", "--n", "6"], ["P_V_profiles.png", "pictures/pore.png",
+                                                                      "pictures/film_fields.png"]),
     "slip_stick_map.py": (["--preset", "coarse", "--n", "6", "--Cr", "0,1"],
                           ["regime_map.png", "regime_map.csv", "state_deflection.png"]),
 }

@@ -62,6 +62,8 @@ class SweepSpec:
     darcy: str = "fem"
     tol: float = 1e-8
     segment: tuple | None = None      # (i0, i1): only λ_k for i0 ≤ k < i1 (MPI split)
+    degree: int = 1                   # fem pore flow: Lagrange degree
+    cap: str | None = None            # fem pore flow: cap preset (None: the film preset's)
 
     def __post_init__(self):
         for name in ("lam_max", "lam_min"):
@@ -78,8 +80,8 @@ class SweepSpec:
         if self.lam_max > grid.lam_max:
             raise ValueError(f"lam-max={self.lam_max!r} is out of range for preset {self.preset!r}; "
                              f"valid range: <= {grid.lam_max:g}")
-        SolverOptions(tol=self.tol)
-        PoreFlowOptions(engine=self.darcy)
+        self.solver()
+        self.pore()
 
     def grid(self) -> FilmGrid:
         """The one film grid of the sweep (``auto``: the one resolving lam_min)."""
@@ -91,7 +93,7 @@ class SweepSpec:
         return SolverOptions(tol=self.tol)
 
     def pore(self) -> PoreFlowOptions:
-        return PoreFlowOptions(engine=self.darcy)
+        return PoreFlowOptions(engine=self.darcy, degree=self.degree, cap=self.cap)
 
     def state(self, lam) -> State:
         return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
@@ -104,13 +106,20 @@ class SweepSpec:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 
 
-def run_sweep(spec: SweepSpec, out_dir, progress: bool = True) -> dict:
-    """Run (or resume) one sweep into `out_dir`; returns the sweep.json content."""
+def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False) -> dict:
+    """Run (or resume) one sweep into `out_dir`; returns the sweep.json content.
+    `vtk`: also write every converged state as vtk/film-<k>.vtu and the
+    collection sweep.pvd (timestep = the state's index, λ in the file name)."""
     out = Path(out_dir)
     grid, solver, pore = spec.grid(), spec.solver(), spec.pore()
 
     def solve(lam, start):
         return driver.solve(spec.state(lam), grid, solver, pore, start=start)
+
+    def add(res, failed=False):
+        doc["rows"].append(_row(res, failed))
+        if vtk and not failed:
+            _add_vtk(out, doc, res)
 
     out.mkdir(parents=True, exist_ok=True)
     doc = _load(out, spec)
@@ -122,7 +131,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True) -> dict:
         _progress(progress, k, lams.size, lam, doc)
         res = solve(lam, start)
         if res.converged:
-            doc["rows"].append(_row(res))
+            add(res)
             start = res
             doc["start"] = _save_start(out, res, k)
         else:
@@ -135,11 +144,11 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True) -> dict:
                         rj = solve(lam_j, start)
                         if not rj.converged:
                             break
-                        doc["rows"].append(_row(rj))
+                        add(rj)
                         start = rj
-                doc["rows"].append(_row(last))
+                add(last)
                 doc["start"] = _save_start(out, last, k)
-            doc["rows"].append(_row(res, failed=True))
+            add(res, failed=True)
             doc.update(finished=True, status=res.report.status,
                        lam_critical=res.report.lam_critical)
         doc["next"] = k + 1
@@ -153,6 +162,20 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True) -> dict:
         doc["status"] = "complete"
         _write(out, doc)
     return doc
+
+
+def _add_vtk(out: Path, doc: dict, res):
+    """film-<k>.vtu of a converged state and the updated sweep.pvd."""
+    from ..io.vtk import write_pvd
+    entries = doc.setdefault("vtk", [])
+    k = len(entries)
+    name = f"vtk/film-{k:03d}-lam={res.state.lam:.6g}.vtu"
+    (out / "vtk").mkdir(exist_ok=True)
+    res.write_vtk(out / "vtk")
+    (out / "vtk" / "film.vtu").replace(out / name)
+    (out / "vtk" / "film.units.json").replace(out / "vtk" / "units.json")
+    entries.append([k, res.state.lam, name])
+    write_pvd(out / "sweep.pvd", [(e[0], e[2]) for e in entries])
 
 
 def _row(res, failed=False) -> dict:

@@ -26,8 +26,9 @@ parameters.
 from __future__ import annotations
 
 import hashlib
-import os
 import json
+import logging
+import os
 import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,7 +37,9 @@ import numpy as np
 
 from ...fem import backend as fx
 from ...storage import cache_dir, preset_dir
+
 BASE, FAR, SYMMETRY = 1, 2, 3
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -147,5 +150,13 @@ def _generate(spec: CapMeshSpec, path: Path):
 
 
 def read_cap_mesh(spec: CapMeshSpec):
-    """(mesh, cell_tags, facet_tags) of the cached cap mesh (serial)."""
-    return fx.read_gmsh(cap_mesh_file(spec))
+    """(mesh, cell_tags, facet_tags) of the cached cap mesh (serial). A cached
+    file that cannot be read (truncated, corrupt) is logged, regenerated and
+    read again."""
+    path = cap_mesh_file(spec)
+    try:
+        return fx.read_gmsh(path)
+    except Exception as e:           # gmsh raises plain Exceptions for unreadable files
+        log.warning("cached cap mesh %s is unreadable (%s); regenerating it", path, e)
+        path.unlink(missing_ok=True)
+        return fx.read_gmsh(cap_mesh_file(spec))

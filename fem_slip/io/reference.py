@@ -1,0 +1,132 @@
+"""Reference solutions from elsewhere (a BEM code, another solver) for
+``compare-bem --bem-file`` — read from
+
+* ``.npz`` in the ``fields.npz`` format (``files.load_fields``: X, Y and
+  fields on the rectilinear points X × Y);
+* any mesh format meshio reads (``.vtu``, ``.vtk``, ``.xdmf``/``.xmf``, …)
+  with point data ``P`` and/or ``V`` on points in the film plane Z = 0 (any
+  point set: scattered points, the nodes of any mesh);
+* ``.csv`` with a header ``X,Y,P[,V]`` (any column order, extra columns
+  ignored), one point per row.
+
+Units: X, Y in r0, P in P_c, V in V_c (docs/formulation.md §1). The points
+must lie inside the film domain Ω₂; a reference on the half Y ≥ 0 is
+mirrored (the problem is symmetric in Y). Values are interpolated
+piecewise-linearly (Delaunay) onto the film nodes — bilinearly for a
+rectilinear ``.npz`` — and every film node must be covered.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .files import load_fields
+
+FIELDS = ("P", "V")
+SCALARS = ("H_min", "F_D", "F_L", "Q")
+
+
+class Reference:
+    """Reference fields at points (x, y) of the film plane."""
+
+    def __init__(self, x, y, fields: dict, scalars: dict | None = None, source: str = "reference",
+                 rectilinear: dict | None = None):
+        self.x, self.y = np.asarray(x, float), np.asarray(y, float)
+        self.fields = {k: np.asarray(v, float) for k, v in fields.items()}
+        self.scalars = dict(scalars or {})
+        self.source = source
+        self._rect = rectilinear            # {"X": …, "Y": …, name: (nx, ny)} for an .npz grid
+        if not self.fields:
+            raise ValueError(f"{source}: has none of the fields {', '.join(FIELDS)} (point data P and/or V)")
+
+    @classmethod
+    def read(cls, path) -> "Reference":
+        path = Path(path)
+        if not path.exists():
+            raise ValueError(f"bem-file={str(path)!r} does not exist")
+        suffix = path.suffix.lower()
+        if suffix == ".npz":
+            return cls.from_fields(load_fields(path), str(path))
+        if suffix == ".csv":
+            return cls._read_csv(path)
+        return cls._read_mesh(path)
+
+    @classmethod
+    def from_fields(cls, d: dict, source: str = "reference") -> "Reference":
+        """From the ``fields.npz`` layout: X (nx,), Y (ny,), (nx, ny) fields and
+        optional scalars — e.g. ``{**res.full_fields(), **res.observable_dict()}``."""
+        XX, YY = np.meshgrid(d["X"], d["Y"], indexing="ij")
+        fields = {k: np.asarray(d[k]).ravel() for k in FIELDS if k in d}
+        return cls(XX.ravel(), YY.ravel(), fields, {k: float(d[k]) for k in SCALARS if k in d}, source,
+                   rectilinear=d)
+
+    @classmethod
+    def _read_csv(cls, path):
+        try:
+            data = np.genfromtxt(path, delimiter=",", names=True, dtype=float, encoding="utf-8")
+        except ValueError as e:
+            raise ValueError(f"{path}: not a CSV table with a header X,Y,P[,V] ({e})") from None
+        names = data.dtype.names or ()
+        if "X" not in names or "Y" not in names:
+            raise ValueError(f"{path}: the CSV header must name columns X and Y (found: {', '.join(names)})")
+        data = np.atleast_1d(data)
+        return cls(data["X"], data["Y"], {k: data[k] for k in FIELDS if k in names}, {}, str(path))
+
+    @classmethod
+    def _read_mesh(cls, path):
+        import meshio
+        try:
+            m = meshio.read(path)
+        except Exception as e:           # meshio raises several types for unreadable files
+            raise ValueError(f"{path}: meshio cannot read it ({type(e).__name__}: {e})") from None
+        pts = np.asarray(m.points, float)
+        z = pts[:, 2] if pts.shape[1] > 2 else np.zeros(len(pts))
+        scale = max(1.0, np.abs(pts[:, :2]).max())
+        if np.abs(z).max() > 1e-8 * scale:
+            raise ValueError(f"{path}: points must lie in the film plane Z = 0 (max |Z| = {np.abs(z).max():.3g})")
+        fields = {k: np.asarray(m.point_data[k], float).ravel() for k in FIELDS if k in m.point_data}
+        if not fields:
+            raise ValueError(f"{path}: has none of the point data {', '.join(FIELDS)} "
+                             f"(found: {', '.join(m.point_data) or 'none'})")
+        return cls(pts[:, 0], pts[:, 1], fields, {}, str(path))
+
+    # -- interpolation onto the film nodes ---------------------------------------------
+    def check_domain(self, L: float):
+        """Raise ValueError if reference points lie outside Ω₂ = [−L, L]²."""
+        tol = 1e-9 * L
+        out = (np.abs(self.x) > L + tol) | (np.abs(self.y) > L + tol)
+        if out.any():
+            raise ValueError(f"{self.source}: {out.sum()} of {out.size} reference points lie outside the "
+                             f"film domain [-{L:g}, {L:g}]^2 (e.g. X={self.x[out][0]:g}, Y={self.y[out][0]:g})")
+
+    def on(self, name: str, X, Y) -> np.ndarray:
+        """Field `name` at the film nodes X × Y (1D node coordinates), (nx, ny)."""
+        if name not in self.fields:
+            raise ValueError(f"{self.source}: has no field {name!r}")
+        XX, YY = np.meshgrid(X, Y, indexing="ij")
+        if self._rect is not None:
+            from scipy.interpolate import RegularGridInterpolator
+            r = self._rect
+            f = RegularGridInterpolator((r["X"], r["Y"]), r[name], bounds_error=False, fill_value=None)
+            return f(np.column_stack([XX.ravel(), YY.ravel()])).reshape(XX.shape)
+        from scipy.interpolate import LinearNDInterpolator
+        from scipy.spatial import cKDTree
+        x, y, v = self.x, self.y, self.fields[name]
+        if y.min() >= -1e-12 * max(1.0, np.abs(y).max()):       # a half-domain reference: mirror it
+            x, y, v = np.concatenate([x, x]), np.concatenate([y, -y]), np.concatenate([v, v])
+        pts = np.column_stack([x, y])
+        q = np.column_stack([XX.ravel(), YY.ravel()])
+        out = LinearNDInterpolator(pts, v)(q)
+        miss = ~np.isfinite(out)
+        if miss.any():                     # nodes on the hull up to round-off: the coincident point
+            dist, idx = cKDTree(pts).query(q[miss])
+            ok = dist <= 1e-9 * max(1.0, np.abs(pts).max())
+            vals = out[miss]
+            vals[ok] = v[idx[ok]]
+            out[miss] = vals
+            if not ok.all():
+                raise ValueError(f"{self.source}: {int((~ok).sum())} film nodes lie outside the reference's "
+                                 f"point set (e.g. X={q[miss][~ok][0, 0]:g}, Y={q[miss][~ok][0, 1]:g}); "
+                                 "the reference must cover the film domain")
+        return out.reshape(XX.shape)
