@@ -165,8 +165,9 @@ def test_cli_not_converged_exits_3_and_writes_nothing(tmp_path):
 
 
 def test_cli_solve_writes_results(tmp_path):
-    p = _cli("solve", "--lam", "1", "--Cr", "0.5", "--preset", "coarse", "--out", str(tmp_path), "--vtk")
+    p = _cli("solve", "--lam", "1", "--Cr", "0.5", "--preset", "coarse", "--out", str(tmp_path), "--vtk", "--xdmf")
     assert p.returncode == 0, p.stderr
     d = json.loads((tmp_path / "result.json").read_text())
     assert d["converged"] and d["residual"] <= 1e-8
-    assert (tmp_path / "film.xdmf").exists() and (tmp_path / "fields.npz").exists()
+    for f in ("film.vtu", "film.xdmf", "film.h5", "fields.npz"):
+        assert (tmp_path / f).exists(), f
