@@ -20,7 +20,13 @@ class _Parser(argparse.ArgumentParser):
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Defaults shown after every help string; the examples epilog kept as written."""
+    """Defaults shown after every help string (not for required options); the
+    examples epilog kept as written."""
+
+    def _get_help_string(self, action):
+        if action.required or action.default is None:
+            return action.help
+        return super()._get_help_string(action)
 
 
 def _sub(sub, name, help, example):
