@@ -1,0 +1,254 @@
+"""Pseudo-arclength continuation through turning points, and the direct
+location of a fold (a saddle-node) by the Moore–Spence extended system.
+
+A *branch problem* is a family F(z, p) = 0 with one parameter p (for the
+coupled system p = ln λ, ``CoupledBranch``; anything with the three methods
+below works, e.g. the small test equations of the tests):
+
+    residual(z, p) -> r                 (same length as z)
+    jacobian(z, p) -> matvec            v ↦ J(z, p) v, J = ∂F/∂z
+    preconditioner(z, p) -> apply       r ↦ ≈ J(z, p)⁻¹ r (may be poor near a fold)
+
+Arclength is measured in the weighted norm ‖(dz, dp)‖² = ‖dz‖²/n + dp² (z is
+an O(1)-scaled unknown of length n). One step from a point x0 = (z0, p0) with
+unit tangent t0: predictor x0 + ds t0, corrector Newton on
+
+    F(z, p) = 0,    ⟨t0, x − x0⟩ − ds = 0,
+
+whose bordered Jacobian [[J, F_p], [t0_zᵀ/n, t0_p]] stays regular at a simple
+fold (where J alone is singular); it is solved by GMRES right-preconditioned
+with diag(M, 1), M ≈ J⁻¹ (M J is then a low-rank perturbation of I even
+where J is singular). F_p by central differences. A fold is where the
+p-component of the tangent changes sign (Keller 1977; Seydel, *Practical
+Bifurcation and Stability Analysis*, 2010, §4.5).
+
+At a bracketed fold, ``locate_fold`` solves the extended system
+(Moore & Spence, SIAM J. Numer. Anal. 17, 567, 1980)
+
+    F(z, p) = 0,    J(z, p) φ = 0,    ℓᵀφ − 1 = 0
+
+for (z, p_f, φ) by Newton (second derivatives of F as central differences of
+the Jacobian action), so p_f is the fold of the discrete problem to solver
+tolerance rather than a fit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+FD_EPS = 1e-6           # relative step of the central differences (F_p, second derivatives)
+
+
+@dataclass
+class BranchPoint:
+    z: np.ndarray
+    p: float
+    tangent: np.ndarray            # unit tangent (z-part, p-part), oriented along the path
+    iterations: int = 0            # corrector iterations
+
+
+@dataclass
+class Fold:
+    """A located turning point: F(z, p) = 0 with J(z, p) φ = 0."""
+    p: float
+    z: np.ndarray
+    phi: np.ndarray                # the null vector, ℓᵀφ = 1
+    residual: float                # ‖G‖∞ of the extended system at the end
+    converged: bool
+    iterations: int
+    history: list = field(default_factory=list)
+
+
+@dataclass
+class Branch:
+    points: list
+    folds: list
+    status: str                    # reached (p passed p_stop) | past-fold (steps_after_fold taken
+    #                                beyond the last fold) | fold-limit (the same after max_folds) |
+    #                                stopped (the callback said so) | corrector_failed | max_steps
+    message: str = ""
+
+    @property
+    def p(self) -> np.ndarray:
+        return np.array([q.p for q in self.points])
+
+
+def _norm_w(z, p, n):
+    return float(np.sqrt(z @ z / n + p * p))
+
+
+def _dF_dp(prob, z, p):
+    eps = FD_EPS * max(1.0, abs(p))
+    return (prob.residual(z, p + eps) - prob.residual(z, p - eps)) / (2 * eps)
+
+
+def _gmres(matvec, precond, rhs, rtol, maxiter=80, accept=None):
+    """Right-preconditioned GMRES: (solution or None, iterations). `accept`:
+    also return a non-converged iterate whose relative residual is below it
+    (an inexact Newton step still contracts)."""
+    n = rhs.size
+    count = [0]
+
+    def op(v):
+        count[0] += 1
+        return matvec(precond(v))
+
+    A = spla.LinearOperator((n, n), matvec=op, dtype=float)
+    y, info = spla.gmres(A, rhs, tol=rtol, atol=0.0, restart=maxiter, maxiter=1)
+    if info != 0 and accept is not None:
+        achieved = np.linalg.norm(rhs - op(y)) / max(np.linalg.norm(rhs), 1e-300)
+        info = 0 if achieved < accept else info
+    return (precond(y) if info == 0 else None), count[0]
+
+
+def _bordered_solve(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, rtol):
+    """Solve [[J, Fp], [c_zᵀ/n, c_p]] (x, y) = (rhs_z, rhs_p) by GMRES with
+    the right preconditioner diag(M, 1). Returns (x, y) or None."""
+    def matvec(v):
+        x, y = v[:-1], v[-1]
+        return np.concatenate([J(x) + Fp * y, [c_z @ x / n + c_p * y]])
+
+    def precond(v):
+        return np.concatenate([M(v[:-1]), v[-1:]])
+
+    sol, _ = _gmres(matvec, precond, np.concatenate([rhs_z, [rhs_p]]), rtol)
+    return None if sol is None else (sol[:-1], float(sol[-1]))
+
+
+def tangent(prob, z, p, previous=None, direction=-1.0, rtol=1e-10):
+    """Unit tangent at a solution (z, p), oriented along `previous` (a unit
+    tangent), or with sign(dp) = `direction` when there is none."""
+    n = z.size
+    J, M, Fp = prob.jacobian(z, p), prob.preconditioner(z, p), _dF_dp(prob, z, p)
+    c_z, c_p = (np.zeros(n), float(direction)) if previous is None else (previous[:-1], float(previous[-1]))
+    sol = _bordered_solve(J, M, Fp, c_z, c_p, np.zeros(n), 1.0, n, rtol)
+    if sol is None:
+        raise RuntimeError("tangent: the bordered system did not converge")
+    t = np.concatenate([sol[0], [sol[1]]])
+    t /= _norm_w(t[:-1], t[-1], n)
+    ref = previous if previous is not None else np.concatenate([np.zeros(n), [direction]])
+    if (t[:-1] @ ref[:-1] / n + t[-1] * ref[-1]) < 0:
+        t = -t
+    return t
+
+
+def correct(prob, z0, p0, t0, ds, tol=1e-9, max_iterations=8, admissible=None):
+    """Pseudo-arclength corrector from the predictor x0 + ds t0. Returns
+    (z, p, iterations) or None when Newton does not converge (or leaves the
+    admissible set: admissible(z, p) False)."""
+    n = z0.size
+    z, p = z0 + ds * t0[:-1], p0 + ds * t0[-1]
+    for k in range(max_iterations + 1):
+        if admissible is not None and not admissible(z, p):
+            return None
+        r = prob.residual(z, p)
+        g = (t0[:-1] @ (z - z0)) / n + t0[-1] * (p - p0) - ds
+        if np.max(np.abs(r)) <= tol and abs(g) <= tol:
+            return z, p, k
+        if k == max_iterations or not np.all(np.isfinite(r)):
+            return None
+        J, M = prob.jacobian(z, p), prob.preconditioner(z, p)
+        sol = _bordered_solve(J, M, _dF_dp(prob, z, p), t0[:-1], t0[-1], -r, -g, n,
+                              rtol=min(1e-3, max(1e-10, 0.1 * np.max(np.abs(r)))))
+        if sol is None:
+            return None
+        z, p = z + sol[0], p + sol[1]
+    return None
+
+
+def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max_folds=2,
+          steps_after_fold=5, ds_min=1e-6, ds_max=0.5, tol=1e-9, admissible=None, stop=None):
+    """Trace the branch through (z0, p0) (a solution) with adaptive arclength.
+
+    direction: initial sign of dp; p_stop: end when the branch crosses it
+    (status reached; the start itself does not count); after each fold `steps_after_fold` more steps are taken (to
+    show the branch beyond) before the trace ends — unless another fold
+    appears in them (up to `max_folds`: bistability shows as two); stop(point)
+    True ends it (stopped: e.g. the gap reached contact); admissible(z, p):
+    False rejects a corrector iterate (e.g. H ≤ 0), which shortens the step.
+    Every bracketed fold is located by ``locate_fold``."""
+    n = z0.size
+    t = tangent(prob, z0, p0, None, direction)
+    pts, folds = [BranchPoint(z0.copy(), float(p0), t)], []
+    after = None
+    for _ in range(max_steps):
+        last = pts[-1]
+        out = correct(prob, last.z, last.p, last.tangent, ds, tol, admissible=admissible)
+        if out is None:
+            ds *= 0.5
+            if ds < ds_min:
+                return Branch(pts, folds, "corrector_failed", f"step below {ds_min:g} at p={last.p:.8g}")
+            continue
+        z, p, its = out
+        t = tangent(prob, z, p, last.tangent)
+        pts.append(BranchPoint(z, float(p), t, its))
+        if t[-1] * last.tangent[-1] < 0:
+            folds.append(locate_fold(prob, last, pts[-1], tol=tol))
+            after = steps_after_fold              # show the branch beyond each fold
+        elif after is not None:
+            after -= 1
+            if after <= 0 and len(folds) >= 1:
+                return Branch(pts, folds, "fold-limit" if len(folds) >= max_folds else "past-fold")
+        if stop is not None and stop(pts[-1]):
+            return Branch(pts, folds, "stopped")
+        if p_stop is not None and (last.p - p_stop) * (p - p_stop) < 0 or p == p_stop:
+            return Branch(pts, folds, "reached")
+        ds = min(ds_max, ds * (1.5 if its <= 3 else (0.7 if its >= 6 else 1.0)))
+    return Branch(pts, folds, "max_steps")
+
+
+def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations=12):
+    """Newton on the Moore–Spence system from the bracket (a, b) (consecutive
+    branch points whose tangents' p-components differ in sign)."""
+    n = a.z.size
+    # start: linear interpolation to where the tangent's p-component vanishes
+    w = a.tangent[-1] / (a.tangent[-1] - b.tangent[-1])
+    z = (1 - w) * a.z + w * b.z
+    p = (1 - w) * a.p + w * b.p
+    phi = (1 - w) * a.tangent[:-1] + w * b.tangent[:-1]        # J ż = −F_p ṗ ≈ 0 there: ż is the null vector
+    ell = phi / (phi @ phi)
+    phi = phi / (ell @ phi)
+    history = []
+    # the preconditioner of the bracket point a, kept: at the fold J is
+    # singular and a preconditioner built there amplifies round-off by 1/σ_min
+    M = prob.preconditioner(a.z, a.p)
+    for k in range(max_iterations + 1):
+        J = prob.jacobian(z, p)
+        r1, r2, r3 = prob.residual(z, p), J(phi), ell @ phi - 1.0
+        res = max(np.max(np.abs(r1)), np.max(np.abs(r2)), abs(r3))
+        history.append(res)
+        if res <= tol:
+            return Fold(float(p), z, phi, res, True, k, history)
+        if k == max_iterations or not np.isfinite(res):
+            break
+        Fp = _dF_dp(prob, z, p)
+
+        def Jphi_at(zz, pp):
+            return prob.jacobian(zz, pp)(phi)
+
+        eps_p = FD_EPS * max(1.0, abs(p))
+        Hp = (Jphi_at(z, p + eps_p) - Jphi_at(z, p - eps_p)) / (2 * eps_p)
+
+        def matvec(v):
+            dz, dp, dphi = v[:n], v[n], v[n + 1:]
+            nz = np.linalg.norm(dz)
+            if nz > 0:
+                e = FD_EPS * max(1.0, np.linalg.norm(z)) / nz
+                Hz = (Jphi_at(z + e * dz, p) - Jphi_at(z - e * dz, p)) / (2 * e)
+            else:
+                Hz = np.zeros(n)
+            return np.concatenate([J(dz) + Fp * dp, Hz + Hp * dp + J(dphi), [ell @ dphi]])
+
+        def precond(v):
+            return np.concatenate([M(v[:n]), [v[n]], M(v[n + 1:])])
+
+        rhs = -np.concatenate([r1, r2, [r3]])
+        # the second derivatives are central differences (relative error ~1e-7 where
+        # J φ ≈ 0 cancels large terms): the inner tolerance is floored above that noise
+        sol, _ = _gmres(matvec, precond, rhs, rtol=min(1e-4, max(1e-8, 0.01 * res)), maxiter=200, accept=1e-2)
+        if sol is None:
+            break
+        z, p, phi = z + sol[:n], p + sol[n], phi + sol[n + 1:]
+    return Fold(float(p), z, phi, history[-1], False, len(history) - 1, history)

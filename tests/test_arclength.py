@@ -1,0 +1,100 @@
+"""Pseudo-arclength continuation and the Moore–Spence fold solve on test
+equations with known turning points."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from fem_slip.solvers.arclength import locate_fold, trace
+
+
+class Quadratic:
+    """F(x, p) = x² + p: the normal form of a fold at (0, 0); branches x = ±√(−p)."""
+
+    def residual(self, z, p):
+        return z**2 + p
+
+    def jacobian(self, z, p):
+        return lambda v: 2 * z * v
+
+    def preconditioner(self, z, p):
+        return lambda v: v / max(2 * abs(z[0]), 0.1)
+
+
+class Bratu:
+    """−u'' = p exp(u) on (0, 1), u = 0 at both ends, second-order finite
+    differences on m interior nodes. The continuous problem turns at
+    p* = 3.513830719 (Bratu; e.g. Mohsen, Appl. Math. Comput. 2014); the
+    discrete fold converges to it as O(h²)."""
+
+    def __init__(self, m):
+        self.m, self.h = m, 1.0 / (m + 1)
+        self.L = sp.diags([-1, 2, -1], [-1, 0, 1], shape=(m, m), format="csc") / self.h**2
+
+    def residual(self, u, p):
+        return self.L @ u - p * np.exp(u)
+
+    def _J(self, u, p):
+        return (self.L - sp.diags(p * np.exp(u))).tocsc()
+
+    def jacobian(self, u, p):
+        J = self._J(u, p)
+        return lambda v: J @ v
+
+    def preconditioner(self, u, p):
+        lu = spla.splu(self._J(u, p) + 1e-12 * sp.identity(self.m, format="csc"))
+        return lu.solve
+
+
+def test_quadratic_fold_is_rounded_and_located_exactly():
+    b = trace(Quadratic(), np.array([1.0]), -1.0, ds=0.1, direction=1.0, p_stop=-1.0, max_steps=200)
+    assert len(b.folds) == 1, b.status
+    f = b.folds[0]
+    assert f.converged and abs(f.p) < 1e-9 and abs(f.z[0]) < 1e-5, (f.p, f.z)
+    # the other branch: the trace came back to p = −1 on x = −1
+    end = b.points[-1]
+    assert end.z[0] < 0 and abs(end.z[0] + np.sqrt(-end.p)) < 1e-8, (end.z, end.p)
+
+
+def test_bratu_fold_location_converges_quadratically_with_a_null_vector():
+    prob = Bratu(60)
+    b = trace(prob, np.zeros(60), 0.0, ds=0.2, direction=1.0, max_steps=300, steps_after_fold=3)
+    assert b.status == "past-fold" and len(b.folds) == 1, b.status
+    f = b.folds[0]
+    assert f.converged and f.residual <= 1e-9, f.history
+    # quadratic convergence in the basin (r < 1e-2), above the noise floor of the
+    # central-difference second derivatives (~1e-10; measured 1.6e-3 → 7.5e-9 → 1.9e-12)
+    h = f.history
+    rates = [np.log(h[i + 1]) / np.log(h[i]) for i in range(len(h) - 1) if h[i] < 1e-2 and h[i + 1] > 1e-10]
+    assert rates and min(rates) > 1.8, f"orders {rates} from residuals {f.history}"
+    # J φ ≈ 0 with ‖φ‖ = O(1)
+    Jphi = prob.jacobian(f.z, f.p)(f.phi)
+    assert np.abs(Jphi).max() < 1e-8 * np.abs(f.phi).max() * np.abs(prob.L).max()
+    # the discrete fold is within O(h²) of the continuous one
+    assert abs(f.p - 3.513830719) < 2e-3, f.p
+    # beyond the fold the branch goes back (p falls, u grows)
+    assert b.points[-1].p < f.p and b.points[-1].z.max() > f.z.max()
+
+
+def test_fold_agrees_with_where_natural_continuation_fails():
+    """Natural continuation in p (Newton from the last solution) fails just
+    past the fold; the located fold lies inside its last step."""
+    prob = Bratu(40)
+    u, p, dp = np.zeros(40), 0.0, 0.1
+    while dp > 1e-6:
+        q, v, ok = p + dp, u.copy(), False
+        for _ in range(30):
+            r = prob.residual(v, q)
+            if np.abs(r).max() < 1e-10:
+                ok = True
+                break
+            v = v - spla.spsolve(prob._J(v, q), r)
+            if not np.all(np.isfinite(v)):
+                break
+        if ok:
+            u, p = v, q
+        else:
+            dp /= 2
+    b = trace(prob, np.zeros(40), 0.0, ds=0.2, direction=1.0, max_steps=300, steps_after_fold=2)
+    f = b.folds[0]
+    assert p <= f.p <= p + 4e-6, (p, f.p)
