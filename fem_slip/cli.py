@@ -123,6 +123,24 @@ def _parser():
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* bracket (>= 0)")
     k.add_argument("--out", required=True, help="output directory (critical.json and every sweep; resumable)")
 
+    t = _sub(sub, "stick-point", "the sticking point λ_s as the end of the solution branch (pseudo-arclength: "
+             "fold, contact or slips), on successive resolution levels",
+             "fem-slip stick-point --kappa 2.07e-3 --levels coarse,default --out out/stick")
+    t.add_argument("--kappa", type=float, required=True, help="permeability κ̄, 0 <= kappa <= 1 (0: slips, "
+                   "nothing computed)")
+    t.add_argument("--Cr", type=float, default=0.0, help="repulsion strength C_r, 0 <= Cr <= 1e4")
+    t.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r; 1e-3 <= Lr <= 10")
+    t.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; 1 < R/h0 <= 1e6")
+    t.add_argument("--lam-start", type=float, default=1.0, help="strong-flow start of the branch, > lam-min")
+    t.add_argument("--lam-min", type=float, default=1e-3, help="the branch is followed down to this λ (> 0)")
+    t.add_argument("--levels", default="coarse,default",
+                   help="resolution levels, coarsest first (film presets, each with its cap preset); the "
+                        "error estimate of λ_s is the difference of the last two")
+    t.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine")
+    t.add_argument("--degree", type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure")
+    t.add_argument("--out", required=True, help="output directory (stick.json, branch.csv, stick.png); refused "
+                   "before any work if it cannot be written")
+
     h = _sub(sub, "cache", "show or empty the on-disk cache (gmsh cap meshes, pore-flow maps)",
              "fem-slip cache info")
     h.add_argument("action", choices=["info", "clear"], help="info: where it is and what it holds; clear: empty it")
@@ -346,6 +364,22 @@ def _critical(args) -> int:
     return EXIT_OK
 
 
+def _stick_point(args) -> int:
+    from .workflows.sticking import StickSpec, stick_point
+    logging.getLogger().setLevel(logging.WARNING)
+    spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
+                     lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy, degree=args.degree,
+                     levels=tuple(x for x in args.levels.split(",") if x))
+    _writable(args.out)
+    doc = stick_point(spec, args.out)
+    err = "" if doc["lambda_s_error"] is None else f" ± {doc['lambda_s_error']:.2g}"
+    lam_s = "–" if doc["lambda_s"] is None else f"{doc['lambda_s']:.6g}{err}"
+    print(f"stick    {doc['status']}: lambda_s = {lam_s}, H_min there = {doc['H_at_lambda_s']}, "
+          f"beta = {doc['beta']}" + (f" ({doc['message']})" if doc.get("message") else ""))
+    print(f"wrote    {Path(args.out) / 'stick.json'}")
+    return EXIT_NOT_CONVERGED if doc["status"] == "solver_failed" else EXIT_OK
+
+
 def _cache(args) -> int:
     from .storage import cache_dir
     d = cache_dir()
@@ -377,6 +411,8 @@ def main(argv=None) -> int:
             return _critical(args)
         if args.command == "cache":
             return _cache(args)
+        if args.command == "stick-point":
+            return _stick_point(args)
     except RuntimeError as e:                        # a workflow that found no answer
         print(f"fem-slip: {e}", file=sys.stderr)
         return EXIT_NOT_CONVERGED

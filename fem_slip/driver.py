@@ -186,6 +186,17 @@ class _Level:
             self.precond = None
 
 
+def setup(grid: FilmGrid, state: State, pore: PoreFlowOptions | None = None, cache: Cache | None = None):
+    """(problem, preconditioner) for `state` on `grid` by the driver's policy:
+    the cached CoupledProblem with its pore-flow map set, and a fresh
+    preconditioner (the multilevel cycle, or the dense reduced LU in double
+    precision) — for solvers driven from outside (``solvers.arclength``)."""
+    pore = PoreFlowOptions() if pore is None else pore
+    level = _Level(grid, state, pore, state.permeable, CACHE if cache is None else cache)
+    level.problem.set_state(state)
+    return level.problem, (level.precond() if level.precond is not None else ReducedLU(dtype=np.float64))
+
+
 def _multilevel(grid, pore, needs_map, cache) -> TwoLevel:
     """TwoLevel on the coarser grid, nested (a V-cycle) while that grid is too
     large for a dense LU; the dense LU as fallback on grids small enough."""

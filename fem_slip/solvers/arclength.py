@@ -59,6 +59,7 @@ class Fold:
     converged: bool
     iterations: int
     history: list = field(default_factory=list)
+    method: str = "moore-spence"   # moore-spence | tangent-root (see locate_fold)
 
 
 @dataclass
@@ -103,7 +104,7 @@ def _gmres(matvec, precond, rhs, rtol, maxiter=80, accept=None):
     return (precond(y) if info == 0 else None), count[0]
 
 
-def _bordered_solve(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, rtol):
+def _bordered_solve(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, rtol, maxiter=150):
     """Solve [[J, Fp], [c_zᵀ/n, c_p]] (x, y) = (rhs_z, rhs_p) by GMRES with
     the right preconditioner diag(M, 1). Returns (x, y) or None."""
     def matvec(v):
@@ -113,11 +114,11 @@ def _bordered_solve(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, rtol):
     def precond(v):
         return np.concatenate([M(v[:-1]), v[-1:]])
 
-    sol, _ = _gmres(matvec, precond, np.concatenate([rhs_z, [rhs_p]]), rtol)
+    sol, _ = _gmres(matvec, precond, np.concatenate([rhs_z, [rhs_p]]), rtol, maxiter)
     return None if sol is None else (sol[:-1], float(sol[-1]))
 
 
-def tangent(prob, z, p, previous=None, direction=-1.0, rtol=1e-10):
+def tangent(prob, z, p, previous=None, direction=-1.0, rtol=1e-9):
     """Unit tangent at a solution (z, p), oriented along `previous` (a unit
     tangent), or with sign(dp) = `direction` when there is none."""
     n = z.size
@@ -182,10 +183,13 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
                 return Branch(pts, folds, "corrector_failed", f"step below {ds_min:g} at p={last.p:.8g}")
             continue
         z, p, its = out
-        t = tangent(prob, z, p, last.tangent)
+        try:
+            t = tangent(prob, z, p, last.tangent)
+        except RuntimeError as e:
+            return Branch(pts, folds, "corrector_failed", f"{e} at p={p:.8g}")
         pts.append(BranchPoint(z, float(p), t, its))
         if t[-1] * last.tangent[-1] < 0:
-            folds.append(locate_fold(prob, last, pts[-1], tol=tol))
+            folds.append(locate_fold(prob, last, pts[-1], tol=tol, admissible=admissible))
             after = steps_after_fold              # show the branch beyond each fold
         elif after is not None:
             after -= 1
@@ -199,9 +203,65 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
     return Branch(pts, folds, "max_steps")
 
 
-def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations=12):
-    """Newton on the Moore–Spence system from the bracket (a, b) (consecutive
-    branch points whose tangents' p-components differ in sign)."""
+def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, admissible=None):
+    """The fold between consecutive branch points a, b whose tangents'
+    p-components differ in sign: Newton on the Moore–Spence system; if that
+    does not converge (its monolithic GMRES needs a good preconditioner of
+    both J blocks, which a near-singular J lacks), the bordered formulation:
+    the root s* of the tangent's p-component along the arc from a, found by
+    the Illinois secant rule on corrector solves. There the tangent (ż, 0)
+    satisfies F = 0, J ż = 0, ‖ż‖ = 1 — the same extended system — with
+    only well-conditioned bordered solves. ``Fold.method`` says which."""
+    f = _moore_spence(prob, a, b, tol)
+    if f.converged:
+        return f
+    g = _tangent_root(prob, a, b, tol, admissible)
+    g.history = f.history + g.history
+    return g
+
+
+def _tangent_root(prob, a, b, tol, admissible, max_iterations=30):
+    n = a.z.size
+    xa = np.concatenate([a.z, [a.p]])
+    xb = np.concatenate([b.z, [b.p]])
+    d = xb - xa
+    s_hi = float(a.tangent[:-1] @ d[:-1] / n + a.tangent[-1] * d[-1])     # b's arclength from a
+    lo, f_lo, hi, f_hi = 0.0, a.tangent[-1], s_hi, b.tangent[-1]
+    side = 0
+    best = None
+    history = []
+    for k in range(max_iterations):
+        s = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)                     # regula falsi (Illinois)
+        out = correct(prob, a.z, a.p, a.tangent, s, tol, admissible=admissible)
+        if out is None:
+            break
+        z, p, _ = out
+        t = tangent(prob, z, p, a.tangent)
+        ft = t[-1]
+        history.append(abs(ft))
+        best = (z, p, t)
+        if abs(ft) <= 1e-10 or abs(hi - lo) <= 1e-12 * max(1.0, abs(s_hi)):
+            break
+        if ft * f_lo > 0:
+            lo, f_lo = s, ft
+            if side == -1:
+                f_hi *= 0.5
+            side = -1
+        else:
+            hi, f_hi = s, ft
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
+    if best is None:
+        return Fold(float("nan"), a.z, a.tangent[:-1], np.inf, False, 0, history, "tangent-root")
+    z, p, t = best
+    phi = t[:-1] / np.max(np.abs(t[:-1]))                            # the null vector, max norm 1
+    res = max(np.max(np.abs(prob.residual(z, p))), np.max(np.abs(prob.jacobian(z, p)(phi))))
+    return Fold(float(p), z, phi, res, history[-1] <= 1e-8, len(history), history, "tangent-root")
+
+
+def _moore_spence(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations=12):
+    """Newton on the Moore–Spence system from the bracket (a, b)."""
     n = a.z.size
     # start: linear interpolation to where the tangent's p-component vanishes
     w = a.tangent[-1] / (a.tangent[-1] - b.tangent[-1])
@@ -220,7 +280,7 @@ def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations=1
         res = max(np.max(np.abs(r1)), np.max(np.abs(r2)), abs(r3))
         history.append(res)
         if res <= tol:
-            return Fold(float(p), z, phi, res, True, k, history)
+            return Fold(float(p), z, phi, res, True, k, history, "moore-spence")
         if k == max_iterations or not np.isfinite(res):
             break
         Fp = _dF_dp(prob, z, p)
@@ -251,4 +311,51 @@ def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations=1
         if sol is None:
             break
         z, p, phi = z + sol[:n], p + sol[n], phi + sol[n + 1:]
-    return Fold(float(p), z, phi, history[-1], False, len(history) - 1, history)
+    return Fold(float(p), z, phi, history[-1], False, len(history) - 1, history, "moore-spence")
+
+
+class CoupledBranch:
+    """The coupled system of a ``CoupledProblem`` as a branch problem in
+    p = ln λ (the other parameters of `state` fixed). `precond`: a
+    Preconditioner of the protocol (``precond.protocol``) — by default the
+    dense reduced LU in double precision (a single-precision one would cap
+    the bordered solves at ~1e-7); it is refreshed when p has moved by more
+    than `refresh_dp` since its last refresh, or after `refresh_uses` uses (a
+    lagged preconditioner only slows GMRES down; near a fold one from a
+    nearby regular point is better than one at the fold)."""
+
+    def __init__(self, problem, state, precond=None, refresh_dp=0.01, refresh_uses=12):
+        from .precond import ReducedLU
+        self.problem, self.state = problem, state
+        self.pc = precond or ReducedLU(dtype=np.float64)
+        self.refresh_dp, self.refresh_uses = refresh_dp, refresh_uses
+        self._p_ref, self._uses = None, 0
+        self.refreshes = 0
+
+    def state_at(self, p):
+        return self.state.with_(lam=float(np.exp(p)))
+
+    def _at(self, p):
+        self.problem.set_state(self.state_at(p))
+
+    def residual(self, z, p):
+        self._at(p)
+        return self.problem.residual(z)
+
+    def jacobian(self, z, p):
+        self._at(p)
+        matvec, _ = self.problem.jacobian_operator(z)
+        return matvec
+
+    def preconditioner(self, z, p):
+        self._uses += 1
+        if self._p_ref is None or abs(p - self._p_ref) > self.refresh_dp or self._uses > self.refresh_uses:
+            self._at(p)
+            self.pc.refresh(self.problem, z)
+            self._p_ref, self._uses = p, 0
+            self.refreshes += 1
+        return self.pc.apply
+
+    def gap(self, z, p) -> np.ndarray:
+        self._at(p)
+        return self.problem.fields(z)[1]

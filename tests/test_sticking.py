@@ -1,0 +1,81 @@
+"""The sticking transition from the solution branch: classification of how a
+branch ends, the approach exponent, a coupled state that reaches contact,
+and the stick-point command."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import fem_slip
+from fem_slip import PoreFlowOptions, State
+from fem_slip.solvers.arclength import Branch, BranchPoint, Fold
+from fem_slip.workflows.sticking import StickSpec, approach_exponent, classify, stick_point
+
+
+def _branch(lams, status, folds=(), dps=None):
+    dps = dps if dps is not None else [-1.0] * len(lams)
+    pts = [BranchPoint(np.zeros(1), float(np.log(l)), np.array([0.0, d])) for l, d in zip(lams, dps)]
+    return Branch(pts, list(folds), status)
+
+
+def test_classify_contact_extrapolates_the_gap_linearly_to_zero():
+    lam = np.array([0.3, 0.25, 0.2, 0.18])
+    gap = 2.0 * (lam - 0.17)                   # closes linearly at λ = 0.17; the last point below h_contact
+    gap[-1] = 5e-5
+    lam[-1] = 0.17 + 5e-5 / 2.0
+    status, lam_s, h_s, _ = classify(_branch(lam, "stopped"), gap, 1e-4, np.log(1e-3))
+    assert status == "contact" and lam_s == pytest.approx(0.17, rel=1e-12) and h_s == 0.0
+
+
+def test_classify_fold_slips_and_failure():
+    fold = Fold(p=float(np.log(0.2)), z=np.zeros(1), phi=np.ones(1), residual=1e-12, converged=True, iterations=3)
+    b = _branch([0.3, 0.21, 0.205], "past-fold", [fold], dps=[-1.0, -0.5, 0.4])
+    status, lam_s, _, beyond = classify(b, np.array([0.1, 0.03, 0.02]), 1e-4, np.log(1e-3))
+    assert status == "fold" and lam_s == pytest.approx(0.2) and beyond["contact_beyond"] is None
+    assert classify(_branch([0.3, 1e-3], "reached"), np.array([0.1, 0.05]), 1e-4, np.log(1e-3))[0] == "slips"
+    assert classify(_branch([0.3, 0.2], "corrector_failed"), np.array([0.1, 0.05]), 1e-4, 0.0)[0] == "solver_failed"
+    bad = Fold(p=float(np.log(0.2)), z=np.zeros(1), phi=np.ones(1), residual=1e-2, converged=False, iterations=9)
+    assert classify(_branch([0.3, 0.2], "past-fold", [bad]), np.array([0.1, 0.05]), 1e-4, 0.0)[0] == "solver_failed"
+
+
+@pytest.mark.parametrize("beta", [0.5, 1.0])
+def test_approach_exponent_recovers_known_laws(beta):
+    lam_s, lam = 0.16, 0.16 * (1 + np.geomspace(1e-3, 0.09, 8))
+    b, err, n = approach_exponent(lam, 0.02 + 3.0 * (lam - lam_s) ** beta, lam_s, 0.02)
+    assert n == 8 and b == pytest.approx(beta, abs=1e-10) and err < 1e-8
+
+
+def test_coupled_branch_reaches_contact_where_natural_continuation_stops():
+    """κ̄ = 2.07e-3, C_r = 0 on `coarse` with the BEM map: the arclength branch
+    runs into contact (no turning point on this grid) at λ_c; natural
+    continuation's last converged λ lies above it within its stopping step."""
+    d = stick_point(StickSpec(kappa=2.07e-3, darcy="bem", levels=("coarse",)), None, log=lambda *a: None)
+    lev = d["levels"][0]
+    assert d["status"] == "contact" and lev["folds"] == [], lev
+    nat = fem_slip.solve(State(lam=0.05, kappa=2.07e-3), "coarse", pore=PoreFlowOptions(engine="bem"))
+    lam_nat = nat.report.lam_reached
+    assert d["lambda_s"] < lam_nat < 1.01 * d["lambda_s"], (d["lambda_s"], lam_nat)
+    # the gap closes linearly there (β ≈ 1), not as a square root
+    assert lev["beta"] == pytest.approx(1.0, abs=0.05) and lev["beta_points"] >= 3
+
+
+def test_stick_point_command(tmp_path):
+    def cli(*a):
+        return subprocess.run([sys.executable, "-m", "fem_slip", "stick-point", *a], capture_output=True, text=True)
+    p = cli("--kappa", "0", "--out", str(tmp_path / "a"))
+    assert p.returncode == 0 and "slips" in p.stdout, p.stderr
+    doc = json.loads((tmp_path / "a" / "stick.json").read_text())
+    assert doc["status"] == "slips" and doc["lambda_s"] is None
+    p = cli("--kappa", "2.07e-3", "--darcy", "bem", "--levels", "coarse", "--out", str(tmp_path / "b"))
+    assert p.returncode == 0, p.stderr
+    doc = json.loads((tmp_path / "b" / "stick.json").read_text())
+    for k in ("lambda_s", "lambda_s_error", "beta", "beta_error", "H_at_lambda_s", "status", "levels"):
+        assert k in doc, k
+    assert doc["status"] == "contact" and (tmp_path / "b" / "stick.png").stat().st_size > 0
+    assert (tmp_path / "b" / "branch.csv").read_text().startswith("level,lam,H_min,dp_ds")
+    for bad in (["--kappa", "-1"], ["--kappa", "nan"], ["--kappa", "1e-3", "--levels", "nope"],
+                ["--kappa", "1e-3", "--lam-min", "2"]):
+        p = cli(*bad, "--out", str(tmp_path / "c"))
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, (bad, p.stderr)
