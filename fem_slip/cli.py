@@ -400,26 +400,16 @@ def _cache(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    commands = {"solve": _solve, "compare-bem": _compare, "sweep": _sweep, "critical": _critical,
+                "cache": _cache, "stick-point": _stick_point}
     try:
-        if args.command == "solve":
-            return _solve(args)
-        if args.command == "compare-bem":
-            return _compare(args)
-        if args.command == "sweep":
-            return _sweep(args)
-        if args.command == "critical":
-            return _critical(args)
-        if args.command == "cache":
-            return _cache(args)
-        if args.command == "stick-point":
-            return _stick_point(args)
+        return commands[args.command](args)
     except RuntimeError as e:                        # a workflow that found no answer
         print(f"fem-slip: {e}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     except (ValueError, OSError, KeyError) as e:    # ParameterError is a ValueError
         print(f"fem-slip: error: {e}", file=sys.stderr)
         return EXIT_INPUT
-    return EXIT_INPUT
 
 
 if __name__ == "__main__":

@@ -257,7 +257,7 @@ def _tangent_root(prob, a, b, tol, admissible, max_iterations=30):
     z, p, t = best
     phi = t[:-1] / np.max(np.abs(t[:-1]))                            # the null vector, max norm 1
     res = max(np.max(np.abs(prob.residual(z, p))), np.max(np.abs(prob.jacobian(z, p)(phi))))
-    return Fold(float(p), z, phi, res, history[-1] <= 1e-8, len(history), history, "tangent-root")
+    return Fold(float(p), z, phi, float(res), bool(history[-1] <= 1e-8), len(history), history, "tangent-root")
 
 
 def _moore_spence(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations=12):
@@ -280,7 +280,7 @@ def _moore_spence(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations
         res = max(np.max(np.abs(r1)), np.max(np.abs(r2)), abs(r3))
         history.append(res)
         if res <= tol:
-            return Fold(float(p), z, phi, res, True, k, history, "moore-spence")
+            return Fold(float(p), z, phi, float(res), True, k, history, "moore-spence")
         if k == max_iterations or not np.isfinite(res):
             break
         Fp = _dF_dp(prob, z, p)
@@ -311,7 +311,7 @@ def _moore_spence(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations
         if sol is None:
             break
         z, p, phi = z + sol[:n], p + sol[n], phi + sol[n + 1:]
-    return Fold(float(p), z, phi, history[-1], False, len(history) - 1, history, "moore-spence")
+    return Fold(float(p), z, phi, float(history[-1]), False, len(history) - 1, history, "moore-spence")
 
 
 class CoupledBranch:

@@ -163,8 +163,8 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
         beta, beta_err, n_beta = approach_exponent(lam[:stable], gaps[:stable], lam_s, h_s or 0.0)
     return {**out, "status": status, "lambda_s": lam_s, "H_at_lambda_s": h_s, **beyond,
             "beta": beta, "beta_error": beta_err, "beta_points": n_beta,
-            "folds": [{"lambda": float(np.exp(f.p)), "converged": f.converged, "method": f.method,
-                       "residual": f.residual, "iterations": f.iterations} for f in branch.folds],
+            "folds": [{"lambda": float(np.exp(f.p)), "converged": bool(f.converged), "method": f.method,
+                       "residual": float(f.residual), "iterations": int(f.iterations)} for f in branch.folds],
             "trace_status": branch.status, "message": branch.message,
             "branch": [{"lam": float(a), "H_min": float(b), "dp_ds": float(q.tangent[-1])}
                        for a, b, q in zip(lam, gaps, branch.points)],
