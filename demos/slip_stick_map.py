@@ -25,6 +25,7 @@ from pathlib import Path
 
 import fem_slip
 from fem_slip.workflows.figures import regime_map, state_figures, sweep_figures
+from fem_slip.workflows.sticking import StickSpec, trace_level
 from fem_slip.workflows.sweep import SweepSpec, run_sweep
 
 parser = argparse.ArgumentParser(description="slip/stick map of a permeable particle")
@@ -64,12 +65,24 @@ for Cr in (float(c) for c in args.Cr.split(",")):
         line += f" | strong-flow exponent a = {fits['strong_flow']['params']['a']:.3f}"
     print(line)
 
+# ## Where each branch ends
+#
+# A sweep only says where natural continuation stopped. The branch itself,
+# traced by pseudo-arclength from λ = 1 (`trace_level`), says how it ends:
+# in contact (the gap closes), at a fold (a turning point), or not at all
+# (slips). Its end points λ_s(C_r) are the phase boundary of the map.
+curve = []
+for Cr in (float(c) for c in args.Cr.split(",")):
+    lev = trace_level(StickSpec(kappa=args.kappa, Cr=Cr, darcy=args.darcy, levels=(args.preset,)), args.preset)
+    curve.append({"Cr": Cr, "status": lev["status"], "lambda_s": lev["lambda_s"]})
+    print(f"C_r={Cr:<5g} branch: {lev['status']}" + ("" if lev["lambda_s"] is None else f" at λ_s={lev['lambda_s']:.5g}"))
+
 # ## Figures
 #
 # Every PNG has a CSV with the numbers behind it. The H_min(λ) family shows
 # the λ^{1/2} guide; sticking sweeps end at a dashed line at their fitted λ_s.
 written = sweep_figures(docs, out, stem="sweeps")
-written += regime_map(docs, out)
+written += regime_map(docs, out, curve=curve)
 
 # ## One state in detail
 #

@@ -359,7 +359,10 @@ def _critical(args) -> int:
     spec = CriticalSpec.of(args.kappa, bisections=args.bisections, Lr=args.Lr, R_over_h0=args.R_over_h0,
                            lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, preset=args.preset,
                            darcy=args.darcy)
-    critical_repulsion(spec, args.out)
+    r = critical_repulsion(spec, args.out)
+    b, w = r["branches"], r["sweeps"]
+    print(f"critical C_r* = {b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} (branch ends), sweeps "
+          f"[{w['Cr_stick']:.4g}, {w['Cr_slip']:.4g}], published route {r['estimate']['Cr_star']:.4g}")
     print(f"wrote    {Path(args.out) / 'critical.json'}")
     return EXIT_OK
 

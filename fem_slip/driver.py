@@ -39,7 +39,9 @@ from .model.porous.meshes import CapMeshSpec
 from .model.transfer import prolong_field
 from .options import CAP_PRESETS, PoreFlowOptions, SolverOptions
 from .params import ParameterError, State
+from .solvers.arclength import CoupledBranch, classify, trace
 from .solvers.continuation import Start, solve_state
+from .solvers.newton import LINALG_ERRORS
 from .solvers.picard import picard
 from .solvers.precond import ReducedLU, TwoLevel
 from .solvers.report import residual_norm
@@ -331,6 +333,8 @@ def solve(state: State, grid="default", solver: SolverOptions | None = None,
         level, z, report = _sequence(state, levels, solver, pore, needs_map, cache,
                                      solver.continuation, start, deadline)
         problem = level.problem
+        if report.status in ("stick", "fold"):
+            _locate_transition(level, z, state, report, deadline)
     wall = time.perf_counter() - t0
     res = _result(problem, state, z, report, wall, level.map)
     if not res.converged and problem.state != state and report.lam_reached is not None:
@@ -340,6 +344,53 @@ def solve(state: State, grid="default", solver: SolverOptions | None = None,
             rep = replace(report, converged=True, status="converged", residual=rn, history=[])
             res.last_converged = _result(problem, problem.state, z, rep, wall, level.map)
     return res
+
+
+TRANSITION_STEPS = 80     # arclength steps allowed to classify where a stopped λ path ends
+H_CONTACT = 1e-4          # H_min [h0] below which a branch has reached contact
+
+
+def _locate_transition(level, z, target: State, report, deadline):
+    """A λ path stopped (`stick`/`fold` by the natural continuation's fit):
+    trace the branch on from its last converged state by pseudo-arclength and
+    let the branch say how it ends (``solvers.arclength.classify``) —
+    contact → `stick` at the contact λ, a located fold → `fold` at λ_f; the
+    fit's status stays (with a note in report.message) when the trace cannot
+    tell. The problem is left at the last converged state."""
+    problem = level.problem
+    last = problem.state
+    if (last.Cr, last.kappa) != (target.Cr, target.kappa) or not last.lam > target.lam:
+        return                                   # the path stopped in C_r or κ̄, not in λ
+    pc = ReducedLU(dtype=np.float64) if problem.grid.size <= DENSE_MAX else (
+        level.precond() if level.precond is not None else ReducedLU(dtype=np.float64))
+    branch_problem = CoupledBranch(problem, last, pc)
+
+    def gap(z_, p_):
+        return float(branch_problem.gap(z_, p_).min())
+    stop = (lambda q: gap(q.z, q.p) < H_CONTACT or (deadline is not None and time.monotonic() > deadline))
+    try:
+        branch = trace(branch_problem, z, float(np.log(last.lam)), ds=0.02, direction=-1.0,
+                       p_stop=float(np.log(target.lam)), max_steps=TRANSITION_STEPS,
+                       admissible=lambda z_, p_: gap(z_, p_) > 0.0, stop=stop, steps_after_fold=3)
+        gaps = np.array([gap(q.z, q.p) for q in branch.points])
+        status, lam_s, _, beyond = classify(branch, gaps, H_CONTACT)
+    except LINALG_ERRORS as e:
+        status, lam_s, beyond = "solver_failed", None, {}
+        report.message = f"branch trace failed ({type(e).__name__}: {e})"
+    finally:
+        problem.set_state(last)
+    if status == "contact":
+        report.status, report.lam_critical = "stick", lam_s
+        report.message = f"the branch reaches contact (H_min -> 0) at lam={lam_s:.6g} without turning"
+    elif status == "fold":
+        report.status, report.lam_critical = "fold", lam_s
+        report.message = (f"the branch turns at a fold lam={lam_s:.6g}" +
+                          (f"; beyond it contact at lam={beyond['contact_beyond']:.6g}"
+                           if beyond.get("contact_beyond") else ""))
+    elif status == "slips":
+        report.message = "pseudo-arclength continues the branch below the target lam: solve again from there"
+    elif not report.message:
+        report.message = "the branch trace could not classify the end; status from the path fit"
 
 
 def _result(problem, state, z, report, wall, dmap) -> Result:

@@ -14,7 +14,7 @@ CASES = {
     "permeable_neutral_wall.py": (["--preset", "coarse", "--n", "6"], ["P_V_profiles.png", "pictures/pore.png",
                                                                       "pictures/film_fields.png"]),
     "slip_stick_map.py": (["--preset", "coarse", "--n", "6", "--Cr", "0,1"],
-                          ["regime_map.png", "regime_map.csv", "state_deflection.png"]),
+                          ["regime_map.png", "regime_map.csv", "regime_map_boundary.csv", "state_deflection.png"]),
 }
 
 

@@ -10,8 +10,8 @@ import pytest
 
 import fem_slip
 from fem_slip import PoreFlowOptions, State
-from fem_slip.solvers.arclength import Branch, BranchPoint, Fold
-from fem_slip.workflows.sticking import StickSpec, approach_exponent, classify, stick_point
+from fem_slip.solvers.arclength import Branch, BranchPoint, Fold, classify
+from fem_slip.workflows.sticking import StickSpec, approach_exponent, stick_point
 
 
 def _branch(lams, status, folds=(), dps=None):

@@ -204,6 +204,12 @@ def test_critical_repulsion_brackets_by_sweeps(tmp_path):
     assert runs[f"{hi:.6g}"]["status"] == "complete"
     assert runs[f"{lo:.6g}"]["status"] in ("stick", "fold")
     assert json.loads((tmp_path / "critical.json").read_text())["sweeps"]["Cr_slip"] == hi
+    # the branch ends bracket C_r* too, consistently with the sweeps (same grid and map)
+    br = r["branches"]
+    assert br["Cr_stick"] < br["Cr_star"] < br["Cr_slip"] and br["Cr_star_error"] > 0
+    assert br["Cr_stick"] <= sw["Cr_slip"] and sw["Cr_stick"] <= br["Cr_slip"], (br, sw)
+    stick = [c for c in br["curve"] if c["status"] in ("contact", "fold")]
+    assert stick and all(c["lambda_s"] > 1e-2 for c in stick), br["curve"]
 
 
 def test_figures_write_png_and_the_data_behind_them(serial_sweep, tmp_path):

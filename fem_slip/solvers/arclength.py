@@ -39,6 +39,10 @@ import numpy as np
 import scipy.sparse.linalg as spla
 
 FD_EPS = 1e-6           # relative step of the central differences (F_p, second derivatives)
+# the tangent-root fold: |dp/ds| at which it counts as located. Near a
+# quadratic fold p(s) ≈ p_f + c (s − s*)², so |dp/ds| = ε leaves an error of
+# ε²/(4c) in p_f — 1e-12/c here, far below the discretisation's
+TANGENT_ROOT_TOL = 1e-6
 
 
 @dataclass
@@ -186,7 +190,13 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
         try:
             t = tangent(prob, z, p, last.tangent)
         except RuntimeError as e:
-            return Branch(pts, folds, "corrector_failed", f"{e} at p={p:.8g}")
+            if not hasattr(prob, "invalidate"):
+                return Branch(pts, folds, "corrector_failed", f"{e} at p={p:.8g}")
+            prob.invalidate()                     # a lagged preconditioner: retry with a fresh one
+            try:
+                t = tangent(prob, z, p, last.tangent)
+            except RuntimeError as e2:
+                return Branch(pts, folds, "corrector_failed", f"{e2} at p={p:.8g}")
         pts.append(BranchPoint(z, float(p), t, its))
         if t[-1] * last.tangent[-1] < 0:
             folds.append(locate_fold(prob, last, pts[-1], tol=tol, admissible=admissible))
@@ -240,7 +250,7 @@ def _tangent_root(prob, a, b, tol, admissible, max_iterations=30):
         ft = t[-1]
         history.append(abs(ft))
         best = (z, p, t)
-        if abs(ft) <= 1e-10 or abs(hi - lo) <= 1e-12 * max(1.0, abs(s_hi)):
+        if abs(ft) <= TANGENT_ROOT_TOL or abs(hi - lo) <= 1e-12 * max(1.0, abs(s_hi)):
             break
         if ft * f_lo > 0:
             lo, f_lo = s, ft
@@ -257,7 +267,8 @@ def _tangent_root(prob, a, b, tol, admissible, max_iterations=30):
     z, p, t = best
     phi = t[:-1] / np.max(np.abs(t[:-1]))                            # the null vector, max norm 1
     res = max(np.max(np.abs(prob.residual(z, p))), np.max(np.abs(prob.jacobian(z, p)(phi))))
-    return Fold(float(p), z, phi, float(res), bool(history[-1] <= 1e-8), len(history), history, "tangent-root")
+    return Fold(float(p), z, phi, float(res), bool(history[-1] <= TANGENT_ROOT_TOL), len(history), history,
+                "tangent-root")
 
 
 def _moore_spence(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations=12):
@@ -322,15 +333,21 @@ class CoupledBranch:
     the bordered solves at ~1e-7); it is refreshed when p has moved by more
     than `refresh_dp` since its last refresh, or after `refresh_uses` uses (a
     lagged preconditioner only slows GMRES down; near a fold one from a
-    nearby regular point is better than one at the fold)."""
+    nearby regular point is better than one at the fold), or when z has
+    moved by more than `refresh_dz` (relative, max norm: near a fold z
+    changes along the branch while p hardly does)."""
 
-    def __init__(self, problem, state, precond=None, refresh_dp=0.01, refresh_uses=12):
+    def __init__(self, problem, state, precond=None, refresh_dp=0.01, refresh_uses=12, refresh_dz=0.05):
         from .precond import ReducedLU
         self.problem, self.state = problem, state
         self.pc = precond or ReducedLU(dtype=np.float64)
-        self.refresh_dp, self.refresh_uses = refresh_dp, refresh_uses
-        self._p_ref, self._uses = None, 0
+        self.refresh_dp, self.refresh_uses, self.refresh_dz = refresh_dp, refresh_uses, refresh_dz
+        self._p_ref, self._z_ref, self._uses = None, None, 0
         self.refreshes = 0
+
+    def invalidate(self):
+        """The next preconditioner call refreshes."""
+        self._p_ref = None
 
     def state_at(self, p):
         return self.state.with_(lam=float(np.exp(p)))
@@ -349,13 +366,40 @@ class CoupledBranch:
 
     def preconditioner(self, z, p):
         self._uses += 1
-        if self._p_ref is None or abs(p - self._p_ref) > self.refresh_dp or self._uses > self.refresh_uses:
+        if (self._p_ref is None or abs(p - self._p_ref) > self.refresh_dp or self._uses > self.refresh_uses
+                or np.max(np.abs(z - self._z_ref)) > self.refresh_dz * max(1.0, np.max(np.abs(self._z_ref)))):
             self._at(p)
             self.pc.refresh(self.problem, z)
-            self._p_ref, self._uses = p, 0
+            self._p_ref, self._z_ref, self._uses = p, z.copy(), 0
             self.refreshes += 1
         return self.pc.apply
 
     def gap(self, z, p) -> np.ndarray:
         self._at(p)
         return self.problem.fields(z)[1]
+
+
+def classify(branch, gap_min, h_contact, p_stop=None):
+    """How a traced branch of the coupled system ends: (status, λ_s, H_s,
+    beyond) with gap_min[i] the H_min of branch point i and p = ln λ.
+
+    fold          the first located fold (λ_s = λ_f; H_s left to the caller);
+                  beyond: λ of a second fold, and the contact λ on the branch
+                  beyond it (None where there is none);
+    contact       H_min fell below h_contact without a turn: λ_s is H_min(λ)
+                  extrapolated linearly to zero from the last two points, H_s = 0;
+    slips         the branch crossed p_stop with an open gap;
+    solver_failed the trace could not go on (or a fold was not located)."""
+    lam = np.exp(branch.p)
+    if branch.folds:
+        f = branch.folds[0]
+        beyond = {"lambda_fold2": float(np.exp(branch.folds[1].p)) if len(branch.folds) > 1 else None,
+                  "contact_beyond": float(lam[-1]) if gap_min[-1] < h_contact else None}
+        return ("fold" if f.converged else "solver_failed"), float(np.exp(f.p)), None, beyond
+    if branch.status == "stopped" and gap_min[-1] < h_contact:
+        l1, l2, h1, h2 = lam[-2], lam[-1], gap_min[-2], gap_min[-1]
+        lam_c = l2 - h2 * (l2 - l1) / (h2 - h1) if h2 != h1 else l2
+        return "contact", float(lam_c), 0.0, {}
+    if branch.status == "reached":
+        return "slips", None, None, {}
+    return "solver_failed", None, None, {}

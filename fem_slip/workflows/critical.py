@@ -8,9 +8,14 @@ Two numbers, as a user needs both:
    grid of the permeable particle at a neutral wall (C_r = 0); invert
    H_r(C_r*) = H_close (piecewise-linear in ln C_r; the log-linear fit
    H_r ≈ α + β ln C_r is reported too).
-2. The check: full permeable sweeps at C_r bracketing the estimate, bisected in
-   ln C_r, give the bracket [C_stick, C_slip] — "slips" meaning converged down
-   to lam_min.
+2. The branch ends: the solution branch from λ = 1 traced by
+   pseudo-arclength (``sticking.trace_level``) ends in contact or a fold
+   (sticks) or reaches lam_min (slips); bracketing C_r values bisected in
+   ln C_r give [C_stick, C_slip], C_r* = their geometric mean ± half the
+   bracket, and the curve λ_s(C_r) of the contact/fold points — the phase
+   boundary.
+3. The check by sweeps: full permeable sweeps at C_r bracketing the estimate,
+   bisected the same way — "slips" meaning converged down to lam_min.
 
 Each sweep is a ``sweep.run_sweep`` into its own directory under `out`, so the
 whole workflow is resumable and every sweep behind the numbers is on disk.
@@ -24,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..storage import atomic_write
+from .sticking import StickSpec, trace_level
 from .sweep import SweepSpec, converged_rows, run_sweep
 
 LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
@@ -101,7 +107,26 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
         f"closest grid gap H_close={H_close:.5f}")
     log(f"estimate C_r* = {estimate:.4g}  (H_r(C_r) = {alpha:.4f} + {beta:.4f} ln C_r)")
 
-    # 2. bracketing sweeps, bisected in ln C_r
+    # 2. the branch ends (pseudo-arclength, ``sticking``): contact/fold curve λ_s(C_r)
+    curve = []
+
+    def branch_slips(Cr):
+        lev = trace_level(StickSpec(kappa=kappa, Cr=float(Cr), Lr=base.Lr, R_over_h0=base.R_over_h0,
+                                    lam_start=min(1.0, base.lam_max), lam_min=base.lam_min, darcy=base.darcy,
+                                    levels=(base.preset,)), base.preset)
+        curve.append({"Cr": float(Cr), "status": lev["status"], "lambda_s": lev["lambda_s"],
+                      "H_at_lambda_s": lev["H_at_lambda_s"]})
+        log(f"branch   C_r={Cr:<8.4g} {lev['status']}" +
+            ("" if lev["lambda_s"] is None else f" at λ_s={lev['lambda_s']:.5g}"))
+        if lev["status"] == "solver_failed":
+            raise RuntimeError(f"the branch at C_r={Cr:g} could not be traced: {lev['message']}")
+        return lev["status"] == "slips"
+
+    b_lo, b_hi = _bracket(branch_slips, estimate, bisections)
+    curve.sort(key=lambda c: c["Cr"])
+    log(f"branches C_r* in [{b_lo:.4g}, {b_hi:.4g}] → {np.sqrt(b_lo * b_hi):.4g}")
+
+    # 3. bracketing sweeps, bisected in ln C_r
     sweeps = {}
 
     def slips(Cr):
@@ -112,6 +137,23 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
             f"down to λ={doc['lam_last_converged']:.4g}")
         return ok
 
+    lo, hi = _bracket(slips, estimate, bisections)
+    result = {
+        "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
+        "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
+                     "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
+        "branches": {"Cr_stick": b_lo, "Cr_slip": b_hi, "Cr_star": float(np.sqrt(b_lo * b_hi)),
+                     "Cr_star_error": 0.5 * (b_hi - b_lo), "curve": curve},
+        "sweeps": {"Cr_stick": lo, "Cr_slip": hi, "Cr_star": float(np.sqrt(lo * hi)), "runs": sweeps},
+    }
+    log(f"sweeps   C_r* in [{lo:.4g}, {hi:.4g}] → {np.sqrt(lo * hi):.4g} (estimate {estimate:.4g})")
+    atomic_write(out / "critical.json", json.dumps(result, indent=1))
+    return result
+
+
+def _bracket(slips, estimate, bisections):
+    """[lo, hi] with slips(lo) False and slips(hi) True around `estimate`
+    (each end widened by factors of 2 up to three times), bisected in ln C_r."""
     lo, hi = estimate / 2.0, estimate * 2.0
     for _ in range(3):
         if not slips(lo):
@@ -127,12 +169,4 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
             hi = mid
         else:
             lo = mid
-    result = {
-        "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
-        "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
-                     "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
-        "sweeps": {"Cr_stick": lo, "Cr_slip": hi, "Cr_star": float(np.sqrt(lo * hi)), "runs": sweeps},
-    }
-    log(f"sweeps   C_r* in [{lo:.4g}, {hi:.4g}] → {np.sqrt(lo * hi):.4g} (estimate {estimate:.4g})")
-    atomic_write(out / "critical.json", json.dumps(result, indent=1))
-    return result
+    return lo, hi

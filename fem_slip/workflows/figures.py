@@ -148,9 +148,12 @@ def sweep_figures(docs, out_dir, stem="sweep") -> list[Path]:
     return [png, path]
 
 
-def regime_map(docs, out_dir, stem="regime_map") -> list[Path]:
+def regime_map(docs, out_dir, stem="regime_map", curve=None) -> list[Path]:
     """Slip/stick over (λ, C_r) for sweeps of one κ̄: each swept λ of each C_r is
-    'slip' if a converged state exists there, 'stick' if the sweep stopped above it."""
+    'slip' if a converged state exists there, 'stick' if the sweep stopped above it.
+    `curve`: the branch ends λ_s(C_r) (``critical_repulsion(...)["branches"]["curve"]``
+    or rows {Cr, status, lambda_s}), drawn as the phase boundary, contact (●)
+    and fold (◆) points marked; written to <stem>_boundary.csv."""
     plt = _plt()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -168,6 +171,18 @@ def regime_map(docs, out_dir, stem="regime_map") -> list[Path]:
     for v, mk, lab in ((1, "o", "slip"), (0, "x", "stick")):
         m = pts[:, 2] == v
         ax.scatter(pts[m, 1], pts[m, 0], marker=mk, label=lab, s=20)
+    written = []
+    if curve:
+        pts_c = sorted((c["Cr"], c["lambda_s"], c["status"]) for c in curve if c["lambda_s"] is not None)
+        if pts_c:
+            cr, ls, st = zip(*pts_c)
+            ax.plot(ls, cr, "k-", lw=1, label="branch end λ_s(C_r)")
+            for mk, name in (("o", "contact"), ("D", "fold")):
+                m = [i for i, x in enumerate(st) if x == name]
+                if m:
+                    ax.plot([ls[i] for i in m], [cr[i] for i in m], "k" + mk, ms=5, mfc="none")
+            written.append(_csv(out / f"{stem}_boundary.csv", ["Cr", "lambda_s", "contact1_fold2"],
+                                [np.array(cr), np.array(ls), np.array([1 if x == "contact" else 2 for x in st])]))
     ax.set_xscale("log")
     ax.set_xlabel("λ")
     ax.set_ylabel("C_r")
@@ -179,4 +194,4 @@ def regime_map(docs, out_dir, stem="regime_map") -> list[Path]:
     png = out / f"{stem}.png"
     fig.savefig(png, dpi=120)
     plt.close(fig)
-    return [png, _csv(out / f"{stem}.csv", ["Cr", "lam", "slip"], [pts[:, 0], pts[:, 1], pts[:, 2]])]
+    return [png, _csv(out / f"{stem}.csv", ["Cr", "lam", "slip"], [pts[:, 0], pts[:, 1], pts[:, 2]])] + written

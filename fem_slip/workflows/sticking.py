@@ -37,7 +37,7 @@ from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions, SolverOptions
 from ..params import ParameterError, State
-from ..solvers.arclength import CoupledBranch, trace
+from ..solvers.arclength import CoupledBranch, classify, trace
 from ..solvers.precond import ReducedLU
 from ..storage import atomic_write
 
@@ -79,26 +79,6 @@ class StickSpec:
 
     def state(self, lam) -> State:
         return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
-
-
-def classify(branch, gap_min, h_contact, p_stop):
-    """(status, λ_s, H_s, beyond) from a traced Branch: gap_min[i] is H_min at
-    branch point i. See the module docstring for the statuses."""
-    lam = np.exp(branch.p)
-    if branch.folds:
-        f = branch.folds[0]
-        beyond = {"lambda_fold2": float(np.exp(branch.folds[1].p)) if len(branch.folds) > 1 else None,
-                  "contact_beyond": float(lam[-1]) if gap_min[-1] < h_contact else None}
-        status = "fold" if f.converged else "solver_failed"
-        return status, float(np.exp(f.p)), None, beyond
-    if branch.status == "stopped" and gap_min[-1] < h_contact:
-        # linear extrapolation of H_min(λ) to zero from the last two points
-        l1, l2, h1, h2 = lam[-2], lam[-1], gap_min[-2], gap_min[-1]
-        lam_c = l2 - h2 * (l2 - l1) / (h2 - h1) if h2 != h1 else l2
-        return "contact", float(lam_c), 0.0, {}
-    if branch.status == "reached":
-        return "slips", None, None, {}
-    return "solver_failed", None, None, {}
 
 
 def approach_exponent(lam, gap, lam_s, h_s, window=0.1):

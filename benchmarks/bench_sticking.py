@@ -1,0 +1,55 @@
+"""The sticking point as the end of the solution branch, per resolution level
+(not a test): for each κ̄ at C_r = 0 (L_r = 0.1, R/h0 = 10) the branch from
+λ = 1 traced by pseudo-arclength on the film presets coarse → default → fine
+(each with its cap preset, FEM P1), and beside them the BEM map and a P2 cap
+on the coarse level. Columns: status (fold | contact | slips |
+solver_failed), λ_s (the fold λ, or the contact λ), H_min at λ_s, the
+approach exponent β ± its standard error (fit within 10 % of λ_s), how the
+fold was located, nodes, cap dofs, time.
+
+    .venv/bin/python benchmarks/bench_sticking.py [--kappas 2.07e-4,1.03e-3,2.07e-3] [--levels coarse,default,fine]
+"""
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
+import argparse
+import logging
+
+from fem_slip.workflows.sticking import StickSpec, trace_level
+
+
+def _row(kappa, label, lev):
+    beta = "–" if lev.get("beta") is None else f"{lev['beta']:.3f} ± {lev['beta_error']:.3f} ({lev['beta_points']})"
+    fold = ", ".join(f"{f['method']} ({f['iterations']} it.)" for f in lev.get("folds", [])) or "–"
+    beyond = f"contact beyond at {lev['contact_beyond']:.6g}" if lev.get("contact_beyond") else ""
+    lam_s = "–" if lev["lambda_s"] is None else f"{lev['lambda_s']:.6g}"
+    h = "–" if lev["H_at_lambda_s"] is None else f"{lev['H_at_lambda_s']:.4g}"
+    return (f"| {kappa:g} | {label} | {lev['nodes']} | {lev['cap_dofs'] or '–'} | {lev['status']} | {lam_s} | {h} | "
+            f"{beta} | {fold} {beyond} | {lev['time_s']:.1f} |")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--kappas", default="2.07e-4,1.03e-3,2.07e-3")
+    ap.add_argument("--levels", default="coarse,default,fine")
+    args = ap.parse_args()
+    print(stamp(__file__.split("/")[-1]))
+    logging.getLogger().setLevel(logging.WARNING)
+    print("| κ̄ | level | nodes | cap dofs | status | λ_s | H_min(λ_s) | β ± err (points) | fold located by | time [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    levels = args.levels.split(",")
+    for kappa in map(float, args.kappas.split(",")):
+        lam_s = []
+        for preset in levels:
+            lev = trace_level(StickSpec(kappa=kappa, levels=(preset,)), preset)
+            lam_s.append(lev["lambda_s"])
+            print(_row(kappa, f"{preset} (FEM P1)", lev), flush=True)
+        for label, spec in (("coarse (BEM)", StickSpec(kappa=kappa, darcy="bem", levels=("coarse",))),
+                            ("coarse (FEM P2)", StickSpec(kappa=kappa, degree=2, levels=("coarse",)))):
+            print(_row(kappa, label, trace_level(spec, "coarse")), flush=True)
+        if len(lam_s) >= 2 and None not in lam_s[-2:]:
+            d = abs(lam_s[-1] - lam_s[-2])
+            print(f"|  | λ_s change {levels[-2]}→{levels[-1]} | | | | {d:.2g} ({d / lam_s[-1]:.1%}) | | | | |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
