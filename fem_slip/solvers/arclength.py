@@ -122,13 +122,13 @@ def _bordered_solve(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, rtol, maxiter=150):
     return None if sol is None else (sol[:-1], float(sol[-1]))
 
 
-def tangent(prob, z, p, previous=None, direction=-1.0, rtol=1e-9):
+def tangent(prob, z, p, previous=None, direction=-1.0, rtol=1e-9, maxiter=150):
     """Unit tangent at a solution (z, p), oriented along `previous` (a unit
     tangent), or with sign(dp) = `direction` when there is none."""
     n = z.size
     J, M, Fp = prob.jacobian(z, p), prob.preconditioner(z, p), _dF_dp(prob, z, p)
     c_z, c_p = (np.zeros(n), float(direction)) if previous is None else (previous[:-1], float(previous[-1]))
-    sol = _bordered_solve(J, M, Fp, c_z, c_p, np.zeros(n), 1.0, n, rtol)
+    sol = _bordered_solve(J, M, Fp, c_z, c_p, np.zeros(n), 1.0, n, rtol, maxiter)
     if sol is None:
         raise RuntimeError("tangent: the bordered system did not converge")
     t = np.concatenate([sol[0], [sol[1]]])
@@ -187,16 +187,10 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
                 return Branch(pts, folds, "corrector_failed", f"step below {ds_min:g} at p={last.p:.8g}")
             continue
         z, p, its = out
-        try:
-            t = tangent(prob, z, p, last.tangent)
-        except RuntimeError as e:
-            if not hasattr(prob, "invalidate"):
-                return Branch(pts, folds, "corrector_failed", f"{e} at p={p:.8g}")
-            prob.invalidate()                     # a lagged preconditioner: retry with a fresh one
-            try:
-                t = tangent(prob, z, p, last.tangent)
-            except RuntimeError as e2:
-                return Branch(pts, folds, "corrector_failed", f"{e2} at p={p:.8g}")
+        t = _robust_tangent(prob, z, p, last.tangent)
+        if t is None:
+            return Branch(pts, folds, "corrector_failed", f"tangent: the bordered system did not converge "
+                                                          f"at p={p:.8g}")
         pts.append(BranchPoint(z, float(p), t, its))
         if t[-1] * last.tangent[-1] < 0:
             folds.append(locate_fold(prob, last, pts[-1], tol=tol, admissible=admissible))
@@ -211,6 +205,23 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
             return Branch(pts, folds, "reached")
         ds = min(ds_max, ds * (1.5 if its <= 3 else (0.7 if its >= 6 else 1.0)))
     return Branch(pts, folds, "max_steps")
+
+
+def _robust_tangent(prob, z, p, previous):
+    """The tangent, retried where GMRES did not converge: a larger Krylov
+    budget at a looser tolerance with the same (lagged) preconditioner —
+    near a fold one built at a regular point nearby is the better one — and
+    only then a fresh preconditioner. None if all fail."""
+    for rtol, maxiter, fresh in ((1e-9, 150, False), (1e-7, 400, False), (1e-7, 400, True)):
+        if fresh:
+            if not hasattr(prob, "invalidate"):
+                return None
+            prob.invalidate()
+        try:
+            return tangent(prob, z, p, previous, rtol=rtol, maxiter=maxiter)
+        except RuntimeError:
+            continue
+    return None
 
 
 def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, admissible=None):
@@ -246,7 +257,9 @@ def _tangent_root(prob, a, b, tol, admissible, max_iterations=30):
         if out is None:
             break
         z, p, _ = out
-        t = tangent(prob, z, p, a.tangent)
+        t = _robust_tangent(prob, z, p, a.tangent)
+        if t is None:
+            break
         ft = t[-1]
         history.append(abs(ft))
         best = (z, p, t)
