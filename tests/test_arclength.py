@@ -98,3 +98,28 @@ def test_fold_agrees_with_where_natural_continuation_fails():
     b = trace(prob, np.zeros(40), 0.0, ds=0.2, direction=1.0, max_steps=300, steps_after_fold=2)
     f = b.folds[0]
     assert p <= f.p <= p + 4e-6, (p, f.p)
+
+
+@pytest.mark.parametrize("param,target", [("Cr", 0.5), ("lam", np.log(0.2))])
+def test_coupled_branch_in_another_parameter_agrees_with_direct_solves(param, target):
+    """The coupled branch in C_r (and in ln λ) from a converged state reaches
+    the target parameter at the state a direct solve finds there."""
+    import fem_slip
+    from fem_slip import State
+    from fem_slip.driver import CACHE
+    from fem_slip.solvers.arclength import CoupledBranch
+
+    s0 = State(lam=0.3, Cr=1.0)
+    r0 = fem_slip.solve(s0, "coarse")
+    pb = CACHE.problem(r0.grid)
+    pb.set_state(s0)
+    prob = CoupledBranch(pb, s0, param=param)
+    p0 = prob.p_of(s0)
+    b = trace(prob, pb.pack(r0.P.ravel(), r0.H.ravel()), p0, ds=0.05, direction=np.sign(target - p0),
+              p_stop=target, admissible=lambda z, p: prob.admissible_p(p) and prob.gap(z, p).min() > 0)
+    assert b.status == "reached", b.status
+    # the last branch point lies just past the target: a direct solve at its parameter finds the same state
+    q = b.points[-1]
+    end = prob.state_at(q.p)
+    ref = fem_slip.solve(end, "coarse")
+    assert abs(prob.gap(q.z, q.p).min() - ref.H_min) < 1e-7 * ref.H_min, (end, ref.H_min)

@@ -339,8 +339,10 @@ def _moore_spence(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations
 
 
 class CoupledBranch:
-    """The coupled system of a ``CoupledProblem`` as a branch problem in
-    p = ln λ (the other parameters of `state` fixed). `precond`: a
+    """The coupled system of a ``CoupledProblem`` as a branch problem in one
+    parameter, the others of `state` fixed: `param` "lam" (p = ln λ), "Cr"
+    (p = C_r) or "kappa" (p = κ̄; the problem needs its pore-flow map).
+    ``admissible_p(p)`` says whether p is a valid value (C_r, κ̄ ≥ 0). `precond`: a
     Preconditioner of the protocol (``precond.protocol``) — by default the
     dense reduced LU in double precision (a single-precision one would cap
     the bordered solves at ~1e-7); it is refreshed when p has moved by more
@@ -350,9 +352,14 @@ class CoupledBranch:
     moved by more than `refresh_dz` (relative, max norm: near a fold z
     changes along the branch while p hardly does)."""
 
-    def __init__(self, problem, state, precond=None, refresh_dp=0.01, refresh_uses=12, refresh_dz=0.05):
+    PARAMS = ("lam", "Cr", "kappa")
+
+    def __init__(self, problem, state, precond=None, refresh_dp=0.01, refresh_uses=12, refresh_dz=0.05,
+                 param="lam"):
         from .precond import ReducedLU
-        self.problem, self.state = problem, state
+        if param not in self.PARAMS:
+            raise ValueError(f"param={param!r} is unknown; valid: {', '.join(self.PARAMS)}")
+        self.problem, self.state, self.param = problem, state, param
         self.pc = precond or ReducedLU(dtype=np.float64)
         self.refresh_dp, self.refresh_uses, self.refresh_dz = refresh_dp, refresh_uses, refresh_dz
         self._p_ref, self._z_ref, self._uses = None, None, 0
@@ -362,8 +369,16 @@ class CoupledBranch:
         """The next preconditioner call refreshes."""
         self._p_ref = None
 
+    def p_of(self, state) -> float:
+        """The branch parameter of a state."""
+        return float(np.log(state.lam)) if self.param == "lam" else float(getattr(state, self.param))
+
+    def admissible_p(self, p) -> bool:
+        return self.param == "lam" or p >= 0.0
+
     def state_at(self, p):
-        return self.state.with_(lam=float(np.exp(p)))
+        value = float(np.exp(p)) if self.param == "lam" else max(float(p), 0.0)
+        return self.state.with_(**{self.param: value})
 
     def _at(self, p):
         self.problem.set_state(self.state_at(p))
