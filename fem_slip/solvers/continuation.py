@@ -5,10 +5,14 @@ steps and a secant predictor.
 When the path cannot be continued (the step has shrunk below `min_step`), the
 run ends with the last converged state and a status saying why:
 
-* ``stick``  — H_min was falling like (λ − λ_c)^{1/2} towards zero: the gap
-  closes, the particle sticks near λ_c (``report.lam_critical``);
-* ``fold``   — the same square-root steepening but towards a finite H_min:
-  a turning point of the branch at λ_c;
+* ``stick``  — H_min was falling steeply towards zero: the gap closes, the
+  particle sticks near λ_c (``report.lam_critical``, from ``fold_fit``);
+* ``fold``   — the same steepening towards a finite H_min: a turning point
+  of the branch at λ_c;
+
+(both are provisional: the driver traces the branch on from the last
+converged state by pseudo-arclength, ``solvers.arclength``, and replaces them
+by what the branch does — contact or a located fold);
 * ``under_resolved`` — the gap closes for an impermeable particle at a neutral
   wall, which physically always slips: the film grid cannot resolve the
   outlet constriction (refine it);
