@@ -37,7 +37,7 @@ def _sub(sub, name, help, example):
 def _state_args(p, lam=True, kappa_required=False):
     if lam:
         p.add_argument("--lam", type=float, required=True,
-                       help="flow strength λ = 6ηUR/(G_p h0²); range 0 < lam <= 1e3 (study range 1e-4 … 2)")
+                       help="flow strength λ = 6ηUR/(G_p h0²); range 0 < lam <= 100 (study range 1e-4 … 2)")
     p.add_argument("--kappa", type=float, required=kappa_required, default=None if kappa_required else 0.0,
                    help="permeability κ̄ = κ/h0²; range 0 <= kappa <= 1 (0: impermeable, no pore-flow work)")
     p.add_argument("--Cr", type=float, default=0.0,

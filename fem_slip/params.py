@@ -32,11 +32,12 @@ def _check(name, value, ok, valid):
 # The ranges the model is meant for (refused up front outside them, before any
 # work): the study's ranges with margins of orders of magnitude. Beyond them
 # the lubrication scalings fail (λ ≫ 1: the gap is no longer thin against the
-# facet; κ̄ ~ 1: the pore flow empties the film) or the repulsion overflows
+# facet — at λ = 10 on L = 3 the minimum gap already sits near the domain's
+# edge, at λ = 100 on it; κ̄ ~ 1: the pore flow empties the film) or the repulsion overflows
 # exp(−H/L_r) / dominates by > 1e4 (C_r, L_r); measured failures outside them
 # took minutes before a solver status (--kappa 10: 109 s, --Cr 1e10: 8 s).
 RANGES = (
-    ("lam", lambda v: 0 < v <= 1e3, "0 < lam <= 1e3 (study range 1e-4 … 2)"),
+    ("lam", lambda v: 0 < v <= 1e2, "0 < lam <= 100 (study range 1e-4 … 2)"),
     ("kappa", lambda v: 0 <= v <= 1.0, "0 <= kappa <= 1 (study range 0 … 2.07e-3)"),
     ("Cr", lambda v: 0 <= v <= 1e4, "0 <= Cr <= 1e4 (study range 0 … 10)"),
     ("Lr", lambda v: 1e-3 <= v <= 10.0, "1e-3 <= Lr <= 10 (study value 0.1)"),

@@ -91,6 +91,12 @@ def test_auto_grid_resolves_the_neutral_wall():
     assert p.returncode == 0 and "converged" in p.stdout and "auto(n=40)" in p.stdout, p.stdout + p.stderr
 
 
+def test_strong_flow_truncated_by_the_domain_is_flagged():
+    """λ = 10 on L = 3: the gap minimum moves out to X ≈ −2.4 — flagged; λ = 2 is not."""
+    assert any("edge of the film domain" in w for w in _solve(10.0).warnings)
+    assert _solve(2.0).warnings == []
+
+
 def test_under_resolved_h_min_is_flagged():
     """A neutral-wall state too weak for its grid's H_min carries a warning (in
     result.json too); a well-resolved or repulsive one does not."""

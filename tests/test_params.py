@@ -10,7 +10,7 @@ from fem_slip import ParameterError, PhysicalInputs, Scales, State
     ({"lam": math.inf}, "lam"), ({"lam": 1, "kappa": -1e-3}, "kappa"),
     ({"lam": 1, "Cr": -0.1}, "Cr"), ({"lam": 1, "Lr": 0.0}, "Lr"),
     ({"lam": 1, "R_over_h0": 1.0}, "R_over_h0"), ({"lam": "abc"}, "lam"),
-    ({"lam": 1e300}, "lam"), ({"lam": 1, "kappa": 10.0}, "kappa"), ({"lam": 1, "Cr": 1e10}, "Cr"),
+    ({"lam": 1e300}, "lam"), ({"lam": 150.0}, "lam"), ({"lam": 1, "kappa": 10.0}, "kappa"), ({"lam": 1, "Cr": 1e10}, "Cr"),
     ({"lam": 1, "Lr": 1e-5}, "Lr"), ({"lam": 1, "Lr": 100.0}, "Lr"), ({"lam": 1, "R_over_h0": 1e9}, "R_over_h0"),
 ])
 def test_invalid_state_names_parameter_and_range(kw, name):

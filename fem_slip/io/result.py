@@ -25,6 +25,10 @@ FIELDS = ("P", "H", "U_Z", "P_r", "V")
 # grid-converged value (benchmarks/bench_weak_flow.py and bench_presets.py:
 # 17 % at λ = 7 λ_res on `default`, 3 % at 70 λ_res, 50 % at 2 λ_res)
 H_MIN_RESOLVED = 10.0
+# H_min farther out than this fraction of the half-width L: the film domain
+# truncates the state (measured on L = 3: the minimum sits at X = −1.65 for
+# λ = 1, −1.8 … −1.9 for λ = 2, −2.4 for λ = 10 and on the edge for λ = 100)
+EDGE = 0.75
 
 
 @dataclass
@@ -71,11 +75,16 @@ class Result:
     @property
     def warnings(self) -> list[str]:
         """Accuracy caveats of this state on its grid (empty when none apply)."""
-        s, h = self.state, self.grid.h
+        s, h, g = self.state, self.grid.h, self.grid
+        out = []
+        o = self.observables
+        if max(abs(o.X_min), abs(o.Y_min)) >= EDGE * g.L:
+            out.append(f"H_min lies at the edge of the film domain (X, Y) = ({o.X_min:g}, {o.Y_min:g}), "
+                       f"L = {g.L:g}: the domain truncates this strong-flow state")
         lam_ok = H_MIN_RESOLVED * lam_res(h)
         if s.permeable or s.repulsive or s.lam >= lam_ok:
-            return []
-        return [f"H_min is under-resolved on this grid (h = {h:.3g}): the outlet constriction "
+            return out
+        return out + [f"H_min is under-resolved on this grid (h = {h:.3g}): the outlet constriction "
                 f"at a neutral wall needs lam >= {lam_ok:.2g} for H_min within ~10-20 %; "
                 f"H(0,0) and the forces converge much faster (README: weak flow)"]
 

@@ -45,7 +45,7 @@ class Start:
                 coarse-grid solution), tried before the Hertz-like guess;
     path_guess  a callable giving a guess for the first state of the
                 continuation path (e.g. its coarse-grid solution), or None;
-    lam_start   the path starts at λ0 = max(λ, lam_start).
+    lam_start   the path starts at λ0 = lam_start.
     """
     z0: np.ndarray | None = None
     state: State | None = None
@@ -62,7 +62,7 @@ def solve_state(problem, state: State, start: Start | None = None, tol=1e-8, max
     From ``start.z0`` (at ``start.state``) a continuation walks to `state`;
     otherwise a direct Newton solve from ``start.guess`` is tried first, then
     from the Hertz-like guess, then (if `continuation`) the path neutral wall
-    (λ0 = max(λ, lam_start)) → C_r → κ̄ → λ, its first state solved from
+    (λ0 = lam_start) → C_r → κ̄ → λ, its first state solved from
     ``start.path_guess`` or the Hertz-like guess. `precond`: a factory of the
     Newton preconditioner (default ``ReducedLU``). `deadline`: a
     ``time.monotonic()`` value after which the solve stops with status
@@ -102,8 +102,10 @@ def solve_state(problem, state: State, start: Start | None = None, tol=1e-8, max
 
 
 def continuation_start(state: State, lam_start=1.0) -> State:
-    """The first state of a continuation path: neutral wall, impermeable, λ0 = max(λ, lam_start)."""
-    return state.with_(lam=max(state.lam, lam_start), Cr=0.0, kappa=0.0)
+    """The first state of a continuation path: neutral wall, impermeable, at
+    λ0 = lam_start (the path then walks log λ down or up to the target; a
+    strong flow that fails directly starts from λ0 too)."""
+    return state.with_(lam=lam_start, Cr=0.0, kappa=0.0)
 
 
 def _walk(problem, z, frm: State, to: State, tol, report, pc, max_iterations, deadline=None):
