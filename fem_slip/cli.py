@@ -266,8 +266,8 @@ def _solve(args) -> int:
 
 
 _STATUS_HINTS = {
-    "stick": " (the gap closes like (lam - lam_c)^1/2: the particle sticks)",
-    "fold": " (a turning point of the solution branch)",
+    "stick": " (the gap closes: the particle sticks)",
+    "fold": " (a turning point of the solution branch: no slipping state nearby below it)",
     "under_resolved": (" (the gap closes at a neutral wall: the film grid cannot resolve the outlet"
                        " constriction; --preset auto picks one that can)"),
     "diverged": " (picard: lower --picard-omega)",
