@@ -99,6 +99,26 @@ def approach_exponent(lam, gap, lam_s, h_s, window=0.1):
     return float(coef[0]), float(np.sqrt(cov[0, 0])), n
 
 
+BETA_WINDOW = 0.1        # β is fitted on the stable branch within this fraction of λ_s
+BETA_POINTS = 10         # branch points the window is resampled with
+
+
+def _window(prob, stable_points, lam_s, h_contact, gap_min):
+    """Extra stable-branch points inside (λ_s, (1 + BETA_WINDOW) λ_s]: the
+    branch re-traced from the last point above the window with arclength steps
+    of a tenth of the window, stopping at a turn or at contact. (λ, H_min)."""
+    above = [q for q in stable_points if np.exp(q.p) > (1 + BETA_WINDOW) * lam_s]
+    if not above:
+        return np.array([]), np.array([])
+    q0 = above[-1]
+    step = np.log(1 + BETA_WINDOW) / BETA_POINTS
+    b = trace(prob, q0.z, q0.p, ds=step, direction=-1.0, max_steps=4 * BETA_POINTS, ds_max=step,
+              admissible=lambda z, p: gap_min(z, p) > 0.0,
+              stop=lambda q: q.tangent[-1] > 0 or gap_min(q.z, q.p) < h_contact or np.exp(q.p) <= lam_s)
+    pts = [q for q in b.points[1:] if q.tangent[-1] < 0 and np.exp(q.p) > lam_s]
+    return np.exp([q.p for q in pts]), np.array([gap_min(q.z, q.p) for q in pts])
+
+
 def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
     """The branch on one resolution level: status, λ_s, the branch points."""
     t0 = time.perf_counter()
@@ -140,7 +160,9 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
     beta = beta_err = None
     n_beta = 0
     if lam_s is not None:
-        beta, beta_err, n_beta = approach_exponent(lam[:stable], gaps[:stable], lam_s, h_s or 0.0)
+        lam_w, gap_w = _window(prob, branch.points[:stable], lam_s, spec.h_contact, gap_min)
+        beta, beta_err, n_beta = approach_exponent(np.concatenate([lam[:stable], lam_w]),
+                                                   np.concatenate([gaps[:stable], gap_w]), lam_s, h_s or 0.0)
     return {**out, "status": status, "lambda_s": lam_s, "H_at_lambda_s": h_s, **beyond,
             "beta": beta, "beta_error": beta_err, "beta_points": n_beta,
             "folds": [{"lambda": float(np.exp(f.p)), "converged": bool(f.converged), "method": f.method,
