@@ -79,3 +79,21 @@ def test_stick_point_command(tmp_path):
                 ["--kappa", "1e-3", "--lam-min", "2"]):
         p = cli(*bad, "--out", str(tmp_path / "c"))
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, (bad, p.stderr)
+
+
+def test_coupled_branch_rounds_a_fold_at_a_finite_gap():
+    """κ̄ = 1.03e-3, C_r = 0 on `default` (FEM P1): the branch turns at a fold
+    at a finite gap — located to |dλ/ds| ≤ 1e-6 — approaching it like a
+    saddle-node, H − H_f ∝ (λ − λ_f)^{1/2}; beyond it the unstable branch
+    goes back up in λ and reaches contact. Natural continuation stops within
+    its last step above λ_f, and `solve` reports that fold."""
+    d = stick_point(StickSpec(kappa=1.03e-3, levels=("default",)), None, log=lambda *a: None)
+    lev = d["levels"][0]
+    assert d["status"] == "fold" and lev["folds"][0]["converged"], lev
+    lam_f = d["lambda_s"]
+    assert 0.01 < d["H_at_lambda_s"] < 0.03, d["H_at_lambda_s"]          # measured 0.0230
+    assert lev["contact_beyond"] is not None and lev["contact_beyond"] > lam_f
+    assert lev["beta"] == pytest.approx(0.5, abs=0.05) and lev["beta_points"] >= 6, (lev["beta"], lev["beta_points"])
+    nat = fem_slip.solve(State(lam=0.05, kappa=1.03e-3), "default")
+    assert nat.report.status == "fold" and nat.report.lam_critical == pytest.approx(lam_f, rel=1e-6)
+    assert lam_f < nat.report.lam_reached < 1.02 * lam_f, (lam_f, nat.report.lam_reached)

@@ -154,9 +154,12 @@ def correct(prob, z0, p0, t0, ds, tol=1e-9, max_iterations=8, admissible=None):
             return z, p, k
         if k == max_iterations or not np.all(np.isfinite(r)):
             return None
-        J, M = prob.jacobian(z, p), prob.preconditioner(z, p)
-        sol = _bordered_solve(J, M, _dF_dp(prob, z, p), t0[:-1], t0[-1], -r, -g, n,
-                              rtol=min(1e-3, max(1e-10, 0.1 * np.max(np.abs(r)))))
+        J, Fp = prob.jacobian(z, p), _dF_dp(prob, z, p)
+        rtol = min(1e-3, max(1e-10, 0.1 * np.max(np.abs(r))))
+        sol = _bordered_solve(J, prob.preconditioner(z, p), Fp, t0[:-1], t0[-1], -r, -g, n, rtol)
+        if sol is None and hasattr(prob, "invalidate"):
+            prob.invalidate()                  # a lagged preconditioner: once more with a fresh one
+            sol = _bordered_solve(J, prob.preconditioner(z, p), Fp, t0[:-1], t0[-1], -r, -g, n, rtol, 300)
         if sol is None:
             return None
         z, p = z + sol[0], p + sol[1]
@@ -253,13 +256,15 @@ def _tangent_root(prob, a, b, tol, admissible, max_iterations=30):
     history = []
     for k in range(max_iterations):
         s = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)                     # regula falsi (Illinois)
-        out = correct(prob, a.z, a.p, a.tangent, s, tol, admissible=admissible)
-        if out is None:
-            break
+        out = correct(prob, a.z, a.p, a.tangent, s, tol, max_iterations=12, admissible=admissible)
+        t = None if out is None else _robust_tangent(prob, out[0], out[1], a.tangent)
+        if t is None:                      # the corrector or the tangent failed there: bisect instead
+            s = 0.5 * (lo + hi)
+            out = correct(prob, a.z, a.p, a.tangent, s, tol, max_iterations=12, admissible=admissible)
+            t = None if out is None else _robust_tangent(prob, out[0], out[1], a.tangent)
+            if t is None:
+                break
         z, p, _ = out
-        t = _robust_tangent(prob, z, p, a.tangent)
-        if t is None:
-            break
         ft = t[-1]
         history.append(abs(ft))
         best = (z, p, t)
