@@ -34,7 +34,7 @@ from .model import repulsion
 from .model.coupled import CoupledProblem
 from .model.grid import FilmGrid
 from .model.porous.bem_map import DarcyBEM
-from .model.porous.fem_map import DarcyFEM
+from .model.porous.fem_map import MAP_STORE, DarcyFEM
 from .model.porous.meshes import CapMeshSpec
 from .model.transfer import prolong_field
 from .options import CAP_PRESETS, PoreFlowOptions, SolverOptions
@@ -59,14 +59,16 @@ class Cache:
     film grid and pore-flow maps per (grid, engine, cap, degree, far condition),
     each kept in least-recently-used order up to its size limit. A problem is
     reused by every state on its grid, a map by every permeable state; neither
-    depends on λ, κ̄ or C_r. ``clear()`` empties both (the on-disk map store,
-    ``fem_slip.model.porous.fem_map.MAP_STORE``, is separate)."""
+    depends on λ, κ̄ or C_r. ``clear()`` empties both. `store`: where FEM maps
+    are kept between processes (a ``storage.DiskStore``; default
+    ``fem_map.MAP_STORE`` in the user cache directory; None: nowhere) — the
+    on-disk layer is pluggable and separate from this in-memory one."""
 
-    def __init__(self, max_problems: int = 12, max_maps: int = 8):
+    def __init__(self, max_problems: int = 12, max_maps: int = 8, store=MAP_STORE):
         for name, v in (("max_problems", max_problems), ("max_maps", max_maps)):
             if int(v) != v or v < 1:
                 raise ParameterError(f"{name}={v!r} is out of range; valid range: integer >= 1")
-        self.max_problems, self.max_maps = int(max_problems), int(max_maps)
+        self.max_problems, self.max_maps, self.store = int(max_problems), int(max_maps), store
         self._problems: OrderedDict = OrderedDict()
         self._maps: OrderedDict = OrderedDict()
 
@@ -91,7 +93,7 @@ class Cache:
         if pore.engine == "bem":
             build = lambda: DarcyBEM(grid, film=self.problem(grid).film)
         else:
-            build = lambda: DarcyFEM(grid, spec, pore.degree, pore.far_bc)
+            build = lambda: DarcyFEM(grid, spec, pore.degree, pore.far_bc, store=self.store)
         return self._get(self._maps, key, self.max_maps, build)
 
     def clear(self):

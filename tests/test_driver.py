@@ -8,6 +8,7 @@ import pytest
 import fem_slip
 from fem_slip import FilmGrid, ParameterError, PoreFlowOptions, SolverOptions, State
 from fem_slip.driver import Cache, hierarchy, resolve_grid
+from fem_slip.model.porous.meshes import CapMeshSpec
 
 
 @pytest.mark.parametrize("kw,name", [
@@ -51,6 +52,18 @@ def test_cache_keeps_at_most_its_limit_and_clears():
     assert cache.info()["problems"] == [] and cache.problem(grids[0]) is not first
     with pytest.raises(ParameterError, match="max_problems"):
         Cache(max_problems=0)
+
+
+def test_cache_takes_a_pluggable_disk_store(tmp_path):
+    from fem_slip.storage import DiskStore
+    store = DiskStore(tmp_path, prefix="dtn")
+    g = FilmGrid(3.0, 4)
+    spec = CapMeshSpec(radius=3.0, h_fine=0.8, r_fine=1.5, h_far=1.6, grading=1.5)
+    m = Cache(store=store).pore_map(g, PoreFlowOptions(cap=spec))
+    assert m.factorizations == 1 and len(store.entries()) == 1, store.entries()
+    again = Cache(store=store).pore_map(g, PoreFlowOptions(cap=spec))
+    assert again.factorizations == 0, "read back from the store"
+    assert Cache(store=None).pore_map(g, PoreFlowOptions(cap=spec)).factorizations == 1, "no store: rebuilt"
 
 
 def test_auto_grid_in_the_library_and_in_sweeps():
