@@ -120,7 +120,9 @@ def _parser():
     k.add_argument("--n", type=int, default=16, help="λ values per sweep (>= 2)")
     k.add_argument("--preset", default="coarse", help="film grid preset of every sweep")
     k.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine")
-    k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* bracket (>= 0)")
+    k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
+    k.add_argument("--no-check-sweeps", action="store_true",
+                   help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
     k.add_argument("--out", required=True, help="output directory (critical.json and every sweep; resumable)")
 
     t = _sub(sub, "stick-point", "the sticking point λ_s as the end of the solution branch (pseudo-arclength: "
@@ -356,13 +358,15 @@ def _sweep_summary(doc) -> str:
 def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
     logging.getLogger().setLevel(logging.WARNING)
-    spec = CriticalSpec.of(args.kappa, bisections=args.bisections, Lr=args.Lr, R_over_h0=args.R_over_h0,
+    spec = CriticalSpec.of(args.kappa, bisections=args.bisections, check_sweeps=not args.no_check_sweeps,
+                           Lr=args.Lr, R_over_h0=args.R_over_h0,
                            lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, preset=args.preset,
                            darcy=args.darcy)
     r = critical_repulsion(spec, args.out)
     b, w = r["branches"], r["sweeps"]
-    print(f"critical C_r* = {b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} (branch ends), sweeps "
-          f"[{w['Cr_stick']:.4g}, {w['Cr_slip']:.4g}], published route {r['estimate']['Cr_star']:.4g}")
+    sw = "" if w is None else f", sweeps [{w['Cr_stick']:.4g}, {w['Cr_slip']:.4g}]"
+    print(f"critical C_r* = {b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} (branch ends){sw}, "
+          f"published route {r['estimate']['Cr_star']:.4g}")
     print(f"wrote    {Path(args.out) / 'critical.json'}")
     return EXIT_OK
 

@@ -46,6 +46,7 @@ class CriticalSpec:
     sweep: SweepSpec
     ladder: tuple = LADDER
     bisections: int = 3
+    check_sweeps: bool = True       # also bracket C_r* by full sweeps (the slow check)
 
     def __post_init__(self):
         if not self.sweep.kappa > 0:
@@ -58,11 +59,11 @@ class CriticalSpec:
             raise ValueError(f"ladder={self.ladder!r} needs at least two C_r values > 0")
 
     @classmethod
-    def of(cls, kappa, ladder=LADDER, bisections=3, **sweep) -> "CriticalSpec":
+    def of(cls, kappa, ladder=LADDER, bisections=3, check_sweeps=True, **sweep) -> "CriticalSpec":
         """Defaults of the workflow: λ 2 → 1e-3 in 16 values on `coarse`;
         `sweep` overrides any SweepSpec field (Lr, R_over_h0, lam_max, …)."""
         args = {"lam_max": 2.0, "lam_min": 1e-3, "n": 16, "preset": "coarse", **sweep}
-        return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections)
+        return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections, check_sweeps)
 
 
 def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -> dict:
@@ -137,16 +138,18 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
             f"down to λ={doc['lam_last_converged']:.4g}")
         return ok
 
-    lo, hi = _bracket(slips, estimate, bisections)
+    lo, hi = _bracket(slips, estimate, bisections) if spec.check_sweeps else (None, None)
     result = {
         "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
         "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
                      "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
         "branches": {"Cr_stick": b_lo, "Cr_slip": b_hi, "Cr_star": float(np.sqrt(b_lo * b_hi)),
                      "Cr_star_error": 0.5 * (b_hi - b_lo), "curve": curve},
-        "sweeps": {"Cr_stick": lo, "Cr_slip": hi, "Cr_star": float(np.sqrt(lo * hi)), "runs": sweeps},
+        "sweeps": ({"Cr_stick": lo, "Cr_slip": hi, "Cr_star": float(np.sqrt(lo * hi)), "runs": sweeps}
+                   if spec.check_sweeps else None),
     }
-    log(f"sweeps   C_r* in [{lo:.4g}, {hi:.4g}] → {np.sqrt(lo * hi):.4g} (estimate {estimate:.4g})")
+    if spec.check_sweeps:
+        log(f"sweeps   C_r* in [{lo:.4g}, {hi:.4g}] → {np.sqrt(lo * hi):.4g} (estimate {estimate:.4g})")
     atomic_write(out / "critical.json", json.dumps(result, indent=1))
     return result
 

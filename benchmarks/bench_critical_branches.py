@@ -1,0 +1,42 @@
+"""Critical repulsion C_r*(κ̄) from the ends of the solution branches (not a
+test): for each (κ̄, film preset, pore-flow engine) the published route
+(plateau fit at the closest gap before sticking) and the bracket of C_r*
+between the last C_r whose branch ends in contact or a fold and the first
+that slips, bisected in ln C_r (sweep check skipped: `fem-slip critical`
+does it). Columns: both estimates, the bracket, the branch ends λ_s(C_r)
+found on the way, time.
+
+    .venv/bin/python benchmarks/bench_critical_branches.py
+"""
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
+import logging
+import tempfile
+import time
+
+from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
+
+CASES = [(2.07e-4, "coarse", "bem"), (1.03e-3, "coarse", "bem"), (2.07e-3, "coarse", "bem"),
+         (2.07e-3, "coarse", "fem"), (1.03e-3, "default", "fem")]
+
+
+def main():
+    print(stamp(__file__.split("/")[-1]))
+    logging.getLogger().setLevel(logging.WARNING)
+    print("| κ̄ | preset | engine | C_r* published route | C_r* branch ends | bracket | λ_s(C_r) on the way | time [s] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for kappa, preset, engine in CASES:
+        t0 = time.perf_counter()
+        spec = CriticalSpec.of(kappa, bisections=4, check_sweeps=False, preset=preset, darcy=engine,
+                               lam_min=1e-3, n=16)
+        with tempfile.TemporaryDirectory() as d:
+            r = critical_repulsion(spec, d, log=lambda *a: None)
+        b = r["branches"]
+        ends = "; ".join(f"{c['Cr']:.3g}: {c['status']}" + ("" if c["lambda_s"] is None else f" {c['lambda_s']:.4g}")
+                         for c in b["curve"])
+        print(f"| {kappa:g} | {preset} | {engine} | {r['estimate']['Cr_star']:.4g} | "
+              f"{b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} | [{b['Cr_stick']:.4g}, {b['Cr_slip']:.4g}] | "
+              f"{ends} | {time.perf_counter() - t0:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
