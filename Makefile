@@ -45,6 +45,7 @@ bench: setup
 	$(PY) benchmarks/bench_darcy.py | tee benchmarks/results/darcy.md
 	$(PY) benchmarks/stress.py --out benchmarks/results/stress.csv | tee benchmarks/results/stress.md
 	$(PY) benchmarks/bench_sticking.py | tee benchmarks/results/sticking.md
+	$(PY) benchmarks/bench_critical_branches.py | tee benchmarks/results/critical_branches.md
 	$(PY) benchmarks/update_docs.py
 
 clean:
