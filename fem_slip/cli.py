@@ -135,9 +135,13 @@ def _parser():
     t.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; 1 < R/h0 <= 1e6")
     t.add_argument("--lam-start", type=float, default=1.0, help="strong-flow start of the branch, > lam-min")
     t.add_argument("--lam-min", type=float, default=1e-3, help="the branch is followed down to this λ (> 0)")
-    t.add_argument("--levels", default="coarse,default",
+    t.add_argument("--levels", default=None,
                    help="resolution levels, coarsest first (film presets, each with its cap preset); the "
-                        "error estimate of λ_s is the difference of the last two")
+                        "error estimate of λ_s is the difference of the last two (default: coarse,default; "
+                        "with --accuracy: coarse,default,fine)")
+    t.add_argument("--accuracy", type=float, default=None,
+                   help="0 < REL < 1: refine level by level until two successive λ_s agree to REL "
+                        "(uniform presets up to fine; stick.json says whether it was reached)")
     t.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine")
     t.add_argument("--degree", type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure")
     t.add_argument("--out", required=True, help="output directory (stick.json, branch.csv, stick.png); refused "
@@ -374,15 +378,19 @@ def _critical(args) -> int:
 def _stick_point(args) -> int:
     from .workflows.sticking import StickSpec, stick_point
     logging.getLogger().setLevel(logging.WARNING)
+    levels = args.levels or ("coarse,default,fine" if args.accuracy is not None else "coarse,default")
     spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
                      lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy, degree=args.degree,
-                     levels=tuple(x for x in args.levels.split(",") if x))
+                     levels=tuple(x for x in levels.split(",") if x), accuracy=args.accuracy)
     _writable(args.out)
     doc = stick_point(spec, args.out)
     err = "" if doc["lambda_s_error"] is None else f" ± {doc['lambda_s_error']:.2g}"
     lam_s = "–" if doc["lambda_s"] is None else f"{doc['lambda_s']:.6g}{err}"
     print(f"stick    {doc['status']}: lambda_s = {lam_s}, H_min there = {doc['H_at_lambda_s']}, "
           f"beta = {doc['beta']}" + (f" ({doc['message']})" if doc.get("message") else ""))
+    if doc.get("accuracy_requested") is not None:
+        print(f"accuracy {doc['accuracy_requested']:g} {'reached' if doc['accuracy_reached'] else 'NOT reached'} "
+              f"after {len(doc['levels'])} levels")
     print(f"wrote    {Path(args.out) / 'stick.json'}")
     return EXIT_NOT_CONVERGED if doc["status"] == "solver_failed" else EXIT_OK
 

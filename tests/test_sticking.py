@@ -76,7 +76,8 @@ def test_stick_point_command(tmp_path):
     assert doc["status"] == "contact" and (tmp_path / "b" / "stick.png").stat().st_size > 0
     assert (tmp_path / "b" / "branch.csv").read_text().startswith("level,lam,H_min,dp_ds")
     for bad in (["--kappa", "-1"], ["--kappa", "nan"], ["--kappa", "1e-3", "--levels", "nope"],
-                ["--kappa", "1e-3", "--lam-min", "2"]):
+                ["--kappa", "1e-3", "--lam-min", "2"], ["--kappa", "1e-3", "--accuracy", "0"],
+                ["--kappa", "1e-3", "--accuracy", "1"], ["--kappa", "1e-3", "--accuracy", "nan"]):
         p = cli(*bad, "--out", str(tmp_path / "c"))
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, (bad, p.stderr)
 
@@ -97,3 +98,18 @@ def test_coupled_branch_rounds_a_fold_at_a_finite_gap():
     nat = fem_slip.solve(State(lam=0.05, kappa=1.03e-3), "default")
     assert nat.report.status == "fold" and nat.report.lam_critical == pytest.approx(lam_f, rel=1e-6)
     assert lam_f < nat.report.lam_reached < 1.02 * lam_f, (lam_f, nat.report.lam_reached)
+
+
+def test_accuracy_stops_refining_once_two_levels_agree():
+    """λ_s on coarse and default (BEM map) differ by a few per cent: a loose
+    request is met after these two levels, a tight one is not met on the
+    levels given — and says so; a single level cannot be checked."""
+    kw = dict(kappa=2.07e-3, darcy="bem", levels=("coarse", "default"))
+    loose = stick_point(StickSpec(**kw, accuracy=0.5), None, log=lambda *a: None)
+    err = loose["lambda_s_error"] / loose["lambda_s"]
+    assert loose["accuracy_reached"] is True and len(loose["levels"]) == 2 and 1e-4 < err < 0.5, err
+    tight = stick_point(StickSpec(**kw, accuracy=err / 2), None, log=lambda *a: None)
+    assert tight["accuracy_reached"] is False and tight["lambda_s"] == pytest.approx(loose["lambda_s"], rel=1e-9)
+    one = stick_point(StickSpec(kappa=2.07e-3, darcy="bem", levels=("coarse",), accuracy=1e-3), None,
+                      log=lambda *a: None)
+    assert one["accuracy_reached"] is None and one["accuracy_requested"] == 1e-3

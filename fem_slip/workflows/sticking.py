@@ -62,6 +62,7 @@ class StickSpec:
     levels: tuple = ("coarse", "default")
     h_contact: float = 1e-4
     max_steps: int = 400
+    accuracy: float | None = None   # stop refining once successive levels agree to this (relative)
 
     def __post_init__(self):
         State(lam=self.lam_start, kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
@@ -76,6 +77,8 @@ class StickSpec:
         if not (np.isfinite(self.h_contact) and 0 < self.h_contact < 0.1):
             raise ParameterError(f"h_contact={self.h_contact!r} is out of range; valid range: 0 < h_contact < 0.1")
         PoreFlowOptions(engine=self.darcy, degree=self.degree)
+        if self.accuracy is not None and not (np.isfinite(self.accuracy) and 0 < self.accuracy < 1):
+            raise ParameterError(f"accuracy={self.accuracy!r} is out of range; valid range: 0 < accuracy < 1")
 
     def state(self, lam) -> State:
         return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
@@ -174,8 +177,11 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
 
 
 def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None) -> dict:
-    """λ_s on every level of spec.levels, with the error estimate from the
-    last two; writes stick.json, branch.csv and stick.png into out_dir."""
+    """λ_s on the levels of spec.levels (coarsest first), with the error
+    estimate from the last two; with spec.accuracy the levels stop as soon as
+    two successive ones agree to it (relative; ``accuracy_reached`` says
+    whether they did before the finest level). Writes stick.json, branch.csv
+    and stick.png into out_dir."""
     if spec.kappa == 0.0:
         doc = {"status": "slips", "lambda_s": None, "lambda_s_error": None, "beta": None, "beta_error": None,
                "H_at_lambda_s": None, "levels": [], "spec": asdict(spec),
@@ -183,13 +189,19 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None) -> dict:
                           "(docs/formulation.md §7); nothing computed"}
         _write(out_dir, doc, [])
         return doc
-    levels = []
+    levels, reached = [], None
     for preset in spec.levels:
         lev = trace_level(spec, preset, cache)
         levels.append(lev)
         log(f"level    {preset:<8s} {lev['status']:<13s} lambda_s={_f(lev['lambda_s'])} "
             f"H={_f(lev['H_at_lambda_s'])} beta={_f(lev.get('beta'))} "
             f"({len(lev['branch'])} branch points, {lev['time_s']:.1f} s)")
+        if spec.accuracy is not None and len(levels) > 1:
+            a, b = levels[-2]["lambda_s"], lev["lambda_s"]
+            reached = (a is None and b is None) or (a is not None and b is not None and
+                                                   abs(b - a) <= spec.accuracy * abs(b))
+            if reached:
+                break
     fin = levels[-1]
     err = None
     if len(levels) > 1 and fin["lambda_s"] is not None and levels[-2]["lambda_s"] is not None:
@@ -200,6 +212,7 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None) -> dict:
     doc = {"status": fin["status"], "lambda_s": fin["lambda_s"], "lambda_s_error": err,
            "beta": fin.get("beta"), "beta_error": beta_err, "H_at_lambda_s": fin["H_at_lambda_s"],
            "levels": [{k: v for k, v in lev.items() if k != "branch"} for lev in levels],
+           "accuracy_requested": spec.accuracy, "accuracy_reached": reached,
            "spec": asdict(spec),
            "note": "lambda_s_error: |difference of the last two levels| (no finer level behind it)"}
     _write(out_dir, doc, levels)
