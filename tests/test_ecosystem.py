@@ -228,3 +228,20 @@ def test_every_cli_option_explains_itself():
         assert sp.epilog.startswith("example:\n  fem-slip " + name), name
         if name != "cache":                 # its one positional has no default
             assert "(default:" in sp.format_help(), name
+
+
+def test_sweep_vtk_writes_a_pvd_time_series(tmp_path):
+    import meshio
+    import pyvista as pv
+    out = tmp_path / "sw"
+    p = _cli("sweep", "--kappa", "0", "--Cr", "1", "--lam-max", "1", "--lam-min", "0.1", "--n", "3",
+             "--preset", "coarse", "--out", str(out), "--vtk", "--no-progress")
+    assert p.returncode == 0, p.stderr
+    reader = pv.get_reader(str(out / "sweep.pvd"))
+    assert list(reader.time_values) == [0.0, 1.0, 2.0]
+    doc = json.loads((out / "sweep.json").read_text())
+    lams = [r["lam"] for r in doc["rows"] if r["status"] == "converged"]
+    for (k, lam, name), lam_row in zip(doc["vtk"], lams):
+        m = meshio.read(out / name)
+        assert lam == lam_row and set(m.point_data) == {"P", "H", "U_Z", "P_r", "V"}, name
+        assert np.isclose(m.point_data["H"].min(), [r["H_min"] for r in doc["rows"]][k], rtol=1e-12)
