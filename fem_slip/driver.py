@@ -190,15 +190,24 @@ class _Level:
             self.precond = None
 
 
-def setup(grid: FilmGrid, state: State, pore: PoreFlowOptions | None = None, cache: Cache | None = None):
-    """(problem, preconditioner) for `state` on `grid` by the driver's policy:
-    the cached CoupledProblem with its pore-flow map set, and a fresh
-    preconditioner (the multilevel cycle, or the dense reduced LU in double
-    precision) — for solvers driven from outside (``solvers.arclength``)."""
+def branch_setup(grid: FilmGrid, state: State, pore: PoreFlowOptions | None = None, cache: Cache | None = None):
+    """(problem, preconditioner) for tracing the branch through `state` on
+    `grid` (``solvers.arclength``): the cached CoupledProblem with its
+    pore-flow map set, and a fresh preconditioner by ``_branch_precond``."""
     pore = PoreFlowOptions() if pore is None else pore
     level = _Level(grid, state, pore, state.permeable, CACHE if cache is None else cache)
     level.problem.set_state(state)
-    return level.problem, (level.precond() if level.precond is not None else ReducedLU(dtype=np.float64))
+    return level.problem, _branch_precond(level)
+
+
+def _branch_precond(level) -> "ReducedLU | TwoLevel":
+    """The bordered solves of pseudo-arclength need a strong preconditioner:
+    the dense reduced LU in double precision wherever it fits (DENSE_MAX; the
+    two-level cycle failed them at 1e-9 with repulsion, measured), the
+    level's multilevel cycle beyond."""
+    if level.grid.size <= DENSE_MAX or level.precond is None:
+        return ReducedLU(dtype=np.float64)
+    return level.precond()
 
 
 def _multilevel(grid, pore, needs_map, cache) -> TwoLevel:
@@ -242,12 +251,12 @@ def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, cont
     the `deadline` passed)."""
     prev = None                                   # (problem, z) of the last converged level
     coarse_iterations = 0
+    tol_guess = max(solver.tol, SEQUENCE_TOL)     # the tolerance of every level but the last
     for k, grid in enumerate(levels):
         top = k == len(levels) - 1
         level = _Level(grid, state, pore if top else coarse_pore(pore), needs_map, cache)
         problem = level.problem
-        tol = solver.tol if top else max(solver.tol, SEQUENCE_TOL)
-        tol_guess = max(solver.tol, SEQUENCE_TOL)
+        tol = solver.tol if top else tol_guess
         begin = Start(lam_start=min(1.0, grid.lam_max))
         if prev is not None:
             problem.set_state(state)
@@ -316,11 +325,12 @@ def solve(state: State, grid="default", solver: SolverOptions | None = None,
     cache = CACHE if cache is None else cache
     grid = resolve_grid(grid, state)
     needs_map = state.permeable or (start is not None and start.state.permeable)
+    # the finest level set up first: its forms, map and dense K before the timer
+    level = _Level(grid, state, pore, needs_map, cache)
+    t0 = time.perf_counter()
+    deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
     if solver.solver == "picard":
-        level = _Level(grid, state, pore, needs_map, cache)
         problem = level.problem
-        t0 = time.perf_counter()
-        deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
         problem.set_state(state)
         z0 = problem.initial_guess() if start is None else problem.pack(start.P.ravel(), start.H.ravel())
         z, report = picard(problem, z0, solver.tol, omega=solver.picard_omega, rule=solver.picard_rule,
@@ -328,10 +338,6 @@ def solve(state: State, grid="default", solver: SolverOptions | None = None,
         report.solver = "picard"
     else:
         levels = hierarchy(grid)[::-1] if solver.sequence and start is None else [grid]
-        # set up the finest level first (its forms, map and dense K before the timer)
-        _Level(grid, state, pore, needs_map, cache)
-        t0 = time.perf_counter()
-        deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
         level, z, report = _sequence(state, levels, solver, pore, needs_map, cache,
                                      solver.continuation, start, deadline)
         problem = level.problem
@@ -363,9 +369,7 @@ def _locate_transition(level, z, target: State, report, deadline):
     last = problem.state
     if (last.Cr, last.kappa) != (target.Cr, target.kappa) or not last.lam > target.lam:
         return                                   # the path stopped in C_r or κ̄, not in λ
-    pc = ReducedLU(dtype=np.float64) if problem.grid.size <= DENSE_MAX else (
-        level.precond() if level.precond is not None else ReducedLU(dtype=np.float64))
-    branch_problem = CoupledBranch(problem, last, pc)
+    branch_problem = CoupledBranch(problem, last, _branch_precond(level))
 
     def gap(z_, p_):
         return float(branch_problem.gap(z_, p_).min())

@@ -33,22 +33,31 @@ def film_mesh(X, Y):
     return points, quads
 
 
-def _write(path: Path, mesh: meshio.Mesh, units: dict) -> Path:
+def _write(path: Path, mesh: meshio.Mesh, units: dict | None) -> Path:
     path = Path(path)
     tmp = path.with_name(path.stem + ".tmp" + path.suffix)        # meshio picks the format by suffix
     meshio.write(tmp, mesh)
     tmp.replace(path)
-    atomic_write(path.with_suffix(".units.json"), json.dumps(units, indent=1))
+    if units is not None:
+        write_units(path.with_suffix(".units.json"), units)
     return path
 
 
-def write_film_vtu(path, fields: dict) -> Path:
+def write_units(path, units: dict) -> Path:
+    return atomic_write(Path(path), json.dumps(units, indent=1))
+
+
+FILM_UNITS = {k: UNITS[k] for k in (*FILM_FIELDS, "X, Y, Z")}
+
+
+def write_film_vtu(path, fields: dict, units: bool = True) -> Path:
     """`fields`: X (nx,), Y (ny,) and (nx, ny) arrays P, H, U_Z, P_r, V (the
-    whole Ω₂, as ``Result.full_fields``)."""
+    whole Ω₂, as ``Result.full_fields``); `units`: also write
+    <name>.units.json (a time series writes one for all frames)."""
     points, quads = film_mesh(fields["X"], fields["Y"])
     data = {k: np.ravel(fields[k]).astype(float) for k in FILM_FIELDS}
     return _write(path, meshio.Mesh(points, [("quad", quads)], point_data=data),
-                  {k: UNITS[k] for k in (*FILM_FIELDS, "X, Y, Z")})
+                  FILM_UNITS if units else None)
 
 
 def write_pore_vtu(path, p) -> Path:

@@ -74,7 +74,7 @@ class CoupledProblem:
 
     def set_darcy(self, darcy):
         """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0."""
-        if darcy is self.darcy and (darcy is None or self._D_ff is not None):
+        if darcy is self.darcy:          # _D_ff is set with the map: nothing to redo
             return
         self.darcy = darcy
         self._D_ff = None if darcy is None else darcy.D[np.ix_(self.grid.free, self.grid.free)]

@@ -38,7 +38,6 @@ from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions, SolverOptions
 from ..params import ParameterError, State
 from ..solvers.arclength import CoupledBranch, classify, trace
-from ..solvers.precond import ReducedLU
 from ..storage import atomic_write
 
 STATUSES = ("fold", "contact", "slips", "solver_failed")
@@ -135,10 +134,7 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
         return {**out, "status": "solver_failed", "lambda_s": None, "H_at_lambda_s": None,
                 "message": f"the start state lam={s0.lam:g} did not converge ({res.report.status})",
                 "branch": [], "time_s": time.perf_counter() - t0}
-    problem, precond = driver.setup(grid, s0, pore, cache)
-    if grid.size <= driver.DENSE_MAX:
-        # the bordered solves need a strong preconditioner: the dense reduced LU where it fits
-        precond = ReducedLU(dtype=np.float64)
+    problem, precond = driver.branch_setup(grid, s0, pore, cache)
     prob = CoupledBranch(problem, s0, precond)
     z0 = problem.pack(res.P.ravel(), res.H.ravel())
 

@@ -165,15 +165,16 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False
 
 
 def _add_vtk(out: Path, doc: dict, res):
-    """film-<k>.vtu of a converged state and the updated sweep.pvd."""
-    from ..io.vtk import write_pvd
+    """film-<k>.vtu of a converged state and the updated sweep.pvd (units of
+    all frames in vtk/units.json)."""
+    from ..io.vtk import FILM_UNITS, write_film_vtu, write_pvd, write_units
     entries = doc.setdefault("vtk", [])
     k = len(entries)
     name = f"vtk/film-{k:03d}-lam={res.state.lam:.6g}.vtu"
     (out / "vtk").mkdir(exist_ok=True)
-    res.write_vtk(out / "vtk")
-    (out / "vtk" / "film.vtu").replace(out / name)
-    (out / "vtk" / "film.units.json").replace(out / "vtk" / "units.json")
+    write_film_vtu(out / name, res.full_fields(), units=False)
+    if not entries:
+        write_units(out / "vtk" / "units.json", FILM_UNITS)
     entries.append([k, res.state.lam, name])
     write_pvd(out / "sweep.pvd", [(e[0], e[2]) for e in entries])
 

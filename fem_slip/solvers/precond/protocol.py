@@ -26,11 +26,15 @@ A preconditioner approximates J(z)⁻¹ for the Jacobian J of a
 """
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 
 
-class Preconditioner:
-    """Base class: refresh bookkeeping of the protocol above."""
+class Preconditioner(abc.ABC):
+    """Base class: refresh bookkeeping of the protocol above; a subclass
+    implements ``_build`` and ``apply`` (abstract: it cannot be instantiated
+    without them)."""
 
     def __init__(self):
         self.factorizations = 0
@@ -54,8 +58,10 @@ class Preconditioner:
         return None
 
     # -- to implement --------------------------------------------------------------
-    def _build(self, problem, z) -> int:           # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _build(self, problem, z) -> int:
+        """Factorise/assemble at iterate z of problem; return the cost (see above)."""
 
-    def apply(self, r: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def apply(self, r: np.ndarray) -> np.ndarray:
+        """≈ J(z_refresh)⁻¹ r."""
