@@ -43,6 +43,7 @@ FD_EPS = 1e-6           # relative step of the central differences (F_p, second 
 # quadratic fold p(s) ≈ p_f + c (s − s*)², so |dp/ds| = ε leaves an error of
 # ε²/(4c) in p_f — 1e-12/c here, far below the discretisation's
 TANGENT_ROOT_TOL = 1e-6
+FOLD_METHODS = ("moore-spence", "tangent-root")
 
 
 @dataclass
@@ -204,7 +205,7 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
                 return Branch(pts, folds, "fold-limit" if len(folds) >= max_folds else "past-fold")
         if stop is not None and stop(pts[-1]):
             return Branch(pts, folds, "stopped")
-        if p_stop is not None and (last.p - p_stop) * (p - p_stop) < 0 or p == p_stop:
+        if p_stop is not None and ((last.p - p_stop) * (p - p_stop) < 0 or p == p_stop):
             return Branch(pts, folds, "reached")
         ds = min(ds_max, ds * (1.5 if its <= 3 else (0.7 if its >= 6 else 1.0)))
     return Branch(pts, folds, "max_steps")
@@ -235,13 +236,19 @@ def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, admissible=None)
     the root s* of the tangent's p-component along the arc from a, found by
     the Illinois secant rule on corrector solves. There the tangent (ż, 0)
     satisfies F = 0, J ż = 0, ‖ż‖ = 1 — the same extended system — with
-    only well-conditioned bordered solves. ``Fold.method`` says which."""
-    f = _moore_spence(prob, a, b, tol)
-    if f.converged:
-        return f
-    g = _tangent_root(prob, a, b, tol, admissible)
-    g.history = f.history + g.history
-    return g
+    only well-conditioned bordered solves. ``Fold.method`` says which.
+
+    A branch problem may name the methods that suit it, in order, as
+    ``fold_methods`` (default: both, Moore–Spence first)."""
+    history, f = [], None
+    for method in getattr(prob, "fold_methods", FOLD_METHODS):
+        f = (_moore_spence(prob, a, b, tol) if method == "moore-spence"
+             else _tangent_root(prob, a, b, tol, admissible))
+        history += f.history
+        if f.converged:
+            break
+    f.history = history
+    return f
 
 
 def _tangent_root(prob, a, b, tol, admissible, max_iterations=30):
@@ -358,6 +365,11 @@ class CoupledBranch:
     changes along the branch while p hardly does)."""
 
     PARAMS = ("lam", "Cr", "kappa")
+    # Moore–Spence never converged on the coupled system with these
+    # preconditioners (its monolithic GMRES fails at the first step; on
+    # `default` the two doomed attempts cost 8.4 s of a 26 s trace), the
+    # tangent root always did: it alone locates the folds here
+    fold_methods = ("tangent-root",)
 
     def __init__(self, problem, state, precond=None, refresh_dp=0.01, refresh_uses=12, refresh_dz=0.05,
                  param="lam"):
