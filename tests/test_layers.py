@@ -20,7 +20,8 @@ LAYERS = [
     (7, ("cli", "__main__", "__init__")),
 ]
 BACKEND_ONLY = ("dolfinx", "petsc4py")          # the FE stack: fem/backend.py only
-UFL_ALLOWED = ("model.film", "model.observables", "model.porous.fem_map")   # weak forms
+# weak forms, and the backend's mesh domain (ufl.Mesh of a basix/ufl element: version-specific)
+UFL_ALLOWED = ("model.film", "model.observables", "model.porous.fem_map", "fem.backend")
 
 
 def _modules():

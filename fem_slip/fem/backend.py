@@ -33,6 +33,16 @@ def rectangle_quads(x0, x1, y0, y1, nx, ny, comm=COMM_SELF):
                                   [nx, ny], dmesh.CellType.quadrilateral)
 
 
+def quad_mesh(x, cells, comm=COMM_SELF):
+    """Quadrilateral mesh from vertex coordinates (nv, 2) and cells (nc, 4) in
+    dolfinx's vertex order (x0,y0), (x1,y0), (x0,y1), (x1,y1). The cells need
+    not be conforming: a vertex inside a neighbour's edge is simply not a
+    vertex of that neighbour (the caller constrains such hanging vertices)."""
+    import ufl
+    domain = ufl.Mesh(ufl.VectorElement("Lagrange", ufl.quadrilateral, 1))
+    return dmesh.create_mesh(comm, np.asarray(cells, dtype=np.int64), np.asarray(x, dtype=float), domain)
+
+
 def lagrange_space(msh, degree=1):
     return fem.FunctionSpace(msh, ("Lagrange", degree))
 

@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from ..analytic import hertz_load
 from ..params import State
 from . import repulsion
-from .elastic import ElasticOperator, SymmetricElasticOperator
+from .elastic import ElasticOperator, LatticeElastic, SymmetricElasticOperator
 from .film import FilmProblem, boundary_pressure, rigid_gap
 from .grid import FilmGrid
 from .observables import ObservableForms
@@ -57,9 +57,16 @@ class CoupledProblem:
         self.grid = grid
         self.film = FilmProblem(grid)
         self.observables = ObservableForms(self.film)
-        # on the half grid the mirror image is folded into the operator
-        Op = SymmetricElasticOperator if grid.symmetric else ElasticOperator
-        self.elastic = Op(grid.nx, grid.ny, grid.h)
+        if isinstance(grid, FilmGrid):
+            # on the half grid the mirror image is folded into the operator
+            Op = SymmetricElasticOperator if grid.symmetric else ElasticOperator
+            self.elastic = Op(grid.nx, grid.ny, grid.h)
+            self.h2 = grid.h**2          # residual scale: r_P = F / h², pointwise
+        else:
+            # a quadtree: exact lattice convolution, and each node's residual
+            # scaled by its own finest adjacent cell (the same point-wise units)
+            self.elastic = LatticeElastic(grid)
+            self.h2 = grid.node_spacing[grid.free] ** 2
         X, Y = grid.XY
         self.H_rigid = rigid_gap(X, Y).ravel()
         b = grid.boundary
@@ -88,6 +95,8 @@ class CoupledProblem:
     @property
     def pore_scale(self) -> float:
         """c / h²: the pore-flow block of the scaled film residual is (c/h²) D_ff."""
+        if not isinstance(self.grid, FilmGrid):
+            raise NotImplementedError("pore flow on a refined (quadtree) film grid is not implemented")
         return self.pore_factor / self.grid.h**2
 
     def _need_map(self):
@@ -148,6 +157,11 @@ class CoupledProblem:
         P[self.grid.free] = z[: self.n_free]
         return P
 
+    def repulsive_load(self, H):
+        """P_r(H) at the nodes (zeros at C_r = 0: no repulsion work)."""
+        s = self.state
+        return repulsion.pressure(H, s.Cr, s.Lr) if s.repulsive else np.zeros(np.shape(H))
+
     def deflection(self, P, H=None):
         s = self.state
         q = s.lam * P + (repulsion.pressure(H, s.Cr, s.Lr) if s.repulsive else 0.0)
@@ -173,7 +187,7 @@ class CoupledProblem:
         r = self.film.residual()
         if self.state.permeable:
             r += self.pore_load(P)
-        r_P = r[self.grid.free] / self.grid.h**2
+        r_P = r[self.grid.free] / self.h2
         if not self.state.repulsive:
             return r_P
         r_H = H - self.H_rigid - self.deflection(P, H)
@@ -187,10 +201,14 @@ class CoupledProblem:
         c = self._blocks
         if c is not None and c[0] == self.state and np.array_equal(c[1], z):
             return c[2]
-        f, h2 = self.grid.free, self.grid.h**2
+        f, h2 = self.grid.free, self.h2
         P, H = self.fields(z)
         self.film.set_fields(P, H)
-        out = FilmBlocks(H, self.film.jacobian_P()[f][:, f] / h2, self.film.jacobian_H()[f] / h2)
+        if np.ndim(h2):
+            D = sp.diags(1.0 / h2)
+            out = FilmBlocks(H, (D @ self.film.jacobian_P()[f][:, f]).tocsr(), (D @ self.film.jacobian_H()[f]).tocsr())
+        else:
+            out = FilmBlocks(H, self.film.jacobian_P()[f][:, f] / h2, self.film.jacobian_H()[f] / h2)
         self._blocks = (self.state, z.copy(), out)
         return out
 

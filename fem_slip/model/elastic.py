@@ -18,7 +18,14 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+import functools
+import os
+
 from scipy.fft import irfft2, next_fast_len, rfft2
+
+# FFT threads: the 2D transforms split their 1D transforms over threads with
+# the same arithmetic per transform (results do not depend on it)
+FFT_WORKERS = max(1, min(4, os.cpu_count() or 1))
 
 
 def _xlog(a, b):
@@ -61,8 +68,9 @@ def influence_kernel(nx: int, ny: int, h: float) -> np.ndarray:
     k(m, n) = ∬ φ(Ξ, Θ) / |(mh, nh) − (Ξ, Θ)| with φ the bilinear hat of the
     source node at the origin. Units: r0 (multiply a load in elastic units to get
     U_Z in h0). Symmetric in m and n."""
-    m = np.arange(-(nx - 1), nx)[:, None] * h
-    n = np.arange(-(ny - 1), ny)[None, :] * h
+    # k is even in m and in n: compute the quadrant m, n ≥ 0 (4× less work) and mirror it
+    m = np.arange(nx)[:, None] * h
+    n = np.arange(ny)[None, :] * h
     k = np.zeros((m.size, n.size))
     # the four cells around the source node; on each, φ = (α0 + α1 s)(β0 + β1 t)
     # in source coordinates (s, t) = (Ξ, Θ); field point offset (m, n) → local
@@ -78,7 +86,8 @@ def influence_kernel(nx: int, ny: int, h: float) -> np.ndarray:
             a0 = 1.0 + a1 * m   # (1 + a1 s) = a0 + a1 x
             b0 = 1.0 + b1 * n
             k += a0 * b0 * i1 + a1 * b0 * ix + a0 * b1 * iy + a1 * b1 * ixy
-    return k
+    k = np.concatenate([k[:0:-1], k], axis=0)
+    return np.concatenate([k[:, :0:-1], k], axis=1)
 
 
 class ElasticOperator:
@@ -102,8 +111,9 @@ class ElasticOperator:
 
     def apply(self, q: np.ndarray) -> np.ndarray:
         """Deflection at all nodes for nodal loads q of shape (nx, ny)."""
-        qhat = rfft2(q, s=self._shape)
-        return irfft2(qhat * self._khat, s=self._shape)[: self.nx, : self.ny]
+        qhat = rfft2(q, s=self._shape, workers=FFT_WORKERS)
+        qhat *= self._khat
+        return irfft2(qhat, s=self._shape, workers=FFT_WORKERS)[: self.nx, : self.ny]
 
     def direct(self, q: np.ndarray) -> np.ndarray:
         """Direct O(N²) summation of the same convolution (reference)."""
@@ -184,3 +194,162 @@ def _near(nx, ny, w, value):
             vals.append(np.broadcast_to(value(a, b, j[ok], j2[ok]), rows[-1].shape))
     n = nx * ny
     return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
+
+# -- the refined (quadtree) film grid ---------------------------------------------
+def cell_vertex_integrals(xt, yt, x0, x1, y0, y1) -> np.ndarray:
+    """(n, 4) ∬_cell N_v / |(xt, yt) − (Ξ, Θ)| for the four bilinear shape
+    functions N_v of the rectangles [x0, x1] × [y0, y1] (vertex order (x0,y0),
+    (x1,y0), (x0,y1), (x1,y1)), in closed form (``_rect_integrals``)."""
+    I1, Ix, Iy, Ixy = _rect_integrals(x0 - xt, x1 - xt, y0 - yt, y1 - yt)
+    a, b, c, d = x1 - xt, x0 - xt, y1 - yt, y0 - yt       # N ∝ (a − x or x − b)(c − y or y − d)
+    area = (x1 - x0) * (y1 - y0)
+    return np.stack([a * c * I1 - c * Ix - a * Iy + Ixy,
+                     c * Ix - Ixy - b * c * I1 + b * Iy,
+                     a * Iy - a * d * I1 - Ixy + d * Ix,
+                     Ixy - d * Ix - b * Iy + b * d * I1], axis=1) / area[:, None]
+
+
+@functools.lru_cache(maxsize=2)
+def lattice_operator(nx: int, ny: int, h: float, symmetric: bool):
+    """The uniform operator of a quadtree's lattice, kept for the next grid of
+    the same depth (successive refinements and continuation steps share it:
+    its kernel costs seconds at 10⁶ lattice nodes)."""
+    return (SymmetricElasticOperator if symmetric else ElasticOperator)(nx, ny, h)
+
+
+class LatticeElastic:
+    """(E) on a quadtree film grid (``quadtree.QuadGrid``), exact and by FFT.
+
+    A Q1 load on the quadtree is bilinear on every cell of the finest lattice
+    (the leaves are unions of lattice cells), so its lattice interpolant *is*
+    the load: U_Z = S K_lattice Π q, with Π the exact prolongation to the
+    lattice (``grid.to_lattice``), K_lattice the uniform-grid operator (FFT)
+    and S the sampling at the nodes. No quadrature or approximation error is
+    added; the cost is one zero-padded FFT pair on the lattice of the finest
+    spacing, O(N_f log N_f) — the price of exactness, measured in
+    docs/refinement.md.
+
+    One correction makes it the exact integral over Ω₂: the lattice hats of
+    the boundary nodes reach h_f beyond ∂Ω₂ (the uniform presets' convention,
+    an O(h) boundary error: 2e-4 of H_min = 0.15 at λ = 0.1 on `default`), so
+    the deflection of that outside strip — bilinear on rectangles h_f wide
+    along the boundary edges, plus the corner squares — is subtracted with
+    closed-form integrals, a dense N × (boundary nodes) matrix (the boundary
+    stays at the root spacing, so it has a few hundred columns). `near` gives exact entries between nearby nodes from
+    the closed-form cell integrals (``cell_vertex_integrals``), `dense` the
+    whole matrix that way (small grids: tests, dense preconditioners)."""
+
+    def __init__(self, grid):
+        self.grid = grid
+        lat = grid.lattice
+        self.op = lattice_operator(lat.nx, lat.ny, lat.h, grid.symmetric)
+        self._Pi = grid.to_lattice
+        self._S = grid.lattice_index
+        self._shape = lat.shape
+        self._bnodes, self._C = self._strip_correction()
+
+    def apply(self, q) -> np.ndarray:
+        """Deflection at the nodes for nodal loads q (flat, node order)."""
+        q = np.ravel(q)
+        ql = (self._Pi @ q).reshape(self._shape)
+        return self.op.apply(ql).ravel()[self._S] - self._C @ q[self._bnodes]
+
+    def _strip_correction(self):
+        """(boundary node indices, N × nb matrix): deflection at every node of
+        the load the lattice puts outside Ω₂ (see the class docstring)."""
+        g = self.grid
+        hf, L, y0 = g.h, g.L, g.y0
+        vxy = g.vertex_xy
+        tol = 1e-9 * L
+        rects = []          # (x0, x1, y0, y1, vertex ids in (x0,y0),(x1,y0),(x0,y1),(x1,y1) order, −1: zero)
+        cv = g.cell_vertices
+        for c in range(g.n_cells):
+            v = cv[c]
+            (xa, ya), (xb, yb) = vxy[v[0]], vxy[v[3]]
+            if abs(xa + L) < tol:                       # left edge: strip [−L−hf, −L]
+                rects.append((xa - hf, xa, ya, yb, (-1, v[0], -1, v[2])))
+            if abs(xb - L) < tol:
+                rects.append((xb, xb + hf, ya, yb, (v[1], -1, v[3], -1)))
+            if abs(yb - L) < tol:
+                rects.append((xa, xb, yb, yb + hf, (v[2], v[3], -1, -1)))
+            if not g.symmetric and abs(ya + L) < tol:
+                rects.append((xa, xb, ya - hf, ya, (-1, -1, v[0], v[1])))
+        # corner squares outside both edges; the corner node sits at the slot marked 0
+        corners = [(-L, L, (-1, 0, -1, -1), -1, 1), (L, L, (0, -1, -1, -1), 1, 1)]
+        if not g.symmetric:
+            corners += [(-L, -L, (-1, -1, -1, 0), -1, -1), (L, -L, (-1, -1, 0, -1), 1, -1)]
+        for cx, cy, slot, sx, sy in corners:
+            k = int(np.argmin(np.hypot(vxy[:, 0] - cx, vxy[:, 1] - cy)))
+            xr = sorted((cx, cx + sx * hf)); yr = sorted((cy, cy + sy * hf))
+            rects.append((xr[0], xr[1], yr[0], yr[1], tuple(k if s == 0 else -1 for s in slot)))
+        r = np.array([t[:4] for t in rects])
+        vid = np.array([t[4] for t in rects])
+        # vertex → node weights through T (a boundary vertex may hang)
+        T = g.T.tocsr()
+        used = np.unique(vid[vid >= 0])
+        Tu = T[used]
+        bnodes = np.unique(Tu.indices)
+        Tu = Tu[:, bnodes].toarray()                    # used vertices × boundary nodes
+        pos = -np.ones(vxy.shape[0], int)
+        pos[used] = np.arange(used.size)
+        X, Y = g.XY
+        C = np.zeros((g.size, bnodes.size))
+        for start in range(0, g.size, 2048):
+            rows = slice(start, min(start + 2048, g.size))
+            xt = np.repeat(X[rows], len(r)); yt = np.repeat(Y[rows], len(r))
+            R = np.tile(r, (X[rows].size, 1))
+            I = cell_vertex_integrals(xt, yt, *R.T)
+            if g.symmetric:
+                I += cell_vertex_integrals(xt, -yt, *R.T)
+            I = I.reshape(X[rows].size, len(r), 4)
+            for slot in range(4):
+                ok = vid[:, slot] >= 0
+                C[rows] += I[:, ok, slot] @ Tu[pos[vid[ok, slot]]]
+        return bnodes, C
+
+    def _integrals(self, rows, cells):
+        """Exact K entries' building blocks: (len(rows), 4) cell-vertex
+        integrals at node `rows` over leaf `cells`, mirror image included."""
+        g = self.grid
+        X, Y = g.XY
+        s = g.cell_size[cells]
+        x0 = -g.L + g.ii[cells] * s
+        y0 = g.y0 + g.jj[cells] * s
+        out = cell_vertex_integrals(X[rows], Y[rows], x0, x0 + s, y0, y0 + s)
+        if g.symmetric:
+            out += cell_vertex_integrals(X[rows], -Y[rows], x0, x0 + s, y0, y0 + s)
+        return out
+
+    def _matrix(self, rows, cells, shape_rows):
+        """Σ over the given (node, cell) pairs of the cell-vertex integrals,
+        mapped to nodes through T: a sparse (shape_rows × N) matrix."""
+        g = self.grid
+        vals = self._integrals(rows, cells)
+        cols_v = g.cell_vertices[cells]
+        G = sp.csr_matrix((vals.ravel(), (np.repeat(rows, 4), cols_v.ravel())),
+                          shape=(shape_rows, g.vertex_xy.shape[0]))
+        return (G @ g.T).tocsr()
+
+    def dense(self) -> np.ndarray:
+        """The full N × N matrix by the closed-form cell integrals (O(N · cells))."""
+        g = self.grid
+        out = np.empty((g.size, g.size))
+        cells = np.arange(g.n_cells)
+        for start in range(0, g.size, 256):
+            rows = np.arange(start, min(start + 256, g.size))
+            r = np.repeat(rows, cells.size)
+            c = np.tile(cells, rows.size)
+            out[rows] = self._matrix(r, c, g.size)[rows].toarray()
+        return out
+
+    def near(self, w: int = 1) -> sp.csr_matrix:
+        """Exact entries K_ij for the nodes i, j whose basis functions share a
+        leaf (w = 0: the diagonal only); other entries are dropped."""
+        g = self.grid
+        C = g.cell_node_incidence                       # cells × nodes
+        pattern = sp.identity(g.size, format="csr") if w == 0 else (C.T @ C).tocsr()
+        # the exact entry needs every cell of supp φ_j for each j in the pattern
+        need = (pattern @ C.T).tocoo()                  # nodes × cells
+        K = self._matrix(need.row, need.col, g.size)
+        return K.multiply(pattern != 0).tocsr()

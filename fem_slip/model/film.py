@@ -53,13 +53,36 @@ def grid_node_of_dof(space, x0: float, y0: float, h: float, ny: int) -> np.ndarr
 class FilmProblem:
     """Assembles F(P, H) and ∂F/∂P, ∂F/∂H for nodal P, H, V on a FilmGrid."""
 
-    def __init__(self, grid: FilmGrid):
-        self.grid = grid
-        g = grid
-        self.mesh = fx.rectangle_quads(-g.L, g.L, g.y0, g.L, g.nx - 1, g.ny - 1)
-        self.space = fx.lagrange_space(self.mesh, 1)
-        self.node_of_dof = grid_node_of_dof(self.space, -g.L, g.y0, g.h, g.ny)
-        assert np.array_equal(np.sort(self.node_of_dof), np.arange(g.size)), "dof map is not a bijection"
+    def __init__(self, grid):
+        """grid: a uniform ``FilmGrid`` or a refined ``quadtree.QuadGrid`` (Q1 on
+        its leaves, hanging vertices constrained by grid.T)."""
+        self.grid = g = grid
+        n = g.size
+        if isinstance(g, FilmGrid):
+            self.mesh = fx.rectangle_quads(-g.L, g.L, g.y0, g.L, g.nx - 1, g.ny - 1)
+            self.space = fx.lagrange_space(self.mesh, 1)
+            self.node_of_dof = grid_node_of_dof(self.space, -g.L, g.y0, g.h, g.ny)
+            assert np.array_equal(np.sort(self.node_of_dof), np.arange(n)), "dof map is not a bijection"
+            # permutation matrix dof → node, applied to assembled matrices
+            self._perm = sp.csr_matrix((np.ones(n), (self.node_of_dof, np.arange(n))), shape=(n, n))
+            self._Z = None
+        else:
+            self.mesh = fx.quad_mesh(g.vertex_xy, g.cell_vertices)
+            self.space = fx.lagrange_space(self.mesh, 1)
+            vertex_of_dof = grid_node_of_dof(self.space, -g.L, g.y0, g.h, g.lattice.ny)
+            lut = -np.ones(g.lattice.size, int)
+            vxy = g.vertex_xy
+            vi = np.rint((vxy[:, 0] + g.L) / g.h).astype(int) * g.lattice.ny + np.rint((vxy[:, 1] - g.y0) / g.h).astype(int)
+            lut[vi] = np.arange(vxy.shape[0])
+            vertex_of_dof = lut[vertex_of_dof]
+            assert np.array_equal(np.sort(vertex_of_dof), np.arange(vxy.shape[0])), "dof map is not a bijection"
+            nd = vertex_of_dof.size
+            # Z: node values → dof values (hanging dofs interpolated); matrices
+            # and residuals go back by Zᵀ (the conforming Q1 space's basis)
+            E = sp.csr_matrix((np.ones(nd), (np.arange(nd), vertex_of_dof)), shape=(nd, vxy.shape[0]))
+            self._Z = (E @ g.T).tocsr()
+            self._perm = self._Z.T.tocsr()
+            self.node_of_dof = None
 
         self.P = fx.function(self.space, "P")
         self.H = fx.function(self.space, "H")
@@ -72,19 +95,24 @@ class FilmProblem:
         self._F = fx.compile_form(F)
         self._dFdP = fx.MatrixAssembler(fx.compile_form(ufl.derivative(F, P, du)))
         self._dFdH = fx.MatrixAssembler(fx.compile_form(ufl.derivative(F, H, du)))
-        # permutation matrix dof → node, applied to assembled matrices
-        n = g.size
-        self._perm = sp.csr_matrix((np.ones(n), (self.node_of_dof, np.arange(n))), shape=(n, n))
 
     # -- nodal values in grid order -------------------------------------------------
     def set_fields(self, P, H, V=None):
         """Copy nodal arrays (grid order, any shape with g.size entries) into the FE functions."""
+        if self._Z is not None:
+            Z = self._Z
+            fx.values(self.P)[:] = Z @ np.ravel(P)
+            fx.values(self.H)[:] = Z @ np.ravel(H)
+            fx.values(self.V)[:] = 0.0 if V is None else Z @ np.ravel(V)
+            return
         fx.values(self.P)[:] = np.ravel(P)[self.node_of_dof]
         fx.values(self.H)[:] = np.ravel(H)[self.node_of_dof]
         fx.values(self.V)[:] = 0.0 if V is None else np.ravel(V)[self.node_of_dof]
 
     def residual(self) -> np.ndarray:
         """F(P, H; φ_i) for every node i (grid order; Dirichlet rows included)."""
+        if self._Z is not None:
+            return self._perm @ fx.assemble_vector(self._F)
         out = np.empty(self.grid.size)
         out[self.node_of_dof] = fx.assemble_vector(self._F)
         return out

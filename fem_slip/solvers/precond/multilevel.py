@@ -49,18 +49,31 @@ class TwoLevel(Preconditioner):
     """Two-grid (or, nested, multigrid) cycle on a coarse CoupledProblem."""
 
     def __init__(self, coarse_problem, coarse_solver: Preconditioner | None = None,
-                 fallback: Preconditioner | None = None):
+                 fallback: Preconditioner | None = None, transfer=None, cycle: str = "exact"):
         """coarse_problem: the CoupledProblem of the nested grid of half the
         resolution (its pore-flow map set when permeable); coarse_solver: the
         coarse Jacobian's inverse — by default its dense reduced LU in double
         precision, or another TwoLevel (one cycle of it: the hierarchy becomes
-        a V-cycle); fallback: for hard steps (see the protocol)."""
+        a V-cycle); fallback: for hard steps (see the protocol); transfer:
+        (Π, W, injection) for a fine grid that is not the nested uniform grid
+        of half the spacing (a quadtree over the coarse grid:
+        ``quadtree_transfer``); cycle: the Jacobian the cycle's residual
+        updates use — "exact" (matrix-free, one elastic product each) or
+        "near" (the sparse near-field Jacobian: on a quadtree the elastic
+        product is an FFT on the finest lattice, and the cycle's two updates
+        would triple the cost of a GMRES iteration)."""
         super().__init__()
+        if cycle not in ("exact", "near"):
+            raise ValueError(f"cycle={cycle!r}; valid: 'exact', 'near'")
+        self.cycle = cycle
         self.coarse = coarse_problem
         gc = coarse_problem.grid
-        self.Pi = prolongation(gc)                 # fine nodes × coarse nodes
-        self.W = restriction(gc)
-        self.inject = None
+        if transfer is None:
+            self.Pi = prolongation(gc)             # fine nodes × coarse nodes
+            self.W = restriction(gc)
+            self.inject = None
+        else:
+            self.Pi, self.W, self.inject = transfer
         self._fallback = fallback
         self._lu_c = coarse_solver or ReducedLU(dtype=np.float64)
 
@@ -83,9 +96,12 @@ class TwoLevel(Preconditioner):
             self._S_lu = sparse_lu(A)
             self._B = B
             self._dH = 1.0 - problem.K_near(0).diagonal() * repulsion.derivative(H, s.Cr, s.Lr)
+            Jn = near_jacobian(problem, z, NEAR_WIDTH) if self.cycle == "near" else None
         else:
-            self._S_lu = sparse_lu(near_jacobian(problem, z, NEAR_WIDTH))
-        self._matvec, _ = problem.jacobian_operator(z)
+            Jn = near_jacobian(problem, z, NEAR_WIDTH)
+            self._S_lu = sparse_lu(Jn)
+        self._matvec = (Jn.__matmul__ if self.cycle == "near"
+                        else problem.jacobian_operator(z)[0])
         self._g, self._n = g, problem.n_free
         return self._lu_c.cost
 
@@ -117,6 +133,19 @@ class TwoLevel(Preconditioner):
         e = self._smooth(r)
         e = e + self._coarse(r - self._matvec(e))
         return e + self._smooth(r - self._matvec(e))
+
+
+def quadtree_transfer(coarse_grid, fine_grid):
+    """(Π, W, injection) between a uniform grid and a quadtree refined from it
+    (every coarse node is a quadtree node): Π the exact Q1 interpolation, W
+    its transpose with rows averaged."""
+    Pi = fine_grid.transfer_from(coarse_grid)
+    W = Pi.T.tocsr()
+    W = sp.diags(1.0 / np.asarray(W.sum(axis=1)).ravel()) @ W
+    X, Y = coarse_grid.XY
+    pts = fine_grid.interpolation(X.ravel(), Y.ravel())
+    inject = np.asarray(pts.argmax(axis=1)).ravel()
+    return Pi.tocsr(), W.tocsr(), inject
 
 
 def near_jacobian(problem, z, w):

@@ -1,0 +1,244 @@
+"""Adaptive refinement: a state solved on a sequence of quadtree film grids
+until the estimated relative error of its observables is below a request.
+
+The loop (docs/refinement.md):
+
+1. *Reach the state* on the root grid, directly, or — for a weak flow the root
+   cannot resolve — by continuation in log λ from λ0 = `lam_start` during which
+   the mesh is re-refined after every converged step (the outlet constriction
+   narrows as λ falls, so a mesh good for one λ is too coarse for the next).
+2. *Refine at the state*: level k refines every leaf whose indicator exceeds
+   τ_k = τ_0 / 2^k (``model.quadtree.refinement_indicator``), transfers the
+   solution to the new grid (exact Q1 interpolation) and solves by Newton from
+   it. The observables O_k = (H_min, F_D, F_L, Q) of successive levels give the
+   error estimate
+
+       e_k = |O_k − O_{k−1}| · r / (1 − r),
+
+   the remaining error of a geometric sequence with ratio r, r the observed
+   ratio of the last two differences clipped to [R_MIN, R_MAX] (R_ASSUMED with
+   only two levels). It stops when every e_k ≤ accuracy · |O_k|; honesty of the
+   estimate is checked by benchmarks/bench_accuracy.py (a run at 4× tighter
+   accuracy lands within it).
+
+Each grid gets a fresh ``CoupledProblem``; Newton is preconditioned by the
+two-level cycle on the root grid (``precond.TwoLevel`` with
+``quadtree_transfer``), O(N) memory.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..model.coupled import CoupledProblem
+from ..model.grid import FilmGrid
+from ..model.quadtree import QuadGrid, refinement_indicator
+from ..params import State
+from .newton import newton
+from .precond import TwoLevel
+from .precond.multilevel import quadtree_transfer
+from .report import SolverReport
+
+LOG = logging.getLogger(__name__)
+
+TAU0 = 0.5             # first level's indicator threshold (relative variation per leaf)
+TAU_PATH = 0.5         # threshold kept along a continuation path
+R_MIN, R_MAX, R_ASSUMED = 0.25, 0.8, 0.5
+MAX_LEVELS = 9
+MAX_NODES = 400_000
+MIN_STEP = 1e-3        # smallest continuation step in log λ
+OBSERVABLES = ("H_min", "F_D", "F_L", "Q")
+
+
+@dataclass
+class Level:
+    """One refinement level at the target state."""
+    tau: float
+    grid: QuadGrid
+    observables: dict
+    newton_iterations: int
+    time_s: float
+
+
+@dataclass
+class AdaptiveRun:
+    problem: CoupledProblem | None = None
+    z: np.ndarray | None = None
+    report: SolverReport = field(default_factory=SolverReport)
+    levels: list = field(default_factory=list)
+    error_estimate: dict = field(default_factory=dict)
+    accuracy_reached: bool = False
+    path_steps: int = 0
+
+    @property
+    def grid(self):
+        return None if self.problem is None else self.problem.grid
+
+
+def estimate(values: list[float]) -> float:
+    """Absolute error estimate of the last of a sequence of level values."""
+    if len(values) < 2:
+        return np.inf
+    d1 = abs(values[-1] - values[-2])
+    r = R_ASSUMED
+    if len(values) >= 3:
+        d0 = abs(values[-2] - values[-3])
+        r = R_MAX if d0 == 0 else float(np.clip(d1 / d0, R_MIN, R_MAX))
+    return d1 * r / (1.0 - r)
+
+
+class _Solver:
+    """Newton on a quadtree grid, preconditioned on the root grid."""
+
+    def __init__(self, root: FilmGrid, tol, max_iterations, deadline):
+        self.root = root
+        self.coarse = CoupledProblem(root)
+        self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
+        self._pc = {}
+
+    def problem(self, grid):
+        pb = CoupledProblem(grid)
+        self._pc = {id(pb): TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid),
+                                         cycle="near")}
+        return pb
+
+    def newton(self, pb, z0, report):
+        z, rep = newton(pb, z0, self.tol, self.max_iterations, precond=self._pc[id(pb)],
+                        deadline=self.deadline)
+        report.merge(rep)
+        return z, rep
+
+
+def _observables(pb, z, state):
+    P, H = pb.fields(z)
+    o = pb.observables.evaluate(P, H, np.zeros(pb.grid.size), state.R_over_h0)
+    return {"H_min": o.H_min, "F_D": o.F_D, "F_L": o.F_L, "Q": o.Q}
+
+
+def _refined(pb, z, tau, state):
+    """(new grid, P, H transferred) refined where the indicator exceeds tau,
+    or None if nothing is marked."""
+    g = pb.grid
+    P, H = pb.fields(z)
+    mark = refinement_indicator(g, H, state.lam * P + pb.repulsive_load(H)) > tau
+    if not mark.any():
+        return None
+    gn = g.refine(mark)
+    M = gn.transfer_from(g)
+    return gn, M @ P, M @ H
+
+
+def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, max_iterations=40,
+                   lam_start=0.01, deadline=None, max_nodes=MAX_NODES) -> AdaptiveRun:
+    """Solve `state` (κ̄ = 0) to relative `accuracy` on quadtrees over `root`.
+    Returns an AdaptiveRun (its report says whether the last level converged;
+    accuracy_reached whether the estimate met the request)."""
+    run = AdaptiveRun()
+    rep = run.report
+    sv = _Solver(root, tol, max_iterations, deadline)
+    g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
+    pb = sv.problem(g)
+    pb.set_state(state)
+    z, r = sv.newton(pb, pb.initial_guess(), rep)
+    if not r.converged:
+        z, pb, ok = _path(sv, pb, state, rep, lam_start, run)
+        if not ok:
+            run.problem, run.z = pb, z
+            return run
+        r = SolverReport(converged=True, status="converged",
+                         residual=float(np.max(np.abs(pb.residual(z)))))
+    # -- refinement levels at the state ------------------------------------------
+    t0 = time.monotonic()
+    hist = {k: [] for k in OBSERVABLES}
+    for k in range(MAX_LEVELS):
+        tau = TAU0 / 2**k
+        if k > 0:
+            nxt = _refined(pb, z, tau, state)
+            if nxt is None:          # nothing above this threshold: try the next
+                continue
+            gn, P, H = nxt
+            if gn.size > max_nodes:
+                rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
+                break
+            t0 = time.monotonic()
+            pn = sv.problem(gn)
+            pn.set_state(state)
+            zn, r = sv.newton(pn, pn.pack(P, H), rep)
+            if not r.converged:
+                rep.message = f"level {k} ({gn.size} nodes) did not converge: {r.status}"
+                break
+            pb, z = pn, zn
+        obs = _observables(pb, z, state)
+        run.levels.append(Level(tau, pb.grid, obs, r.iterations, time.monotonic() - t0))
+        for key in OBSERVABLES:
+            hist[key].append(obs[key])
+        run.error_estimate = {key: estimate(hist[key]) / max(abs(hist[key][-1]), 1e-300)
+                              if hist[key][-1] != 0 else 0.0 for key in OBSERVABLES}
+        if k >= 1 and all(e <= accuracy for e in run.error_estimate.values()):
+            run.accuracy_reached = True
+            break
+        if deadline is not None and time.monotonic() > deadline:
+            rep.message = "time limit reached before the requested accuracy"
+            break
+    run.problem, run.z = pb, z
+    rep.converged, rep.residual = r.converged, r.residual
+    rep.status = "converged" if r.converged else r.status
+    return run
+
+
+def _path(sv, pb, state, rep, lam_start, run):
+    """Continuation in log λ from λ0 = max(lam_start, λ) down (or up) to λ,
+    re-refining the mesh (threshold TAU_PATH) after every converged step.
+    Returns (z, problem, reached)."""
+    lam0 = max(lam_start, state.lam) if state.lam < 1.0 else 1.0
+    s0 = state.with_(lam=lam0)
+    pb.set_state(s0)
+    z, r = sv.newton(pb, pb.initial_guess(), rep)
+    if not r.converged:
+        rep.status, rep.residual = r.status, r.residual
+        return z, pb, False
+    cur, step = lam0, np.log(2.0)
+    target = np.log(state.lam)
+    while True:
+        # adapt at the current λ until nothing more is marked (or twice)
+        for _ in range(2):
+            nxt = _refined(pb, z, TAU_PATH, pb.state)
+            if nxt is None:
+                break
+            gn, P, H = nxt
+            pn = sv.problem(gn)
+            pn.set_state(pb.state)
+            zn, r = sv.newton(pn, pn.pack(P, H), rep)
+            if not r.converged:
+                break
+            pb, z = pn, zn
+        if np.isclose(np.log(cur), target):
+            return z, pb, True
+        sgn = np.sign(target - np.log(cur))
+        nxt_lam = float(np.exp(np.log(cur) + sgn * min(step, abs(target - np.log(cur)))))
+        P, H = pb.fields(z)
+        P2 = P.copy()
+        P2[pb.grid.free] *= cur / nxt_lam            # keep the elastic load λP
+        s_next = state.with_(lam=nxt_lam)
+        pb.set_state(s_next)
+        zt, r = sv.newton(pb, pb.pack(P2, H), rep)
+        rep.continuation_steps += 1
+        LOG.debug("path λ %.4g → %.4g on %d nodes: %s in %d iterations", cur, nxt_lam, pb.grid.size,
+                  r.status, r.iterations)
+        run.path_steps += 1
+        if r.converged:
+            z, cur = zt, nxt_lam
+            rep.lam_reached = cur
+            if r.iterations <= 5:
+                step = min(1.5 * step, np.log(4.0))
+        else:
+            pb.set_state(state.with_(lam=cur))
+            sv._pc[id(pb)].invalidate()
+            step *= 0.5
+            if step < MIN_STEP:
+                rep.status, rep.residual = r.status, r.residual
+                rep.message = f"adaptive continuation stopped at λ = {cur:.4g}"
+                return z, pb, False
