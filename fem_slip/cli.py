@@ -65,7 +65,11 @@ def _parser():
     s = _sub(sub, "solve", "one steady state (λ, κ̄, C_r): fields, observables, solver report",
              "fem-slip solve --lam 0.01 --kappa 2.07e-4 --Cr 1 --preset default --out out/x --vtk --png")
     _state_args(s)
-    _grid_args(s)
+    _grid_args(s, default=None)
+    s.add_argument("--accuracy", type=float, default=None,
+                   help="refine the film grid locally (quadtree over the default preset) until the estimated "
+                        "relative error of H_min, F_D, F_L, Q is <= REL; range 0 < REL < 1; not with --preset; "
+                        "impermeable particles (kappa = 0) only")
     s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per solve or continuation "
                    "step (>= 1)")
     s.add_argument("--max-time", type=float, default=600.0,
@@ -200,7 +204,9 @@ def _summary(res) -> str:
     s, r = res.state, res.report
     lines = [
         f"state    lam={s.lam:g} kappa={s.kappa:g} Cr={s.Cr:g} Lr={s.Lr:g} R/h0={s.R_over_h0:g}",
-        f"grid     preset={res.grid.name} L={res.grid.L:g} h={res.grid.h:g} unknowns={res.n_unknowns}",
+        (f"grid     quadtree over default: {res.mesh['nodes']} nodes, h={res.mesh['h_min']:g}…"
+         f"{res.mesh['h_max']:g}, {res.mesh['levels']} levels, unknowns={res.n_unknowns}" if res.refined else
+         f"grid     preset={res.grid.name} L={res.grid.L:g} h={res.grid.h:g} unknowns={res.n_unknowns}"),
         f"solver   {r.status}: residual={r.residual:.2e} iterations={r.iterations} "
         f"({r.solver}) continuation steps={r.continuation_steps} LU factorisations={r.factorizations} "
         f"time={res.wall_time_s:.2f}s",
@@ -209,6 +215,11 @@ def _summary(res) -> str:
         o = res.observables
         lines.append(f"result   H_min={o.H_min:.6g} at (X, Y)=({o.X_min:g}, {o.Y_min:g})  "
                      f"F_D={o.F_D:.6g}  F_L={o.F_L:.6g}  Q={o.Q:.6g}")
+        if res.error_estimate is not None:
+            e = res.error_estimate
+            lines.append(f"accuracy requested {res.accuracy['requested']:g}, reached={res.accuracy['reached']}: "
+                         f"estimated relative error H_min {e['H_min']:.2g}, F_D {e['F_D']:.2g}, "
+                         f"F_L {e['F_L']:.2g}, Q {e['Q']:.2g} ({len(res.accuracy['levels'])} levels)")
         lines += [f"warning  {w}" for w in res.warnings]
     return "\n".join(lines)
 
@@ -224,9 +235,15 @@ def _solve(args) -> int:
     logging.getLogger().setLevel(logging.WARNING)   # ffcx's compiler chatter
     state = _state(args)
     solver, pore = _solver_options(args), _pore_options(args, args.darcy)
-    grid = driver.resolve_grid(args.preset, state)
+    if args.accuracy is not None:
+        driver.check_accuracy(args.accuracy)
+        if args.preset is not None:
+            raise ValueError("--accuracy refines its own grids: do not give --preset with it")
+        grid = None
+    else:
+        grid = driver.resolve_grid("default" if args.preset is None else args.preset, state)
     _writable(args.out)
-    res = driver.solve(state, grid, solver, pore)
+    res = driver.solve(state, grid, solver, pore, accuracy=args.accuracy)
     print(_summary(res))
     if not res.converged:
         r = res.report

@@ -39,6 +39,7 @@ from .model.porous.meshes import CapMeshSpec
 from .model.transfer import prolong_field
 from .options import CAP_PRESETS, PoreFlowOptions, SolverOptions
 from .params import ParameterError, State
+from .solvers.adaptive import solve_adaptive
 from .solvers.arclength import CoupledBranch, classify, trace
 from .solvers.continuation import Start, solve_state
 from .solvers.newton import LINALG_ERRORS
@@ -298,13 +299,18 @@ def _path_guess(problem, levels, solver, cache, deadline):
 
 
 # -- the public entry point --------------------------------------------------------------
-def solve(state: State, grid="default", solver: SolverOptions | None = None,
-          pore: PoreFlowOptions | None = None, *, start=None, cache: Cache | None = None) -> Result:
+def solve(state: State, grid=None, solver: SolverOptions | None = None,
+          pore: PoreFlowOptions | None = None, *, start=None, cache: Cache | None = None,
+          accuracy: float | None = None) -> Result:
     """Steady state of `state` (docs/formulation.md) on a film grid.
 
     grid    a preset name (``meshes/film_presets.toml``: coarse, default, fine,
             xfine, weak), "auto" (`default`, refined when a neutral-wall weak
-            flow needs it) or a ``FilmGrid``
+            flow needs it) or a ``FilmGrid``; None: `default`
+    accuracy  instead of a grid: refine locally (quadtree over `default`,
+            ``solvers.adaptive``) until the estimated relative error of H_min,
+            F_D, F_L and Q is ≤ accuracy (0 < accuracy < 1); the result carries
+            ``error_estimate`` and ``mesh``. Impermeable particles (κ̄ = 0) only.
     solver  ``SolverOptions`` (Newton by default; Picard as the published baseline)
     pore    ``PoreFlowOptions`` of the pore-flow map (used for κ̄ > 0 only: an
             impermeable state does no 3D work)
@@ -323,7 +329,9 @@ def solve(state: State, grid="default", solver: SolverOptions | None = None,
     if not isinstance(solver, SolverOptions) or not isinstance(pore, PoreFlowOptions):
         raise TypeError("solver must be SolverOptions and pore PoreFlowOptions")
     cache = CACHE if cache is None else cache
-    grid = resolve_grid(grid, state)
+    if accuracy is not None:
+        return _solve_accurate(state, grid, solver, accuracy, start)
+    grid = resolve_grid("default" if grid is None else grid, state)
     needs_map = state.permeable or (start is not None and start.state.permeable)
     # the finest level set up first: its forms, map and dense K before the timer
     level = _Level(grid, state, pore, needs_map, cache)
@@ -351,6 +359,46 @@ def solve(state: State, grid="default", solver: SolverOptions | None = None,
         if rn <= solver.tol:
             rep = replace(report, converged=True, status="converged", residual=rn, history=[])
             res.last_converged = _result(problem, problem.state, z, rep, wall, level.map)
+    return res
+
+
+def check_accuracy(accuracy) -> float:
+    """A valid relative accuracy request, or ParameterError."""
+    try:
+        a = float(accuracy)
+    except (TypeError, ValueError):
+        a = float("nan")
+    if not (np.isfinite(a) and 0.0 < a < 1.0):
+        raise ParameterError(f"accuracy={accuracy!r} is out of range; valid range: 0 < accuracy < 1 "
+                             "(a relative error, e.g. 0.01)")
+    return a
+
+
+def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
+    """``solve(…, accuracy=…)``: adaptive quadtree refinement (solvers.adaptive)."""
+    accuracy = check_accuracy(accuracy)
+    if grid is not None:
+        raise ParameterError("accuracy= refines its own grids from the `default` preset; "
+                             "give either a grid (preset) or accuracy, not both")
+    if state.permeable:
+        raise ParameterError(f"kappa={state.kappa:g}: accuracy= (adaptive refinement) is implemented for "
+                             "impermeable particles (kappa = 0) only; use a preset grid for kappa > 0")
+    if solver.solver != "newton" or start is not None:
+        raise ParameterError("accuracy= needs solver='newton' and no start= (it sequences its own grids)")
+    root = FilmGrid.preset("default")
+    deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
+    t0 = time.perf_counter()
+    run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
+                         deadline=deadline)
+    wall = time.perf_counter() - t0
+    res = _result(run.problem, state, run.z, run.report, wall, None)
+    if res.converged and run.problem.state != state:     # pragma: no cover - path guard
+        res.report.converged, res.report.status = False, "max_iterations"
+    res.error_estimate = {k: float(v) for k, v in run.error_estimate.items()}
+    res.accuracy = {"requested": accuracy, "reached": run.accuracy_reached,
+                    "levels": [{"tau": L.tau, "nodes": L.grid.size, "h_min": L.grid.h,
+                                **L.observables, "time_s": L.time_s} for L in run.levels],
+                    "path_steps": run.path_steps}
     return res
 
 

@@ -18,7 +18,7 @@ from ..params import State
 from ..solvers.report import SolverReport
 from ..storage import atomic_write
 from .files import write_film_xdmf
-from .vtk import write_film_vtu
+from .vtk import write_film_vtu, write_quadtree_vtu
 
 FIELDS = ("P", "H", "U_Z", "P_r", "V")
 # λ / λ_res(h) above which a neutral-wall H_min is within ~10–20 % of the
@@ -29,6 +29,7 @@ H_MIN_RESOLVED = 10.0
 # truncates the state (measured on L = 3: the minimum sits at X = −1.65 for
 # λ = 1, −1.8 … −1.9 for λ = 2, −2.4 for λ = 10 and on the edge for λ = 100)
 EDGE = 0.75
+RESAMPLE_N = 512     # quadtree fields in fields.npz/XDMF/PNG: at most 2·512 + 1 points per side
 
 
 @dataclass
@@ -46,6 +47,23 @@ class Result:
     n_unknowns: int
     darcy: object = None   # DarcyInfo of the pore-flow map (None for κ̄ = 0)
     last_converged: "Result | None" = None   # non-converged path: its last converged state
+    error_estimate: dict | None = None       # accuracy= runs: estimated relative errors
+    accuracy: dict | None = None             # accuracy= runs: request, reached, levels
+
+    @property
+    def refined(self) -> bool:
+        """True on a quadtree (adaptive) grid: fields are flat node arrays."""
+        return not isinstance(self.grid, FilmGrid)
+
+    @property
+    def mesh(self) -> dict:
+        """nodes, h_min, h_max, levels of the film grid."""
+        g = self.grid
+        if self.refined:
+            m = g.mesh_info
+            return {k: m[k] for k in ("nodes", "cells", "h_min", "h_max", "levels")}
+        return {"nodes": int(g.size), "cells": int((g.nx - 1) * (g.ny - 1)), "h_min": float(g.h),
+                "h_max": float(g.h), "levels": 1}
 
     @property
     def converged(self) -> bool:
@@ -59,8 +77,12 @@ class Result:
         raise AttributeError(name)
 
     def full_fields(self) -> dict[str, np.ndarray]:
-        """X, Y (1D) and every field on the whole Ω₂ (mirrored if symmetric)."""
+        """X, Y (1D) and every field on the whole Ω₂ (mirrored if symmetric).
+        On a quadtree the Q1 fields are resampled (exactly: Q1 evaluation) on
+        a rectilinear grid of spacing max(h_min, L/RESAMPLE_N)."""
         g = self.grid
+        if self.refined:
+            return self._resampled()
         out = {"X": g.x.copy()}
         if g.symmetric:
             out["Y"] = np.concatenate([-g.y[:0:-1], g.y])
@@ -72,6 +94,25 @@ class Result:
             out.update({f: getattr(self, f).copy() for f in FIELDS})
         return out
 
+    def _resampled(self) -> dict[str, np.ndarray]:
+        g = self.grid
+        n = min(g.n0 * 2**g.depth, RESAMPLE_N)
+        X = np.linspace(-g.L, g.L, 2 * n + 1)
+        Y = X.copy()                       # the whole Ω₂ (the half mirrored)
+        XX, YY = np.meshgrid(X, Y, indexing="ij")
+        M = g.interpolation(XX.ravel(), np.abs(YY.ravel()) if g.symmetric else YY.ravel())
+        out = {"X": X, "Y": Y}
+        for f in FIELDS:
+            out[f] = (M @ np.ravel(getattr(self, f))).reshape(XX.shape)
+        return out
+
+    def node_fields(self) -> dict[str, np.ndarray]:
+        """The native nodal values (flat, node order) with node coordinates
+        nodes_X, nodes_Y (the Y ≥ 0 half if symmetric)."""
+        X, Y = self.grid.XY
+        return {"nodes_X": np.ravel(X).copy(), "nodes_Y": np.ravel(Y).copy(),
+                **{f"nodes_{f}": np.ravel(getattr(self, f)).copy() for f in FIELDS}}
+
     @property
     def warnings(self) -> list[str]:
         """Accuracy caveats of this state on its grid (empty when none apply)."""
@@ -81,6 +122,11 @@ class Result:
         if max(abs(o.X_min), abs(o.Y_min)) >= EDGE * g.L:
             out.append(f"H_min lies at the edge of the film domain (X, Y) = ({o.X_min:g}, {o.Y_min:g}), "
                        f"L = {g.L:g}: the domain truncates this strong-flow state")
+        if self.refined:
+            if self.accuracy is not None and not self.accuracy["reached"]:
+                out.append(f"the requested accuracy {self.accuracy['requested']:g} was not reached: "
+                           f"see error_estimate ({self.report.message or 'level limit'})")
+            return out
         lam_ok = H_MIN_RESOLVED * lam_res(h)
         if s.permeable or s.repulsive or s.lam >= lam_ok:
             return out
@@ -103,8 +149,11 @@ class Result:
             "lam_reached": r.lam_reached, "lam_critical": r.lam_critical, "solver": r.solver,
             "wall_time_s": self.wall_time_s,
             **asdict(o),
-            "preset": self.grid.name, "grid": {"L": self.grid.L, "n": self.grid.n,
-                                               "h": self.grid.h, "symmetric": self.grid.symmetric},
+            "preset": self.grid.name,
+            "grid": ({"kind": "quadtree", "L": self.grid.L, "n0": self.grid.n0, "h": self.grid.h,
+                      "symmetric": self.grid.symmetric} if self.refined else
+                     {"L": self.grid.L, "n": self.grid.n, "h": self.grid.h, "symmetric": self.grid.symmetric}),
+            "mesh": self.mesh, "error_estimate": self.error_estimate, "accuracy": self.accuracy,
             "n_unknowns": self.n_unknowns, "warnings": self.warnings,
             "darcy": None if self.darcy is None else asdict(self.darcy),
             "units": {"lengths X,Y": "r0", "H, U_Z": "h0", "P": "P_c", "P_r": "G_p (h0/R)^1/2",
@@ -120,8 +169,9 @@ class Result:
             raise RuntimeError("refusing to save a non-converged state as a result")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
+        native = self.node_fields() if self.refined else {}
         atomic_write(out / "fields.npz", lambda f: np.savez_compressed(
-            f, **self.full_fields(), **{k: np.float64(v) for k, v in self.observable_dict().items()}))
+            f, **self.full_fields(), **native, **{k: np.float64(v) for k, v in self.observable_dict().items()}))
         atomic_write(out / "result.json", self.to_json())
         return [out / "result.json", out / "fields.npz"]
 
@@ -135,6 +185,9 @@ class Result:
     def write_vtk(self, out_dir) -> Path:
         """film.vtu: the whole Ω₂ as one quadrilateral mesh with point data
         P, H, U_Z, P_r, V (units in film.units.json), for ParaView/pyvista."""
+        if self.refined:
+            return write_quadtree_vtu(self._out(out_dir) / "film.vtu", self.grid,
+                                      {f: np.ravel(getattr(self, f)) for f in FIELDS})
         return write_film_vtu(self._out(out_dir) / "film.vtu", self.full_fields())
 
     def write_xdmf(self, out_dir) -> Path:

@@ -77,3 +77,22 @@ def write_pvd(path, entries) -> Path:
         lines.append(f'    <DataSet timestep="{t}" group="" part="0" file={quoteattr(str(f))}/>')
     lines += ["  </Collection>", "</VTKFile>", ""]
     return atomic_write(Path(path), "\n".join(lines))
+
+
+def write_quadtree_vtu(path, grid, node_fields: dict, units: bool = True) -> Path:
+    """film.vtu of a quadtree film grid (``model.quadtree.QuadGrid``): its
+    leaves as quadrilaterals (hanging vertices carry the interpolated value,
+    so ParaView's bilinear cells show the Q1 field exactly), mirrored to the
+    whole Ω₂ when the grid is the symmetric half. `node_fields`: flat nodal
+    arrays P, H, U_Z, P_r, V."""
+    xy = grid.vertex_xy
+    cv = grid.cell_vertices[:, [0, 1, 3, 2]]                       # counter-clockwise
+    vals = {k: grid.T @ np.ravel(node_fields[k]).astype(float) for k in FILM_FIELDS}
+    pts = np.column_stack([xy, np.zeros(len(xy))])
+    quads = cv
+    if grid.symmetric:
+        mirror = pts * np.array([1.0, -1.0, 1.0])
+        pts = np.vstack([pts, mirror])
+        quads = np.vstack([cv, cv[:, ::-1] + len(xy)])             # mirrored cells keep their orientation
+        vals = {k: np.concatenate([v, v]) for k, v in vals.items()}
+    return _write(path, meshio.Mesh(pts, [("quad", quads)], point_data=vals), FILM_UNITS if units else None)
