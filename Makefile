@@ -46,6 +46,7 @@ bench: setup
 	$(PY) benchmarks/stress.py --out benchmarks/results/stress.csv | tee benchmarks/results/stress.md
 	$(PY) benchmarks/bench_sticking.py | tee benchmarks/results/sticking.md
 	$(PY) benchmarks/bench_critical_branches.py | tee benchmarks/results/critical_branches.md
+	$(PY) benchmarks/bench_accuracy.py | tee benchmarks/results/accuracy.md
 	$(PY) benchmarks/update_docs.py
 
 clean:

@@ -166,13 +166,15 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             t0 = time.monotonic()
             pn = sv.problem(gn)
             pn.set_state(state)
-            zn, r = sv.newton(pn, pn.pack(P, H), rep)
-            if not r.converged:
-                rep.message = f"level {k} ({gn.size} nodes) did not converge: {r.status}"
+            zn, rn = sv.newton(pn, pn.pack(P, H), rep)
+            if not rn.converged:        # keep the last converged level as the result
+                rep.message = f"level {k} ({gn.size} nodes) did not converge: {rn.status}"
                 break
-            pb, z = pn, zn
+            pb, z, r = pn, zn, rn
         obs = _observables(pb, z, state)
         run.levels.append(Level(tau, pb.grid, obs, r.iterations, time.monotonic() - t0))
+        LOG.debug("level %d (τ = %g): %d nodes, h_min %.3g, H_min %.6e", k, tau, pb.grid.size, pb.grid.h,
+                  obs["H_min"])
         for key in OBSERVABLES:
             hist[key].append(obs[key])
         run.error_estimate = {key: estimate(hist[key]) / max(abs(hist[key][-1]), 1e-300)

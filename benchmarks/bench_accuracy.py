@@ -1,0 +1,163 @@
+"""Accuracy against run time: `solve(state, accuracy=REL)` (adaptive quadtree
+refinement) beside the uniform presets (not a test).
+
+For every target state of issue 11 it runs the adaptive solve at an accuracy
+and at 4× tighter, each in a fresh process (cold = first solve, with form
+compilation; warm = the same solve again in that process; peak = the
+process's maximum resident memory), and checks that the tighter run lands
+within the first run's error estimate (column "honest"). The uniform presets
+are timed on the same states and their errors measured against the tighter
+adaptive run, which gives the error-versus-time picture (table and
+benchmarks/results/accuracy_curve.{csv,png}).
+
+    .venv/bin/python benchmarks/bench_accuracy.py [--quick]
+"""
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+OBS = ("H_min", "F_D", "F_L")
+
+# (λ, C_r, accuracy): the neutral-wall weak flows, then the strong-flow states of
+# the presets table (κ̄ = 0; κ̄ > 0 on quadtrees is not implemented)
+TARGETS = [(0.1, 0.0, 0.005), (0.1, 2.0, 0.005), (0.01, 0.0, 0.005), (0.01, 2.0, 0.005),
+           (1e-3, 0.0, 0.01), (1e-4, 0.0, 0.02)]
+MAX_TIME = 600          # per solve [s]: a level that would exceed it is not started (time_limit)
+NO_TIGHT = {(1e-4, 0.0)}  # 4× tighter at λ = 1e-4 exceeds the time budget (measured: > 10 min)
+PRESETS = ("coarse", "default", "fine", "xfine")
+UNIFORM_STATES = [(1e-3, 0.0), (0.1, 0.0), (0.1, 2.0), (0.01, 0.0), (0.01, 2.0)]
+
+
+def worker(lam, Cr, acc, preset):
+    """One state in this process, twice: prints a JSON line."""
+    import logging
+    import resource
+    import fem_slip
+    from fem_slip import SolverOptions, State
+    logging.getLogger().setLevel(logging.WARNING)
+    out = {}
+    for run in ("cold", "warm"):
+        fem_slip.clear_cache()
+        t = time.perf_counter()
+        if preset:
+            r = fem_slip.solve(State(lam=lam, Cr=Cr), preset, SolverOptions(max_time=MAX_TIME))
+        else:
+            r = fem_slip.solve(State(lam=lam, Cr=Cr), accuracy=acc, solver=SolverOptions(max_time=MAX_TIME))
+        out[run] = time.perf_counter() - t
+    out.update(status=r.report.status, converged=r.converged, mesh=r.mesh,
+               obs={k: getattr(r, k) for k in OBS} if r.converged else None,
+               estimate=r.error_estimate, reached=None if r.accuracy is None else r.accuracy["reached"],
+               levels=None if r.accuracy is None else len(r.accuracy["levels"]),
+               peak_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
+    print("RESULT " + json.dumps(out))
+
+
+def run(lam, Cr, acc=None, preset=None):
+    args = [sys.executable, __file__, "--worker", str(lam), str(Cr), str(acc or 0), preset or ""]
+    p = subprocess.run(args, capture_output=True, text=True)
+    line = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
+    if not line:
+        return {"status": "crashed: " + (p.stderr.strip().splitlines() or ["?"])[-1], "converged": False}
+    return json.loads(line[-1][7:])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="the λ = 0.1 states only")
+    ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.worker:
+        lam, Cr, acc, preset = a.worker
+        return worker(float(lam), float(Cr), float(acc), preset or None)
+    print(stamp(__file__.split("/")[-1]))
+    targets = [t for t in TARGETS if not a.quick or t[0] == 0.1]
+    refs = {}
+    print("Adaptive solves (κ̄ = 0). est: the run's estimated relative error; honest: the 4× tighter run "
+          "lies within the estimate (|O_tight − O| ≤ est · |O| for H_min, F_D, F_L).\n")
+    print("| λ | C_r | accuracy | status | reached | levels | nodes | h_min | H_min | est H_min | F_D | est F_D "
+          "| F_L | est F_L | cold [s] | warm [s] | peak [GB] | honest |")
+    print("|" + "---|" * 18)
+    rows = []
+    for lam, Cr, acc in targets:
+        pair = [run(lam, Cr, acc)]
+        pair.append(run(lam, Cr, acc / 4) if (lam, Cr) not in NO_TIGHT else
+                    {"status": f"not run (> {MAX_TIME} s)", "converged": False})
+        refs[(lam, Cr)] = pair[1]
+        for k, r in enumerate(pair):
+            ok = ""
+            if k == 0 and r["converged"] and pair[1]["converged"]:
+                ratios = [abs(pair[1]["obs"][o] - r["obs"][o]) / (r["estimate"][o] * abs(r["obs"][o]))
+                          for o in OBS]
+                ok = ("yes" if max(ratios) <= 1 else "no") + f" ({max(ratios):.2f})"
+            acc_k = acc if k == 0 else acc / 4
+            if not r["converged"]:
+                print(f"| {lam:g} | {Cr:g} | {acc_k:g} | {r['status']} |" + " |" * 14)
+                continue
+            o, e, m = r["obs"], r["estimate"], r["mesh"]
+            print(f"| {lam:g} | {Cr:g} | {acc_k:g} | {r['status']} | {r['reached']} | {r['levels']} | {m['nodes']} "
+                  f"| {m['h_min']:.4g} | {o['H_min']:.6e} | {e['H_min']:.1e} | {o['F_D']:.6f} | {e['F_D']:.1e} "
+                  f"| {o['F_L']:.5f} | {e['F_L']:.1e} | {r['cold']:.1f} | {r['warm']:.1f} | {r['peak_gb']:.2f} | {ok} |",
+                  flush=True)
+            rows.append(("adaptive", lam, Cr, acc_k, r))
+    print("\nUniform presets on the same states; error: relative to the 4× tighter adaptive run (the reference).\n")
+    print("| λ | C_r | grid | nodes | status | H_min | error H_min | error F_D | error F_L | warm [s] | peak [GB] |")
+    print("|" + "---|" * 11)
+    for lam, Cr in UNIFORM_STATES:
+        if (lam, Cr) not in refs or not refs[(lam, Cr)]["converged"]:
+            continue
+        ref = refs[(lam, Cr)]["obs"]
+        for name in PRESETS:
+            r = run(lam, Cr, preset=name)
+            rows.append((name, lam, Cr, None, r))
+            if not r["converged"]:
+                print(f"| {lam:g} | {Cr:g} | {name} | {r.get('mesh', {}).get('nodes', '')} | {r['status']} |" + " |" * 6)
+                continue
+            err = {o: abs(r["obs"][o] - ref[o]) / abs(ref[o]) for o in OBS}
+            print(f"| {lam:g} | {Cr:g} | {name} | {r['mesh']['nodes']} | {r['status']} | {r['obs']['H_min']:.6e} "
+                  f"| {err['H_min']:.2e} | {err['F_D']:.2e} | {err['F_L']:.2e} | {r['warm']:.2f} | {r['peak_gb']:.2f} |",
+                  flush=True)
+    _curve(rows, refs)
+
+
+def _curve(rows, refs):
+    """Error of H_min against warm time, per state: CSV and PNG."""
+    import csv
+    res = HERE / "results"
+    lines = []
+    for kind, lam, Cr, acc, r in rows:
+        if not r["converged"] or (lam, Cr) not in refs or not refs[(lam, Cr)]["converged"]:
+            continue
+        ref = refs[(lam, Cr)]["obs"]["H_min"]
+        if kind == "adaptive" and acc is not None and refs[(lam, Cr)] is r:
+            continue                                  # the reference itself
+        lines.append({"kind": kind, "lam": lam, "Cr": Cr, "accuracy": acc or "", "nodes": r["mesh"]["nodes"],
+                      "warm_s": r["warm"], "error_H_min": abs(r["obs"]["H_min"] - ref) / abs(ref)})
+    with open(res / "accuracy_curve.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(lines[0]) if lines else ["kind"])
+        w.writeheader()
+        w.writerows(lines)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for (lam, Cr) in sorted({(x["lam"], x["Cr"]) for x in lines}):
+        for kind, mk in (("uniform", "o-"), ("adaptive", "s--")):
+            pts = sorted((x["warm_s"], x["error_H_min"]) for x in lines if x["lam"] == lam and x["Cr"] == Cr
+                         and (x["kind"] == "adaptive") == (kind == "adaptive"))
+            if pts:
+                ax.loglog(*zip(*pts), mk, label=f"{kind} λ={lam:g} C_r={Cr:g}")
+    ax.set_xlabel("warm run time [s]")
+    ax.set_ylabel("relative error of H_min (vs 4× tighter adaptive)")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(res / "accuracy_curve.png", dpi=120)
+
+
+if __name__ == "__main__":
+    main()
