@@ -5,7 +5,9 @@ For every target state of issue 11 it runs the adaptive solve at an accuracy
 and at 4× tighter, each in a fresh process (cold = first solve, with form
 compilation; warm = the same solve again in that process; peak = the
 process's maximum resident memory), and checks that the tighter run lands
-within the first run's error estimate (column "honest"). The uniform presets
+within the first run's error estimate (column "honest"; "4× tighter" than
+the larger of the request and what the first run achieved, so it goes at
+least one level deeper). The uniform presets
 are timed on the same states and their errors measured against the tighter
 adaptive run, which gives the error-versus-time picture (table and
 benchmarks/results/accuracy_curve.{csv,png}).
@@ -27,27 +29,30 @@ OBS = ("H_min", "F_D", "F_L")
 # the presets table (κ̄ = 0; κ̄ > 0 on quadtrees is not implemented)
 TARGETS = [(0.1, 0.0, 0.005), (0.1, 2.0, 0.005), (0.01, 0.0, 0.005), (0.01, 2.0, 0.005),
            (1e-3, 0.0, 0.01), (1e-4, 0.0, 0.02)]
-MAX_TIME = 600          # per solve [s]: a level that would exceed it is not started (time_limit)
+MAX_TIME = 600          # per solve [s]: past it no further level is started (time_limit)
+CHECK_TIME = 300        # the 4× tighter check run: one (cold) solve within this budget
 NO_TIGHT = {(1e-4, 0.0)}  # 4× tighter at λ = 1e-4 exceeds the time budget (measured: > 10 min)
+COLD_ONLY = {(1e-4, 0.0)}  # its solve once (cold) only
 PRESETS = ("coarse", "default", "fine", "xfine")
 UNIFORM_STATES = [(1e-3, 0.0), (0.1, 0.0), (0.1, 2.0), (0.01, 0.0), (0.01, 2.0)]
 
 
-def worker(lam, Cr, acc, preset):
-    """One state in this process, twice: prints a JSON line."""
+def worker(lam, Cr, acc, preset, repeat=2, max_time=MAX_TIME):
+    """One state in this process (twice: cold and warm; once: cold only):
+    prints a JSON line."""
     import logging
     import resource
     import fem_slip
     from fem_slip import SolverOptions, State
     logging.getLogger().setLevel(logging.WARNING)
-    out = {}
-    for run in ("cold", "warm"):
+    out = {"warm": float("nan")}
+    for run in ("cold", "warm")[:repeat]:
         fem_slip.clear_cache()
         t = time.perf_counter()
         if preset:
-            r = fem_slip.solve(State(lam=lam, Cr=Cr), preset, SolverOptions(max_time=MAX_TIME))
+            r = fem_slip.solve(State(lam=lam, Cr=Cr), preset, SolverOptions(max_time=max_time))
         else:
-            r = fem_slip.solve(State(lam=lam, Cr=Cr), accuracy=acc, solver=SolverOptions(max_time=MAX_TIME))
+            r = fem_slip.solve(State(lam=lam, Cr=Cr), accuracy=acc, solver=SolverOptions(max_time=max_time))
         out[run] = time.perf_counter() - t
     out.update(status=r.report.status, converged=r.converged, mesh=r.mesh,
                obs={k: getattr(r, k) for k in OBS} if r.converged else None,
@@ -57,8 +62,9 @@ def worker(lam, Cr, acc, preset):
     print("RESULT " + json.dumps(out))
 
 
-def run(lam, Cr, acc=None, preset=None):
-    args = [sys.executable, __file__, "--worker", str(lam), str(Cr), str(acc or 0), preset or ""]
+def run(lam, Cr, acc=None, preset=None, repeat=2, max_time=MAX_TIME):
+    args = [sys.executable, __file__, "--worker", str(lam), str(Cr), str(acc or 0), preset or "",
+            str(repeat), str(max_time)]
     p = subprocess.run(args, capture_output=True, text=True)
     line = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
     if not line:
@@ -69,11 +75,11 @@ def run(lam, Cr, acc=None, preset=None):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="the λ = 0.1 states only")
-    ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--worker", nargs=6, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
-        lam, Cr, acc, preset = a.worker
-        return worker(float(lam), float(Cr), float(acc), preset or None)
+        lam, Cr, acc, preset, repeat, max_time = a.worker
+        return worker(float(lam), float(Cr), float(acc), preset or None, int(repeat), float(max_time))
     print(stamp(__file__.split("/")[-1]))
     targets = [t for t in TARGETS if not a.quick or t[0] == 0.1]
     refs = {}
@@ -84,8 +90,11 @@ def main():
     print("|" + "---|" * 18)
     rows = []
     for lam, Cr, acc in targets:
-        pair = [run(lam, Cr, acc)]
-        pair.append(run(lam, Cr, acc / 4) if (lam, Cr) not in NO_TIGHT else
+        pair = [run(lam, Cr, acc, repeat=1 if (lam, Cr) in COLD_ONLY else 2)]
+        # "4× tighter" than what the first run achieved (it may overshoot its
+        # request), so that the check run really goes deeper
+        tight = min(acc, max(pair[0]["estimate"].values()) if pair[0]["converged"] else acc) / 4
+        pair.append(run(lam, Cr, tight, repeat=1, max_time=CHECK_TIME) if (lam, Cr) not in NO_TIGHT else
                     {"status": f"not run (> {MAX_TIME} s)", "converged": False})
         refs[(lam, Cr)] = pair[1]
         for k, r in enumerate(pair):
@@ -94,14 +103,16 @@ def main():
                 ratios = [abs(pair[1]["obs"][o] - r["obs"][o]) / (r["estimate"][o] * abs(r["obs"][o]))
                           for o in OBS]
                 ok = ("yes" if max(ratios) <= 1 else "no") + f" ({max(ratios):.2f})"
-            acc_k = acc if k == 0 else acc / 4
+                if pair[1]["mesh"]["nodes"] <= r["mesh"]["nodes"]:
+                    ok = "n/a (the check run went no deeper)"
+            acc_k = acc if k == 0 else tight
             if not r["converged"]:
                 print(f"| {lam:g} | {Cr:g} | {acc_k:g} | {r['status']} |" + " |" * 14)
                 continue
             o, e, m = r["obs"], r["estimate"], r["mesh"]
             print(f"| {lam:g} | {Cr:g} | {acc_k:g} | {r['status']} | {r['reached']} | {r['levels']} | {m['nodes']} "
                   f"| {m['h_min']:.4g} | {o['H_min']:.6e} | {e['H_min']:.1e} | {o['F_D']:.6f} | {e['F_D']:.1e} "
-                  f"| {o['F_L']:.5f} | {e['F_L']:.1e} | {r['cold']:.1f} | {r['warm']:.1f} | {r['peak_gb']:.2f} | {ok} |",
+                  f"| {o['F_L']:.5f} | {e['F_L']:.1e} | {r['cold']:.1f} | {_t(r['warm'])} | {r['peak_gb']:.2f} | {ok} |",
                   flush=True)
             rows.append(("adaptive", lam, Cr, acc_k, r))
     print("\nUniform presets on the same states; error: relative to the 4× tighter adaptive run (the reference).\n")
@@ -124,6 +135,10 @@ def main():
     _curve(rows, refs)
 
 
+def _t(x):
+    return "–" if x != x else f"{x:.1f}"
+
+
 def _curve(rows, refs):
     """Error of H_min against warm time, per state: CSV and PNG."""
     import csv
@@ -136,7 +151,7 @@ def _curve(rows, refs):
         if kind == "adaptive" and acc is not None and refs[(lam, Cr)] is r:
             continue                                  # the reference itself
         lines.append({"kind": kind, "lam": lam, "Cr": Cr, "accuracy": acc or "", "nodes": r["mesh"]["nodes"],
-                      "warm_s": r["warm"], "error_H_min": abs(r["obs"]["H_min"] - ref) / abs(ref)})
+                      "warm_s": r["warm"] if r["warm"] == r["warm"] else r["cold"], "error_H_min": abs(r["obs"]["H_min"] - ref) / abs(ref)})
     with open(res / "accuracy_curve.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(lines[0]) if lines else ["kind"])
         w.writeheader()

@@ -17,7 +17,9 @@ The loop (docs/refinement.md):
 
    the remaining error of a geometric sequence with ratio r, r the observed
    ratio of the last two differences clipped to [R_MIN, R_MAX] (R_ASSUMED with
-   only two levels). It stops when every e_k ≤ accuracy · |O_k|; honesty of the
+   only two levels). R_MIN = 1/2, the first-order rate of halving τ: the
+   observed ratio of a non-nested refinement is noisy, and trusting a ratio of
+   1/4 made the estimate of F_D at λ = 0.1 14 % too small (bench_accuracy). It stops when every e_k ≤ accuracy · |O_k|; honesty of the
    estimate is checked by benchmarks/bench_accuracy.py (a run at 4× tighter
    accuracy lands within it).
 
@@ -46,7 +48,7 @@ LOG = logging.getLogger(__name__)
 
 TAU0 = 0.5             # first level's indicator threshold (relative variation per leaf)
 TAU_PATH = 0.5         # threshold kept along a continuation path
-R_MIN, R_MAX, R_ASSUMED = 0.25, 0.8, 0.5
+R_MIN, R_MAX, R_ASSUMED = 0.5, 0.8, 0.5
 MAX_LEVELS = 9
 MAX_NODES = 400_000
 MIN_STEP = 1e-3        # smallest continuation step in log λ
