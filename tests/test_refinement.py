@@ -201,12 +201,13 @@ def test_refinement_concentrates_in_a_constriction():
 def test_error_estimate_bounds_the_true_error():
     """On geometric sequences (ratios 1/4 and 0.6) and on the film MMS error
     sequence (→ 0 with ratio ≈ 1/4 per halving): the estimate of the last
-    value's error is ≥ the true error, and at most 3× it (the ratio floor
-    1/2 over-estimates a second-order sequence by exactly 3)."""
+    value's error is ≥ the true error, and at most 6× it (the ratio floor
+    1/2 and the projected previous difference over-estimate a second-order
+    sequence by exactly 6: the price of honesty on non-monotone ones)."""
     for ratio in (0.25, 0.6):
         vals = [1.0 + 0.3 * ratio**k for k in range(4)]
         e, true = estimate(vals), abs(vals[-1] - 1.0)
-        assert true * (1 - 1e-9) <= e <= 3.0001 * true, f"ratio {ratio}: estimate {e:.3g}, true {true:.3g}"
+        assert true * (1 - 1e-9) <= e <= 6.0001 * true, f"ratio {ratio}: estimate {e:.3g}, true {true:.3g}"
     errs = []
     for k in range(4):
         g = QuadGrid.uniform(2.0, 4)
@@ -214,7 +215,7 @@ def test_error_estimate_bounds_the_true_error():
             g = g.refine(np.ones(g.n_cells, bool))
         errs.append(_film_mms(g))
     e = estimate(errs)
-    assert errs[-1] <= e <= 3.5 * errs[-1], f"estimate {e:.3g} vs true {errs[-1]:.3g}"
+    assert errs[-1] <= e <= 7.0 * errs[-1], f"estimate {e:.3g} vs true {errs[-1]:.3g}"
 
 
 # -- the interface ---------------------------------------------------------------------

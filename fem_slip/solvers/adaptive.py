@@ -8,18 +8,23 @@ The loop (docs/refinement.md):
    the mesh is re-refined after every converged step (the outlet constriction
    narrows as λ falls, so a mesh good for one λ is too coarse for the next).
 2. *Refine at the state*: level k refines every leaf whose indicator exceeds
-   τ_k = τ_0 / 2^k (``model.quadtree.refinement_indicator``), transfers the
+   τ_k (``model.quadtree.refinement_indicator``), τ_k = τ_{k−1}/2, halved
+   further until the level has ≥ GROWTH × the nodes of the last, transfers the
    solution to the new grid (exact Q1 interpolation) and solves by Newton from
    it. The observables O_k = (H_min, F_D, F_L, Q) of successive levels give the
    error estimate
 
-       e_k = |O_k − O_{k−1}| · r / (1 − r),
+       e_k = max(|O_k − O_{k−1}|, r |O_{k−1} − O_{k−2}|) · r / (1 − r),
 
-   the remaining error of a geometric sequence with ratio r, r the observed
+   the remaining error of a geometric sequence with ratio r (from the last
+   difference and from the one before, projected one level on), r the observed
    ratio of the last two differences clipped to [R_MIN, R_MAX] (R_ASSUMED with
    only two levels). R_MIN = 1/2, the first-order rate of halving τ: the
    observed ratio of a non-nested refinement is noisy, and trusting a ratio of
-   1/4 made the estimate of F_D at λ = 0.1 14 % too small (bench_accuracy). It stops when every e_k ≤ accuracy · |O_k|; honesty of the
+   1/4 made the estimate of F_D at λ = 0.1 14 % too small (bench_accuracy).
+   At least MIN_LEVELS levels: with two nearly equal meshes (C_r = 2,
+   λ = 0.1: τ = 0.25 marked a handful of leaves) the estimate was 139×
+   too small. It stops when every e_k ≤ accuracy · |O_k|; honesty of the
    estimate is checked by benchmarks/bench_accuracy.py (a run at 4× tighter
    accuracy lands within it).
 
@@ -50,6 +55,9 @@ TAU0 = 0.5             # first level's indicator threshold (relative variation p
 TAU_PATH = 0.5         # threshold kept along a continuation path
 R_MIN, R_MAX, R_ASSUMED = 0.5, 0.8, 0.5
 MAX_LEVELS = 9
+MIN_LEVELS = 3         # an estimate needs an observed ratio: three levels at least
+GROWTH = 1.3           # every level has at least 1.3× the nodes of the previous one
+TAU_MIN = 1e-4
 MAX_NODES = 400_000
 MIN_STEP = 1e-3        # smallest continuation step in log λ
 OBSERVABLES = ("H_min", "F_D", "F_L", "Q")
@@ -81,15 +89,20 @@ class AdaptiveRun:
 
 
 def estimate(values: list[float]) -> float:
-    """Absolute error estimate of the last of a sequence of level values."""
+    """Absolute error estimate of the last of a sequence of level values:
+    the remaining error of a geometric sequence from the last difference,
+    and from the one before projected one level on — the larger, because a
+    nodal minimum on non-nested meshes does not converge monotonically
+    (H_min at C_r = 2, λ = 0.1: differences +4.4e-4 then −4.8e-5, while the
+    4× tighter run lay 2.5e-4 further on)."""
     if len(values) < 2:
         return np.inf
     d1 = abs(values[-1] - values[-2])
-    r = R_ASSUMED
-    if len(values) >= 3:
-        d0 = abs(values[-2] - values[-3])
-        r = R_MAX if d0 == 0 else float(np.clip(d1 / d0, R_MIN, R_MAX))
-    return d1 * r / (1.0 - r)
+    if len(values) < 3:
+        return d1 * R_ASSUMED / (1.0 - R_ASSUMED)
+    d0 = abs(values[-2] - values[-3])
+    r = R_MAX if d0 == 0 else float(np.clip(d1 / d0, R_MIN, R_MAX))
+    return max(d1, r * d0) * r / (1.0 - r)
 
 
 class _Solver:
@@ -155,12 +168,21 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     # -- refinement levels at the state ------------------------------------------
     t0 = time.monotonic()
     hist = {k: [] for k in OBSERVABLES}
+    tau = TAU0
     for k in range(MAX_LEVELS):
-        tau = TAU0 / 2**k
         if k > 0:
-            nxt = _refined(pb, z, tau, state)
-            if nxt is None:          # nothing above this threshold: try the next
-                continue
+            # a level must be a real refinement (≥ GROWTH × the nodes): where
+            # the indicator does not bind at τ (a repulsion-held film varies
+            # little per leaf) the threshold falls until it does — two nearly
+            # equal meshes would give a meaningless difference
+            while True:
+                tau /= 2
+                nxt = _refined(pb, z, tau, state)
+                if (nxt is not None and nxt[0].size >= GROWTH * pb.grid.size) or tau < TAU_MIN:
+                    break
+            if nxt is None:
+                rep.message = "refinement stopped: the indicator marks no leaf"
+                break
             gn, P, H = nxt
             if gn.size > max_nodes:
                 rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
@@ -181,7 +203,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             hist[key].append(obs[key])
         run.error_estimate = {key: estimate(hist[key]) / max(abs(hist[key][-1]), 1e-300)
                               if hist[key][-1] != 0 else 0.0 for key in OBSERVABLES}
-        if k >= 1 and all(e <= accuracy for e in run.error_estimate.values()):
+        if k >= MIN_LEVELS - 1 and all(e <= accuracy for e in run.error_estimate.values()):
             run.accuracy_reached = True
             break
         if deadline is not None and time.monotonic() > deadline:
