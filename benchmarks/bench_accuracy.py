@@ -12,7 +12,11 @@ are timed on the same states and their errors measured against the tighter
 adaptive run, which gives the error-versus-time picture (table and
 benchmarks/results/accuracy_curve.{csv,png}).
 
-    .venv/bin/python benchmarks/bench_accuracy.py [--quick]
+    .venv/bin/python benchmarks/bench_accuracy.py [--quick] [--fresh]
+
+Every finished run is kept as JSON in benchmarks/results/accuracy_runs/
+(keyed by its arguments), so an interrupted run resumes where it stopped;
+--fresh recomputes everything (after a change to the solver).
 """
 from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
@@ -62,21 +66,33 @@ def worker(lam, Cr, acc, preset, repeat=2, max_time=MAX_TIME):
     print("RESULT " + json.dumps(out))
 
 
+RUNS = HERE / "results" / "accuracy_runs"    # one JSON per finished run: a rerun resumes
+FRESH = False
+
+
 def run(lam, Cr, acc=None, preset=None, repeat=2, max_time=MAX_TIME):
     args = [sys.executable, __file__, "--worker", str(lam), str(Cr), str(acc or 0), preset or "",
             str(repeat), str(max_time)]
+    key = RUNS / ("_".join(args[3:]).replace("/", "") + ".json")
+    if key.exists() and not FRESH:
+        return json.loads(key.read_text())
     p = subprocess.run(args, capture_output=True, text=True)
     line = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
     if not line:
         return {"status": "crashed: " + (p.stderr.strip().splitlines() or ["?"])[-1], "converged": False}
+    RUNS.mkdir(parents=True, exist_ok=True)
+    key.write_text(line[-1][7:])
     return json.loads(line[-1][7:])
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="the λ = 0.1 states only")
+    ap.add_argument("--fresh", action="store_true", help="ignore the stored runs of results/accuracy_runs/")
     ap.add_argument("--worker", nargs=6, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    global FRESH
+    FRESH = a.fresh
     if a.worker:
         lam, Cr, acc, preset, repeat, max_time = a.worker
         return worker(float(lam), float(Cr), float(acc), preset or None, int(repeat), float(max_time))
