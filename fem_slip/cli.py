@@ -236,10 +236,8 @@ def _solve(args) -> int:
     state = _state(args)
     solver, pore = _solver_options(args), _pore_options(args, args.darcy)
     if args.accuracy is not None:
-        driver.check_accuracy(args.accuracy)
-        if args.preset is not None:
-            raise ValueError("--accuracy refines its own grids: do not give --preset with it")
-        grid = None
+        grid = args.preset                           # None: refused with accuracy otherwise
+        driver.check_accurate_request(state, grid, solver, args.accuracy)
     else:
         grid = driver.resolve_grid("default" if args.preset is None else args.preset, state)
     _writable(args.out)

@@ -374,8 +374,9 @@ def check_accuracy(accuracy) -> float:
     return a
 
 
-def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
-    """``solve(…, accuracy=…)``: adaptive quadtree refinement (solvers.adaptive)."""
+def check_accurate_request(state, grid, solver, accuracy, start=None) -> float:
+    """What ``solve(…, accuracy=…)`` refuses, checked before any work (the CLI
+    calls it too); returns the accuracy."""
     accuracy = check_accuracy(accuracy)
     if grid is not None:
         raise ParameterError("accuracy= refines its own grids from the `default` preset; "
@@ -385,6 +386,12 @@ def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
                              "impermeable particles (kappa = 0) only; use a preset grid for kappa > 0")
     if solver.solver != "newton" or start is not None:
         raise ParameterError("accuracy= needs solver='newton' and no start= (it sequences its own grids)")
+    return accuracy
+
+
+def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
+    """``solve(…, accuracy=…)``: adaptive quadtree refinement (solvers.adaptive)."""
+    accuracy = check_accurate_request(state, grid, solver, accuracy, start)
     root = FilmGrid.preset("default")
     deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
     t0 = time.perf_counter()
@@ -392,8 +399,6 @@ def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
                          deadline=deadline)
     wall = time.perf_counter() - t0
     res = _result(run.problem, state, run.z, run.report, wall, None)
-    if res.converged and run.problem.state != state:     # pragma: no cover - path guard
-        res.report.converged, res.report.status = False, "max_iterations"
     res.error_estimate = {k: float(v) for k, v in run.error_estimate.items()}
     res.accuracy = {"requested": accuracy, "reached": run.accuracy_reached,
                     "levels": [{"tau": L.tau, "nodes": L.grid.size, "h_min": L.grid.h,

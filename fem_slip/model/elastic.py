@@ -262,19 +262,19 @@ class LatticeElastic:
         hf, L, y0 = g.h, g.L, g.y0
         vxy = g.vertex_xy
         tol = 1e-9 * L
-        rects = []          # (x0, x1, y0, y1, vertex ids in (x0,y0),(x1,y0),(x0,y1),(x1,y1) order, −1: zero)
+        # (x0, x1, y0, y1) and vertex ids in (x0,y0),(x1,y0),(x0,y1),(x1,y1) order (−1: zero)
         cv = g.cell_vertices
-        for c in range(g.n_cells):
-            v = cv[c]
-            (xa, ya), (xb, yb) = vxy[v[0]], vxy[v[3]]
-            if abs(xa + L) < tol:                       # left edge: strip [−L−hf, −L]
-                rects.append((xa - hf, xa, ya, yb, (-1, v[0], -1, v[2])))
-            if abs(xb - L) < tol:
-                rects.append((xb, xb + hf, ya, yb, (v[1], -1, v[3], -1)))
-            if abs(yb - L) < tol:
-                rects.append((xa, xb, yb, yb + hf, (v[2], v[3], -1, -1)))
-            if not g.symmetric and abs(ya + L) < tol:
-                rects.append((xa, xb, ya - hf, ya, (-1, -1, v[0], v[1])))
+        (xa, ya), (xb, yb) = vxy[cv[:, 0]].T, vxy[cv[:, 3]].T
+        none = -np.ones(g.n_cells, int)
+        sides = [  # leaves on a side, the strip outside it, which of their vertices carry the load
+            (np.abs(xa + L) < tol, (xa - hf, xa, ya, yb), (none, cv[:, 0], none, cv[:, 2])),
+            (np.abs(xb - L) < tol, (xb, xb + hf, ya, yb), (cv[:, 1], none, cv[:, 3], none)),
+            (np.abs(yb - L) < tol, (xa, xb, yb, yb + hf), (cv[:, 2], cv[:, 3], none, none)),
+        ]
+        if not g.symmetric:
+            sides.append((np.abs(ya + L) < tol, (xa, xb, ya - hf, ya), (none, none, cv[:, 0], cv[:, 1])))
+        rects = [tuple(float(c[k]) for c in box) + (tuple(int(v[k]) for v in ids),)
+                 for on, box, ids in sides for k in np.flatnonzero(on)]
         # corner squares outside both edges; the corner node sits at the slot marked 0
         corners = [(-L, L, (-1, 0, -1, -1), -1, 1), (L, L, (0, -1, -1, -1), 1, 1)]
         if not g.symmetric:

@@ -70,16 +70,15 @@ class FilmProblem:
             self.mesh = fx.quad_mesh(g.vertex_xy, g.cell_vertices)
             self.space = fx.lagrange_space(self.mesh, 1)
             vertex_of_dof = grid_node_of_dof(self.space, -g.L, g.y0, g.h, g.lattice.ny)
+            nv = g.vertex_xy.shape[0]
             lut = -np.ones(g.lattice.size, int)
-            vxy = g.vertex_xy
-            vi = np.rint((vxy[:, 0] + g.L) / g.h).astype(int) * g.lattice.ny + np.rint((vxy[:, 1] - g.y0) / g.h).astype(int)
-            lut[vi] = np.arange(vxy.shape[0])
+            lut[g.vertex_lattice_index] = np.arange(nv)
             vertex_of_dof = lut[vertex_of_dof]
-            assert np.array_equal(np.sort(vertex_of_dof), np.arange(vxy.shape[0])), "dof map is not a bijection"
+            assert np.array_equal(np.sort(vertex_of_dof), np.arange(nv)), "dof map is not a bijection"
             nd = vertex_of_dof.size
             # Z: node values → dof values (hanging dofs interpolated); matrices
             # and residuals go back by Zᵀ (the conforming Q1 space's basis)
-            E = sp.csr_matrix((np.ones(nd), (np.arange(nd), vertex_of_dof)), shape=(nd, vxy.shape[0]))
+            E = sp.csr_matrix((np.ones(nd), (np.arange(nd), vertex_of_dof)), shape=(nd, nv))
             self._Z = (E @ g.T).tocsr()
             self._perm = self._Z.T.tocsr()
             self.node_of_dof = None

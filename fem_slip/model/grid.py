@@ -10,6 +10,7 @@ import tomllib
 from dataclasses import dataclass
 from functools import cached_property
 import numpy as np
+import scipy.sparse as sp
 
 from ..storage import preset_dir
 
@@ -144,3 +145,24 @@ class FilmGrid:
         else:
             wy[0] *= 0.5
         return np.outer(wx, wy)
+
+
+def bilinear_transfer(grid: FilmGrid, x, y):
+    """Sparse T (len(x) × grid.size): bilinear interpolation of film nodal values
+    at points (x, y), with |y| used on the symmetric half grid; rows of points
+    outside Ω₂ are empty. Returns (T, inside mask)."""
+    x = np.asarray(x, float)
+    y = np.abs(y) if grid.symmetric else np.asarray(y, float)
+    inside = (np.abs(x) <= grid.L + 1e-12) & (np.abs(y) <= grid.L + 1e-12)
+    fx = np.clip((x - grid.x[0]) / grid.h, 0, grid.nx - 1 - 1e-12)
+    fy = np.clip((y - grid.y[0]) / grid.h, 0, grid.ny - 1 - 1e-12)
+    i, j = np.floor(fx).astype(int), np.floor(fy).astype(int)
+    s, t = fx - i, fy - j
+    rows, cols, vals = [], [], []
+    for di, dj, w in ((0, 0, (1 - s) * (1 - t)), (1, 0, s * (1 - t)), (0, 1, (1 - s) * t), (1, 1, s * t)):
+        rows.append(np.flatnonzero(inside))
+        cols.append(((i + di) * grid.ny + (j + dj))[inside])
+        vals.append(w[inside])
+    T = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(x.size, grid.size))
+    return T, inside

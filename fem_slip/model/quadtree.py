@@ -29,7 +29,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
-from .grid import FilmGrid
+from .grid import FilmGrid, bilinear_transfer
 
 MAX_LEVEL = 12          # finest level the integer coordinates can hold
 
@@ -92,16 +92,7 @@ class QuadGrid:
         2:1 balanced (leaves sharing an edge or a corner differ by at most one
         level). Returns a new QuadGrid."""
         mark = np.asarray(mark, bool) & (self.levels < MAX_LEVEL)
-        lev, i, j = self.levels, self.ii, self.jj
-        keep = ~mark
-        cl, ci, cj = [lev[keep]], [i[keep]], [j[keep]]
-        for a in (0, 1):
-            for b in (0, 1):
-                cl.append(lev[mark] + 1)
-                ci.append(2 * i[mark] + a)
-                cj.append(2 * j[mark] + b)
-        lev, i, j = (np.concatenate(v) for v in (cl, ci, cj))
-        lev, i, j = _balance(lev, i, j)
+        lev, i, j = _balance(*_split(self.levels, self.ii, self.jj, mark))
         return QuadGrid(self.L, self.n0, lev, i, j, self.symmetric, self.name, self.lam_max)
 
     # -- integer geometry (unit: h0 / 2^MAX_LEVEL) --------------------------------
@@ -284,15 +275,20 @@ class QuadGrid:
         X, Y = self.XY
         if isinstance(other, QuadGrid):
             return other.interpolation(X, Y)
-        return uniform_interpolation(other, X, Y)
+        return bilinear_transfer(other, X, Y)[0]
 
     @cached_property
+    def vertex_lattice_index(self) -> np.ndarray:
+        """Flat index (i * ny_f + j) of every vertex on the finest lattice
+        (exact: integer coordinates)."""
+        step = 2 ** (MAX_LEVEL - self.depth)
+        v = self._vertices[0]
+        return (v[:, 0] // step) * self.lattice.ny + v[:, 1] // step
+
+    @property
     def lattice_index(self) -> np.ndarray:
         """Flat index (i * ny_f + j) of every node on the finest lattice."""
-        X, Y = self.XY
-        i = np.rint((X + self.L) / self.h).astype(int)
-        j = np.rint((Y - self.y0) / self.h).astype(int)
-        return i * self.lattice.ny + j
+        return self.vertex_lattice_index[self._constraints[2]]
 
     @cached_property
     def lattice(self) -> FilmGrid:
@@ -346,20 +342,6 @@ def refinement_indicator(grid: QuadGrid, H, q) -> np.ndarray:
     return np.maximum(eH, eq)
 
 
-def uniform_interpolation(grid: FilmGrid, x, y) -> sp.csr_matrix:
-    """(points × grid nodes) bilinear evaluation of a uniform-grid Q1 field."""
-    fx = np.clip((np.asarray(x) + grid.L) / grid.h, 0, grid.nx - 1 - 1e-12)
-    fy = np.clip((np.asarray(y) - grid.y0) / grid.h, 0, grid.ny - 1 - 1e-12)
-    i, j = np.floor(fx).astype(int), np.floor(fy).astype(int)
-    s, t = fx - i, fy - j
-    rows = np.repeat(np.arange(i.size), 4)
-    cols = np.stack([i * grid.ny + j, (i + 1) * grid.ny + j, i * grid.ny + j + 1, (i + 1) * grid.ny + j + 1], 1)
-    w = np.stack([(1 - s) * (1 - t), s * (1 - t), (1 - s) * t, s * t], 1)
-    m = sp.csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(i.size, grid.size))
-    m.eliminate_zeros()
-    return m
-
-
 # -- helpers -----------------------------------------------------------------------
 _SHIFT = np.int64(2) ** 31
 
@@ -382,24 +364,28 @@ def _balance(lev, i, j):
             li, lj = i[sel], j[sel]
             for up in range(1, int(L) + 1):          # every ancestor is internal
                 internal.update(zip([int(L) - up] * li.size, (li >> up).tolist(), (lj >> up).tolist()))
-        mark = np.zeros(lev.size, bool)
-        for k in range(lev.size):
-            L, a, b = int(lev[k]), int(i[k]), int(j[k])
-            for da in (-1, 0, 1):
-                for db in (-1, 0, 1):
-                    if (da or db):
-                        na, nb = 2 * (a + da), 2 * (b + db)
-                        if ((L + 1, na, nb) in internal or (L + 1, na + 1, nb) in internal
-                                or (L + 1, na, nb + 1) in internal or (L + 1, na + 1, nb + 1) in internal):
-                            mark[k] = True
-                            break
-                if mark[k]:
-                    break
+        mark = np.array([_has_refined_neighbour(int(L), int(a), int(b), internal)
+                         for L, a, b in zip(lev, i, j)], dtype=bool)
         if not mark.any():
             return lev, i, j
-        keep = ~mark
-        cl, ci, cj = [lev[keep]], [i[keep]], [j[keep]]
-        for a in (0, 1):
-            for b in (0, 1):
-                cl.append(lev[mark] + 1); ci.append(2 * i[mark] + a); cj.append(2 * j[mark] + b)
-        lev, i, j = (np.concatenate(v) for v in (cl, ci, cj))
+        lev, i, j = _split(lev, i, j, mark)
+
+
+def _has_refined_neighbour(L, a, b, internal):
+    """True if a same-level neighbour (edge or corner) of leaf (L, a, b) has a
+    child that is itself refined: the leaf would differ by two levels."""
+    return any((L + 1, 2 * (a + da) + ca, 2 * (b + db) + cb) in internal
+               for da in (-1, 0, 1) for db in (-1, 0, 1) if da or db
+               for ca in (0, 1) for cb in (0, 1))
+
+
+def _split(lev, i, j, mark):
+    """Leaves (lev, i, j) with the marked ones replaced by their four children."""
+    keep = ~mark
+    cl, ci, cj = [lev[keep]], [i[keep]], [j[keep]]
+    for a in (0, 1):
+        for b in (0, 1):
+            cl.append(lev[mark] + 1)
+            ci.append(2 * i[mark] + a)
+            cj.append(2 * j[mark] + b)
+    return tuple(np.concatenate(v) for v in (cl, ci, cj))

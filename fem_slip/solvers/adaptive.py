@@ -47,7 +47,7 @@ from ..params import State
 from .newton import newton
 from .precond import TwoLevel
 from .precond.multilevel import quadtree_transfer
-from .report import SolverReport
+from .report import SolverReport, residual_norm
 
 LOG = logging.getLogger(__name__)
 
@@ -112,17 +112,14 @@ class _Solver:
         self.root = root
         self.coarse = CoupledProblem(root)
         self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
-        self._pc = {}
 
     def problem(self, grid):
-        pb = CoupledProblem(grid)
-        self._pc = {id(pb): TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid),
-                                         cycle="near")}
-        return pb
+        """(CoupledProblem on `grid`, its preconditioner)."""
+        return CoupledProblem(grid), TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid),
+                                              cycle="near")
 
-    def newton(self, pb, z0, report):
-        z, rep = newton(pb, z0, self.tol, self.max_iterations, precond=self._pc[id(pb)],
-                        deadline=self.deadline)
+    def newton(self, pb, pc, z0, report):
+        z, rep = newton(pb, z0, self.tol, self.max_iterations, precond=pc, deadline=self.deadline)
         report.merge(rep)
         return z, rep
 
@@ -155,16 +152,15 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     rep = run.report
     sv = _Solver(root, tol, max_iterations, deadline)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
-    pb = sv.problem(g)
+    pb, pc = sv.problem(g)
     pb.set_state(state)
-    z, r = sv.newton(pb, pb.initial_guess(), rep)
+    z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
     if not r.converged:
-        z, pb, ok = _path(sv, pb, state, rep, lam_start, run)
+        z, pb, pc, ok = _path(sv, pb, pc, state, rep, lam_start, run)
         if not ok:
             run.problem, run.z = pb, z
             return run
-        r = SolverReport(converged=True, status="converged",
-                         residual=float(np.max(np.abs(pb.residual(z)))))
+        r = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(z)))
     # -- refinement levels at the state ------------------------------------------
     t0 = time.monotonic()
     hist = {k: [] for k in OBSERVABLES}
@@ -188,13 +184,13 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
                 break
             t0 = time.monotonic()
-            pn = sv.problem(gn)
+            pn, pcn = sv.problem(gn)
             pn.set_state(state)
-            zn, rn = sv.newton(pn, pn.pack(P, H), rep)
+            zn, rn = sv.newton(pn, pcn, pn.pack(P, H), rep)
             if not rn.converged:        # keep the last converged level as the result
                 rep.message = f"level {k} ({gn.size} nodes) did not converge: {rn.status}"
                 break
-            pb, z, r = pn, zn, rn
+            pb, pc, z, r = pn, pcn, zn, rn
         obs = _observables(pb, z, state)
         run.levels.append(Level(tau, pb.grid, obs, r.iterations, time.monotonic() - t0))
         LOG.debug("level %d (τ = %g): %d nodes, h_min %.3g, H_min %.6e", k, tau, pb.grid.size, pb.grid.h,
@@ -215,17 +211,18 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     return run
 
 
-def _path(sv, pb, state, rep, lam_start, run):
+def _path(sv, pb, pc, state, rep, lam_start, run):
     """Continuation in log λ from λ0 = max(lam_start, λ) down (or up) to λ,
     re-refining the mesh (threshold TAU_PATH) after every converged step.
-    Returns (z, problem, reached)."""
+    Returns (z, problem, its preconditioner, reached); the problem is at
+    `state` exactly when reached."""
     lam0 = max(lam_start, state.lam) if state.lam < 1.0 else 1.0
     s0 = state.with_(lam=lam0)
     pb.set_state(s0)
-    z, r = sv.newton(pb, pb.initial_guess(), rep)
+    z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
     if not r.converged:
         rep.status, rep.residual = r.status, r.residual
-        return z, pb, False
+        return z, pb, pc, False
     cur, step = lam0, np.log(2.0)
     target = np.log(state.lam)
     while True:
@@ -235,22 +232,24 @@ def _path(sv, pb, state, rep, lam_start, run):
             if nxt is None:
                 break
             gn, P, H = nxt
-            pn = sv.problem(gn)
+            pn, pcn = sv.problem(gn)
             pn.set_state(pb.state)
-            zn, r = sv.newton(pn, pn.pack(P, H), rep)
+            zn, r = sv.newton(pn, pcn, pn.pack(P, H), rep)
             if not r.converged:
                 break
-            pb, z = pn, zn
-        if np.isclose(np.log(cur), target):
-            return z, pb, True
+            pb, pc, z = pn, pcn, zn
+        if pb.state == state:
+            return z, pb, pc, True
         sgn = np.sign(target - np.log(cur))
-        nxt_lam = float(np.exp(np.log(cur) + sgn * min(step, abs(target - np.log(cur)))))
+        last = step >= abs(target - np.log(cur))
+        # the last step lands on the target state itself, not on exp(log λ)
+        nxt_lam = state.lam if last else float(np.exp(np.log(cur) + sgn * step))
         P, H = pb.fields(z)
         P2 = P.copy()
         P2[pb.grid.free] *= cur / nxt_lam            # keep the elastic load λP
         s_next = state.with_(lam=nxt_lam)
         pb.set_state(s_next)
-        zt, r = sv.newton(pb, pb.pack(P2, H), rep)
+        zt, r = sv.newton(pb, pc, pb.pack(P2, H), rep)
         rep.continuation_steps += 1
         LOG.debug("path λ %.4g → %.4g on %d nodes: %s in %d iterations", cur, nxt_lam, pb.grid.size,
                   r.status, r.iterations)
@@ -262,9 +261,9 @@ def _path(sv, pb, state, rep, lam_start, run):
                 step = min(1.5 * step, np.log(4.0))
         else:
             pb.set_state(state.with_(lam=cur))
-            sv._pc[id(pb)].invalidate()
+            pc.invalidate()
             step *= 0.5
             if step < MIN_STEP:
                 rep.status, rep.residual = r.status, r.residual
                 rep.message = f"adaptive continuation stopped at λ = {cur:.4g}"
-                return z, pb, False
+                return z, pb, pc, False

@@ -31,8 +31,8 @@ import ufl
 
 from ...fem import backend as fx
 from ...storage import DiskStore
-from ..grid import FilmGrid
-from .base import DarcyInfo, bilinear_transfer, outer_pressure
+from ..grid import FilmGrid, bilinear_transfer
+from .base import DarcyInfo, outer_pressure
 from .meshes import BASE, FAR, CapMeshSpec, read_cap_mesh
 
 MAP_VERSION = 1      # bump when the reduction changes: invalidates cached maps
