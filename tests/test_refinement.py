@@ -190,7 +190,7 @@ def test_refinement_concentrates_in_a_constriction():
     for _ in range(3):
         X, Y = g.XY
         H = 0.01 + 0.5 * (np.hypot(X, Y) - 1.0) ** 2 + 0.2 * np.clip(X, 0, None)
-        g = g.refine(refinement_indicator(g, H, np.zeros(g.size)) > 0.5)
+        g = g.refine(refinement_indicator(g, H, np.zeros(g.size)) > 0.2)
     cx, cy = centres(g)
     fine = g.levels == g.levels.max()
     r = np.hypot(cx[fine], cy[fine])

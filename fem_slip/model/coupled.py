@@ -36,9 +36,16 @@ from ..analytic import hertz_load
 from ..params import State
 from . import repulsion
 from .elastic import ElasticOperator, LatticeElastic, SymmetricElasticOperator
+from .elastic_nested import NestedElastic
 from .film import FilmProblem, boundary_pressure, rigid_gap
 from .grid import FilmGrid
 from .observables import ObservableForms
+
+
+# finest-lattice size (nodes) above which a quadtree's deflection uses nested
+# boxes: the exact lattice FFT costs ~20 ms per product there and grows with
+# the finest lattice, not with the nodes
+NESTED_ABOVE = 0
 
 
 class FilmBlocks(NamedTuple):
@@ -63,9 +70,12 @@ class CoupledProblem:
             self.elastic = Op(grid.nx, grid.ny, grid.h)
             self.h2 = grid.h**2          # residual scale: r_P = F / h², pointwise
         else:
-            # a quadtree: exact lattice convolution, and each node's residual
-            # scaled by its own finest adjacent cell (the same point-wise units)
-            self.elastic = LatticeElastic(grid)
+            # a quadtree: the exact convolution on the finest lattice while
+            # that is cheap, nested lattice boxes beyond (O(N) per product,
+            # relative error ~1e-6: model/elastic_nested.py); each node's
+            # residual scaled by its own finest adjacent cell (point-wise units)
+            nested = grid.lattice.size > NESTED_ABOVE and NestedElastic.applicable(grid)
+            self.elastic = NestedElastic(grid) if nested else LatticeElastic(grid)
             self.h2 = grid.node_spacing[grid.free] ** 2
         X, Y = grid.XY
         self.H_rigid = rigid_gap(X, Y).ravel()

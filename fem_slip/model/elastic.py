@@ -61,31 +61,63 @@ def _rect_integrals(x1, x2, y1, y2):
     return [a - b - c + d for a, b, c, d in zip(c22, c12, c21, c11)]
 
 
+# beyond this offset radius (in grid steps) the kernel is its multipole series:
+# the closed form's corner differences cancel ~ρ⁴ digits (relative error 6e-8
+# at ρ = 64, 4e-4 at 512, 4e-3 at 1000 — measured), the series' truncation
+# error is O(ρ⁻⁶) (1e-9 at ρ = 16)
+SERIES_RADIUS = 24.0
+
+
+def unit_kernel(m, n) -> np.ndarray:
+    """Q1 influence coefficient of unit grid spacing at integer node offsets
+    (m, n): ∬ φ(Ξ, Θ) / |(m, n) − (Ξ, Θ)|, φ the bilinear hat of the origin.
+
+    On a grid of spacing h the coefficient is h · unit_kernel (scaling). Closed
+    form (``_rect_integrals``) for ρ = |(m, n)| < SERIES_RADIUS, else the
+    multipole series of the hat, whose moments are ∫φ = 1, ∫Ξ²φ = 1/6,
+    ∫Ξ⁴φ = 1/15, ∫Ξ²Θ²φ = 1/36 (odd ones vanish):
+
+        1/ρ + 1/(12 ρ³) + 1/(120 ρ⁵) + 7 m² n² / (48 ρ⁹) + O(ρ⁻⁷),
+
+    from Σ_k (−1)^k/k! ∫(ξ·∇)^k φ (1/r) with (∂x² + ∂y²)(1/r) = 1/r³ in the
+    plane (1/r is harmonic in 3D)."""
+    m = np.abs(np.asarray(m, float)); n = np.abs(np.asarray(n, float))
+    m, n = np.broadcast_arrays(m, n)
+    rho = np.hypot(m, n)
+    out = np.empty(m.shape)
+    far = rho >= SERIES_RADIUS
+    r = rho[far]
+    out[far] = 1 / r + 1 / (12 * r**3) + 1 / (120 * r**5) + 7 * (m[far] * n[far]) ** 2 / (48 * r**9)
+    near = ~far
+    if near.any():
+        mm, nn = m[near], n[near]
+        k = np.zeros(mm.shape)
+        # the four cells around the source node; on each, φ = (α0 + α1 s)(β0 + β1 t)
+        # in source coordinates (s, t); field point offset (m, n) → local
+        # coordinates x = s − m, y = t − n.
+        for sx in (-1.0, 1.0):
+            for sy in (-1.0, 1.0):
+                # cell [0, sx] × [0, sy]; φ = (1 − sx s)(1 − sy t)
+                xa, xb = sorted((0.0, sx))
+                ya, yb = sorted((0.0, sy))
+                i1, ix, iy, ixy = _rect_integrals(xa - mm, xb - mm, ya - nn, yb - nn)
+                a1, b1 = -sx, -sy
+                a0 = 1.0 + a1 * mm   # (1 + a1 s) = a0 + a1 x
+                b0 = 1.0 + b1 * nn
+                k += a0 * b0 * i1 + a1 * b0 * ix + a0 * b1 * iy + a1 * b1 * ixy
+        out[near] = k
+    return out
+
+
 def influence_kernel(nx: int, ny: int, h: float) -> np.ndarray:
     """Q1 influence coefficients k[m + nx−1, n + ny−1] for node offsets
     (m, n) ∈ (−(nx−1)…nx−1) × (−(ny−1)…ny−1) on a uniform grid of spacing h.
 
     k(m, n) = ∬ φ(Ξ, Θ) / |(mh, nh) − (Ξ, Θ)| with φ the bilinear hat of the
-    source node at the origin. Units: r0 (multiply a load in elastic units to get
-    U_Z in h0). Symmetric in m and n."""
-    # k is even in m and in n: compute the quadrant m, n ≥ 0 (4× less work) and mirror it
-    m = np.arange(nx)[:, None] * h
-    n = np.arange(ny)[None, :] * h
-    k = np.zeros((m.size, n.size))
-    # the four cells around the source node; on each, φ = (α0 + α1 s)(β0 + β1 t)
-    # in source coordinates (s, t) = (Ξ, Θ); field point offset (m, n) → local
-    # coordinates x = s − m, y = t − n.
-    for sx in (-1.0, 1.0):
-        for sy in (-1.0, 1.0):
-            # cell [0, sx h] × [0, sy h]; φ = (1 − sx s/h)(1 − sy t/h)
-            xa, xb = sorted((0.0, sx * h))
-            ya, yb = sorted((0.0, sy * h))
-            i1, ix, iy, ixy = _rect_integrals(xa - m, xb - m, ya - n, yb - n)
-            # s = x + m, t = y + n
-            a1, b1 = -sx / h, -sy / h
-            a0 = 1.0 + a1 * m   # (1 + a1 s) = a0 + a1 x
-            b0 = 1.0 + b1 * n
-            k += a0 * b0 * i1 + a1 * b0 * ix + a0 * b1 * iy + a1 * b1 * ixy
+    source node at the origin (``unit_kernel`` · h). Units: r0 (multiply a load
+    in elastic units to get U_Z in h0). Even in m and in n: computed on the
+    quadrant and mirrored."""
+    k = h * unit_kernel(np.arange(nx)[:, None], np.arange(ny)[None, :])
     k = np.concatenate([k[:0:-1], k], axis=0)
     return np.concatenate([k[:, :0:-1], k], axis=1)
 
@@ -210,6 +242,38 @@ def cell_vertex_integrals(xt, yt, x0, x1, y0, y1) -> np.ndarray:
                      Ixy - d * Ix - b * Iy + b * d * I1], axis=1) / area[:, None]
 
 
+STRIP_EXACT = 4     # root cells from ∂Ω₂ within which the strip correction is exact
+
+
+def lagrange6(grid, x, y) -> sp.csr_matrix:
+    """(points × nodes) 6 × 6-point Lagrange interpolation of a smooth field,
+    even in Y, from the nodes of a uniform half grid (symmetric FilmGrid) at
+    points ≥ 3 cells inside its outer boundary."""
+    rows, cols, vals = [], [], []
+    stencils = []
+    for coord, lo in ((x, -grid.L), (y, 0.0)):
+        t = (np.asarray(coord) - lo) / grid.h
+        i = np.floor(t).astype(int)
+        t -= i
+        k = np.arange(-2, 4)
+        w = np.ones((t.size, 6))
+        for a in range(6):
+            for b in range(6):
+                if a != b:
+                    w[:, a] *= (t - k[b]) / (k[a] - k[b])
+        stencils.append((i[:, None] + k[None, :], w))
+    (ix, wx), (iy, wy) = stencils
+    iy = np.abs(iy)                                   # the mirror image below Y = 0
+    n = x.size
+    for a in range(6):
+        for b in range(6):
+            rows.append(np.arange(n))
+            cols.append(ix[:, a] * grid.ny + iy[:, b])
+            vals.append(wx[:, a] * wy[:, b])
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(n, grid.size))
+
+
 @functools.lru_cache(maxsize=2)
 def lattice_operator(nx: int, ny: int, h: float, symmetric: bool):
     """The uniform operator of a quadtree's lattice, kept for the next grid of
@@ -247,19 +311,49 @@ class LatticeElastic:
         self._Pi = grid.to_lattice
         self._S = grid.lattice_index
         self._shape = lat.shape
-        self._bnodes, self._C = self._strip_correction()
+        self._bnodes, self._strip = self._strip_field()
 
     def apply(self, q) -> np.ndarray:
         """Deflection at the nodes for nodal loads q (flat, node order)."""
         q = np.ravel(q)
         ql = (self._Pi @ q).reshape(self._shape)
-        return self.op.apply(ql).ravel()[self._S] - self._C @ q[self._bnodes]
+        return self.op.apply(ql).ravel()[self._S] - self._strip(q[self._bnodes])
 
-    def _strip_correction(self):
-        """(boundary node indices, N × nb matrix): deflection at every node of
-        the load the lattice puts outside Ω₂ (see the class docstring)."""
+    def _strip_field(self, width=None):
+        """(boundary nodes, map q_b → the outside strip's deflection at all
+        nodes). Exact (closed form) at the nodes within STRIP_EXACT root cells
+        of the outer boundary and at the root nodes; elsewhere the field is
+        smooth (its sources ≥ STRIP_EXACT h0 away) and 6-point Lagrange
+        interpolation from the root nodes carries it (error ~ (1/4)⁶ of a
+        correction that is itself ~1e-3 of U_Z) — a dense N × nb matrix
+        costs 30 s at 76 k nodes."""
         g = self.grid
-        hf, L, y0 = g.h, g.L, g.y0
+        X, Y = g.XY
+        if not g.symmetric:
+            return self._strip_correction(width)[0], (lambda qb, C=self._strip_correction(width)[1]: C @ qb)
+        root = g.root
+        d = np.minimum(g.L - np.abs(X), g.L - Y)
+        near = np.flatnonzero(d < STRIP_EXACT * root.h)
+        far = np.flatnonzero(d >= STRIP_EXACT * root.h)
+        bnodes, C_near = self._strip_correction(width, targets=(X[near], Y[near]))
+        _, C_root = self._strip_correction(width, targets=tuple(a.ravel() for a in root.XY))
+        Interp = lagrange6(root, X[far], Y[far])
+        n = g.size
+
+        def field(qb):
+            out = np.empty(n)
+            out[near] = C_near @ qb
+            out[far] = Interp @ (C_root @ qb)
+            return out
+        return bnodes, field
+
+    def _strip_correction(self, width=None, targets=None):
+        """(boundary node indices, n × nb matrix): deflection at the nodes (or
+        at the points `targets` = (X, Y)) of the load the lattice puts outside
+        Ω₂ (see the class docstring): hats of the boundary nodes reaching
+        `width` (default: the lattice spacing) beyond ∂Ω₂."""
+        g = self.grid
+        hf, L, y0 = (g.h if width is None else width), g.L, g.y0
         vxy = g.vertex_xy
         tol = 1e-9 * L
         # (x0, x1, y0, y1) and vertex ids in (x0,y0),(x1,y0),(x0,y1),(x1,y1) order (−1: zero)
@@ -293,10 +387,10 @@ class LatticeElastic:
         Tu = Tu[:, bnodes].toarray()                    # used vertices × boundary nodes
         pos = -np.ones(vxy.shape[0], int)
         pos[used] = np.arange(used.size)
-        X, Y = g.XY
-        C = np.zeros((g.size, bnodes.size))
-        for start in range(0, g.size, 2048):
-            rows = slice(start, min(start + 2048, g.size))
+        X, Y = g.XY if targets is None else targets
+        C = np.zeros((X.size, bnodes.size))
+        for start in range(0, X.size, 2048):
+            rows = slice(start, min(start + 2048, X.size))
             xt = np.repeat(X[rows], len(r)); yt = np.repeat(Y[rows], len(r))
             R = np.tile(r, (X[rows].size, 1))
             I = cell_vertex_integrals(xt, yt, *R.T)

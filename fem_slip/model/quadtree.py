@@ -324,22 +324,43 @@ class QuadGrid:
 
 
 def refinement_indicator(grid: QuadGrid, H, q) -> np.ndarray:
-    """Per leaf: the larger of the relative variation of the gap over the
-    leaf, (max H − min H) / min H, and the variation of the elastic load,
-    (max q − min q) / max |q| (q = λP + P_r).
+    """Per leaf: the estimated Q1 interpolation error of the gap relative to
+    the leaf's smallest gap, and of the elastic load q = λP + P_r relative
+    to max |q| — the larger.
 
-    Both are first-order interpolation-error measures (∝ leaf size × gradient):
-    the first is large in the outlet constriction, where H is small and its
-    walls steep — H_min and the film flux H³∇P are set there; the second
-    where the pressure spike is steep, whose Q1 error enters U_Z. Halving the
-    threshold halves the leaf size where it binds."""
-    cv = grid.cell_vertices
-    Hc = (grid.T @ np.ravel(H))[cv]
+    The error measure is the gradient-recovery one of Zienkiewicz & Zhu (Int.
+    J. Numer. Meth. Eng. 24 (1987) 337): s · max over the leaf's corners of
+    |G_v − g_c|, with g_c the leaf's (centre) gradient and G_v the
+    area-weighted mean of the gradients of the leaves at corner v; ∝ s² |∇²f|,
+    the bilinear interpolation error. A first-order measure (the variation
+    of H over the leaf, ∝ s |∇H| / H) was used before and measured to refine
+    the whole outer film, where the rigid paraboloid makes H vary by ~2s/ρ
+    per leaf but the pressure is nil (76 k nodes at λ = 0.1, most of them
+    beyond ρ = 2). The gap's term is large in the outlet constriction (H
+    small, its walls curved) — H_min and the film flux H³∇P are set there;
+    the load's where the pressure spike is curved, whose Q1 error enters U_Z."""
+    Hv = grid.T @ np.ravel(H)
     qv = grid.T @ np.ravel(q)
-    qc = qv[cv]
-    eH = (Hc.max(1) - Hc.min(1)) / np.clip(Hc.min(1), 1e-12, None)
-    eq = (qc.max(1) - qc.min(1)) / max(np.abs(qv).max(), 1e-300)
+    eH = _recovery_error(grid, Hv) / np.clip(Hv[grid.cell_vertices].min(1), 1e-12, None)
+    eq = _recovery_error(grid, qv) / max(np.abs(qv).max(), 1e-300)
     return np.maximum(eH, eq)
+
+
+def _recovery_error(grid: QuadGrid, fv: np.ndarray) -> np.ndarray:
+    """Per leaf s · max_corners |G_v − g_c| for vertex values fv (see
+    ``refinement_indicator``)."""
+    cv = grid.cell_vertices
+    s = grid.cell_size
+    f = fv[cv]                                     # corners (x0,y0), (x1,y0), (x0,y1), (x1,y1)
+    gx = (f[:, 1] - f[:, 0] + f[:, 3] - f[:, 2]) / (2 * s)
+    gy = (f[:, 2] - f[:, 0] + f[:, 3] - f[:, 1]) / (2 * s)
+    w = np.repeat(s**2, 4)
+    nv = fv.size
+    area = np.bincount(cv.ravel(), w, nv)
+    Gx = np.bincount(cv.ravel(), w * np.repeat(gx, 4), nv) / area
+    Gy = np.bincount(cv.ravel(), w * np.repeat(gy, 4), nv) / area
+    dev = np.hypot(Gx[cv] - gx[:, None], Gy[cv] - gy[:, None])
+    return s * dev.max(1)
 
 
 # -- helpers -----------------------------------------------------------------------
@@ -355,28 +376,34 @@ def _unkey(k):
 
 
 def _balance(lev, i, j):
-    """Refine leaves until every leaf's 8 neighbours of its own level are not
-    refined more than once (2:1 balance across edges and corners)."""
+    """Refine leaves until no leaf has a same-level neighbour (edge or
+    corner) with a refined child — leaves sharing an edge or a corner then
+    differ by at most one level (2:1 balance). Vectorised per level: a
+    neighbour's child is refined iff a leaf two or more levels finer lies in
+    it."""
     while True:
-        internal = set()
+        mark = np.zeros(lev.size, bool)
         for L in np.unique(lev):
-            sel = lev == L
-            li, lj = i[sel], j[sel]
-            for up in range(1, int(L) + 1):          # every ancestor is internal
-                internal.update(zip([int(L) - up] * li.size, (li >> up).tolist(), (lj >> up).tolist()))
-        mark = np.array([_has_refined_neighbour(int(L), int(a), int(b), internal)
-                         for L, a, b in zip(lev, i, j)], dtype=bool)
+            deep = lev >= L + 2
+            if not deep.any():
+                continue
+            u = lev[deep] - (L + 1)
+            refined = np.unique(_key(i[deep] >> u, j[deep] >> u))   # refined cells of level L + 1
+            sel = np.flatnonzero(lev == L)
+            a, b = i[sel], j[sel]
+            hit = np.zeros(sel.size, bool)
+            for da in (-1, 0, 1):
+                for db in (-1, 0, 1):
+                    if da == 0 and db == 0:
+                        continue
+                    for ca in (0, 1):
+                        for cb in (0, 1):
+                            x, y = 2 * (a + da) + ca, 2 * (b + db) + cb
+                            hit |= (x >= 0) & (y >= 0) & np.isin(_key(x, y), refined)
+            mark[sel] = hit
         if not mark.any():
             return lev, i, j
         lev, i, j = _split(lev, i, j, mark)
-
-
-def _has_refined_neighbour(L, a, b, internal):
-    """True if a same-level neighbour (edge or corner) of leaf (L, a, b) has a
-    child that is itself refined: the leaf would differ by two levels."""
-    return any((L + 1, 2 * (a + da) + ca, 2 * (b + db) + cb) in internal
-               for da in (-1, 0, 1) for db in (-1, 0, 1) if da or db
-               for ca in (0, 1) for cb in (0, 1))
 
 
 def _split(lev, i, j, mark):

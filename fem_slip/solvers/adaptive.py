@@ -51,8 +51,8 @@ from .report import SolverReport, residual_norm
 
 LOG = logging.getLogger(__name__)
 
-TAU0 = 0.5             # first level's indicator threshold (relative variation per leaf)
-TAU_PATH = 0.5         # threshold kept along a continuation path
+TAU0 = 0.125           # first level's indicator threshold (relative interpolation error per leaf)
+TAU_PATH = 0.125       # threshold kept along a continuation path
 R_MIN, R_MAX, R_ASSUMED = 0.5, 0.8, 0.5
 MAX_LEVELS = 9
 MIN_LEVELS = 3         # an estimate needs an observed ratio: three levels at least

@@ -1,0 +1,332 @@
+"""(E) on a quadtree film grid by nested lattices: O(N) work per product.
+
+``elastic.LatticeElastic`` convolves on the lattice of the finest spacing over
+the whole domain; at λ = 1e-3 that is 8192² FFT points for 35 k nodes (2 s
+per product). Here every level l of the quadtree (lattice spacing h_l = h0/2^l)
+convolves only over a box around the leaves of level ≥ l, and the coupling
+between levels is carried by two smooth-field approximations, in the spirit of
+multilevel multi-integration (Brandt & Lubrecht, J. Comput. Phys. 90 (1990)
+348) and of the precorrected FFT (Phillips & White, IEEE TCAD 16 (1997) 1059):
+
+* **Loads, fine to coarse.** q = I_0 q + Σ_l d_l with I_l q the lattice-l
+  interpolant and d_l = I_l q − I_{l−1} q, which vanishes outside the leaves
+  of level ≥ l (it is exact: a Q1 field on the quadtree is bilinear on the
+  cells of every lattice finer than its leaves). The level-l load g_l = d_l +
+  c_{l+1} is replaced, for the far field, by a coarse load c_l = (I − Δ_h/8)
+  R g_l (R full weighting, Δ_h the 5-point Laplacian): the residual
+  r_l = g_l − c_l keeps zero monopole, dipole and mean isotropic quadrupole,
+  so its field decays like (h_{l−1}/d)³ relative to g_l's — it is evaluated
+  exactly inside the target box X_l (MARGIN coarse cells around the sources)
+  and dropped beyond.
+* **Fields, coarse to fine.** With Λ_l = I_l q + c_{l+1} (so Λ_depth = q), the
+  field W_l = K Λ_l on the lattice-l points of X_l is
+  W_l = interp₆(W_{l−1} − K Λ_{l−1}^near) + K (Λ_{l−1}^near + r_l): the load of
+  Λ_{l−1} within NEAR coarse cells of X_l is convolved exactly on lattice l;
+  the rest is ≥ NEAR h_{l−1} away, its field smooth there and interpolated
+  from lattice l−1 (6-point, error O((h/d)⁶)).
+
+Each node takes W of the finest level whose target box holds it; the nodes of
+the constriction (inside every box) see the exact integral, coarser nodes miss
+only the far fields of the residuals. Measured against the exact lattice
+operator (tests/test_refinement.py): relative error ≤ 1e-6 of max |U_Z|.
+The outside-strip correction (the root lattice's boundary hats reach h0 beyond
+∂Ω₂) is the closed-form one of ``LatticeElastic`` at width h0, evaluated at
+the root nodes only and carried to finer levels with the far field (a dense
+N × boundary matrix costs 30 s at 76 k nodes).
+
+Needs the refinement away from ∂Ω₂ (NEAR cells); ``NestedElastic.applicable``
+says whether a grid qualifies (else use ``LatticeElastic``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.fft import irfft2, next_fast_len, rfft2
+
+from .elastic import FFT_WORKERS, LatticeElastic, lattice_operator, unit_kernel
+from .quadtree import MAX_LEVEL
+
+MARGIN = 4          # target box beyond a level's sources, coarse cells
+NEAR = 8            # exactly convolved load beyond a level's targets, coarse cells
+QUADRUPOLE = True   # the Laplacian term of the coarse load (measured: see the tests)
+CPAD = 2            # support growth of the coarse load: 1 (R) + 1 (Laplacian), coarse cells
+# 6-point midpoint interpolation weights (exact for quintics)
+_W6 = np.array([3.0, -25.0, 150.0, 150.0, -25.0, 3.0]) / 256.0
+
+
+@dataclass(frozen=True)
+class Box:
+    """Node index ranges i0…i1 × 0…j1 on one lattice of the half plane Y ≥ 0
+    (every box starts at the symmetry line: fields are mirrored there)."""
+    i0: int
+    i1: int
+    j1: int
+
+    def grow(self, k: int) -> "Box":
+        return Box(self.i0 - k, self.i1 + k, self.j1 + k)
+
+    def coarse(self) -> "Box":
+        """The smallest box of the next coarser lattice containing this one."""
+        return Box(self.i0 // 2, -(-self.i1 // 2), -(-self.j1 // 2))
+
+    def fine(self) -> "Box":
+        return Box(2 * self.i0, 2 * self.i1, 2 * self.j1)
+
+    def even(self) -> "Box":
+        """Grown to even bounds (aligned with the coarser lattice)."""
+        return Box(self.i0 - self.i0 % 2, self.i1 + self.i1 % 2, self.j1 + self.j1 % 2)
+
+    def union(self, o: "Box") -> "Box":
+        return Box(min(self.i0, o.i0), max(self.i1, o.i1), max(self.j1, o.j1))
+
+    def intersect(self, o: "Box") -> "Box":
+        return Box(max(self.i0, o.i0), min(self.i1, o.i1), min(self.j1, o.j1))
+
+    def contains(self, o: "Box") -> bool:
+        return self.i0 <= o.i0 and o.i1 <= self.i1 and o.j1 <= self.j1
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.i1 - self.i0 + 1, self.j1 + 1)
+
+    def sub(self, a: np.ndarray, o: "Box") -> np.ndarray:
+        """The part of array `a` (on this box) on the sub-box `o`."""
+        return a[o.i0 - self.i0: o.i1 - self.i0 + 1, : o.j1 + 1]
+
+    def embed(self, a: np.ndarray, o: "Box") -> np.ndarray:
+        """Array on this box, zero but `a` (on the sub-box `o`)."""
+        out = np.zeros(self.shape)
+        self.sub(out, o)[...] = a
+        return out
+
+
+class BoxConvolution:
+    """u(t) = Σ_s k_h(t − s) f(s) over the mirrored source box, at the nodes
+    of a target box of the same lattice (spacing h): a zero-padded FFT
+    convolution whose kernel block (offsets target − source) is transformed
+    once."""
+
+    def __init__(self, src: Box, tgt: Box, h: float):
+        nis, njs = src.shape
+        nit, njt = tgt.shape
+        # x: offsets tgt − src; y: the mirrored source rows −(njs−1)…njs−1
+        a = np.arange(nis + nit - 1) - (nis - 1) + (tgt.i0 - src.i0)
+        b = np.arange(2 * njs - 2 + njt) - (njs - 1)
+        self._shape = (next_fast_len(a.size, real=True), next_fast_len(b.size, real=True))
+        self._khat = rfft2(h * unit_kernel(a[:, None], b[None, :]), s=self._shape, workers=FFT_WORKERS)
+        self._cut = (slice(nis - 1, nis - 1 + nit), slice(2 * njs - 2, 2 * njs - 2 + njt))
+        self.points = self._shape[0] * self._shape[1]
+
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        full = np.concatenate([f[:, :0:-1], f], axis=1)
+        fh = rfft2(full, s=self._shape, workers=FFT_WORKERS)
+        fh *= self._khat
+        return irfft2(fh, s=self._shape, workers=FFT_WORKERS)[self._cut]
+
+
+def prolong(c: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of a coarse box array to the fine box (2n − 1 points per axis)."""
+    for ax in (0, 1):
+        c = np.moveaxis(c, ax, 0)
+        f = np.empty((2 * c.shape[0] - 1,) + c.shape[1:])
+        f[::2] = c
+        f[1::2] = 0.5 * (c[:-1] + c[1:])
+        c = np.moveaxis(f, 0, ax)
+    return c
+
+
+def restrict(g: np.ndarray, box: Box) -> np.ndarray:
+    """Coarse load (I − Δ_h/8) R g on box.coarse().grow(CPAD) for a fine
+    array g on the even-aligned box (R: full weighting ¼[½ 1 ½]⊗[½ 1 ½];
+    mirror rows at the symmetry line). Keeps the monopole and dipole of every
+    fine node's load and, with the Laplacian term, the mean isotropic
+    quadrupole (see the module docstring)."""
+    cb = box.coarse().grow(CPAD)
+    fb = cb.fine()
+    e = np.zeros((fb.shape[0] + 2, fb.shape[1] + 2))      # fine nodes i0−1…i1+1, j = −1…j1+1
+    fb.sub(e[1:-1, 1:-1], box)[...] = g
+    e[:, 0] = e[:, 2]                                     # mirror row j = −1
+    t = 0.5 * e[0:-2:2] + e[1:-1:2] + 0.5 * e[2::2]
+    c = 0.25 * (0.5 * t[:, 0:-2:2] + t[:, 1:-1:2] + 0.5 * t[:, 2::2])
+    p = np.pad(c, 1)
+    p[:, 0] = p[:, 2]
+    lap = p[2:, 1:-1] + p[:-2, 1:-1] + p[1:-1, 2:] + p[1:-1, :-2] - 4.0 * c
+    return c - lap / 8.0 if QUADRUPOLE else c
+
+
+def _mid6(F: np.ndarray, m: int) -> np.ndarray:
+    """Along axis 0: the m coarse points (from index 3) and their 6-point midpoints."""
+    out = np.empty((2 * m - 1,) + F.shape[1:])
+    out[::2] = F[3:3 + m]
+    out[1::2] = sum(w * F[1 + k: m + k] for k, w in enumerate(_W6))
+    return out
+
+
+def interp6(F: np.ndarray, n: tuple[int, int]) -> np.ndarray:
+    """A smooth coarse field on a box grown by 3 coarse cells → the fine
+    points of the inner box (n coarse points per axis); mirrored at the
+    symmetry line."""
+    F = _mid6(F, n[0])
+    F = np.concatenate([F[:, 3:0:-1], F], axis=1)        # rows j = −3, −2, −1
+    return _mid6(F.T, n[1]).T
+
+
+class NestedElastic(LatticeElastic):
+    """(E) on a quadtree by nested lattice boxes (module docstring); the same
+    interface as ``LatticeElastic`` (`apply`, `near`, `dense`)."""
+
+    def __init__(self, grid, margin: int = MARGIN, near: int = NEAR):
+        boxes = self._boxes(grid, margin, near) if grid.symmetric and grid.depth > 0 else None
+        if boxes is None:
+            raise ValueError("NestedElastic needs a symmetric refined quadtree with its refinement away from ∂Ω₂")
+        self.grid = grid
+        self.margin, self.near_cells = margin, near
+        D = grid.depth
+        self.depth = D
+        G, S, X, N = boxes
+        self._G, self._S, self._X, self._N = G, S, X, N
+        root = grid.root
+        self.op0 = lattice_operator(root.nx, root.ny, root.h, True)
+        self._root_box = Box(0, root.nx - 1, root.ny - 1)
+        # data boxes of the interpolants I_l q: where d_l and Λ_l^near are
+        # needed (the root's with a ring of zero nodes outside Ω₂)
+        self._data = [self._root_box.grow(1)] + [G[l] if l == D else G[l].union(N[l + 1])
+                                                 for l in range(1, D + 1)]
+        self._Pi = [self._interp(l, b) for l, b in enumerate(self._data)]
+        self._A = [None] + [BoxConvolution(N[l], X[l].coarse().grow(3), self.h_level(l - 1))
+                            for l in range(1, D + 1)]
+        # the near load's hats reach one coarse cell beyond N: its prolongation lives on N.grow(1)
+        self._B = [None] + [BoxConvolution(N[l].grow(1).fine(), X[l], self.h_level(l)) for l in range(1, D + 1)]
+        self._out = self._assign(grid, X)
+        # the outside strip's field, exact at the root nodes; finer levels get
+        # it with the far field (it lies ≥ 3 root cells from their targets)
+        self._bnodes, self._C0 = self._strip_correction(width=root.h, targets=tuple(a.ravel() for a in root.XY))
+
+    # -- geometry ----------------------------------------------------------------
+    def h_level(self, l: int) -> float:
+        return self.grid.h0 / 2**l
+
+    @staticmethod
+    def _leaf_box(grid, l: int) -> Box:
+        """Lattice-l node box of the leaves of level ≥ l."""
+        sel = grid.levels >= l
+        k = 2 ** (grid.levels[sel] - l)            # leaves per lattice-l cell, per axis
+        i0 = grid.ii[sel] // k
+        i1 = -(-(grid.ii[sel] + 1) // k)
+        j1 = -(-(grid.jj[sel] + 1) // k)
+        return Box(int(i0.min()), int(i1.max()), int(j1.max()))
+
+    @classmethod
+    def _boxes(cls, grid, margin, near):
+        """Per level l ≥ 1: G (support of g_l), S (of r_l), X (targets), all
+        on lattice l, and N (the exactly convolved part of Λ_{l−1}, lattice
+        l−1); None if the refinement comes too close to ∂Ω₂."""
+        D = grid.depth
+        G, S, X, N = ([None] * (D + 1) for _ in range(4))
+        for l in range(D, 0, -1):
+            bb = cls._leaf_box(grid, l)
+            if l < D:
+                bb = bb.union(G[l + 1].coarse().grow(CPAD))       # c_{l+1} is part of g_l
+            G[l] = bb.even()
+            S[l] = G[l].grow(2 * CPAD)                             # r_l = g_l − c_l
+            x = S[l].grow(2 * margin).even()
+            if l < D:
+                x = x.union(X[l + 1].coarse().grow(4)).even()      # W_l feeds level l+1's interpolation
+            X[l] = x
+        # targets inside the coarser level's targets less the interpolation
+        # stencil (3 coarse cells); the root level's near load may hold the
+        # boundary nodes (their hats reach h0 beyond ∂Ω₂, kept exactly by the
+        # prolongation on N.grow(1)), finer levels keep NEAR + 1 coarse
+        # cells from ∂Ω₂ so that the boundary hats stay in their far part
+        prev = Box(0, 2 * grid.n0, grid.n0)                         # root lattice
+        for l in range(1, D + 1):
+            X[l] = X[l].intersect(prev.grow(-3).fine())
+            m = 2 ** (l - 1)
+            if l == 1:
+                N[l] = X[l].coarse().grow(near).intersect(prev)
+            else:
+                inner = Box(near + 1, 2 * grid.n0 * m - near - 1, grid.n0 * m - near - 1)
+                X[l] = X[l].intersect(inner.fine())
+                N[l] = X[l].coarse().grow(near)
+            if X[l].i0 > X[l].i1 or not X[l].contains(S[l]):
+                return None
+            prev = X[l]
+        return G, S, X, N
+
+    @classmethod
+    def applicable(cls, grid, near: int = NEAR) -> bool:
+        """True for a symmetric, refined quadtree whose refinement keeps its
+        distance from ∂Ω₂ (every level's sources inside its target box)."""
+        return grid.symmetric and grid.depth > 0 and cls._boxes(grid, MARGIN, near) is not None
+
+    def _interp(self, l, box):
+        """(flat positions in box, (positions × N) matrix): exact values of the
+        quadtree's Q1 field at the lattice-l nodes of box inside Ω₂ (zero outside)."""
+        I, J = np.meshgrid(np.arange(box.i0, box.i1 + 1), np.arange(0, box.j1 + 1), indexing="ij")
+        I, J = I.ravel(), J.ravel()
+        inside = np.flatnonzero((I >= 0) & (I <= 2 * self.grid.n0 * 2**l) & (J <= self.grid.n0 * 2**l))
+        h = self.h_level(l)
+        return inside, self.grid.interpolation(-self.grid.L + I[inside] * h, J[inside] * h)
+
+    @staticmethod
+    def _assign(grid, X):
+        """Per level: (node ids, flat index into the level's target array),
+        each node at the finest level whose target box holds it."""
+        v = grid._vertices[0][grid._constraints[2]]               # integer coords, unit h0 / 2^MAX_LEVEL
+        level = np.zeros(grid.size, int)
+        for l in range(1, len(X)):
+            s = 2 ** (MAX_LEVEL - l)
+            on = (v[:, 0] % s == 0) & (v[:, 1] % s == 0)
+            i, j = v[:, 0] // s, v[:, 1] // s
+            inside = on & (i >= X[l].i0) & (i <= X[l].i1) & (j <= X[l].j1)
+            level[inside] = l
+        out = []
+        for l in range(len(X)):
+            ids = np.flatnonzero(level == l)
+            s = 2 ** (MAX_LEVEL - l)
+            i, j = v[ids, 0] // s, v[ids, 1] // s
+            b = X[l] if l else Box(0, 2 * grid.n0, grid.n0)
+            out.append((ids, (i - b.i0) * b.shape[1] + j))
+        return out
+
+    @property
+    def fft_points(self) -> int:
+        """FFT points per product, all levels (the cost measure)."""
+        r = self.grid.root
+        return (2 * r.nx) * (4 * r.ny) + sum(a.points + b.points for a, b in zip(self._A[1:], self._B[1:]))
+
+    # -- the product ---------------------------------------------------------------
+    def apply(self, q) -> np.ndarray:
+        """Deflection at the nodes for nodal loads q (flat, node order)."""
+        q = np.ravel(q)
+        D, G, S, X, N, Db = self.depth, self._G, self._S, self._X, self._N, self._data
+        I = []
+        for (pos, P), b in zip(self._Pi, Db):
+            a = np.zeros(b.shape)
+            a.flat[pos] = P @ q
+            I.append(a)
+        c, r = [None] * (D + 2), [None] * (D + 1)
+        for l in range(D, 0, -1):                                  # loads, fine to coarse
+            g = Db[l].sub(I[l], G[l]) - prolong(Db[l - 1].sub(I[l - 1], G[l].coarse()))
+            if l < D:
+                g += G[l].embed(c[l + 1], G[l + 1].coarse().grow(CPAD))
+            c[l] = restrict(g, G[l])
+            r[l] = S[l].embed(g, G[l]) - prolong(c[l])
+        out = np.empty(q.size)
+        lam = Db[0].sub(I[0], self._root_box) + self._root_box.embed(c[1], G[1].coarse().grow(CPAD))
+        W = self.op0.apply(lam) - (self._C0 @ q[self._bnodes]).reshape(lam.shape)
+        Xp = self._root_box
+        ids, k = self._out[0]
+        out[ids] = W.ravel()[k]
+        for l in range(1, D + 1):                                  # fields, coarse to fine
+            near = Db[l - 1].sub(I[l - 1], N[l]) + N[l].embed(c[l], G[l].coarse().grow(CPAD))
+            T = X[l].coarse().grow(3)
+            F = Xp.sub(W, T) - self._A[l](near)
+            Ng = N[l].grow(1)
+            src = prolong(Ng.embed(near, N[l])) + Ng.fine().embed(r[l], S[l])
+            W = interp6(F, X[l].coarse().shape) + self._B[l](src)
+            Xp = X[l]
+            ids, k = self._out[l]
+            out[ids] = W.ravel()[k]
+        return out

@@ -1,0 +1,114 @@
+"""The deflection on refined grids by nested lattice boxes
+(``model.elastic_nested``) against the exact lattice convolution, the
+multipole series of the influence kernel against its closed form, and the
+interpolated outside-strip correction against its closed form."""
+import numpy as np
+import pytest
+
+import fem_slip.model.elastic as elastic
+from fem_slip.model.coupled import CoupledProblem
+from fem_slip.model.elastic import LatticeElastic, unit_kernel
+from fem_slip.model.elastic_nested import Box, NestedElastic, interp6, restrict
+from fem_slip.model.quadtree import QuadGrid
+
+
+def ring_grid(levels, n0=32, r0=0.6, width=0.15):
+    """Refined towards the circle |(X + 0.8, Y)| = r0 (a lagging-side rim)."""
+    g = QuadGrid.uniform(3.0, n0)
+    for _ in range(levels):
+        s = g.cell_size
+        cx, cy = -g.L + (g.ii + 0.5) * s, (g.jj + 0.5) * s
+        g = g.refine(np.abs(np.hypot(cx + 0.8, cy) - r0) < width + 2 * s)
+    return g
+
+
+def test_kernel_series_matches_the_closed_form(monkeypatch):
+    """Where both are accurate (8 ≤ ρ ≤ 32) the far-field series and the
+    closed form agree to their truncation and cancellation errors; the
+    series' error falls like ρ⁻⁶ (truncation after the ρ⁻⁵ terms)."""
+    m = np.arange(41)
+    rho = np.hypot(m[:, None], m[None, :])
+    monkeypatch.setattr(elastic, "SERIES_RADIUS", np.inf)
+    closed = unit_kernel(m[:, None], m[None, :])
+    monkeypatch.setattr(elastic, "SERIES_RADIUS", 0.5)
+    series = unit_kernel(m[:, None], m[None, :])
+    rel = np.abs(series / closed - 1)
+    e8, e16 = rel[(rho >= 8) & (rho < 9)].max(), rel[(rho >= 16) & (rho < 18)].max()
+    assert e16 < 2e-9, f"series vs closed form at ρ ≈ 16: {e16:.1e}"
+    assert e8 / e16 > 30, f"series error ratio ρ = 8 → 16 is {e8 / e16:.0f} (≈ 64 for O(ρ⁻⁶))"
+    assert rel[(rho >= 20) & (rho <= 32)].max() < 2e-9, "series and closed form disagree at ρ ∈ [20, 32]"
+
+
+def test_box_helpers():
+    """Restriction keeps monopole and dipole; 6-point interpolation is exact for quintics."""
+    box = Box(4, 40, 40)
+    i, j = np.meshgrid(np.arange(box.i0, box.i1 + 1), np.arange(box.j1 + 1), indexing="ij")
+    g = np.exp(-((i - 21.0) ** 2 + (j - 19.0) ** 2) / 8)          # a blob away from the mirror line
+    c = restrict(g, box)
+    cb = box.coarse().grow(2)
+    I, J = np.meshgrid(np.arange(cb.i0, cb.i1 + 1), np.arange(cb.j1 + 1), indexing="ij")
+    # fine hats have mass 1, coarse hats 4 (lattice units)
+    for w_f, w_c in [(1, 1), (i, 2 * I), (j, 2 * J)]:
+        assert abs(np.sum(w_f * g) - 4 * np.sum(w_c * c)) < 1e-12 * np.sum(g), "restriction moment lost"
+    T = box.coarse().grow(3)
+    I, J = np.meshgrid(np.arange(T.i0, T.i1 + 1), np.arange(T.j1 + 1), indexing="ij")
+    f = lambda x, y: 1 + (0.1 * x) ** 5 - (0.1 * x) ** 2 * (0.1 * y) ** 2 + (0.1 * y) ** 4
+    out = interp6(f(2.0 * I, 2.0 * J), box.coarse().shape)
+    assert np.abs(out - f(i, j)).max() < 1e-12, "6-point interpolation is not exact for quintics"
+
+
+@pytest.mark.parametrize("load", ["rim", "hertz+rim", "boundary"])
+def test_nested_matches_the_exact_lattice_convolution(load):
+    """Against the exact convolution on the finest lattice: the nodes of the
+    finest level (the constriction) exact to 1e-8 of max |U_Z|, all nodes to
+    1e-5 (measured 2.5e-6: the far fields of the residual loads dropped
+    beyond MARGIN coarse cells)."""
+    g = ring_grid(3)
+    X, Y = g.XY
+    rim = np.exp(-((np.hypot(X + 0.8, Y) - 0.6) / 0.05) ** 2)
+    q = {"rim": rim, "hertz+rim": np.sqrt(np.clip(1 - X**2 - Y**2, 0, None)) + 3 * rim,
+         "boundary": 0.2 + X / (5 * (1 + X**2 + Y**2)) + rim}[load]
+    exact = LatticeElastic(g).apply(q)
+    ne = NestedElastic(g)
+    err = np.abs(ne.apply(q) - exact) / np.abs(exact).max()
+    ids, _ = ne._out[g.depth]
+    assert err[ids].max() < 1e-8, f"finest-level nodes: {err[ids].max():.1e}"
+    assert err.max() < 1e-5, f"nested deflection error {err.max():.1e} of max |U_Z|"
+
+
+def test_nested_error_falls_with_the_margin():
+    """The dropped far fields decay with the target margin (residual loads
+    with zero monopole, dipole and mean quadrupole): 4 → 16 coarse cells at
+    least 2.5× smaller (measured 3.8×)."""
+    g = ring_grid(3, width=0.08)
+    X, Y = g.XY
+    q = np.exp(-((np.hypot(X + 0.8, Y) - 0.6) / 0.05) ** 2)
+    exact = LatticeElastic(g).apply(q)
+    e = [np.abs(NestedElastic(g, margin=m).apply(q) - exact).max() for m in (4, 16)]
+    assert e[0] / e[1] > 2.5, f"margin 4 → 16: error {e[0]:.1e} → {e[1]:.1e}"
+
+
+def test_interpolated_strip_correction():
+    """The outside-strip correction, interpolated from the root nodes beyond
+    STRIP_EXACT root cells of ∂Ω₂, against its closed form at every node."""
+    g = QuadGrid.uniform(3.0, 32)
+    for k in range(2):
+        s = g.cell_size
+        cx, cy = -g.L + (g.ii + 0.5) * s, (g.jj + 0.5) * s
+        g = g.refine(np.hypot(cx + 0.5, cy) < 2.8 - 0.5 * k)
+    E = LatticeElastic(g)
+    X, Y = g.XY
+    q = X / (5 * (1 + X**2 + Y**2)) + 0.1
+    bn, C = E._strip_correction()
+    ref = C @ q[bn]
+    err = np.abs(E._strip(q[E._bnodes]) - ref).max() / np.abs(ref).max()
+    assert err < 1e-4, f"interpolated strip correction off by {err:.1e} of its maximum"
+
+
+def test_coupled_problem_uses_nested_boxes_where_applicable():
+    g = ring_grid(2)
+    assert isinstance(CoupledProblem(g).elastic, NestedElastic)
+    edge = QuadGrid.uniform(3.0, 16)
+    edge = edge.refine(edge.ii < 2)                          # refined at X = −L
+    assert not NestedElastic.applicable(edge)
+    assert type(CoupledProblem(edge).elastic) is LatticeElastic
