@@ -34,9 +34,9 @@ OBS = ("H_min", "F_D", "F_L")
 TARGETS = [(0.1, 0.0, 0.005), (0.1, 2.0, 0.005), (0.01, 0.0, 0.005), (0.01, 2.0, 0.005),
            (1e-3, 0.0, 0.01), (1e-4, 0.0, 0.02)]
 MAX_TIME = 600          # per solve [s]: past it no further level is started (time_limit)
-CHECK_TIME = 300        # the 4× tighter check run: one (cold) solve within this budget
-NO_TIGHT = {(1e-4, 0.0)}  # 4× tighter at λ = 1e-4 exceeds the time budget (measured: > 10 min)
-COLD_ONLY = {(1e-4, 0.0)}  # its solve once (cold) only
+CHECK_TIME = 600        # the 4× tighter check run: one (cold) solve within this budget
+NO_TIGHT: set = set()     # states whose 4× tighter check exceeds the budget (none since the nested boxes)
+COLD_ONLY: set = set()    # states solved once (cold) only
 PRESETS = ("coarse", "default", "fine", "xfine")
 UNIFORM_STATES = [(1e-3, 0.0), (0.1, 0.0), (0.1, 2.0), (0.01, 0.0), (0.01, 2.0)]
 

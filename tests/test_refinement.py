@@ -216,6 +216,13 @@ def test_error_estimate_bounds_the_true_error():
         errs.append(_film_mms(g))
     e = estimate(errs)
     assert errs[-1] <= e <= 7.0 * errs[-1], f"estimate {e:.3g} vs true {errs[-1]:.3g}"
+    # an error ∝ 1/N on levels of uneven growth (1.3×, 2×, 1.35×): the node
+    # count's Richardson term bounds it where the geometric one does not
+    N = [1000, 1300, 2600, 3510]
+    vals = [1.0 + 50.0 / n for n in N]
+    e, true = estimate(vals, N), 50.0 / N[-1]
+    assert estimate(vals) < true, "the geometric estimate alone was expected to miss this sequence"
+    assert true * (1 - 1e-9) <= e <= 1.0001 * true, f"1/N sequence: estimate {e:.3g}, true {true:.3g}"
 
 
 # -- the interface ---------------------------------------------------------------------

@@ -39,13 +39,15 @@ says whether a grid qualifies (else use ``LatticeElastic``).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.fft import irfft2, next_fast_len, rfft2
 
 from .elastic import FFT_WORKERS, LatticeElastic, lattice_operator, unit_kernel
-from .quadtree import MAX_LEVEL
+from .quadtree import MAX_LEVEL, QuadGrid
 
 MARGIN = 4          # target box beyond a level's sources, coarse cells
 NEAR = 8            # exactly convolved load beyond a level's targets, coarse cells
@@ -172,6 +174,17 @@ def interp6(F: np.ndarray, n: tuple[int, int]) -> np.ndarray:
     return _mid6(F.T, n[1]).T
 
 
+@functools.lru_cache(maxsize=4)
+def _root_strip(L: float, n0: int):
+    """(boundary node coordinates, root nodes × boundary nodes): the outside
+    strip's field at the root nodes, the same for every quadtree whose
+    boundary leaves are root leaves (which ``NestedElastic`` requires)."""
+    g0 = QuadGrid.uniform(L, n0)
+    bn, C = LatticeElastic._strip_correction(SimpleNamespace(grid=g0), width=g0.h0,
+                                             targets=tuple(a.ravel() for a in g0.root.XY))
+    return g0.xy[bn], C
+
+
 class NestedElastic(LatticeElastic):
     """(E) on a quadtree by nested lattice boxes (module docstring); the same
     interface as ``LatticeElastic`` (`apply`, `near`, `dense`)."""
@@ -201,7 +214,8 @@ class NestedElastic(LatticeElastic):
         self._out = self._assign(grid, X)
         # the outside strip's field, exact at the root nodes; finer levels get
         # it with the far field (it lies ≥ 3 root cells from their targets)
-        self._bnodes, self._C0 = self._strip_correction(width=root.h, targets=tuple(a.ravel() for a in root.XY))
+        bxy, self._C0 = _root_strip(grid.L, grid.n0)
+        self._bnodes = np.asarray(grid.interpolation(*bxy.T).argmax(axis=1)).ravel()
 
     # -- geometry ----------------------------------------------------------------
     def h_level(self, l: int) -> float:

@@ -213,6 +213,16 @@ class QuadGrid:
         return self.h0 / 2.0**self.levels
 
     @cached_property
+    def leaf_boundary_distance(self) -> np.ndarray:
+        """Per leaf: the distance of the leaf from the outer boundary ∂Ω₂
+        (|X| = L, Y = L; and Y = −L without the symmetry), units r0."""
+        s = self.cell_size
+        x0 = -self.L + self.ii * s
+        y0 = self.y0 + self.jj * s
+        d = np.minimum(self.L - np.maximum(np.abs(x0), np.abs(x0 + s)), self.L - (y0 + s))
+        return d if self.symmetric else np.minimum(d, y0 + self.L)
+
+    @cached_property
     def node_spacing(self) -> np.ndarray:
         """Smallest size of the leaves touching each node (through T: a
         node's basis function reaches the cells of the hanging vertices it

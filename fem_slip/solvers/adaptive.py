@@ -59,6 +59,13 @@ MIN_LEVELS = 3         # an estimate needs an observed ratio: three levels at le
 GROWTH = 1.3           # every level has at least 1.3× the nodes of the previous one
 TAU_MIN = 1e-4
 MAX_NODES = 400_000
+# the band along ∂Ω₂ kept at the root spacing: the film there follows its outer
+# solution (B), the pressure is < 1e-3 of its peak, and refining it made the
+# deflection fall back from nested boxes to the whole-lattice FFT (18 GB at
+# λ = 1e-3, accuracy 0.0025); its effect on the observables is measured in
+# docs/refinement.md
+OUTER_BAND = 0.75
+PATH_ADAPT = 1         # re-refinements after each continuation step
 MIN_STEP = 1e-3        # smallest continuation step in log λ
 OBSERVABLES = ("H_min", "F_D", "F_L", "Q")
 
@@ -88,21 +95,32 @@ class AdaptiveRun:
         return None if self.problem is None else self.problem.grid
 
 
-def estimate(values: list[float]) -> float:
+def estimate(values: list[float], nodes: list[int] | None = None) -> float:
     """Absolute error estimate of the last of a sequence of level values:
     the remaining error of a geometric sequence from the last difference,
     and from the one before projected one level on — the larger, because a
     nodal minimum on non-nested meshes does not converge monotonically
     (H_min at C_r = 2, λ = 0.1: differences +4.4e-4 then −4.8e-5, while the
-    4× tighter run lay 2.5e-4 further on)."""
+    4× tighter run lay 2.5e-4 further on).
+
+    With the levels' node counts N_k, also the Richardson estimate of an
+    error ∝ 1/N (second order in the local spacing, the best rate a Q1
+    adaptive sequence has): |O_k − O_{k−1}| / (N_k/N_{k−1} − 1), and the
+    larger of the two. The geometric one alone trusted a level of only 1.35×
+    the nodes: F_D at λ = 1e-3 estimated 0.37 % against 0.39 % found by the
+    4× tighter run."""
     if len(values) < 2:
         return np.inf
     d1 = abs(values[-1] - values[-2])
+    e_n = 0.0
+    if nodes is not None:
+        grow = nodes[-1] / nodes[-2] - 1.0
+        e_n = d1 / grow if grow > 0 else np.inf
     if len(values) < 3:
-        return d1 * R_ASSUMED / (1.0 - R_ASSUMED)
+        return max(d1 * R_ASSUMED / (1.0 - R_ASSUMED), e_n)
     d0 = abs(values[-2] - values[-3])
     r = R_MAX if d0 == 0 else float(np.clip(d1 / d0, R_MIN, R_MAX))
-    return max(d1, r * d0) * r / (1.0 - r)
+    return max(max(d1, r * d0) * r / (1.0 - r), e_n)
 
 
 class _Solver:
@@ -136,6 +154,7 @@ def _refined(pb, z, tau, state):
     g = pb.grid
     P, H = pb.fields(z)
     mark = refinement_indicator(g, H, state.lam * P + pb.repulsive_load(H)) > tau
+    mark &= g.leaf_boundary_distance >= OUTER_BAND
     if not mark.any():
         return None
     gn = g.refine(mark)
@@ -154,7 +173,13 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
     pb, pc = sv.problem(g)
     pb.set_state(state)
-    z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
+    if state.lam >= lam_start:
+        z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
+        LOG.debug("root at the state: %s in %d iterations", r.status, r.iterations)
+    else:
+        # below λ0 the path starts at λ0 anyway; a direct attempt on the root
+        # fails at a neutral wall below λ ≈ 1.4e-3 after ~20 iterations
+        z, r = None, SolverReport(converged=False)
     if not r.converged:
         z, pb, pc, ok = _path(sv, pb, pc, state, rep, lam_start, run)
         if not ok:
@@ -197,7 +222,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                   obs["H_min"])
         for key in OBSERVABLES:
             hist[key].append(obs[key])
-        run.error_estimate = {key: estimate(hist[key]) / max(abs(hist[key][-1]), 1e-300)
+        nodes = [L.grid.size for L in run.levels]
+        run.error_estimate = {key: estimate(hist[key], nodes) / max(abs(hist[key][-1]), 1e-300)
                               if hist[key][-1] != 0 else 0.0 for key in OBSERVABLES}
         if k >= MIN_LEVELS - 1 and all(e <= accuracy for e in run.error_estimate.values()):
             run.accuracy_reached = True
@@ -226,8 +252,8 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
     cur, step = lam0, np.log(2.0)
     target = np.log(state.lam)
     while True:
-        # adapt at the current λ until nothing more is marked (or twice)
-        for _ in range(2):
+        # adapt at the current λ (PATH_ADAPT times at most, or until nothing is marked)
+        for _ in range(PATH_ADAPT):
             nxt = _refined(pb, z, TAU_PATH, pb.state)
             if nxt is None:
                 break
