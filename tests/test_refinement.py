@@ -261,3 +261,24 @@ def test_accuracy_refuses_bad_input():
                            capture_output=True, text=True)
         assert p.returncode == 2, (args, p.stderr)
         assert "accuracy" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_outer_band_is_never_refined():
+    """The adaptive loop refines nothing within OUTER_BAND of ∂Ω₂, even where
+    the indicator is large there (a gap with kinks everywhere)."""
+    from types import SimpleNamespace
+
+    from fem_slip.solvers import adaptive
+    g = QuadGrid.uniform(3.0, 16)
+    X, Y = g.XY
+    H = 1.0 + np.abs(np.sin(7 * X) * np.sin(7 * Y))          # curved at every scale
+    pb = SimpleNamespace(grid=g, fields=lambda z: (np.zeros(g.size), H), repulsive_load=lambda H: 0 * H)
+    gn, _, _ = adaptive._refined(pb, None, 1e-6, State(lam=0.1))
+    d = gn.leaf_boundary_distance
+    assert (gn.levels[d < adaptive.OUTER_BAND - g.h0] == 0).all(), "leaves refined in the outer band"
+    assert (gn.levels[d >= adaptive.OUTER_BAND] > 0).all(), "the interior was not refined"
+    # the distance itself: the leaf [x0, x0 + s] × [y0, y0 + s] against |X| = L, Y = L
+    s = g.cell_size
+    x0, y0 = -g.L + g.ii * s, g.jj * s
+    ref = np.minimum.reduce([x0 + g.L, g.L - x0 - s, g.L - y0 - s])
+    assert np.allclose(g.leaf_boundary_distance, ref)

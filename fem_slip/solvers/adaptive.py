@@ -3,30 +3,34 @@ until the estimated relative error of its observables is below a request.
 
 The loop (docs/refinement.md):
 
-1. *Reach the state* on the root grid, directly, or — for a weak flow the root
-   cannot resolve — by continuation in log λ from λ0 = `lam_start` during which
-   the mesh is re-refined after every converged step (the outlet constriction
-   narrows as λ falls, so a mesh good for one λ is too coarse for the next).
-2. *Refine at the state*: level k refines every leaf whose indicator exceeds
-   τ_k (``model.quadtree.refinement_indicator``), τ_k = τ_{k−1}/2, halved
-   further until the level has ≥ GROWTH × the nodes of the last, transfers the
-   solution to the new grid (exact Q1 interpolation) and solves by Newton from
-   it. The observables O_k = (H_min, F_D, F_L, Q) of successive levels give the
-   error estimate
+1. *Reach the state* on the root grid, directly, or — below λ0 = `lam_start` —
+   by continuation in log λ from λ0 during which the mesh is re-refined
+   after every converged step (the outlet constriction narrows as λ falls,
+   so a mesh good for one λ is too coarse for the next).
+2. *Refine at the state*: level k refines every leaf whose indicator
+   exceeds τ_k (``model.quadtree.refinement_indicator``, the gradient-recovery
+   interpolation error of H and of q), τ_k = τ_{k−1}/2, halved further until
+   the level has ≥ GROWTH × the nodes of the last — except in the band
+   OUTER_BAND along ∂Ω₂ — transfers the solution to the new grid (exact Q1
+   interpolation) and solves by Newton from it. The observables
+   O_k = (H_min, F_D, F_L, Q) of successive levels give the error estimate
+   (``estimate``): the larger of
 
        e_k = max(|O_k − O_{k−1}|, r |O_{k−1} − O_{k−2}|) · r / (1 − r),
 
    the remaining error of a geometric sequence with ratio r (from the last
-   difference and from the one before, projected one level on), r the observed
-   ratio of the last two differences clipped to [R_MIN, R_MAX] (R_ASSUMED with
-   only two levels). R_MIN = 1/2, the first-order rate of halving τ: the
-   observed ratio of a non-nested refinement is noisy, and trusting a ratio of
-   1/4 made the estimate of F_D at λ = 0.1 14 % too small (bench_accuracy).
+   difference and from the one before, projected one level on), r the
+   observed ratio of the last two differences clipped to [R_MIN, R_MAX]
+   (R_ASSUMED with only two levels), and the Richardson estimate of an error
+   ∝ 1/N, |O_k − O_{k−1}| / (N_k/N_{k−1} − 1). R_MIN = 1/2: trusting a ratio
+   of 1/4 made the estimate of F_D at λ = 0.1 14 % too small
+   (bench_accuracy); the node-count term: a level of only 1.35× the nodes
+   made F_D at λ = 1e-3 look converged to 0.37 % against 0.39 % found.
    At least MIN_LEVELS levels: with two nearly equal meshes (C_r = 2,
-   λ = 0.1: τ = 0.25 marked a handful of leaves) the estimate was 139×
-   too small. It stops when every e_k ≤ accuracy · |O_k|; honesty of the
-   estimate is checked by benchmarks/bench_accuracy.py (a run at 4× tighter
-   accuracy lands within it).
+   λ = 0.1) the estimate was 139× too small. It stops when every
+   e_k ≤ accuracy · |O_k|; honesty of the estimate is checked by
+   benchmarks/bench_accuracy.py (a run at 4× tighter accuracy lands within
+   it).
 
 Each grid gets a fresh ``CoupledProblem``; Newton is preconditioned by the
 two-level cycle on the root grid (``precond.TwoLevel`` with
