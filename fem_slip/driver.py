@@ -381,9 +381,6 @@ def check_accurate_request(state, grid, solver, accuracy, start=None) -> float:
     if grid is not None:
         raise ParameterError("accuracy= refines its own grids from the `default` preset; "
                              "give either a grid (preset) or accuracy, not both")
-    if state.permeable:
-        raise ParameterError(f"kappa={state.kappa:g}: accuracy= (adaptive refinement) is implemented for "
-                             "impermeable particles (kappa = 0) only; use a preset grid for kappa > 0")
     if solver.solver != "newton" or start is not None:
         raise ParameterError("accuracy= needs solver='newton' and no start= (it sequences its own grids)")
     return accuracy
@@ -398,7 +395,7 @@ def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
     run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
                          deadline=deadline)
     wall = time.perf_counter() - t0
-    res = _result(run.problem, state, run.z, run.report, wall, None)
+    res = _result(run.problem, state, run.z, run.report, wall, run.problem.darcy)
     res.error_estimate = {k: float(v) for k, v in run.error_estimate.items()}
     res.accuracy = {"requested": accuracy, "reached": run.accuracy_reached,
                     "levels": [{"tau": L.tau, "nodes": L.grid.size, "h_min": L.grid.h,

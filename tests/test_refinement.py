@@ -157,11 +157,17 @@ def test_film_manufactured_solution_on_refined_meshes(order):
 
 
 # -- the coupled problem -------------------------------------------------------------
-@pytest.mark.parametrize("Cr", [0.0, 2.0])
-def test_jacobian_matches_finite_differences_on_a_refined_mesh(Cr):
-    g = ring_grid(L=3.0, n0=6, levels=2)
+@pytest.mark.parametrize("Cr,kappa", [(0.0, 0.0), (2.0, 0.0), (0.0, 2.07e-3), (2.0, 2.07e-3)])
+def test_jacobian_matches_finite_differences_on_a_refined_mesh(Cr, kappa):
+    """All blocks (film, gap, repulsion, pore flow by the half-space map)
+    against central differences; the dense Jacobian where the pore-flow map
+    has a dense block (κ̄ = 0 here: on a quadtree the map is an operator)."""
+    from fem_slip.model.porous.halfspace_map import DarcyHalfSpace
+    g = ring_grid(L=3.0, n0=6 if not kappa else 12, levels=2)   # refinement ≥ 3 root cells from ∂Ω₂
     pb = CoupledProblem(g)
-    pb.set_state(State(lam=0.1, Cr=Cr))
+    if kappa:
+        pb.set_darcy(DarcyHalfSpace(g, film=pb.film, elastic=pb.elastic))
+    pb.set_state(State(lam=0.1, Cr=Cr, kappa=kappa))
     z = pb.initial_guess()
     rng = np.random.default_rng(2)
     v = rng.standard_normal(z.size)
@@ -169,17 +175,13 @@ def test_jacobian_matches_finite_differences_on_a_refined_mesh(Cr):
     eps = 1e-6 * max(1.0, np.abs(z).max())
     fd = (pb.residual(z + eps * v) - pb.residual(z - eps * v)) / (2 * eps)
     mv, _ = pb.jacobian_operator(z)
-    Jd = pb.jacobian(z)
     scale = np.abs(fd).max()
     assert np.abs(mv(v) - fd).max() < 1e-6 * scale, "matrix-free Jacobian differs from finite differences"
-    assert np.abs(Jd @ v - fd).max() < 1e-6 * scale, "dense Jacobian differs from finite differences"
-
-
-def test_pore_flow_on_a_quadtree_is_refused():
-    pb = CoupledProblem(ring_grid(levels=1))
-    pb.set_state(State(lam=0.1, kappa=1e-3))
-    with pytest.raises(NotImplementedError, match="quadtree"):
-        pb.pore_scale
+    if not kappa:
+        assert np.abs(pb.jacobian(z) @ v - fd).max() < 1e-6 * scale, "dense Jacobian differs from finite differences"
+    else:
+        with pytest.raises(NotImplementedError, match="operator"):
+            pb.pore_block()
 
 
 # -- indicator and estimate ------------------------------------------------------------
@@ -253,8 +255,6 @@ def test_accuracy_refuses_bad_input():
             solve(State(lam=0.1), accuracy=bad)
     with pytest.raises(ParameterError, match="not both"):
         solve(State(lam=0.1), grid="fine", accuracy=0.01)
-    with pytest.raises(ParameterError, match="kappa"):
-        solve(State(lam=0.1, kappa=1e-3), accuracy=0.01)
     for args in (["--accuracy", "0"], ["--accuracy", "1"], ["--accuracy", "nan"],
                  ["--accuracy", "0.01", "--preset", "fine"]):
         p = subprocess.run([sys.executable, "-m", "fem_slip", "solve", "--lam", "0.1", *args],

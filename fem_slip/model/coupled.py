@@ -87,14 +87,24 @@ class CoupledProblem:
         self.state: State | None = None
         self.darcy = None                # a DarcyFEM/DarcyBEM map (dense D, d0) for κ̄ > 0
         self._D_ff = None
+        self._D_near = None              # near field of an operator pore-flow map (preconditioners)
         self._blocks = None              # (state, z, blocks) of the last film_blocks call
 
     def set_darcy(self, darcy):
-        """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0."""
+        """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0:
+        a dense D, or an operator D with ``near(w)`` (``DarcyHalfSpace`` on a
+        quadtree)."""
         if darcy is self.darcy:          # _D_ff is set with the map: nothing to redo
             return
         self.darcy = darcy
-        self._D_ff = None if darcy is None else darcy.D[np.ix_(self.grid.free, self.grid.free)]
+        self._D_near = None
+        f = self.grid.free
+        if darcy is None:
+            self._D_ff = None
+        elif isinstance(darcy.D, np.ndarray):
+            self._D_ff = darcy.D[np.ix_(f, f)]
+        else:
+            self._D_ff = _FreeBlock(darcy.D, f, self.grid.size)
 
     @property
     def pore_factor(self) -> float:
@@ -103,11 +113,10 @@ class CoupledProblem:
         return 12.0 * s.kappa * np.sqrt(s.R_over_h0)
 
     @property
-    def pore_scale(self) -> float:
-        """c / h²: the pore-flow block of the scaled film residual is (c/h²) D_ff."""
-        if not isinstance(self.grid, FilmGrid):
-            raise NotImplementedError("pore flow on a refined (quadtree) film grid is not implemented")
-        return self.pore_factor / self.grid.h**2
+    def pore_scale(self):
+        """c / h²: the pore-flow block of the scaled film residual is (c/h²) D_ff
+        (per free node on a quadtree: its own h²)."""
+        return self.pore_factor / self.h2
 
     def _need_map(self):
         if self.darcy is None:
@@ -116,12 +125,21 @@ class CoupledProblem:
     def pore_block(self) -> np.ndarray:
         """(c/h²) D_ff, dense (free × free): ∂(pore load)/∂P in residual units."""
         self._need_map()
-        return self.pore_scale * self._D_ff
+        if not isinstance(self._D_ff, np.ndarray):
+            raise NotImplementedError("the pore-flow map of this grid is an operator (no dense block)")
+        return np.reshape(self.pore_scale, (-1, 1)) * self._D_ff
 
     def pore_block_entries(self, rows, cols) -> np.ndarray:
-        """Entries (c/h²) D_ff[rows, cols] (free-node indices), for sparse windows."""
+        """Entries (c/h²) D_ff[rows, cols] (free-node indices), for sparse
+        windows; an operator map gives its sparse near-field approximation."""
         self._need_map()
-        return self.pore_scale * self._D_ff[rows, cols]
+        scale = np.broadcast_to(self.pore_scale, (self.grid.free.size,))[rows]
+        if isinstance(self._D_ff, np.ndarray):
+            return scale * self._D_ff[rows, cols]
+        if self._D_near is None:
+            f = self.grid.free
+            self._D_near = self.darcy.near(1)[f][:, f].tocsr()
+        return scale * np.asarray(self._D_near[rows, cols]).ravel()
 
     def film_pressure_block(self, A):
         """∂r_P/∂P at the current state as an operator: the film block A (from
@@ -282,8 +300,20 @@ class CoupledProblem:
         return self.pack(P, self.H_rigid + self.elastic_apply(q))
 
 
+class _FreeBlock:
+    """The free × free block of an operator map: v ↦ (D (v on the free nodes))_free."""
+
+    def __init__(self, D, free, n):
+        self.D, self.free, self.n = D, free, n
+
+    def __matmul__(self, v):
+        e = np.zeros(self.n)
+        e[self.free] = v
+        return (self.D @ e)[self.free]
+
+
 class _SumOperator:
-    """sparse + scale · dense, applied to vectors."""
+    """sparse + scale · dense, applied to vectors (scale: scalar or per row)."""
 
     def __init__(self, sparse, dense, scale):
         self.sparse, self.dense, self.scale = sparse, dense, scale

@@ -313,11 +313,14 @@ class LatticeElastic:
         self._shape = lat.shape
         self._bnodes, self._strip = self._strip_field()
 
-    def apply(self, q) -> np.ndarray:
-        """Deflection at the nodes for nodal loads q (flat, node order)."""
+    def apply(self, q, strip: bool = True) -> np.ndarray:
+        """Deflection at the nodes for nodal loads q (flat, node order);
+        strip=False keeps the boundary hats' outside strip (the integral over
+        the lattice hats, as on the uniform presets)."""
         q = np.ravel(q)
         ql = (self._Pi @ q).reshape(self._shape)
-        return self.op.apply(ql).ravel()[self._S] - self._strip(q[self._bnodes])
+        out = self.op.apply(ql).ravel()[self._S]
+        return out - self._strip(q[self._bnodes]) if strip else out
 
     def _strip_field(self, width=None):
         """(boundary nodes, map q_b → the outside strip's deflection at all

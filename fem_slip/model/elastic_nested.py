@@ -311,8 +311,9 @@ class NestedElastic(LatticeElastic):
         return (2 * r.nx) * (4 * r.ny) + sum(a.points + b.points for a, b in zip(self._A[1:], self._B[1:]))
 
     # -- the product ---------------------------------------------------------------
-    def apply(self, q) -> np.ndarray:
-        """Deflection at the nodes for nodal loads q (flat, node order)."""
+    def apply(self, q, strip: bool = True) -> np.ndarray:
+        """Deflection at the nodes for nodal loads q (flat, node order);
+        strip=False keeps the root boundary hats' outside strip."""
         q = np.ravel(q)
         D, G, S, X, N, Db = self.depth, self._G, self._S, self._X, self._N, self._data
         I = []
@@ -329,7 +330,9 @@ class NestedElastic(LatticeElastic):
             r[l] = S[l].embed(g, G[l]) - prolong(c[l])
         out = np.empty(q.size)
         lam = Db[0].sub(I[0], self._root_box) + self._root_box.embed(c[1], G[1].coarse().grow(CPAD))
-        W = self.op0.apply(lam) - (self._C0 @ q[self._bnodes]).reshape(lam.shape)
+        W = self.op0.apply(lam)
+        if strip:
+            W = W - (self._C0 @ q[self._bnodes]).reshape(lam.shape)
         Xp = self._root_box
         ids, k = self._out[0]
         out[ids] = W.ravel()[k]

@@ -134,6 +134,13 @@ class FilmProblem:
             self._mass = self._to_grid(fx.assemble_csr(fx.compile_form(u * v * ufl.dx)))
         return self._mass
 
+    def stiffness_matrix(self) -> sp.csr_matrix:
+        """Q1 stiffness matrix ∫ ∇φ_i · ∇φ_j (grid order), assembled once."""
+        if not hasattr(self, "_stiffness"):
+            u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
+            self._stiffness = self._to_grid(fx.assemble_csr(fx.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx)))
+        return self._stiffness
+
     def flux_field(self, load):
         """Nodal field v from a load vector b_i = ∫ v φ_i by the lumped mass,
         v_i = b_i / ∫ φ_i (grid order).

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.coupled import CoupledProblem
+from ..model.porous.halfspace_map import DarcyHalfSpace
 from ..model.grid import FilmGrid
 from ..model.quadtree import QuadGrid, refinement_indicator
 from ..params import State
@@ -130,15 +131,21 @@ def estimate(values: list[float], nodes: list[int] | None = None) -> float:
 class _Solver:
     """Newton on a quadtree grid, preconditioned on the root grid."""
 
-    def __init__(self, root: FilmGrid, tol, max_iterations, deadline):
+    def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False):
         self.root = root
         self.coarse = CoupledProblem(root)
+        self.permeable = permeable
+        if permeable:
+            self.coarse.set_darcy(DarcyHalfSpace(root, film=self.coarse.film))
         self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
 
     def problem(self, grid):
-        """(CoupledProblem on `grid`, its preconditioner)."""
-        return CoupledProblem(grid), TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid),
-                                              cycle="near")
+        """(CoupledProblem on `grid` — with the half-space pore-flow map for
+        κ̄ > 0 — and its preconditioner)."""
+        pb = CoupledProblem(grid)
+        if self.permeable:
+            pb.set_darcy(DarcyHalfSpace(grid, film=pb.film, elastic=pb.elastic))
+        return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near")
 
     def newton(self, pb, pc, z0, report):
         z, rep = newton(pb, z0, self.tol, self.max_iterations, precond=pc, deadline=self.deadline)
@@ -148,7 +155,8 @@ class _Solver:
 
 def _observables(pb, z, state):
     P, H = pb.fields(z)
-    o = pb.observables.evaluate(P, H, np.zeros(pb.grid.size), state.R_over_h0)
+    V = pb.film.flux_field(pb.pore_load(P)) if state.permeable else np.zeros(pb.grid.size)
+    o = pb.observables.evaluate(P, H, V, state.R_over_h0)
     return {"H_min": o.H_min, "F_D": o.F_D, "F_L": o.F_L, "Q": o.Q}
 
 
@@ -168,12 +176,13 @@ def _refined(pb, z, tau, state):
 
 def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, max_iterations=40,
                    lam_start=0.01, deadline=None, max_nodes=MAX_NODES) -> AdaptiveRun:
-    """Solve `state` (κ̄ = 0) to relative `accuracy` on quadtrees over `root`.
+    """Solve `state` to relative `accuracy` on quadtrees over `root` (κ̄ > 0:
+    pore flow by the half-space DtN map, ``model.porous.halfspace_map``).
     Returns an AdaptiveRun (its report says whether the last level converged;
     accuracy_reached whether the estimate met the request)."""
     run = AdaptiveRun()
     rep = run.report
-    sv = _Solver(root, tol, max_iterations, deadline)
+    sv = _Solver(root, tol, max_iterations, deadline, permeable=state.permeable)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
     pb, pc = sv.problem(g)
     pb.set_state(state)
