@@ -69,7 +69,7 @@ def _parser():
     s.add_argument("--accuracy", type=float, default=None,
                    help="refine the film grid locally (quadtree over the default preset) until the estimated "
                         "relative error of H_min, F_D, F_L, Q is <= REL; range 0 < REL < 1; not with --preset; "
-                        "impermeable particles (kappa = 0) only")
+                        "kappa > 0: pore flow by the half-space DtN map (--darcy is ignored)")
     s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per solve or continuation "
                    "step (>= 1)")
     s.add_argument("--max-time", type=float, default=600.0,

@@ -399,7 +399,9 @@ def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
     res.error_estimate = {k: float(v) for k, v in run.error_estimate.items()}
     res.accuracy = {"requested": accuracy, "reached": run.accuracy_reached,
                     "levels": [{"tau": L.tau, "nodes": L.grid.size, "h_min": L.grid.h,
-                                **L.observables, "time_s": L.time_s} for L in run.levels],
+                                **L.observables, "time_s": L.time_s,
+                                **({} if L.V_change is None else {"V_change": L.V_change})}
+                               for L in run.levels],
                     "path_steps": run.path_steps}
     return res
 

@@ -225,6 +225,12 @@ def test_error_estimate_bounds_the_true_error():
     e, true = estimate(vals, N), 50.0 / N[-1]
     assert estimate(vals) < true, "the geometric estimate alone was expected to miss this sequence"
     assert true * (1 - 1e-9) <= e <= 1.0001 * true, f"1/N sequence: estimate {e:.3g}, true {true:.3g}"
+    # first order in h (N^−1/2, the nodal H_min in a constriction): order 1/2 bounds it, order 1 does not
+    vals = [1.0 + 5.0 / np.sqrt(n) for n in N]
+    true = 5.0 / np.sqrt(N[-1])
+    assert estimate(vals, N) < true
+    e = estimate(vals, N, order=0.5)
+    assert true * (1 - 1e-9) <= e <= 1.0001 * true, f"N^-1/2 sequence: estimate {e:.3g}, true {true:.3g}"
 
 
 # -- the interface ---------------------------------------------------------------------

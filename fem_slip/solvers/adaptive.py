@@ -73,6 +73,7 @@ OUTER_BAND = 0.75
 PATH_ADAPT = 1         # re-refinements after each continuation step
 MIN_STEP = 1e-3        # smallest continuation step in log λ
 OBSERVABLES = ("H_min", "F_D", "F_L", "Q")
+ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count estimate (default 1)
 
 
 @dataclass
@@ -83,6 +84,9 @@ class Level:
     observables: dict
     newton_iterations: int
     time_s: float
+    V: np.ndarray | None = None          # nodal pore inflow (κ̄ > 0)
+    V_change: float | None = None        # relative L2 change of V from the previous level
+
 
 
 @dataclass
@@ -100,7 +104,7 @@ class AdaptiveRun:
         return None if self.problem is None else self.problem.grid
 
 
-def estimate(values: list[float], nodes: list[int] | None = None) -> float:
+def estimate(values: list[float], nodes: list[int] | None = None, order: float = 1.0) -> float:
     """Absolute error estimate of the last of a sequence of level values:
     the remaining error of a geometric sequence from the last difference,
     and from the one before projected one level on — the larger, because a
@@ -109,17 +113,20 @@ def estimate(values: list[float], nodes: list[int] | None = None) -> float:
     4× tighter run lay 2.5e-4 further on).
 
     With the levels' node counts N_k, also the Richardson estimate of an
-    error ∝ 1/N (second order in the local spacing, the best rate a Q1
-    adaptive sequence has): |O_k − O_{k−1}| / (N_k/N_{k−1} − 1), and the
-    larger of the two. The geometric one alone trusted a level of only 1.35×
-    the nodes: F_D at λ = 1e-3 estimated 0.37 % against 0.39 % found by the
-    4× tighter run."""
+    error ∝ N^−order: |O_k − O_{k−1}| / ((N_k/N_{k−1})^order − 1), and the
+    larger of the two. order = 1 (second order in the local spacing, the
+    best rate of a Q1 adaptive sequence) for the integrals: the geometric
+    term alone trusted a level of only 1.35× the nodes, F_D at λ = 1e-3
+    estimated 0.37 % against 0.39 % found by the 4× tighter run. order = 1/2
+    for H_min (``ORDER``): the nodal minimum in the outlet constriction
+    converges at first order in h (uniform grids, issue 11), and with
+    order 1 the estimate at λ = 1e-4 was 1.11× too small."""
     if len(values) < 2:
         return np.inf
     d1 = abs(values[-1] - values[-2])
     e_n = 0.0
     if nodes is not None:
-        grow = nodes[-1] / nodes[-2] - 1.0
+        grow = (nodes[-1] / nodes[-2]) ** order - 1.0
         e_n = d1 / grow if grow > 0 else np.inf
     if len(values) < 3:
         return max(d1 * R_ASSUMED / (1.0 - R_ASSUMED), e_n)
@@ -158,6 +165,14 @@ def _observables(pb, z, state):
     V = pb.film.flux_field(pb.pore_load(P)) if state.permeable else np.zeros(pb.grid.size)
     o = pb.observables.evaluate(P, H, V, state.R_over_h0)
     return {"H_min": o.H_min, "F_D": o.F_D, "F_L": o.F_L, "Q": o.Q}
+
+
+def _l2_change(pb, V, prev: Level) -> float:
+    """‖V − Π V_prev‖ / ‖V‖ in L2 on this level's grid (Π: exact Q1
+    interpolation of the previous level's field)."""
+    d = V - pb.grid.transfer_from(prev.grid) @ prev.V
+    M = pb.film.mass_matrix()
+    return float(np.sqrt(max(d @ (M @ d), 0.0) / max(V @ (M @ V), 1e-300)))
 
 
 def _refined(pb, z, tau, state):
@@ -230,13 +245,19 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 break
             pb, pc, z, r = pn, pcn, zn, rn
         obs = _observables(pb, z, state)
-        run.levels.append(Level(tau, pb.grid, obs, r.iterations, time.monotonic() - t0))
+        lev = Level(tau, pb.grid, obs, r.iterations, time.monotonic() - t0)
+        if state.permeable:
+            P, _ = pb.fields(z)
+            lev.V = pb.film.flux_field(pb.pore_load(P))
+            if run.levels:
+                lev.V_change = _l2_change(pb, lev.V, run.levels[-1])
+        run.levels.append(lev)
         LOG.debug("level %d (τ = %g): %d nodes, h_min %.3g, H_min %.6e", k, tau, pb.grid.size, pb.grid.h,
                   obs["H_min"])
         for key in OBSERVABLES:
             hist[key].append(obs[key])
         nodes = [L.grid.size for L in run.levels]
-        run.error_estimate = {key: estimate(hist[key], nodes) / max(abs(hist[key][-1]), 1e-300)
+        run.error_estimate = {key: estimate(hist[key], nodes, ORDER.get(key, 1.0)) / max(abs(hist[key][-1]), 1e-300)
                               if hist[key][-1] != 0 else 0.0 for key in OBSERVABLES}
         if k >= MIN_LEVELS - 1 and all(e <= accuracy for e in run.error_estimate.values()):
             run.accuracy_reached = True
