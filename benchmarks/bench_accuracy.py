@@ -1,7 +1,8 @@
 """Accuracy against run time: `solve(state, accuracy=REL)` (adaptive quadtree
 refinement) beside the uniform presets (not a test).
 
-For every target state of issue 11 it runs the adaptive solve at an accuracy
+For every target state of issue 11 (κ̄ = 0 and the permeable state near
+sticking, κ̄ = 2.07e-4, λ = 0.06) it runs the adaptive solve at an accuracy
 and at 4× tighter, each in a fresh process (cold = first solve, with form
 compilation; warm = the same solve again in that process; peak = the
 process's maximum resident memory), and checks that the tighter run lands
@@ -29,10 +30,11 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 OBS = ("H_min", "F_D", "F_L")
 
-# (λ, C_r, accuracy): the neutral-wall weak flows, then the strong-flow states of
-# the presets table (κ̄ = 0; κ̄ > 0 on quadtrees is not implemented)
-TARGETS = [(0.1, 0.0, 0.005), (0.1, 2.0, 0.005), (0.01, 0.0, 0.005), (0.01, 2.0, 0.005),
-           (1e-3, 0.0, 0.01), (1e-4, 0.0, 0.02)]
+# (λ, C_r, κ̄, accuracy): the strong-flow states of the presets table, the
+# neutral-wall weak flows, and the permeable state near sticking (pore flow by
+# the half-space DtN map on the refined film)
+TARGETS = [(0.1, 0.0, 0.0, 0.005), (0.1, 2.0, 0.0, 0.005), (0.01, 0.0, 0.0, 0.005), (0.01, 2.0, 0.0, 0.005),
+           (1e-3, 0.0, 0.0, 0.01), (1e-4, 0.0, 0.0, 0.02), (0.06, 0.0, 2.07e-4, 0.01)]
 MAX_TIME = 600          # per solve [s]: past it no further level is started (time_limit)
 CHECK_TIME = 600        # the 4× tighter check run: one (cold) solve within this budget
 NO_TIGHT: set = set()     # states whose 4× tighter check exceeds the budget (none since the nested boxes)
@@ -41,7 +43,7 @@ PRESETS = ("coarse", "default", "fine", "xfine")
 UNIFORM_STATES = [(1e-3, 0.0), (0.1, 0.0), (0.1, 2.0), (0.01, 0.0), (0.01, 2.0)]
 
 
-def worker(lam, Cr, acc, preset, repeat=2, max_time=MAX_TIME):
+def worker(lam, Cr, kappa, acc, preset, repeat=2, max_time=MAX_TIME):
     """One state in this process (twice: cold and warm; once: cold only):
     prints a JSON line."""
     import logging
@@ -54,12 +56,14 @@ def worker(lam, Cr, acc, preset, repeat=2, max_time=MAX_TIME):
         fem_slip.clear_cache()
         t = time.perf_counter()
         if preset:
-            r = fem_slip.solve(State(lam=lam, Cr=Cr), preset, SolverOptions(max_time=max_time))
+            r = fem_slip.solve(State(lam=lam, Cr=Cr, kappa=kappa), preset, SolverOptions(max_time=max_time))
         else:
-            r = fem_slip.solve(State(lam=lam, Cr=Cr), accuracy=acc, solver=SolverOptions(max_time=max_time))
+            r = fem_slip.solve(State(lam=lam, Cr=Cr, kappa=kappa), accuracy=acc,
+                               solver=SolverOptions(max_time=max_time))
         out[run] = time.perf_counter() - t
     out.update(status=r.report.status, converged=r.converged, mesh=r.mesh,
-               obs={k: getattr(r, k) for k in OBS} if r.converged else None,
+               obs={k: getattr(r, k) for k in OBS + ("Q",)} if r.converged else None,
+               V_change=None if r.accuracy is None else r.accuracy["levels"][-1].get("V_change"),
                estimate=r.error_estimate, reached=None if r.accuracy is None else r.accuracy["reached"],
                levels=None if r.accuracy is None else len(r.accuracy["levels"]),
                peak_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
@@ -70,10 +74,12 @@ RUNS = HERE / "results" / "accuracy_runs"    # one JSON per finished run: a reru
 FRESH = False
 
 
-def run(lam, Cr, acc=None, preset=None, repeat=2, max_time=MAX_TIME):
-    args = [sys.executable, __file__, "--worker", str(lam), str(Cr), str(acc or 0), preset or "",
+def run(lam, Cr, acc=None, preset=None, repeat=2, max_time=MAX_TIME, kappa=0.0):
+    args = [sys.executable, __file__, "--worker", str(lam), str(Cr), str(kappa), str(acc or 0), preset or "",
             str(repeat), str(max_time)]
-    key = RUNS / ("_".join(args[3:]).replace("/", "") + ".json")
+    # the key of κ̄ = 0 runs is the one before κ̄ was an argument (stored runs stay valid)
+    key = RUNS / ("_".join([args[3], args[4]] + args[6:]).replace("/", "") + (f"_k{kappa:g}" if kappa else "")
+                  + ".json")
     if key.exists() and not FRESH:
         return json.loads(key.read_text())
     p = subprocess.run(args, capture_output=True, text=True)
@@ -89,15 +95,17 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="the λ = 0.1 states only")
     ap.add_argument("--fresh", action="store_true", help="ignore the stored runs of results/accuracy_runs/")
-    ap.add_argument("--worker", nargs=6, help=argparse.SUPPRESS)
+    ap.add_argument("--worker", nargs=7, help=argparse.SUPPRESS)
     a = ap.parse_args()
     global FRESH
     FRESH = a.fresh
     if a.worker:
-        lam, Cr, acc, preset, repeat, max_time = a.worker
-        return worker(float(lam), float(Cr), float(acc), preset or None, int(repeat), float(max_time))
+        lam, Cr, kappa, acc, preset, repeat, max_time = a.worker
+        return worker(float(lam), float(Cr), float(kappa), float(acc), preset or None, int(repeat), float(max_time))
     print(stamp(__file__.split("/")[-1]))
     targets = [t for t in TARGETS if not a.quick or t[0] == 0.1]
+    perm = [t for t in targets if t[2] > 0]
+    targets = [t for t in targets if t[2] == 0]
     refs = {}
     print("Adaptive solves (κ̄ = 0). est: the run's estimated relative error; honest: the 4× tighter run "
           "lies within the estimate (|O_tight − O| ≤ est · |O| for H_min, F_D, F_L).\n")
@@ -105,7 +113,7 @@ def main():
           "| F_L | est F_L | cold [s] | warm [s] | peak [GB] | honest |")
     print("|" + "---|" * 18)
     rows = []
-    for lam, Cr, acc in targets:
+    for lam, Cr, _, acc in targets:
         pair = [run(lam, Cr, acc, repeat=1 if (lam, Cr) in COLD_ONLY else 2)]
         # "4× tighter" than what the first run achieved (it may overshoot its
         # request), so that the check run really goes deeper
@@ -131,6 +139,30 @@ def main():
                   f"| {o['F_L']:.5f} | {e['F_L']:.1e} | {r['cold']:.1f} | {_t(r['warm'])} | {r['peak_gb']:.2f} | {ok} |",
                   flush=True)
             rows.append(("adaptive", lam, Cr, acc_k, r))
+    if perm:
+        print("\nPermeable (pore flow by the half-space DtN map on the refined film). dV: relative L2 change "
+              "of the pore inflow V between the last two levels; honest as above, for H_min, F_D, F_L and Q.\n")
+        print("| λ | κ̄ | C_r | accuracy | status | reached | nodes | H_min | est H_min | Q | est Q | dV "
+              "| cold [s] | warm [s] | peak [GB] | honest |")
+        print("|" + "---|" * 16)
+    for lam, Cr, kappa, acc in perm:
+        first = run(lam, Cr, acc, kappa=kappa)
+        tight = min(acc, max(first["estimate"].values()) if first["converged"] else acc) / 4
+        pair = [first, run(lam, Cr, tight, repeat=1, max_time=CHECK_TIME, kappa=kappa)]
+        for k, r in enumerate(pair):
+            ok = ""
+            if k == 0 and r["converged"] and pair[1]["converged"]:
+                ratios = [abs(pair[1]["obs"][o] - r["obs"][o]) / (r["estimate"][o] * abs(r["obs"][o]))
+                          for o in OBS + ("Q",)]
+                ok = ("yes" if max(ratios) <= 1 else "no") + f" ({max(ratios):.2f})"
+            if not r["converged"]:
+                print(f"| {lam:g} | {kappa:g} | {Cr:g} | {(acc, tight)[k]:g} | {r['status']} |" + " |" * 11)
+                continue
+            o, e = r["obs"], r["estimate"]
+            dv = "–" if r.get("V_change") is None else f"{r['V_change']:.3f}"
+            print(f"| {lam:g} | {kappa:g} | {Cr:g} | {(acc, tight)[k]:g} | {r['status']} | {r['reached']} "
+                  f"| {r['mesh']['nodes']} | {o['H_min']:.6e} | {e['H_min']:.1e} | {o['Q']:.6e} | {e['Q']:.1e} "
+                  f"| {dv} | {r['cold']:.1f} | {_t(r['warm'])} | {r['peak_gb']:.2f} | {ok} |", flush=True)
     print("\nUniform presets on the same states; error: relative to the 4× tighter adaptive run (the reference).\n")
     print("| λ | C_r | grid | nodes | status | H_min | error H_min | error F_D | error F_L | warm [s] | peak [GB] |")
     print("|" + "---|" * 11)
