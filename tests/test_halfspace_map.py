@@ -21,13 +21,14 @@ def dipole(X, Y):
     return (1 + r2) ** -1.5, (2 - r2) / (1 + r2) ** 2.5
 
 
-def _dtn_error(grid, inside=None):
+def _dtn_error(grid, inside=None, outside=0.0):
     X, Y = (np.ravel(a) for a in grid.XY)
     P, exact = dipole(X, Y)
     m = DarcyHalfSpace(grid, extend=4.0, exterior=lambda x, y: dipole(x, y)[0])
     from fem_slip.model.film import FilmProblem
     V = FilmProblem(grid).flux_field(m.D @ P + m.d0)
-    inner = (np.abs(X) < 2) & (Y < 2) if inside is None else np.hypot(X, Y) < inside
+    rho = np.hypot(X, Y)
+    inner = (np.abs(X) < 2) & (Y < 2) if inside is None else (rho < inside) & (rho >= outside)
     return np.abs(V - exact)[inner].max()
 
 
@@ -45,11 +46,10 @@ def test_dtn_of_an_exact_harmonic_extension_converges(order):
 def test_quadtree_map_is_the_uniform_one_and_converges_on_refinement():
     """An unrefined quadtree gives the uniform grid's map (same Q1 space); a
     quadtree refined twice over the disc ρ < 1.5 is ≈ 16× more accurate inside
-    ρ < 1 than its root (measured 0.138 → 0.0098). At the level transitions
-    the nodal V = b/m has a first-order local error (0.056 there, measured:
-    the hanging vertices carry interpolated, not exact, potentials); the
-    load b enters the film equations in weak form, where it does not spoil
-    convergence (docs/refinement.md)."""
+    ρ < 1 than its root (measured 0.138 → 0.0098), and accurate across its
+    level transitions (measured 3.4e-3 at 1 < ρ < 2: the potentials at the
+    hanging vertices are the exact ones; interpolated from the edges' ends
+    they gave 0.056 there)."""
     X, Y = FilmGrid(3.0, 16).XY
     u = DarcyHalfSpace(FilmGrid(3.0, 16))
     q = DarcyHalfSpace(QuadGrid.uniform(3.0, 16))
@@ -61,6 +61,8 @@ def test_quadtree_map_is_the_uniform_one_and_converges_on_refinement():
         g = g.refine(np.hypot(-g.L + (g.ii + 0.5) * s, (g.jj + 0.5) * s) < 1.5)
     e_root, e_ref = _dtn_error(QuadGrid.uniform(3.0, 16), 1.0), _dtn_error(g, 1.0)
     assert e_ref < e_root / 8, f"refined twice: error {e_root:.1e} → {e_ref:.1e} (expected ≈ 16×)"
+    e_ring = _dtn_error(g, 2.2, 1.0)
+    assert e_ring < 6e-3, f"error {e_ring:.1e} at 1 ≤ ρ < 2.2 (the level transitions)"
 
 
 def test_agrees_with_the_half_space_bem():

@@ -313,12 +313,17 @@ class LatticeElastic:
         self._shape = lat.shape
         self._bnodes, self._strip = self._strip_field()
 
-    def apply(self, q, strip: bool = True) -> np.ndarray:
+    def apply(self, q, strip: bool = True, at: str = "nodes") -> np.ndarray:
         """Deflection at the nodes for nodal loads q (flat, node order);
         strip=False keeps the boundary hats' outside strip (the integral over
-        the lattice hats, as on the uniform presets)."""
+        the lattice hats, as on the uniform presets); at="vertices" (with
+        strip=False): at every vertex, hanging ones included."""
         q = np.ravel(q)
         ql = (self._Pi @ q).reshape(self._shape)
+        if at == "vertices":
+            if strip:
+                raise ValueError("at='vertices' is available with strip=False only")
+            return self.op.apply(ql).ravel()[self.grid.vertex_lattice_index]
         out = self.op.apply(ql).ravel()[self._S]
         return out - self._strip(q[self._bnodes]) if strip else out
 

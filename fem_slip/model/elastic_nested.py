@@ -211,7 +211,8 @@ class NestedElastic(LatticeElastic):
                             for l in range(1, D + 1)]
         # the near load's hats reach one coarse cell beyond N: its prolongation lives on N.grow(1)
         self._B = [None] + [BoxConvolution(N[l].grow(1).fine(), X[l], self.h_level(l)) for l in range(1, D + 1)]
-        self._out = self._assign(grid, X)
+        self._out = self._assign(grid._vertices[0][grid._constraints[2]], grid.n0, X)
+        self._out_vertices = None          # the same for all vertices, built on first need
         # the outside strip's field, exact at the root nodes; finer levels get
         # it with the far field (it lies ≥ 3 root cells from their targets)
         bxy, self._C0 = _root_strip(grid.L, grid.n0)
@@ -284,11 +285,11 @@ class NestedElastic(LatticeElastic):
         return inside, self.grid.interpolation(-self.grid.L + I[inside] * h, J[inside] * h)
 
     @staticmethod
-    def _assign(grid, X):
-        """Per level: (node ids, flat index into the level's target array),
-        each node at the finest level whose target box holds it."""
-        v = grid._vertices[0][grid._constraints[2]]               # integer coords, unit h0 / 2^MAX_LEVEL
-        level = np.zeros(grid.size, int)
+    def _assign(v, n0, X):
+        """Per level: (point ids, flat index into the level's target array),
+        each point (integer coordinates v, unit h0 / 2^MAX_LEVEL: nodes or
+        vertices) at the finest level whose target box holds it."""
+        level = np.zeros(v.shape[0], int)
         for l in range(1, len(X)):
             s = 2 ** (MAX_LEVEL - l)
             on = (v[:, 0] % s == 0) & (v[:, 1] % s == 0)
@@ -300,7 +301,7 @@ class NestedElastic(LatticeElastic):
             ids = np.flatnonzero(level == l)
             s = 2 ** (MAX_LEVEL - l)
             i, j = v[ids, 0] // s, v[ids, 1] // s
-            b = X[l] if l else Box(0, 2 * grid.n0, grid.n0)
+            b = X[l] if l else Box(0, 2 * n0, n0)
             out.append((ids, (i - b.i0) * b.shape[1] + j))
         return out
 
@@ -311,10 +312,17 @@ class NestedElastic(LatticeElastic):
         return (2 * r.nx) * (4 * r.ny) + sum(a.points + b.points for a, b in zip(self._A[1:], self._B[1:]))
 
     # -- the product ---------------------------------------------------------------
-    def apply(self, q, strip: bool = True) -> np.ndarray:
-        """Deflection at the nodes for nodal loads q (flat, node order);
+    def apply(self, q, strip: bool = True, at: str = "nodes") -> np.ndarray:
+        """Deflection at the nodes (at="vertices": at every vertex, hanging
+        ones included — exact there too) for nodal loads q (flat, node order);
         strip=False keeps the root boundary hats' outside strip."""
         q = np.ravel(q)
+        if at == "vertices":
+            if self._out_vertices is None:
+                self._out_vertices = self._assign(self.grid._vertices[0], self.grid.n0, self._X)
+            assign = self._out_vertices
+        else:
+            assign = self._out
         D, G, S, X, N, Db = self.depth, self._G, self._S, self._X, self._N, self._data
         I = []
         for (pos, P), b in zip(self._Pi, Db):
@@ -328,13 +336,13 @@ class NestedElastic(LatticeElastic):
                 g += G[l].embed(c[l + 1], G[l + 1].coarse().grow(CPAD))
             c[l] = restrict(g, G[l])
             r[l] = S[l].embed(g, G[l]) - prolong(c[l])
-        out = np.empty(q.size)
+        out = np.empty(sum(ids.size for ids, _ in assign))
         lam = Db[0].sub(I[0], self._root_box) + self._root_box.embed(c[1], G[1].coarse().grow(CPAD))
         W = self.op0.apply(lam)
         if strip:
             W = W - (self._C0 @ q[self._bnodes]).reshape(lam.shape)
         Xp = self._root_box
-        ids, k = self._out[0]
+        ids, k = assign[0]
         out[ids] = W.ravel()[k]
         for l in range(1, D + 1):                                  # fields, coarse to fine
             near = Db[l - 1].sub(I[l - 1], N[l]) + N[l].embed(c[l], G[l].coarse().grow(CPAD))
@@ -344,6 +352,6 @@ class NestedElastic(LatticeElastic):
             src = prolong(Ng.embed(near, N[l])) + Ng.fine().embed(r[l], S[l])
             W = interp6(F, X[l].coarse().shape) + self._B[l](src)
             Xp = X[l]
-            ids, k = self._out[l]
+            ids, k = assign[l]
             out[ids] = W.ravel()[k]
         return out

@@ -79,6 +79,7 @@ class FilmProblem:
             # Z: node values → dof values (hanging dofs interpolated); matrices
             # and residuals go back by Zᵀ (the conforming Q1 space's basis)
             E = sp.csr_matrix((np.ones(nd), (np.arange(nd), vertex_of_dof)), shape=(nd, nv))
+            self._E = E
             self._Z = (E @ g.T).tocsr()
             self._perm = self._Z.T.tocsr()
             self.node_of_dof = None
@@ -140,6 +141,18 @@ class FilmProblem:
             u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
             self._stiffness = self._to_grid(fx.assemble_csr(fx.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx)))
         return self._stiffness
+
+    def stiffness_vertex_matrix(self) -> sp.csr_matrix:
+        """Quadtree only: (nodes × vertices) Zᵀ A E — the stiffness applied to
+        a field given by its values at every vertex (hanging ones included),
+        Q1 on each leaf: ∫ ∇φ_j · ∇(I_leaf u) for the conforming basis φ_j."""
+        if self._Z is None:
+            raise ValueError("stiffness_vertex_matrix: a quadtree grid only")
+        if not hasattr(self, "_stiffness_v"):
+            u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
+            A = fx.assemble_csr(fx.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx))
+            self._stiffness_v = (self._Z.T @ A @ self._E).tocsr()
+        return self._stiffness_v
 
     def flux_field(self, load):
         """Nodal field v from a load vector b_i = ∫ v φ_i by the lumped mass,

@@ -64,22 +64,33 @@ class DarcyHalfSpace:
         self.S = ((film.stiffness_matrix() - _boundary_flux(grid, root)) / (2 * np.pi)).tocsr()
         if isinstance(grid, FilmGrid):
             op = SymmetricElasticOperator(grid.nx, grid.ny, grid.h)
-            self._plane = lambda P: op.apply(np.reshape(P, grid.shape)).ravel()
-            self._dense_K = op.dense
+            X, Y = (np.ravel(a) for a in grid.XY)
+            self.d0 = self.S @ self._exterior_field(root, extend, X, Y)
+            self.D = self.S @ op.dense()
         else:
-            el = elastic if elastic is not None else (
+            # the potential at every vertex, hanging ones included (exact
+            # there, not interpolated from the edge's ends: that made the
+            # nodal V first-order wrong at level transitions), and the
+            # stiffness of the leaf-wise Q1 interpolant of it
+            self._elastic = elastic if elastic is not None else (
                 NestedElastic(grid) if NestedElastic.applicable(grid) else LatticeElastic(grid))
-            self._plane = lambda P: el.apply(P, strip=False)
-            self._dense_K = None
-            self._elastic = el
-        self.d0 = self.S @ self._exterior_field(root, extend)
-        self.D = (self.S @ self._dense_K()) if self._dense_K is not None else _Operator(self)
+            self._Sv = (film.stiffness_vertex_matrix() / (2 * np.pi)).tocsr()
+            self._Bn = (_boundary_flux(grid, root) / (2 * np.pi)).tocsr()
+            self._node_vertex = grid._constraints[2]
+            vx, vy = grid.vertex_xy.T
+            self.d0 = self._vertex_load(self._exterior_field(root, extend, vx, vy))
+            self.D = _Operator(self)
         self.info = DarcyInfo("halfspace", "halfspace", None, None, None, grid.size, 0, 0,
                               time.perf_counter() - t0)
 
+    def _vertex_load(self, u_v):
+        return self._Sv @ u_v - self._Bn @ u_v[self._node_vertex]
+
     def apply(self, P) -> np.ndarray:
         """D P (nodal film pressure → the map's load, without the factor c)."""
-        return self.S @ self._plane(np.ravel(P))
+        if isinstance(self.D, np.ndarray):
+            return self.D @ np.ravel(P)
+        return self._vertex_load(self._elastic.apply(np.ravel(P), strip=False, at="vertices"))
 
     def near(self, w: int = 1) -> sp.csr_matrix:
         """A sparse approximation of D for preconditioners: S times K's near field."""
@@ -87,9 +98,10 @@ class DarcyHalfSpace:
             return sp.csr_matrix(self.D)
         return (self.S @ self._elastic.near(w)).tocsr()
 
-    def _exterior_field(self, root: FilmGrid, extend: float) -> np.ndarray:
-        """u_out at the grid's nodes: the field of the outer pressure's root-lattice
-        hats outside Ω₂, on a lattice extended to `extend` · L."""
+    def _exterior_field(self, root: FilmGrid, extend: float, X, Y) -> np.ndarray:
+        """u_out at the points (X, Y) of Ω₂: the field of the outer pressure's
+        root-lattice hats outside Ω₂, on a lattice extended to `extend` · L
+        (exact at root nodes, 6-point interpolated elsewhere)."""
         ne = int(round(extend * root.n))
         ext = FilmGrid(root.h * ne, ne, symmetric=True, name="halfspace-extended")
         Xe, Ye = ext.XY
@@ -98,14 +110,10 @@ class DarcyHalfSpace:
         u = SymmetricElasticOperator(ext.nx, ext.ny, ext.h).apply(p)
         off = ne - root.n
         u_root = u[off:off + root.nx, : root.ny]            # the field at the root nodes
-        g = self.grid
-        if g is root:
-            return u_root.ravel()
-        X, Y = g.XY
         i = np.rint((X + root.L) / root.h).astype(int)
         j = np.rint(Y / root.h).astype(int)
         on_root = (np.abs(X - (-root.L + i * root.h)) < 1e-9 * root.L) & (np.abs(Y - j * root.h) < 1e-9 * root.L)
-        out = np.empty(g.size)
+        out = np.empty(X.size)
         out[on_root] = u_root[i[on_root], j[on_root]]
         rest = ~on_root
         if rest.any():
