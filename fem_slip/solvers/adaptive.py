@@ -70,6 +70,7 @@ MAX_NODES = 400_000
 # λ = 1e-3, accuracy 0.0025); its effect on the observables is measured in
 # docs/refinement.md
 OUTER_BAND = 0.75
+PATH_STEP = np.log(4.0)  # first continuation step in log λ (×1.5 after easy steps; ×2 instead: λ = 1e-3 3.5 s slower)
 PATH_ADAPT = 1         # re-refinements after each continuation step
 MIN_STEP = 1e-3        # smallest continuation step in log λ
 OBSERVABLES = ("H_min", "F_D", "F_L", "Q")
@@ -283,7 +284,7 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
     if not r.converged:
         rep.status, rep.residual = r.status, r.residual
         return z, pb, pc, False
-    cur, step = lam0, np.log(2.0)
+    cur, step = lam0, PATH_STEP
     target = np.log(state.lam)
     while True:
         # adapt at the current λ (PATH_ADAPT times at most, or until nothing is marked)
