@@ -273,11 +273,16 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
 
 
 def _path(sv, pb, pc, state, rep, lam_start, run):
-    """Continuation in log λ from λ0 = max(lam_start, λ) down (or up) to λ,
-    re-refining the mesh (threshold TAU_PATH) after every converged step.
-    Returns (z, problem, its preconditioner, reached); the problem is at
-    `state` exactly when reached."""
-    lam0 = max(lam_start, state.lam) if state.lam < 1.0 else 1.0
+    """Continuation in log λ from λ0 down (or up) to λ, re-refining the mesh
+    (threshold TAU_PATH) after every converged step: λ0 = lam_start below it;
+    4λ (at most 1) when the root failed at λ itself — a permeable particle
+    near its sticking point, whose outlet gap the root cannot resolve;
+    1 above 1. Returns (z, problem, its preconditioner, reached); the problem
+    is at `state` exactly when reached."""
+    if state.lam < lam_start:
+        lam0 = lam_start
+    else:
+        lam0 = min(1.0, 4.0 * state.lam) if state.lam < 1.0 else 1.0
     s0 = state.with_(lam=lam0)
     pb.set_state(s0)
     z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
