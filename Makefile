@@ -47,6 +47,7 @@ bench: setup
 	$(PY) benchmarks/bench_sticking.py | tee benchmarks/results/sticking.md
 	$(PY) benchmarks/bench_critical_branches.py | tee benchmarks/results/critical_branches.md
 	$(PY) benchmarks/bench_accuracy.py | tee benchmarks/results/accuracy.md
+	$(PY) benchmarks/bench_sticking_refined.py | tee benchmarks/results/sticking_refined.md
 	$(PY) benchmarks/update_docs.py
 
 clean:
