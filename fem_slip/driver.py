@@ -310,7 +310,8 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
     accuracy  instead of a grid: refine locally (quadtree over `default`,
             ``solvers.adaptive``) until the estimated relative error of H_min,
             F_D, F_L and Q is ≤ accuracy (0 < accuracy < 1); the result carries
-            ``error_estimate`` and ``mesh``. Impermeable particles (κ̄ = 0) only.
+            ``error_estimate`` and ``mesh``. κ̄ > 0: pore flow by the
+            half-space DtN map (``model.porous.halfspace_map``; `pore` unused).
     solver  ``SolverOptions`` (Newton by default; Picard as the published baseline)
     pore    ``PoreFlowOptions`` of the pore-flow map (used for κ̄ > 0 only: an
             impermeable state does no 3D work)
@@ -456,7 +457,7 @@ def _result(problem, state, z, report, wall, dmap) -> Result:
     s = problem.state
     P_r = repulsion.pressure(H, s.Cr, s.Lr)
     U_Z = problem.deflection(P, H)
-    V = problem.film.flux_field(problem.pore_load(P)) if s.permeable else 0.0 * P
+    V = problem.pore_inflow(P)
     obs = problem.observables.evaluate(P, H, V, s.R_over_h0)
     shape = problem.grid.shape
     return Result(state=state, grid=problem.grid, report=report, observables=obs,

@@ -35,17 +35,11 @@ import scipy.sparse as sp
 from ..analytic import hertz_load
 from ..params import State
 from . import repulsion
-from .elastic import ElasticOperator, LatticeElastic, SymmetricElasticOperator
-from .elastic_nested import NestedElastic
+from .elastic import ElasticOperator, SymmetricElasticOperator
+from .elastic_nested import quadtree_elastic
 from .film import FilmProblem, boundary_pressure, rigid_gap
 from .grid import FilmGrid
 from .observables import ObservableForms
-
-
-# finest-lattice size (nodes) above which a quadtree's deflection uses nested
-# boxes: the exact lattice FFT costs ~20 ms per product there and grows with
-# the finest lattice, not with the nodes
-NESTED_ABOVE = 0
 
 
 class FilmBlocks(NamedTuple):
@@ -70,12 +64,11 @@ class CoupledProblem:
             self.elastic = Op(grid.nx, grid.ny, grid.h)
             self.h2 = grid.h**2          # residual scale: r_P = F / h², pointwise
         else:
-            # a quadtree: the exact convolution on the finest lattice while
-            # that is cheap, nested lattice boxes beyond (O(N) per product,
-            # relative error ~1e-6: model/elastic_nested.py); each node's
-            # residual scaled by its own finest adjacent cell (point-wise units)
-            nested = grid.lattice.size > NESTED_ABOVE and NestedElastic.applicable(grid)
-            self.elastic = NestedElastic(grid) if nested else LatticeElastic(grid)
+            # a quadtree: nested lattice boxes where they apply (O(N) per
+            # product, relative error ~1e-6: model/elastic_nested.py), the
+            # exact whole-lattice FFT otherwise; each node's residual scaled by
+            # its own finest adjacent cell (point-wise units)
+            self.elastic = quadtree_elastic(grid)
             self.h2 = grid.node_spacing[grid.free] ** 2
         X, Y = grid.XY
         self.H_rigid = rigid_gap(X, Y).ravel()
@@ -150,6 +143,13 @@ class CoupledProblem:
         self._need_map()
         return _SumOperator(A, self._D_ff, self.pore_scale)
 
+    def pore_inflow(self, P):
+        """Nodal pore inflow V for film pressure P (the load by the lumped
+        mass, ``FilmProblem.flux_field``; zeros for κ̄ = 0)."""
+        if not self.state.permeable:
+            return np.zeros(self.grid.size)
+        return self.film.flux_field(self.pore_load(P))
+
     def pore_load(self, P):
         """b_j = ∫ V φ_j for film pressure P (zeros for κ̄ = 0: no 3D work)."""
         if not self.state.permeable:
@@ -191,9 +191,7 @@ class CoupledProblem:
         return repulsion.pressure(H, s.Cr, s.Lr) if s.repulsive else np.zeros(np.shape(H))
 
     def deflection(self, P, H=None):
-        s = self.state
-        q = s.lam * P + (repulsion.pressure(H, s.Cr, s.Lr) if s.repulsive else 0.0)
-        return self.elastic_apply(q)
+        return self.elastic_apply(self.state.lam * P + self.repulsive_load(H))
 
     def fields(self, z):
         """(P, H) nodal arrays for the unknown vector z."""

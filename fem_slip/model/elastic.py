@@ -338,7 +338,8 @@ class LatticeElastic:
         g = self.grid
         X, Y = g.XY
         if not g.symmetric:
-            return self._strip_correction(width)[0], (lambda qb, C=self._strip_correction(width)[1]: C @ qb)
+            bnodes, C = self._strip_correction(width)
+            return bnodes, C.__matmul__
         root = g.root
         d = np.minimum(g.L - np.abs(X), g.L - Y)
         near = np.flatnonzero(d < STRIP_EXACT * root.h)

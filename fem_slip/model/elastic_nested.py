@@ -51,7 +51,6 @@ from .quadtree import MAX_LEVEL, QuadGrid
 
 MARGIN = 4          # target box beyond a level's sources, coarse cells
 NEAR = 8            # exactly convolved load beyond a level's targets, coarse cells
-QUADRUPOLE = True   # the Laplacian term of the coarse load (measured: see the tests)
 CPAD = 2            # support growth of the coarse load: 1 (R) + 1 (Laplacian), coarse cells
 # 6-point midpoint interpolation weights (exact for quintics)
 _W6 = np.array([3.0, -25.0, 150.0, 150.0, -25.0, 3.0]) / 256.0
@@ -118,7 +117,6 @@ class BoxConvolution:
         self._shape = (next_fast_len(a.size, real=True), next_fast_len(b.size, real=True))
         self._khat = rfft2(h * unit_kernel(a[:, None], b[None, :]), s=self._shape, workers=FFT_WORKERS)
         self._cut = (slice(nis - 1, nis - 1 + nit), slice(2 * njs - 2, 2 * njs - 2 + njt))
-        self.points = self._shape[0] * self._shape[1]
 
     def __call__(self, f: np.ndarray) -> np.ndarray:
         full = np.concatenate([f[:, :0:-1], f], axis=1)
@@ -154,7 +152,7 @@ def restrict(g: np.ndarray, box: Box) -> np.ndarray:
     p = np.pad(c, 1)
     p[:, 0] = p[:, 2]
     lap = p[2:, 1:-1] + p[:-2, 1:-1] + p[1:-1, 2:] + p[1:-1, :-2] - 4.0 * c
-    return c - lap / 8.0 if QUADRUPOLE else c
+    return c - lap / 8.0
 
 
 def _mid6(F: np.ndarray, m: int) -> np.ndarray:
@@ -174,6 +172,14 @@ def interp6(F: np.ndarray, n: tuple[int, int]) -> np.ndarray:
     return _mid6(F.T, n[1]).T
 
 
+def quadtree_elastic(grid):
+    """The deflection operator of a quadtree: nested boxes where they apply
+    (``NestedElastic.applicable``; its boxes computed once), else the exact
+    whole-lattice FFT (``LatticeElastic``)."""
+    boxes = NestedElastic._boxes(grid, MARGIN, NEAR) if grid.symmetric and grid.depth > 0 else None
+    return LatticeElastic(grid) if boxes is None else NestedElastic(grid, boxes=boxes)
+
+
 @functools.lru_cache(maxsize=4)
 def _root_strip(L: float, n0: int):
     """(boundary node coordinates, root nodes × boundary nodes): the outside
@@ -189,12 +195,13 @@ class NestedElastic(LatticeElastic):
     """(E) on a quadtree by nested lattice boxes (module docstring); the same
     interface as ``LatticeElastic`` (`apply`, `near`, `dense`)."""
 
-    def __init__(self, grid, margin: int = MARGIN, near: int = NEAR):
-        boxes = self._boxes(grid, margin, near) if grid.symmetric and grid.depth > 0 else None
+    def __init__(self, grid, margin: int = MARGIN, near: int = NEAR, boxes=None):
+        """boxes: ``_boxes(grid, margin, near)`` if already computed."""
+        if boxes is None and grid.symmetric and grid.depth > 0:
+            boxes = self._boxes(grid, margin, near)
         if boxes is None:
             raise ValueError("NestedElastic needs a symmetric refined quadtree with its refinement away from ∂Ω₂")
         self.grid = grid
-        self.margin, self.near_cells = margin, near
         D = grid.depth
         self.depth = D
         G, S, X, N = boxes
@@ -304,12 +311,6 @@ class NestedElastic(LatticeElastic):
             b = X[l] if l else Box(0, 2 * n0, n0)
             out.append((ids, (i - b.i0) * b.shape[1] + j))
         return out
-
-    @property
-    def fft_points(self) -> int:
-        """FFT points per product, all levels (the cost measure)."""
-        r = self.grid.root
-        return (2 * r.nx) * (4 * r.ny) + sum(a.points + b.points for a, b in zip(self._A[1:], self._B[1:]))
 
     # -- the product ---------------------------------------------------------------
     def apply(self, q, strip: bool = True, at: str = "nodes") -> np.ndarray:

@@ -135,12 +135,16 @@ class FilmProblem:
             self._mass = self._to_grid(fx.assemble_csr(fx.compile_form(u * v * ufl.dx)))
         return self._mass
 
-    def stiffness_matrix(self) -> sp.csr_matrix:
-        """Q1 stiffness matrix ∫ ∇φ_i · ∇φ_j (grid order), assembled once."""
-        if not hasattr(self, "_stiffness"):
+    def _dof_stiffness(self) -> sp.csr_matrix:
+        """∫ ∇ψ_a · ∇ψ_b over the dofs of the FE space, assembled once."""
+        if not hasattr(self, "_stiffness_dof"):
             u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
-            self._stiffness = self._to_grid(fx.assemble_csr(fx.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx)))
-        return self._stiffness
+            self._stiffness_dof = fx.assemble_csr(fx.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx))
+        return self._stiffness_dof
+
+    def stiffness_matrix(self) -> sp.csr_matrix:
+        """Q1 stiffness matrix ∫ ∇φ_i · ∇φ_j (grid order)."""
+        return self._to_grid(self._dof_stiffness())
 
     def stiffness_vertex_matrix(self) -> sp.csr_matrix:
         """Quadtree only: (nodes × vertices) Zᵀ A E — the stiffness applied to
@@ -148,11 +152,7 @@ class FilmProblem:
         Q1 on each leaf: ∫ ∇φ_j · ∇(I_leaf u) for the conforming basis φ_j."""
         if self._Z is None:
             raise ValueError("stiffness_vertex_matrix: a quadtree grid only")
-        if not hasattr(self, "_stiffness_v"):
-            u, v = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
-            A = fx.assemble_csr(fx.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx))
-            self._stiffness_v = (self._Z.T @ A @ self._E).tocsr()
-        return self._stiffness_v
+        return (self._Z.T @ self._dof_stiffness() @ self._E).tocsr()
 
     def flux_field(self, load):
         """Nodal field v from a load vector b_i = ∫ v φ_i by the lumped mass,

@@ -162,10 +162,11 @@ class _Solver:
 
 
 def _observables(pb, z, state):
+    """(H_min, F_D, F_L, Q as a dict, the nodal pore inflow V)."""
     P, H = pb.fields(z)
-    V = pb.film.flux_field(pb.pore_load(P)) if state.permeable else np.zeros(pb.grid.size)
+    V = pb.pore_inflow(P)
     o = pb.observables.evaluate(P, H, V, state.R_over_h0)
-    return {"H_min": o.H_min, "F_D": o.F_D, "F_L": o.F_L, "Q": o.Q}
+    return {"H_min": o.H_min, "F_D": o.F_D, "F_L": o.F_L, "Q": o.Q}, V
 
 
 def _l2_change(pb, V, prev: Level) -> float:
@@ -245,11 +246,10 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 rep.message = f"level {k} ({gn.size} nodes) did not converge: {rn.status}"
                 break
             pb, pc, z, r = pn, pcn, zn, rn
-        obs = _observables(pb, z, state)
+        obs, V = _observables(pb, z, state)
         lev = Level(tau, pb.grid, obs, r.iterations, time.monotonic() - t0)
         if state.permeable:
-            P, _ = pb.fields(z)
-            lev.V = pb.film.flux_field(pb.pore_load(P))
+            lev.V = V
             if run.levels:
                 lev.V_change = _l2_change(pb, lev.V, run.levels[-1])
         run.levels.append(lev)

@@ -36,8 +36,8 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from ..elastic import LatticeElastic, SymmetricElasticOperator, lagrange6
-from ..elastic_nested import NestedElastic
+from ..elastic import SymmetricElasticOperator, lagrange6
+from ..elastic_nested import quadtree_elastic
 from ..film import FilmProblem
 from ..grid import FilmGrid
 from .base import DarcyInfo, outer_pressure
@@ -61,7 +61,8 @@ class DarcyHalfSpace:
         root = grid if isinstance(grid, FilmGrid) else grid.root
         # ∫ φ_j (−Δu) = ∫ ∇φ_j·∇u − ∮ φ_j ∂u/∂n: the boundary term matters at
         # the Dirichlet nodes only (V and Q there), not in the film equations
-        self.S = ((film.stiffness_matrix() - _boundary_flux(grid, root)) / (2 * np.pi)).tocsr()
+        Bn = _boundary_flux(grid, root)
+        self.S = ((film.stiffness_matrix() - Bn) / (2 * np.pi)).tocsr()
         if isinstance(grid, FilmGrid):
             op = SymmetricElasticOperator(grid.nx, grid.ny, grid.h)
             X, Y = (np.ravel(a) for a in grid.XY)
@@ -72,10 +73,9 @@ class DarcyHalfSpace:
             # there, not interpolated from the edge's ends: that made the
             # nodal V first-order wrong at level transitions), and the
             # stiffness of the leaf-wise Q1 interpolant of it
-            self._elastic = elastic if elastic is not None else (
-                NestedElastic(grid) if NestedElastic.applicable(grid) else LatticeElastic(grid))
+            self._elastic = elastic if elastic is not None else quadtree_elastic(grid)
             self._Sv = (film.stiffness_vertex_matrix() / (2 * np.pi)).tocsr()
-            self._Bn = (_boundary_flux(grid, root) / (2 * np.pi)).tocsr()
+            self._Bn = (Bn / (2 * np.pi)).tocsr()
             self._node_vertex = grid._constraints[2]
             vx, vy = grid.vertex_xy.T
             self.d0 = self._vertex_load(self._exterior_field(root, extend, vx, vy))
@@ -110,9 +110,7 @@ class DarcyHalfSpace:
         u = SymmetricElasticOperator(ext.nx, ext.ny, ext.h).apply(p)
         off = ne - root.n
         u_root = u[off:off + root.nx, : root.ny]            # the field at the root nodes
-        i = np.rint((X + root.L) / root.h).astype(int)
-        j = np.rint(Y / root.h).astype(int)
-        on_root = (np.abs(X - (-root.L + i * root.h)) < 1e-9 * root.L) & (np.abs(Y - j * root.h) < 1e-9 * root.L)
+        i, j, on_root = _root_index(root, X, Y)
         out = np.empty(X.size)
         out[on_root] = u_root[i[on_root], j[on_root]]
         rest = ~on_root
@@ -124,19 +122,25 @@ class DarcyHalfSpace:
         return out
 
 
+def _root_index(root: FilmGrid, X, Y):
+    """(i, j, on): the nearest root-node indices of the points (X, Y) and
+    whether the points are root nodes."""
+    i = np.rint((X + root.L) / root.h).astype(int)
+    j = np.rint(Y / root.h).astype(int)
+    on = (np.abs(X - (-root.L + i * root.h)) < 1e-9 * root.L) & (np.abs(Y - j * root.h) < 1e-9 * root.L)
+    return i, j, on
+
+
 def _boundary_flux(grid, root: FilmGrid) -> sp.csr_matrix:
     """(N × N) u ↦ ∮_{∂Ω₂} φ_j ∂u/∂n ds on the outer boundary (X = ±L, Y = L;
     the symmetry line carries ∂u/∂Y = 0): one-sided second-order normal
     differences (3u_b − 4u_{b−1} + u_{b−2})/(2h) at the boundary nodes (root
     spacing there: the outer band is never refined) and the consistent 1D
     mass of the boundary hats."""
-    X, Y = grid.XY
-    X, Y = np.ravel(X), np.ravel(Y)
-    h, L = root.h, root.L
+    X, Y = (np.ravel(a) for a in grid.XY)
+    h = root.h
     key = {}
-    ii = np.rint((X + L) / h).astype(int)
-    jj = np.rint(Y / h).astype(int)
-    on = (np.abs(X - (-L + ii * h)) < 1e-9 * L) & (np.abs(Y - jj * h) < 1e-9 * L)
+    ii, jj, on = _root_index(root, X, Y)
     for k in np.flatnonzero(on):
         key[(ii[k], jj[k])] = k
     nx, ny = root.nx - 1, root.ny - 1                     # last indices
