@@ -159,9 +159,8 @@ def test_film_manufactured_solution_on_refined_meshes(order):
 # -- the coupled problem -------------------------------------------------------------
 @pytest.mark.parametrize("Cr,kappa", [(0.0, 0.0), (2.0, 0.0), (0.0, 2.07e-3), (2.0, 2.07e-3)])
 def test_jacobian_matches_finite_differences_on_a_refined_mesh(Cr, kappa):
-    """All blocks (film, gap, repulsion, pore flow by the half-space map)
-    against central differences; the dense Jacobian where the pore-flow map
-    has a dense block (κ̄ = 0 here: on a quadtree the map is an operator)."""
+    """All blocks (film, gap, repulsion, pore flow by the half-space map),
+    matrix-free and dense, against central differences."""
     from fem_slip.model.porous.halfspace_map import DarcyHalfSpace
     g = ring_grid(L=3.0, n0=6 if not kappa else 12, levels=2)   # refinement ≥ 3 root cells from ∂Ω₂
     pb = CoupledProblem(g)
@@ -177,11 +176,7 @@ def test_jacobian_matches_finite_differences_on_a_refined_mesh(Cr, kappa):
     mv, _ = pb.jacobian_operator(z)
     scale = np.abs(fd).max()
     assert np.abs(mv(v) - fd).max() < 1e-6 * scale, "matrix-free Jacobian differs from finite differences"
-    if not kappa:
-        assert np.abs(pb.jacobian(z) @ v - fd).max() < 1e-6 * scale, "dense Jacobian differs from finite differences"
-    else:
-        with pytest.raises(NotImplementedError, match="operator"):
-            pb.pore_block()
+    assert np.abs(pb.jacobian(z) @ v - fd).max() < 1e-6 * scale, "dense Jacobian differs from finite differences"
 
 
 # -- indicator and estimate ------------------------------------------------------------

@@ -116,11 +116,15 @@ class CoupledProblem:
             raise RuntimeError("κ̄ > 0 needs a pore-flow map: CoupledProblem.set_darcy(...)")
 
     def pore_block(self) -> np.ndarray:
-        """(c/h²) D_ff, dense (free × free): ∂(pore load)/∂P in residual units."""
+        """(c/h²) D_ff, dense (free × free): ∂(pore load)/∂P in residual units.
+        An operator map (quadtree) is applied to the unit vectors: n products,
+        for small grids (dense Jacobians, checks)."""
         self._need_map()
-        if not isinstance(self._D_ff, np.ndarray):
-            raise NotImplementedError("the pore-flow map of this grid is an operator (no dense block)")
-        return np.reshape(self.pore_scale, (-1, 1)) * self._D_ff
+        D = self._D_ff
+        if not isinstance(D, np.ndarray):
+            n = self.grid.free.size
+            D = np.column_stack([D @ e for e in np.eye(n)])
+        return np.reshape(self.pore_scale, (-1, 1)) * D
 
     def pore_block_entries(self, rows, cols) -> np.ndarray:
         """Entries (c/h²) D_ff[rows, cols] (free-node indices), for sparse
