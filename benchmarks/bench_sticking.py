@@ -5,15 +5,37 @@
 on the coarse level. Columns: status (fold | contact | slips |
 solver_failed), λ_s (the fold λ, or the contact λ), H_min at λ_s, the
 approach exponent β ± its standard error (fit within 10 % of λ_s), how the
-fold was located, nodes, cap dofs, time.
+fold was located, nodes, cap dofs, time. Then the refined levels of
+``stick-point --accuracy`` (quadtrees refined on the approach, the half-space
+map; ``workflows.sticking_adaptive``) and their λ_s with its error estimate;
+their stick.json files are kept in results/sticking_runs/ (gitignored) and
+reused when the spec is unchanged.
 
     .venv/bin/python benchmarks/bench_sticking.py [--kappas 2.07e-4,1.03e-3,2.07e-3] [--levels coarse,default,fine]
+        [--accuracy 0.005]
 """
 from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
+import json
 import logging
+from dataclasses import asdict
+from pathlib import Path
 
-from fem_slip.workflows.sticking import StickSpec, trace_level
+from fem_slip.workflows.sticking import StickSpec, stick_point, trace_level
+
+RUNS = Path(__file__).parent / "results" / "sticking_runs"
+
+
+def adaptive_stick(kappa, accuracy, Cr=0.0):
+    """stick_point on refined levels, cached in RUNS by its spec."""
+    spec = StickSpec(kappa=kappa, Cr=Cr, mesh="adaptive", accuracy=accuracy)
+    out = RUNS / f"k{kappa:g}_Cr{Cr:g}_acc{accuracy:g}"
+    f = out / "stick.json"
+    if f.exists():
+        doc = json.loads(f.read_text())
+        if doc.get("spec") == json.loads(json.dumps(asdict(spec))):
+            return doc
+    return stick_point(spec, out, log=lambda *a: None)
 
 
 def _row(kappa, label, lev):
@@ -30,6 +52,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--kappas", default="2.07e-4,1.03e-3,2.07e-3")
     ap.add_argument("--levels", default="coarse,default,fine")
+    ap.add_argument("--accuracy", type=float, default=0.005)
     args = ap.parse_args()
     print(stamp(__file__.split("/")[-1]))
     logging.getLogger().setLevel(logging.WARNING)
@@ -49,6 +72,17 @@ def main():
             d = abs(lam_s[-1] - lam_s[-2])
             print(f"|  | λ_s change {levels[-2]}→{levels[-1]} | | | | {d:.2g} ({d / lam_s[-1]:.1%}) | | | | |",
                   flush=True)
+        doc = adaptive_stick(kappa, args.accuracy)
+        for lev in doc["levels"]:
+            print(_row(kappa, f"{lev['preset']} (half-space; h_min {lev['h']:.3g})", lev), flush=True)
+        err = doc["lambda_s_error"]
+        est = "–" if err is None or doc["lambda_s"] is None else f"{err:.2g} ({err / doc['lambda_s']:.2%})"
+        total = sum(lev["time_s"] for lev in doc["levels"])
+        beta = "–" if doc["beta"] is None else f"{doc['beta']:.3f} ± {doc['beta_error']:.3f}"
+        print(f"| **{kappa:g}** | **refined, accuracy {args.accuracy:g}: "
+              f"{'reached' if doc['accuracy_reached'] else 'NOT reached'}** | | | **{doc['status']}** | "
+              f"**{doc['lambda_s'] if doc['lambda_s'] is None else round(doc['lambda_s'], 7)}** ± {est} | | "
+              f"**{beta}** | | {total:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -141,11 +141,12 @@ def _parser():
     t.add_argument("--lam-min", type=float, default=1e-3, help="the branch is followed down to this λ (> 0)")
     t.add_argument("--levels", default=None,
                    help="resolution levels, coarsest first (film presets, each with its cap preset); the "
-                        "error estimate of λ_s is the difference of the last two (default: coarse,default; "
-                        "with --accuracy: coarse,default,fine)")
+                        "error estimate of λ_s is the difference of the last two (default: coarse,default); "
+                        "with --accuracy: stop once two successive levels agree to it")
     t.add_argument("--accuracy", type=float, default=None,
-                   help="0 < REL < 1: refine level by level until two successive λ_s agree to REL "
-                        "(uniform presets up to fine; stick.json says whether it was reached)")
+                   help="0 < REL < 1: without --levels, quadtree films refined on the approach to sticking "
+                        "(pore flow by the half-space map) until the estimated error of λ_s is <= REL·λ_s; "
+                        "stick.json says whether it was reached")
     t.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine")
     t.add_argument("--degree", type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure")
     t.add_argument("--out", required=True, help="output directory (stick.json, branch.csv, stick.png); refused "
@@ -393,10 +394,12 @@ def _critical(args) -> int:
 def _stick_point(args) -> int:
     from .workflows.sticking import StickSpec, stick_point
     logging.getLogger().setLevel(logging.WARNING)
-    levels = args.levels or ("coarse,default,fine" if args.accuracy is not None else "coarse,default")
+    adaptive = args.accuracy is not None and args.levels is None
+    levels = args.levels or "coarse,default"
     spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
                      lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy, degree=args.degree,
-                     levels=tuple(x for x in levels.split(",") if x), accuracy=args.accuracy)
+                     levels=tuple(x for x in levels.split(",") if x), accuracy=args.accuracy,
+                     mesh="adaptive" if adaptive else "presets")
     _writable(args.out)
     doc = stick_point(spec, args.out)
     err = "" if doc["lambda_s_error"] is None else f" ± {doc['lambda_s_error']:.2g}"

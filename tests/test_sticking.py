@@ -113,3 +113,24 @@ def test_accuracy_stops_refining_once_two_levels_agree():
     one = stick_point(StickSpec(kappa=2.07e-3, darcy="bem", levels=("coarse",), accuracy=1e-3), None,
                       log=lambda *a: None)
     assert one["accuracy_reached"] is None and one["accuracy_requested"] == 1e-3
+
+
+def test_adaptive_stick_point_refines_until_lambda_s_is_estimated():
+    """stick-point on refined quadtrees (half-space map): κ̄ = 2.07e-3 reaches
+    contact on every level, linearly (β ≈ 1, ≥ 6 states within 10 % of λ_s
+    on the finest level), with λ_s settling to within the request —
+    measured at accuracy 0.005: 0.153722 ± 6.0e-4 (levels 0.15498, 0.15379,
+    0.15372); a request of 1 % must land within 1 % of that."""
+    d = stick_point(StickSpec(kappa=2.07e-3, lam_start=0.4, mesh="adaptive", accuracy=0.01), None,
+                    log=lambda *a: None)
+    levels = d["levels"]
+    assert d["status"] == "contact" and d["accuracy_reached"] is True and len(levels) >= 3, d
+    assert all(L["status"] == "contact" for L in levels)
+    assert all(b["nodes"] > a["nodes"] and b["h"] <= a["h"] for a, b in zip(levels, levels[1:]))
+    assert d["lambda_s_error"] <= 0.01 * d["lambda_s"]
+    assert d["lambda_s"] == pytest.approx(0.153722, rel=0.01), d["lambda_s"]
+    assert d["beta"] == pytest.approx(1.0, abs=0.05) and levels[-1]["beta_points"] >= 6, (d["beta"], levels[-1])
+    with pytest.raises(fem_slip.ParameterError, match="accuracy"):
+        StickSpec(kappa=2.07e-3, mesh="adaptive")
+    with pytest.raises(fem_slip.ParameterError, match="mesh"):
+        StickSpec(kappa=2.07e-3, mesh="uniform", accuracy=0.01)

@@ -179,7 +179,10 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
     False rejects a corrector iterate (e.g. H ≤ 0), which shortens the step.
     Every bracketed fold is located by ``locate_fold``."""
     n = z0.size
-    t = tangent(prob, z0, p0, None, direction)
+    t = _robust_tangent(prob, z0, p0, None, direction)
+    if t is None:
+        return Branch([], [], "corrector_failed", f"tangent: the bordered system did not converge at the start "
+                                                  f"p={p0:.8g}")
     pts, folds = [BranchPoint(z0.copy(), float(p0), t)], []
     after = None
     for _ in range(max_steps):
@@ -211,7 +214,7 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
     return Branch(pts, folds, "max_steps")
 
 
-def _robust_tangent(prob, z, p, previous):
+def _robust_tangent(prob, z, p, previous, direction=-1.0):
     """The tangent, retried where GMRES did not converge: a larger Krylov
     budget at a looser tolerance with the same (lagged) preconditioner —
     near a fold one built at a regular point nearby is the better one — and
@@ -222,7 +225,7 @@ def _robust_tangent(prob, z, p, previous):
                 return None
             prob.invalidate()
         try:
-            return tangent(prob, z, p, previous, rtol=rtol, maxiter=maxiter)
+            return tangent(prob, z, p, previous, direction, rtol=rtol, maxiter=maxiter)
         except RuntimeError:
             continue
     return None

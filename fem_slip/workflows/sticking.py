@@ -41,6 +41,7 @@ from ..solvers.arclength import CoupledBranch, classify, trace
 from ..storage import atomic_write
 
 STATUSES = ("fold", "contact", "slips", "solver_failed")
+MESHES = ("presets", "adaptive")
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,8 @@ class StickSpec:
     h_contact: float = 1e-4
     max_steps: int = 400
     accuracy: float | None = None   # stop refining once successive levels agree to this (relative)
+    mesh: str = "presets"           # presets (the film presets of `levels`, each with its cap) |
+    #                                 adaptive (quadtrees refined on the approach, half-space map; needs accuracy)
 
     def __post_init__(self):
         State(lam=self.lam_start, kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
@@ -78,6 +81,11 @@ class StickSpec:
         PoreFlowOptions(engine=self.darcy, degree=self.degree)
         if self.accuracy is not None and not (np.isfinite(self.accuracy) and 0 < self.accuracy < 1):
             raise ParameterError(f"accuracy={self.accuracy!r} is out of range; valid range: 0 < accuracy < 1")
+        if self.mesh not in MESHES:
+            raise ParameterError(f"mesh={self.mesh!r} is unknown; valid: {', '.join(MESHES)}")
+        if self.mesh == "adaptive" and self.accuracy is None:
+            raise ParameterError("mesh='adaptive' needs accuracy= (0 < accuracy < 1): it refines until λ_s "
+                                 "is estimated to that relative error")
 
     def state(self, lam) -> State:
         return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
@@ -137,14 +145,27 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
     problem, precond = driver.branch_setup(grid, s0, pore, cache)
     prob = CoupledBranch(problem, s0, precond)
     z0 = problem.pack(res.P.ravel(), res.H.ravel())
+    rec = branch_record(prob, z0, np.log(s0.lam), spec, ds=0.1, ds_max=0.3)
+    rec.pop("_points")
+    return {**out, **rec, "time_s": time.perf_counter() - t0}
 
+
+def branch_record(prob, z0, p0, spec: StickSpec, ds, ds_max, window=True) -> dict:
+    """Trace the branch of `prob` (a CoupledBranch in ln λ) down from the
+    solution (z0, p0) and say how it ends: status, λ_s, H_min there, what
+    lies beyond a fold, β on the stable branch (resampled inside the β window
+    when `window`), the located folds and the branch points."""
     def gap_min(z, p):
         return float(prob.gap(z, p).min())
 
-    branch = trace(prob, z0, np.log(s0.lam), ds=0.1, direction=-1.0, p_stop=np.log(spec.lam_min),
+    branch = trace(prob, z0, p0, ds=ds, direction=-1.0, p_stop=np.log(spec.lam_min),
                    max_steps=spec.max_steps, admissible=lambda z, p: gap_min(z, p) > 0.0,
-                   stop=lambda q: gap_min(q.z, q.p) < spec.h_contact, steps_after_fold=8, ds_max=0.3)
+                   stop=lambda q: gap_min(q.z, q.p) < spec.h_contact, steps_after_fold=8, ds_max=ds_max)
     gaps = np.array([gap_min(q.z, q.p) for q in branch.points])
+    if not branch.points:
+        return {"status": "solver_failed", "lambda_s": None, "H_at_lambda_s": None, "beta": None,
+                "beta_error": None, "beta_points": 0, "folds": [], "trace_status": branch.status,
+                "message": branch.message, "branch": [], "_points": []}
     status, lam_s, h_s, beyond = classify(branch, gaps, spec.h_contact, np.log(spec.lam_min))
     if status == "fold":
         f = branch.folds[0]
@@ -159,17 +180,18 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
     beta = beta_err = None
     n_beta = 0
     if lam_s is not None:
-        lam_w, gap_w = _window(prob, branch.points[:stable], lam_s, spec.h_contact, gap_min)
+        lam_w, gap_w = (_window(prob, branch.points[:stable], lam_s, spec.h_contact, gap_min) if window
+                        else (np.array([]), np.array([])))
         beta, beta_err, n_beta = approach_exponent(np.concatenate([lam[:stable], lam_w]),
                                                    np.concatenate([gaps[:stable], gap_w]), lam_s, h_s or 0.0)
-    return {**out, "status": status, "lambda_s": lam_s, "H_at_lambda_s": h_s, **beyond,
+    return {"status": status, "lambda_s": lam_s, "H_at_lambda_s": h_s, **beyond,
             "beta": beta, "beta_error": beta_err, "beta_points": n_beta,
             "folds": [{"lambda": float(np.exp(f.p)), "converged": bool(f.converged), "method": f.method,
                        "residual": float(f.residual), "iterations": int(f.iterations)} for f in branch.folds],
             "trace_status": branch.status, "message": branch.message,
             "branch": [{"lam": float(a), "H_min": float(b), "dp_ds": float(q.tangent[-1])}
                        for a, b, q in zip(lam, gaps, branch.points)],
-            "time_s": time.perf_counter() - t0}
+            "_points": branch.points}           # for the caller to continue from (not JSON: pop it)
 
 
 def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None) -> dict:
@@ -185,23 +207,30 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None) -> dict:
                           "(docs/formulation.md §7); nothing computed"}
         _write(out_dir, doc, [])
         return doc
-    levels, reached = [], None
-    for preset in spec.levels:
-        lev = trace_level(spec, preset, cache)
-        levels.append(lev)
-        log(f"level    {preset:<8s} {lev['status']:<13s} lambda_s={_f(lev['lambda_s'])} "
-            f"H={_f(lev['H_at_lambda_s'])} beta={_f(lev.get('beta'))} "
-            f"({len(lev['branch'])} branch points, {lev['time_s']:.1f} s)")
-        if spec.accuracy is not None and len(levels) > 1:
-            a, b = levels[-2]["lambda_s"], lev["lambda_s"]
-            reached = (a is None and b is None) or (a is not None and b is not None and
-                                                   abs(b - a) <= spec.accuracy * abs(b))
-            if reached:
-                break
+    if spec.mesh == "adaptive":
+        from .sticking_adaptive import adaptive_levels
+        levels, reached, err = adaptive_levels(spec, log)
+        note = ("lambda_s_error: the estimated error of the last level (geometric remainder and node-count "
+                "Richardson of the level sequence, solvers.adaptive.estimate)")
+    else:
+        levels, reached = [], None
+        for preset in spec.levels:
+            lev = trace_level(spec, preset, cache)
+            levels.append(lev)
+            log(f"level    {preset:<8s} {lev['status']:<13s} lambda_s={_f(lev['lambda_s'])} "
+                f"H={_f(lev['H_at_lambda_s'])} beta={_f(lev.get('beta'))} "
+                f"({len(lev['branch'])} branch points, {lev['time_s']:.1f} s)")
+            if spec.accuracy is not None and len(levels) > 1:
+                a, b = levels[-2]["lambda_s"], lev["lambda_s"]
+                reached = (a is None and b is None) or (a is not None and b is not None and
+                                                       abs(b - a) <= spec.accuracy * abs(b))
+                if reached:
+                    break
+        err = None
+        if len(levels) > 1 and levels[-1]["lambda_s"] is not None and levels[-2]["lambda_s"] is not None:
+            err = abs(levels[-1]["lambda_s"] - levels[-2]["lambda_s"])
+        note = "lambda_s_error: |difference of the last two levels| (no finer level behind it)"
     fin = levels[-1]
-    err = None
-    if len(levels) > 1 and fin["lambda_s"] is not None and levels[-2]["lambda_s"] is not None:
-        err = abs(fin["lambda_s"] - levels[-2]["lambda_s"])
     beta_err = fin.get("beta_error")
     if beta_err is not None and len(levels) > 1 and levels[-2].get("beta") is not None:
         beta_err = float(np.hypot(beta_err, fin["beta"] - levels[-2]["beta"]))
@@ -209,8 +238,7 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None) -> dict:
            "beta": fin.get("beta"), "beta_error": beta_err, "H_at_lambda_s": fin["H_at_lambda_s"],
            "levels": [{k: v for k, v in lev.items() if k != "branch"} for lev in levels],
            "accuracy_requested": spec.accuracy, "accuracy_reached": reached,
-           "spec": asdict(spec),
-           "note": "lambda_s_error: |difference of the last two levels| (no finer level behind it)"}
+           "spec": asdict(spec), "note": note}
     _write(out_dir, doc, levels)
     return doc
 

@@ -1,0 +1,188 @@
+"""The sticking point on locally refined film grids (``stick-point --accuracy``).
+
+On uniform presets the end of the branch moves by ~15 % per level (the outlet
+constriction that closes is a few grid steps wide; benchmarks/results/
+sticking.md). Here each resolution level is a quadtree over the `default`
+preset, refined *at a state on the approach to sticking*, and the branch is
+traced on it by pseudo-arclength (``sticking.branch_record``); pore flow by
+the half-space DtN map (``model.porous.halfspace_map``: the exact half-space,
+no cap mesh to refine with the film).
+
+Level 0 is the uniform root, traced down from lam_start. Level k ≥ 1:
+
+1. *Anchor*: the state at λ_a = (1 + m_k) λ_s,k−1 on level k−1 (Newton from
+   the nearest branch point above it), m_1 = ANCHOR_MARGIN, then m_k =
+   clip(3 |Δλ_s| / λ_s, ANCHOR_MIN, ANCHOR_MARGIN) — close enough to
+   sticking that the constriction is as thin as on the approach, far enough
+   that the state still exists on the finer grid (λ_s falls under
+   refinement).
+2. *Refine at the anchor*: up to PASSES passes of ``adaptive._refined`` at
+   the level's threshold τ_k (τ_1 = adaptive.TAU_PATH, halved per level, and
+   halved further until the grid has ≥ adaptive.GROWTH × the nodes of the
+   last), each followed by Newton from the exactly interpolated state.
+3. *Trace* from the anchor down in arclength steps of a tenth of ln(1 + m_k)
+   — dense, so that the finest level has the ≥ 6 stable points within 10 %
+   of λ_s that β needs — to the fold, contact or lam_min.
+
+The error estimate of λ_s is ``adaptive.estimate`` of the level sequence
+(geometric remainder and node-count Richardson, order 1); levels stop when it
+is ≤ accuracy · λ_s after at least adaptive.MIN_LEVELS levels.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..model.grid import FilmGrid
+from ..model.quadtree import QuadGrid
+from ..solvers import adaptive
+from ..solvers.arclength import CoupledBranch
+from ..solvers.report import SolverReport
+from .sticking import StickSpec, branch_record
+
+ANCHOR_MARGIN = 0.1      # first refined level's anchor: 10 % above the root level's λ_s
+ANCHOR_MIN = 0.02
+PASSES = 3               # refinement passes at one threshold (each splits a marked leaf once)
+MAX_LEVELS = 7
+STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
+
+
+def adaptive_levels(spec: StickSpec, log=print, deadline=None):
+    """(levels, accuracy reached, λ_s error estimate) on refined quadtrees."""
+    root = FilmGrid.preset("default")
+    sv = adaptive._Solver(root, 1e-9, 40, None, permeable=spec.kappa > 0)
+    rep = SolverReport()
+    t0 = time.perf_counter()
+    pb, pc = sv.problem(QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive"))
+    s0 = spec.state(min(spec.lam_start, root.lam_max))
+    pb.set_state(s0)
+    z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
+    if not r.converged:
+        return [_failed(pb, 0, t0, f"the start state lam={s0.lam:g} did not converge ({r.status})")], False, None
+    prob = CoupledBranch(pb, s0, pc)
+    lev = _level(pb, 0, None, s0.lam, branch_record(prob, z, np.log(s0.lam), spec, ds=0.1, ds_max=0.3), t0)
+    levels, points = [lev], lev.pop("_points")
+    log(_line(lev))
+    tau, reached, err = adaptive.TAU_PATH, False, None
+    for k in range(1, MAX_LEVELS):
+        prev = levels[-1]
+        if prev["lambda_s"] is None or prev["status"] == "solver_failed":
+            break
+        t0 = time.perf_counter()
+        lam_s = prev["lambda_s"]
+        if k == 1:
+            m = ANCHOR_MARGIN
+        else:
+            m = float(np.clip(3 * abs(lam_s - levels[-2]["lambda_s"]) / lam_s, ANCHOR_MIN, ANCHOR_MARGIN))
+        anchor = _anchor(sv, pb, pc, points, spec, (1 + m) * lam_s, rep)
+        if anchor is None:
+            levels.append(_failed(pb, k, t0, f"no converged anchor state above lambda = {(1 + m) * lam_s:.6g}"))
+            break
+        state, z = anchor
+        out = _refine(sv, pb, pc, z, state, tau, rep)
+        if out is None:
+            levels.append(_failed(pb, k, t0, "refinement at the anchor did not converge"))
+            break
+        pb, pc, z, tau = out
+        if pb.grid.size > adaptive.MAX_NODES:
+            break
+        prob = CoupledBranch(pb, state, pc)
+        ds = np.log(1 + m) / STEPS_TO_STICK
+        lev = _level(pb, k, tau, state.lam, branch_record(prob, z, np.log(state.lam), spec, ds=ds,
+                                                          ds_max=2 * ds, window=False), t0)
+        points = lev.pop("_points")
+        levels.append(lev)
+        tau /= 2
+        err = _error(levels)
+        lev["lambda_s_error"] = err
+        log(_line(lev))
+        if lev["lambda_s"] is None or lev["status"] == "solver_failed":
+            break
+        if k >= adaptive.MIN_LEVELS - 1 and err is not None and err <= spec.accuracy * lev["lambda_s"]:
+            reached = True
+            break
+        if deadline is not None and time.monotonic() > deadline:
+            break
+    return levels, reached, err
+
+
+def _error(levels):
+    """``adaptive.estimate`` of the λ_s sequence of the converged levels."""
+    ok = [L for L in levels if L["lambda_s"] is not None and L["status"] != "solver_failed"]
+    if len(ok) < 2:
+        return None
+    return float(adaptive.estimate([L["lambda_s"] for L in ok], [L["nodes"] for L in ok]))
+
+
+def _anchor(sv, pb, pc, points, spec, lam_a, rep):
+    """(state, z) at λ_a on the current grid: Newton from the nearest stable
+    branch point above λ_a (its pressure rescaled to keep the load λP); the
+    point itself where that fails. None without a point above."""
+    stable = []
+    for q in points:
+        if q.tangent[-1] > 0:
+            break
+        stable.append(q)
+    above = [q for q in stable if np.exp(q.p) >= lam_a]
+    if not above:
+        return None
+    q = above[-1]
+    lam_q = float(np.exp(q.p))
+    pb.set_state(spec.state(lam_q))
+    P, H = pb.fields(q.z)
+    P = P.copy()
+    P[pb.grid.free] *= lam_q / lam_a
+    state = spec.state(lam_a)
+    pb.set_state(state)
+    pc.invalidate()
+    z, r = sv.newton(pb, pc, pb.pack(P, H), rep)
+    if r.converged:
+        return state, z
+    state = spec.state(lam_q)
+    pb.set_state(state)
+    pc.invalidate()
+    return state, q.z
+
+
+def _refine(sv, pb, pc, z, state, tau, rep):
+    """Refinement passes at the anchor (module docstring, 2.): (problem,
+    preconditioner, z, τ used) or None when Newton fails on a refined grid."""
+    n0 = pb.grid.size
+    while True:
+        cur, cur_pc, cur_z = pb, pc, z
+        for _ in range(PASSES):
+            nxt = adaptive._refined(cur, cur_z, tau, state)
+            if nxt is None:
+                break
+            gn, P, H = nxt
+            pn, pcn = sv.problem(gn)
+            pn.set_state(state)
+            zn, r = sv.newton(pn, pcn, pn.pack(P, H), rep)
+            if not r.converged:
+                return None
+            cur, cur_pc, cur_z = pn, pcn, zn
+        if cur.grid.size >= adaptive.GROWTH * n0 or tau < adaptive.TAU_MIN:
+            return cur, cur_pc, cur_z, tau
+        pb, pc, z = cur, cur_pc, cur_z
+        n0 = min(n0, pb.grid.size)
+        tau /= 2
+
+
+def _level(pb, k, tau, lam_anchor, rec, t0) -> dict:
+    g = pb.grid
+    return {"preset": f"adaptive {k}", "nodes": g.size, "h": float(g.h), "h_max": float(g.h_max),
+            "cap_dofs": None, "tau": tau, "anchor_lambda": float(lam_anchor), **rec,
+            "time_s": time.perf_counter() - t0}
+
+
+def _failed(pb, k, t0, message) -> dict:
+    return {**_level(pb, k, None, float("nan"), {"status": "solver_failed", "lambda_s": None,
+                                                  "H_at_lambda_s": None, "branch": [], "message": message}, t0)}
+
+
+def _line(lev) -> str:
+    f = (lambda v: "–" if v is None else f"{v:.6g}")
+    return (f"level    {lev['preset']:<11s} {lev['status']:<13s} lambda_s={f(lev['lambda_s'])} "
+            f"H={f(lev['H_at_lambda_s'])} beta={f(lev.get('beta'))} nodes={lev['nodes']} "
+            f"h_min={lev['h']:.3g} ({len(lev['branch'])} branch points, {lev['time_s']:.1f} s)")
