@@ -11,7 +11,7 @@ APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshi
 STAMP    := $(VENV)/.fem_slip-installed
 RENDER   := pyvista==0.49.0 vtk==9.7.2      # off-screen pictures (PyPI), Debian's numpy kept
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench validate clean
 setup: $(STAMP)
 
 # Debian's FEniCSx is built for /usr/bin/python3; install it with apt when missing.
@@ -49,6 +49,11 @@ bench: setup
 	$(PY) benchmarks/bench_accuracy.py | tee benchmarks/results/accuracy.md
 	$(PY) benchmarks/bench_sticking_refined.py | tee benchmarks/results/sticking_refined.md
 	$(PY) benchmarks/update_docs.py
+
+# docs/validation.md: the published claims checked one by one (benchmarks/validate.py; ~1 h from
+# scratch on two cores, incremental: cached tasks in benchmarks/results/validation_runs/)
+validate: setup
+	cd benchmarks && ../$(PY) validate.py
 
 clean:
 	rm -rf $(VENV) .apt-done out

@@ -4,19 +4,41 @@ test): for each (κ̄, film preset, pore-flow engine) the published route
 between the last C_r whose branch ends in contact or a fold and the first
 that slips, bisected in ln C_r (sweep check skipped: `fem-slip critical`
 does it). Columns: both estimates, the bracket, the branch ends λ_s(C_r)
-found on the way, time.
+found on the way, time. The refined rows: branch ends by `stick-point
+--accuracy` (refined films, half-space map; ``critical --accuracy``), kept in
+results/critical_runs/ (gitignored; resumed when rerun).
 
-    .venv/bin/python benchmarks/bench_critical_branches.py
+    .venv/bin/python benchmarks/bench_critical_branches.py [--refined-only]
 """
 from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import logging
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
 
 CASES = [(2.07e-4, "coarse", "bem"), (1.03e-3, "coarse", "bem"), (2.07e-3, "coarse", "bem"),
          (2.07e-3, "coarse", "fem"), (1.03e-3, "default", "fem")]
+REFINED = [(2.07e-4, 0.02), (1.03e-3, 0.02), (2.07e-3, 0.02)]
+RUNS = Path(__file__).parent / "results" / "critical_runs"
+
+
+def refined_critical(kappa, accuracy, log=lambda *a: None):
+    """critical_repulsion with refined branch ends (published route on `coarse`, BEM), resumable in RUNS."""
+    spec = CriticalSpec.of(kappa, bisections=4, check_sweeps=False, preset="coarse", darcy="bem",
+                           lam_min=1e-3, n=16, accuracy=accuracy)
+    return critical_repulsion(spec, RUNS / f"k{kappa:g}_acc{accuracy:g}", log=log)
+
+
+def _row(kappa, preset, engine, r, t):
+    b = r["branches"]
+    ends = "; ".join(f"{c['Cr']:.3g}: {c['status']}" + ("" if c["lambda_s"] is None else f" {c['lambda_s']:.4g}")
+                     for c in b["curve"])
+    return (f"| {kappa:g} | {preset} | {engine} | {r['estimate']['Cr_star']:.4g} | "
+            f"{b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} | [{b['Cr_stick']:.4g}, {b['Cr_slip']:.4g}] | "
+            f"{ends} | {t:.0f} |")
 
 
 def main():
@@ -24,18 +46,18 @@ def main():
     logging.getLogger().setLevel(logging.WARNING)
     print("| κ̄ | preset | engine | C_r* published route | C_r* branch ends | bracket | λ_s(C_r) on the way | time [s] |")
     print("|---|---|---|---|---|---|---|---|")
-    for kappa, preset, engine in CASES:
+    for kappa, preset, engine in ([] if "--refined-only" in sys.argv else CASES):
         t0 = time.perf_counter()
         spec = CriticalSpec.of(kappa, bisections=4, check_sweeps=False, preset=preset, darcy=engine,
                                lam_min=1e-3, n=16)
         with tempfile.TemporaryDirectory() as d:
             r = critical_repulsion(spec, d, log=lambda *a: None)
-        b = r["branches"]
-        ends = "; ".join(f"{c['Cr']:.3g}: {c['status']}" + ("" if c["lambda_s"] is None else f" {c['lambda_s']:.4g}")
-                         for c in b["curve"])
-        print(f"| {kappa:g} | {preset} | {engine} | {r['estimate']['Cr_star']:.4g} | "
-              f"{b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} | [{b['Cr_stick']:.4g}, {b['Cr_slip']:.4g}] | "
-              f"{ends} | {time.perf_counter() - t0:.0f} |", flush=True)
+        print(_row(kappa, preset, engine, r, time.perf_counter() - t0), flush=True)
+    for kappa, acc in REFINED:
+        t0 = time.perf_counter()
+        r = refined_critical(kappa, acc)
+        # the time of a resumed run is what was left to compute: the branch ends' own times add up the rest
+        print(_row(kappa, f"refined {acc:g}", "half-space", r, time.perf_counter() - t0), flush=True)
 
 
 if __name__ == "__main__":

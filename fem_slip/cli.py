@@ -125,6 +125,9 @@ def _parser():
     k.add_argument("--preset", default="coarse", help="film grid preset of every sweep")
     k.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine")
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
+    k.add_argument("--accuracy", type=float, default=None,
+                   help="0 < REL < 1: branch ends on refined films (stick-point --accuracy REL, half-space map) "
+                        "instead of the preset")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
     k.add_argument("--out", required=True, help="output directory (critical.json and every sweep; resumable)")
@@ -379,7 +382,7 @@ def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
     logging.getLogger().setLevel(logging.WARNING)
     spec = CriticalSpec.of(args.kappa, bisections=args.bisections, check_sweeps=not args.no_check_sweeps,
-                           Lr=args.Lr, R_over_h0=args.R_over_h0,
+                           accuracy=args.accuracy, Lr=args.Lr, R_over_h0=args.R_over_h0,
                            lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, preset=args.preset,
                            darcy=args.darcy)
     r = critical_repulsion(spec, args.out)

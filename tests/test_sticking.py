@@ -134,3 +134,21 @@ def test_adaptive_stick_point_refines_until_lambda_s_is_estimated():
         StickSpec(kappa=2.07e-3, mesh="adaptive")
     with pytest.raises(fem_slip.ParameterError, match="mesh"):
         StickSpec(kappa=2.07e-3, mesh="uniform", accuracy=0.01)
+
+
+def test_adaptive_stick_point_confirms_slipping_on_a_refined_level(tmp_path):
+    """A strongly repulsive wall holds the gap open (C_r = 10): the root level
+    reaches lam_min and a level refined just above lam_min slips too — status
+    `slips`, no λ_s, accuracy reached (nothing to estimate)."""
+    spec = StickSpec(kappa=2.07e-3, Cr=10.0, lam_start=0.3, lam_min=0.1, mesh="adaptive", accuracy=0.02)
+    d = stick_point(spec, tmp_path, log=lambda *a: None)
+    levels = d["levels"]
+    assert d["status"] == "slips" and d["lambda_s"] is None and d["accuracy_reached"] is True, d
+    assert len(levels) == 2 and all(L["status"] == "slips" for L in levels)
+    assert levels[1]["nodes"] > levels[0]["nodes"]
+    rows = [r.split(",") for r in (tmp_path / "branch.csv").read_text().splitlines()[1:]]
+    last = [float(r[1]) for r in rows if r[0] == "adaptive 1"]
+    assert min(last) <= 0.1 + 1e-12 and max(last) <= 0.11 * (1 + 1e-9), last     # anchored at 1.1 lam_min
+    assert min(float(r[2]) for r in rows) > 0.1        # the plateau gap, H_r(10) ≈ 0.33
+    again = stick_point(spec, tmp_path, log=lambda *a: None, resume=True)   # resumed: nothing recomputed
+    assert again == json.loads((tmp_path / "stick.json").read_text())

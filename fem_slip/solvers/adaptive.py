@@ -139,8 +139,8 @@ def estimate(values: list[float], nodes: list[int] | None = None, order: float =
 class _Solver:
     """Newton on a quadtree grid, preconditioned on the root grid."""
 
-    def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False):
-        self.root = root
+    def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False, full_smoother=False):
+        self.root, self.full_smoother = root, full_smoother
         self.coarse = CoupledProblem(root)
         self.permeable = permeable
         if permeable:
@@ -153,7 +153,8 @@ class _Solver:
         pb = CoupledProblem(grid)
         if self.permeable:
             pb.set_darcy(DarcyHalfSpace(grid, film=pb.film, elastic=pb.elastic))
-        return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near")
+        return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
+                            full_smoother=self.full_smoother)
 
     def newton(self, pb, pc, z0, report):
         z, rep = newton(pb, z0, self.tol, self.max_iterations, precond=pc, deadline=self.deadline)

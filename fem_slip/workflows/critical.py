@@ -9,11 +9,13 @@ Two numbers, as a user needs both:
    H_r(C_r*) = H_close (piecewise-linear in ln C_r; the log-linear fit
    H_r ≈ α + β ln C_r is reported too).
 2. The branch ends: the solution branch from λ = 1 traced by
-   pseudo-arclength (``sticking.trace_level``) ends in contact or a fold
-   (sticks) or reaches lam_min (slips); bracketing C_r values bisected in
-   ln C_r give [C_stick, C_slip], C_r* = their geometric mean ± half the
-   bracket, and the curve λ_s(C_r) of the contact/fold points — the phase
-   boundary.
+   pseudo-arclength (``sticking.trace_level`` on the sweep's preset, or with
+   `accuracy` ``sticking.stick_point`` on refined quadtrees with the
+   half-space map, each C_r's status confirmed on a refined level) ends in
+   contact or a fold (sticks) or reaches lam_min (slips); bracketing C_r
+   values bisected in ln C_r give [C_stick, C_slip], C_r* = their geometric
+   mean ± half the bracket, and the curve λ_s(C_r) of the contact/fold
+   points — the phase boundary.
 3. The check by sweeps: full permeable sweeps at C_r bracketing the estimate,
    bisected the same way — "slips" meaning converged down to lam_min.
 
@@ -29,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..storage import atomic_write
-from .sticking import StickSpec, trace_level
+from .sticking import StickSpec, stick_point, trace_level
 from .sweep import SweepSpec, converged_rows, run_sweep
 
 LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
@@ -47,6 +49,7 @@ class CriticalSpec:
     ladder: tuple = LADDER
     bisections: int = 3
     check_sweeps: bool = True       # also bracket C_r* by full sweeps (the slow check)
+    accuracy: float | None = None   # branch ends on refined films to this relative λ_s accuracy (None: preset)
 
     def __post_init__(self):
         if not self.sweep.kappa > 0:
@@ -57,13 +60,15 @@ class CriticalSpec:
             raise ValueError(f"bisections={self.bisections!r} is out of range; valid range: integer >= 0")
         if len(self.ladder) < 2 or min(self.ladder) <= 0:
             raise ValueError(f"ladder={self.ladder!r} needs at least two C_r values > 0")
+        if self.accuracy is not None and not (np.isfinite(self.accuracy) and 0 < self.accuracy < 1):
+            raise ValueError(f"accuracy={self.accuracy!r} is out of range; valid range: 0 < accuracy < 1")
 
     @classmethod
-    def of(cls, kappa, ladder=LADDER, bisections=3, check_sweeps=True, **sweep) -> "CriticalSpec":
+    def of(cls, kappa, ladder=LADDER, bisections=3, check_sweeps=True, accuracy=None, **sweep) -> "CriticalSpec":
         """Defaults of the workflow: λ 2 → 1e-3 in 16 values on `coarse`;
         `sweep` overrides any SweepSpec field (Lr, R_over_h0, lam_max, …)."""
         args = {"lam_max": 2.0, "lam_min": 1e-3, "n": 16, "preset": "coarse", **sweep}
-        return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections, check_sweeps)
+        return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections, check_sweeps, accuracy)
 
 
 def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -> dict:
@@ -112,11 +117,17 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     curve = []
 
     def branch_slips(Cr):
-        lev = trace_level(StickSpec(kappa=kappa, Cr=float(Cr), Lr=base.Lr, R_over_h0=base.R_over_h0,
-                                    lam_start=min(1.0, base.lam_max), lam_min=base.lam_min, darcy=base.darcy,
-                                    levels=(base.preset,)), base.preset)
+        st = StickSpec(kappa=kappa, Cr=float(Cr), Lr=base.Lr, R_over_h0=base.R_over_h0,
+                       lam_start=min(1.0, base.lam_max), lam_min=base.lam_min, darcy=base.darcy,
+                       levels=(base.preset,), accuracy=spec.accuracy,
+                       mesh="presets" if spec.accuracy is None else "adaptive")
+        if spec.accuracy is None:
+            lev = trace_level(st, base.preset)
+        else:
+            lev = stick_point(st, out / f"branch_Cr={Cr:.6g}", log=lambda *a: None, resume=True)
+            lev["message"] = lev.get("message") or lev["levels"][-1].get("message", "")
         curve.append({"Cr": float(Cr), "status": lev["status"], "lambda_s": lev["lambda_s"],
-                      "H_at_lambda_s": lev["H_at_lambda_s"]})
+                      "H_at_lambda_s": lev["H_at_lambda_s"], "lambda_s_error": lev.get("lambda_s_error")})
         log(f"branch   C_r={Cr:<8.4g} {lev['status']}" +
             ("" if lev["lambda_s"] is None else f" at λ_s={lev['lambda_s']:.5g}"))
         if lev["status"] == "solver_failed":
@@ -141,6 +152,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     lo, hi = _bracket(slips, estimate, bisections) if spec.check_sweeps else (None, None)
     result = {
         "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
+        "branch_mesh": "presets" if spec.accuracy is None else f"adaptive (accuracy {spec.accuracy:g})",
         "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
                      "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
         "branches": {"Cr_stick": b_lo, "Cr_slip": b_hi, "Cr_star": float(np.sqrt(b_lo * b_hi)),

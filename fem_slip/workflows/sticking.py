@@ -194,12 +194,18 @@ def branch_record(prob, z0, p0, spec: StickSpec, ds, ds_max, window=True) -> dic
             "_points": branch.points}           # for the caller to continue from (not JSON: pop it)
 
 
-def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None) -> dict:
+def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=False) -> dict:
     """λ_s on the levels of spec.levels (coarsest first), with the error
     estimate from the last two; with spec.accuracy the levels stop as soon as
     two successive ones agree to it (relative; ``accuracy_reached`` says
-    whether they did before the finest level). Writes stick.json, branch.csv
-    and stick.png into out_dir."""
+    whether they did before the finest level); mesh="adaptive": refined
+    levels (``sticking_adaptive``). Writes stick.json, branch.csv and
+    stick.png into out_dir; `resume`: return out_dir's stick.json instead
+    when it was written for the same spec."""
+    if resume and out_dir is not None and (Path(out_dir) / "stick.json").exists():
+        doc = json.loads((Path(out_dir) / "stick.json").read_text())
+        if doc.get("spec") == json.loads(json.dumps(asdict(spec))):
+            return doc
     if spec.kappa == 0.0:
         doc = {"status": "slips", "lambda_s": None, "lambda_s_error": None, "beta": None, "beta_error": None,
                "H_at_lambda_s": None, "levels": [], "spec": asdict(spec),

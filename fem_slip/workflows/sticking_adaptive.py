@@ -24,6 +24,11 @@ Level 0 is the uniform root, traced down from lam_start. Level k ≥ 1:
    — dense, so that the finest level has the ≥ 6 stable points within 10 %
    of λ_s that β needs — to the fold, contact or lam_min.
 
+A level that slips (reaches lam_min) is checked once: the next level is
+anchored at (1 + ANCHOR_MARGIN) lam_min and refined there; if it slips too,
+`slips` stands (accuracy reached: λ_s has no error to estimate), if it sticks
+the levels go on from its λ_s.
+
 The error estimate of λ_s is ``adaptive.estimate`` of the level sequence
 (geometric remainder and node-count Richardson, order 1); levels stop when it
 is ≤ accuracy · λ_s after at least adaptive.MIN_LEVELS levels.
@@ -51,7 +56,8 @@ STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
 def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     """(levels, accuracy reached, λ_s error estimate) on refined quadtrees."""
     root = FilmGrid.preset("default")
-    sv = adaptive._Solver(root, 1e-9, 40, None, permeable=spec.kappa > 0)
+    # the bordered solves near contact need the whole near-field LU as smoother with repulsion
+    sv = adaptive._Solver(root, 1e-9, 40, None, permeable=spec.kappa > 0, full_smoother=spec.Cr > 0)
     rep = SolverReport()
     t0 = time.perf_counter()
     pb, pc = sv.problem(QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive"))
@@ -67,14 +73,20 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     tau, reached, err = adaptive.TAU_PATH, False, None
     for k in range(1, MAX_LEVELS):
         prev = levels[-1]
-        if prev["lambda_s"] is None or prev["status"] == "solver_failed":
+        if prev["status"] == "solver_failed":
             break
         t0 = time.perf_counter()
-        lam_s = prev["lambda_s"]
-        if k == 1:
-            m = ANCHOR_MARGIN
+        if prev["lambda_s"] is None:
+            # slips: confirmed once a refined level, anchored just above lam_min, slips too
+            if k > 1:
+                reached = True
+                break
+            lam_s, m = spec.lam_min, ANCHOR_MARGIN
         else:
-            m = float(np.clip(3 * abs(lam_s - levels[-2]["lambda_s"]) / lam_s, ANCHOR_MIN, ANCHOR_MARGIN))
+            lam_s = prev["lambda_s"]
+            before = levels[-2]["lambda_s"] if k > 1 else None
+            m = (ANCHOR_MARGIN if before is None else
+                 float(np.clip(3 * abs(lam_s - before) / lam_s, ANCHOR_MIN, ANCHOR_MARGIN)))
         anchor = _anchor(sv, pb, pc, points, spec, (1 + m) * lam_s, rep)
         if anchor is None:
             levels.append(_failed(pb, k, t0, f"no converged anchor state above lambda = {(1 + m) * lam_s:.6g}"))
@@ -97,7 +109,7 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
         err = _error(levels)
         lev["lambda_s_error"] = err
         log(_line(lev))
-        if lev["lambda_s"] is None or lev["status"] == "solver_failed":
+        if lev["status"] == "solver_failed":
             break
         if k >= adaptive.MIN_LEVELS - 1 and err is not None and err <= spec.accuracy * lev["lambda_s"]:
             reached = True

@@ -49,7 +49,8 @@ class TwoLevel(Preconditioner):
     """Two-grid (or, nested, multigrid) cycle on a coarse CoupledProblem."""
 
     def __init__(self, coarse_problem, coarse_solver: Preconditioner | None = None,
-                 fallback: Preconditioner | None = None, transfer=None, cycle: str = "exact"):
+                 fallback: Preconditioner | None = None, transfer=None, cycle: str = "exact",
+                 full_smoother: bool = False):
         """coarse_problem: the CoupledProblem of the nested grid of half the
         resolution (its pore-flow map set when permeable); coarse_solver: the
         coarse Jacobian's inverse — by default its dense reduced LU in double
@@ -61,8 +62,13 @@ class TwoLevel(Preconditioner):
         updates use — "exact" (matrix-free, one elastic product each) or
         "near" (the sparse near-field Jacobian: on a quadtree the elastic
         product is an FFT on the finest lattice, and the cycle's two updates
-        would triple the cost of a GMRES iteration)."""
+        would triple the cost of a GMRES iteration); full_smoother: with
+        repulsion too, smooth by the LU of the whole near-field Jacobian (the
+        bordered solves of pseudo-arclength near contact need it: with the
+        film block alone the tangent's GMRES failed at H_min = 0.007,
+        κ̄ = 2.07e-4, C_r = 0.15)."""
         super().__init__()
+        self.full_smoother = full_smoother
         if cycle not in ("exact", "near"):
             raise ValueError(f"cycle={cycle!r}; valid: 'exact', 'near'")
         self.cycle = cycle
@@ -89,8 +95,9 @@ class TwoLevel(Preconditioner):
         P = problem.pressure(z)
         self.coarse.set_state(s)
         self._lu_c.refresh(self.coarse, self.coarse.pack(P[self.inject], H[self.inject]))
-        self._repulsive = s.repulsive
-        if s.repulsive:
+        self._repulsive = s.repulsive                 # the unknowns include the gap
+        self._split = s.repulsive and not self.full_smoother
+        if self._split:
             # film block and the gap block's diagonal: the near-field (n + m)²
             # LU would halve the GMRES iterations but cost more than it saves
             self._S_lu = sparse_lu(A)
@@ -107,7 +114,7 @@ class TwoLevel(Preconditioner):
 
     # -- pieces ---------------------------------------------------------------------
     def _smooth(self, r):
-        if not self._repulsive:
+        if not self._split:
             return self._S_lu.solve(r)
         n = self._n
         v2 = r[n:] / self._dH

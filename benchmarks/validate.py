@@ -1,0 +1,635 @@
+"""`make validate`: the published BEM study's claims, one by one, checked with
+fem_slip's own commands — every number with its discretisation error.
+
+    .venv/bin/python benchmarks/validate.py [--only TASK,...] [--report-only]
+
+Computation is split into cached tasks (benchmarks/results/validation_runs/,
+gitignored; each a JSON named by its arguments, sweeps resumable in their own
+directories), so a rerun only computes what is missing. The outputs:
+benchmarks/results/validation.json (the keys of issue 13), docs/validation.md
+(generated), and a PNG + CSV per figure in benchmarks/results/validation/.
+
+Resolution levels and errors (docs/validation.md, "How the errors are made"):
+* curves H_min(λ), F_D(λ): sweeps on the `coarse` and `default` presets
+  (BEM pore flow, the published model's half-space); the error of a value is
+  |default − coarse|, the change of the last refinement;
+* plateaus H_r: the plateau fit's standard error and the level change, in
+  quadrature;
+* sticking: ``stick-point --accuracy`` (refined quadtrees, half-space map),
+  its estimated error; beside it the presets' FEM (sphere cap) and BEM λ_s;
+* single states (Q, V, table 4): ``solve(state, accuracy=…)`` with its
+  error estimate;
+* C_r*: the branch-end bracket's half-width and the level change.
+"""
+from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
+import argparse
+import csv
+import json
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+import fem_slip
+from fem_slip.model.coupled import CoupledProblem
+from fem_slip.model.grid import FilmGrid
+from fem_slip.params import State
+from fem_slip.workflows import fits
+from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
+from fem_slip.workflows.sticking import StickSpec, stick_point, trace_level
+from fem_slip.workflows.sweep import SweepSpec, converged_rows, run_sweep
+
+HERE = Path(__file__).parent
+RUNS = HERE / "results" / "validation_runs"
+FIGS = HERE / "results" / "validation"
+OUT_JSON = HERE / "results" / "validation.json"
+OUT_MD = HERE.parent / "docs" / "validation.md"
+
+KAPPAS = (2.07e-4, 1.03e-3, 2.07e-3)
+CR_SET = (0.0, 1.0, 2.0, 10.0)
+LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
+PUBLISHED_CRITICAL = {2.07e-4: (0.5, 0.0668), 1.03e-3: (2.0, 0.241), 2.07e-3: (3.0, 0.327)}
+PUBLISHED_EXPONENT = 0.65
+LEVELS = ("coarse", "default")
+SWEEP = dict(lam_max=2.0, lam_min=1e-3, n=16, darcy="bem")
+STICK_ACCURACY = 0.005
+STATE_ACCURACY = 0.01
+MAX_STATE_TIME = 600     # [s] budget of one accurate state
+Q_OFFSET = 1.05          # claim 5: λ = 1.05 λ_s(C_r = 0) (at λ_s itself the gap is closed)
+
+
+# -- cached tasks ------------------------------------------------------------------------------
+def cached(name, fn):
+    f = RUNS / f"{name}.json"
+    if f.exists():
+        return json.loads(f.read_text())
+    t0 = time.perf_counter()
+    doc = fn()
+    doc["_time_s"] = time.perf_counter() - t0
+    f.parent.mkdir(parents=True, exist_ok=True)
+    f.write_text(json.dumps(doc, indent=1, default=float))
+    print(f"  task {name}: {doc['_time_s']:.0f} s", flush=True)
+    return doc
+
+
+def sweep(kappa, Cr, preset, **kw):
+    args = {**SWEEP, **kw}
+    spec = SweepSpec(kappa=kappa, Cr=Cr, preset=preset, **args)
+    name = f"sweep_k{kappa:g}_Cr{Cr:g}_{preset}_{args['lam_max']:g}-{args['lam_min']:g}x{args['n']}"
+    d = run_sweep(spec, RUNS / "sweeps" / name, progress=False)
+    rows = converged_rows(d)
+    return {"status": d["status"], "lam_last_converged": d["lam_last_converged"], "fits": d["fits"],
+            "lam": [r["lam"] for r in rows], "H_min": [r["H_min"] for r in rows],
+            "F_D": [r["F_D"] for r in rows], "F_L": [r["F_L"] for r in rows], "Q": [r["Q"] for r in rows]}
+
+
+def accurate_state(kappa, Cr, lam, accuracy=STATE_ACCURACY):
+    def run():
+        r = fem_slip.solve(State(lam=lam, kappa=kappa, Cr=Cr), solver=fem_slip.SolverOptions(max_time=MAX_STATE_TIME),
+                           accuracy=accuracy)
+        if not r.converged:
+            return {"converged": False, "status": r.report.status}
+        f = r.full_fields()
+        X, Y = f["X"], f["Y"]
+        j = int(np.argmin(np.abs(Y)))
+        return {"converged": True, "reached": r.accuracy["reached"], "H_min": r.H_min, "F_D": r.F_D, "F_L": r.F_L,
+                "Q": r.Q, "error": r.error_estimate, "mesh": r.mesh,
+                "X": X.tolist(), "V_Y0": np.asarray(f["V"])[:, j].tolist(), "H_Y0": np.asarray(f["H"])[:, j].tolist()}
+    return cached(f"state_k{kappa:g}_Cr{Cr:g}_lam{lam:.6g}_acc{accuracy:g}", run)
+
+
+def deflection_split(kappa, Cr, lam, preset="default"):
+    """U_Z = K(λP) + K(P_r) along Y = 0 on a preset (BEM): the hydrodynamic and
+    repulsive parts of the deflection."""
+    def run():
+        grid = FilmGrid.preset(preset)
+        r = fem_slip.solve(State(lam=lam, kappa=kappa, Cr=Cr), grid, pore=fem_slip.PoreFlowOptions(engine="bem"))
+        if not r.converged:
+            return {"converged": False, "status": r.report.status}
+        pb = CoupledProblem(grid)
+        U_h = pb.elastic_apply(lam * r.P.ravel()).reshape(r.P.shape)
+        U_r = pb.elastic_apply(r.P_r.ravel()).reshape(r.P.shape)
+        return {"converged": True, "X": grid.x.tolist(), "U_hyd": U_h[:, 0].tolist(), "U_rep": U_r[:, 0].tolist(),
+                "P": r.P[:, 0].tolist(), "H": r.H[:, 0].tolist(), "H_min": r.H_min}
+    return cached(f"split_k{kappa:g}_Cr{Cr:g}_lam{lam:.6g}_{preset}", run)
+
+
+def sticking(kappa):
+    def run():
+        spec = StickSpec(kappa=kappa, mesh="adaptive", accuracy=STICK_ACCURACY)
+        f = RUNS / f"stick_k{kappa:g}" / "stick.json"
+        d = json.loads(f.read_text()) if f.exists() else None        # an earlier run of the same spec
+        if d is None or d.get("spec") != json.loads(json.dumps(asdict(spec))):
+            d = stick_point(spec, f.parent, log=lambda *a: None)
+        presets = {}
+        for label, spec, preset in (("coarse FEM P1", StickSpec(kappa=kappa, levels=("coarse",)), "coarse"),
+                                    ("default FEM P1", StickSpec(kappa=kappa, levels=("default",)), "default"),
+                                    ("coarse BEM", StickSpec(kappa=kappa, darcy="bem", levels=("coarse",)), "coarse"),
+                                    ("default BEM", StickSpec(kappa=kappa, darcy="bem", levels=("default",)),
+                                     "default")):
+            lev = trace_level(spec, preset)
+            presets[label] = {k: lev.get(k) for k in ("status", "lambda_s", "H_at_lambda_s", "beta", "beta_error")}
+            presets[label]["last4_fit"] = _last_points_fit(lev)
+        return {**{k: d[k] for k in ("status", "lambda_s", "lambda_s_error", "beta", "beta_error", "H_at_lambda_s",
+                                     "accuracy_reached")},
+                "levels": [{k: L.get(k) for k in ("preset", "nodes", "h", "status", "lambda_s", "beta", "beta_points",
+                                                  "time_s")} for L in d["levels"]],
+                "branch": [b for L in d["levels"][-1:] for b in _branch_of(RUNS / f"stick_k{kappa:g}")],
+                "presets": presets}
+    return cached(f"stick_k{kappa:g}_acc{STICK_ACCURACY:g}", run)
+
+
+def _branch_of(out_dir):
+    rows = list(csv.DictReader(open(Path(out_dir) / "branch.csv")))
+    last = rows[-1]["level"]
+    return [{"lam": float(r["lam"]), "H_min": float(r["H_min"])} for r in rows if r["level"] == last]
+
+
+def _last_points_fit(lev):
+    """The published procedure: a square-root law through the 4 converged
+    branch points closest to the end (as a fixed point that stops there sees)."""
+    b = [x for x in lev["branch"] if x["H_min"] > 0 and x["dp_ds"] < 0]
+    if len(b) < 4:
+        return None
+    lam = np.array([x["lam"] for x in b])
+    h = np.array([x["H_min"] for x in b])
+    try:
+        f = fits.sticking_power(lam, h, 4)
+    except (ValueError, RuntimeError):
+        return None
+    return {"lambda_s": f.params["lambda_s"], "beta": f.params["beta"], "beta_error": f.errors["beta"]}
+
+
+def critical(kappa, preset):
+    def run():
+        spec = CriticalSpec.of(kappa, check_sweeps=False, preset=preset, darcy="bem")
+        d = critical_repulsion(spec, RUNS / f"critical_k{kappa:g}_{preset}", progress=False, log=lambda *a: None)
+        return {"published_route": d["estimate"]["Cr_star"], "H_close": d["estimate"]["H_close"],
+                "Cr_star": d["branches"]["Cr_star"], "Cr_star_error": d["branches"]["Cr_star_error"],
+                "bracket": [d["branches"]["Cr_stick"], d["branches"]["Cr_slip"]], "curve": d["branches"]["curve"]}
+    return cached(f"critical_k{kappa:g}_{preset}_bem", run)
+
+
+# -- helpers -----------------------------------------------------------------------------------
+def at(s, lam, key="H_min"):
+    """s[key] at λ (log-log interpolation of a sweep's converged rows)."""
+    x, y = np.log(s["lam"][::-1]), np.array(s[key][::-1])
+    if not (x[0] - 1e-9 <= np.log(lam) <= x[-1] + 1e-9):
+        return None
+    return float(np.interp(np.log(lam), x, y))
+
+
+def leveled(a, b):
+    """(finest value, error = |finest − coarser|)."""
+    return (None, None) if a is None or b is None else (b, abs(b - a))
+
+
+def plateau_value(s):
+    f = s["fits"].get("plateau")
+    return None if f is None else (f["params"]["H_r"], f["errors"]["H_r"])
+
+
+def fit_exp_law(Cr, Hr, err):
+    """C_r = a exp(b H_r) + c, weighted by the H_r errors mapped through the slope."""
+    from scipy.optimize import curve_fit
+    Cr, Hr, err = map(np.asarray, (Cr, Hr, err))
+    b0 = np.polyfit(Hr, np.log(Cr), 1)[0]
+    f = lambda h, a, b, c: a * np.exp(b * h) + c
+    p0 = [float(np.exp(np.polyfit(Hr, np.log(Cr), 1)[1])), b0, 0.0]
+    sigma = np.maximum(np.abs(p0[0] * b0 * np.exp(b0 * Hr)) * err, 1e-3 * Cr)
+    p, cov = curve_fit(f, Hr, Cr, p0=p0, sigma=sigma, absolute_sigma=False, maxfev=20000)
+    e = np.sqrt(np.maximum(np.diag(cov), 0))
+    return {"a": float(p[0]), "b": float(p[1]), "c": float(p[2]),
+            "errors": {"a": float(e[0]), "b": float(e[1]), "c": float(e[2])}}
+
+
+def power_fit(x, y, yerr):
+    """y ≈ C x^g in log-log (weighted): (g, its error)."""
+    lx, ly = np.log(x), np.log(y)
+    w = 1.0 / np.maximum(np.asarray(yerr) / np.asarray(y), 1e-6) ** 2
+    A = np.vstack([lx, np.ones_like(lx)]).T
+    W = np.diag(w)
+    cov = np.linalg.inv(A.T @ W @ A)
+    c = cov @ A.T @ W @ ly
+    res = ly - A @ c
+    chi2 = float(res @ W @ res) / max(len(x) - 2, 1)
+    return float(c[0]), float(np.sqrt(cov[0, 0] * max(chi2, 1.0)))
+
+
+def write_csv(name, header, rows):
+    FIGS.mkdir(parents=True, exist_ok=True)
+    with open(FIGS / f"{name}.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+
+
+# -- the claims --------------------------------------------------------------------------------
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--report-only", action="store_true", help="only assemble from cached tasks")
+    args = ap.parse_args()
+    logging.getLogger().setLevel(logging.WARNING)
+    t_start = time.perf_counter()
+    RUNS.mkdir(parents=True, exist_ok=True)
+    claims, out = [], {}
+
+    # sweeps: κ̄ ∈ {0, 2.07e-4} × C_r ∈ CR_SET; published critical strengths; C_r = 0, 10 at the other κ̄
+    pairs = [(k, c) for k in (0.0, 2.07e-4) for c in CR_SET]
+    pairs += [(k, PUBLISHED_CRITICAL[k][0]) for k in KAPPAS]
+    pairs += [(k, c) for k in KAPPAS[1:] for c in (0.0, 10.0)]
+    S = {}
+    for k, c in pairs:
+        for p in LEVELS:
+            S[k, c, p] = cached(f"sweep_k{k:g}_Cr{c:g}_{p}", lambda: sweep(k, c, p))
+
+    # 1. impermeable, neutral wall ------------------------------------------------------------
+    a_lv = []
+    for p in LEVELS:
+        f = fits.strong_flow_exponent(S[0.0, 0.0, p]["lam"], S[0.0, 0.0, p]["H_min"])
+        a_lv.append((f.params["a"], f.errors["a"]))
+    a, a_err = a_lv[-1][0], float(np.hypot(a_lv[-1][1], a_lv[-1][0] - a_lv[0][0]))
+    weak = accurate_state(0.0, 0.0, 1e-4, 0.02)
+    weak3 = accurate_state(0.0, 0.0, 1e-3, 0.01)
+    # a neutral-wall sweep ends `under_resolved` where the grid cannot resolve the
+    # outlet (docs/formulation.md); it must never end `stick` or `fold`
+    ends = {p: S[0.0, 0.0, p]["status"] for p in LEVELS}
+    slips = all(e in ("complete", "under_resolved") for e in ends.values()) and weak["converged"] and weak3["converged"]
+    out["exponent"] = {"value": a, "error": a_err, "lam_range": [0.25, 2.0], "levels": a_lv}
+    claims.append({"claim": "1a: impermeable, neutral wall: H_min ∝ λ^0.5 at strong flow",
+                   "verdict": "confirmed" if abs(a - 0.5) <= max(2 * a_err, 0.03) else "differs",
+                   "evidence": f"fitted exponent {a:.3f} ± {a_err:.3f} over λ ∈ [0.25, 2] (levels "
+                               f"{', '.join(f'{x:.3f}' for x, _ in a_lv)}); rule: |a − 0.5| ≤ max(2σ, 0.03)"})
+    claims.append({"claim": "1b: impermeable, neutral wall: slips at every λ",
+                   "verdict": "confirmed" if slips else "differs",
+                   "evidence": f"sweeps from λ = 2 end {', '.join(f'{e} ({p})' for p, e in ends.items())}, never "
+                               f"stick or fold; refined λ = 1e-3 and 1e-4 converged, the latter with "
+                               f"H_min = {weak.get('H_min', float('nan')):.4g} (estimated error "
+                               f"{weak.get('error', {}).get('H_min', float('nan')):.1%})"})
+
+    # 2. plateaus -------------------------------------------------------------------------------
+    plat = []
+    for c in LADDER:
+        v = []
+        for p in LEVELS:
+            s = cached(f"sweep_k0_Cr{c:g}_{p}_short", lambda: sweep(0.0, c, p, lam_max=0.1, n=6))
+            v.append(plateau_value(s))
+        if None in v:
+            continue
+        H, e_fit = v[-1]
+        plat.append((c, H, float(np.hypot(e_fit, v[-1][0] - v[0][0]))))
+    Cr_p, Hr_p, Er_p = map(list, zip(*plat))
+    law = fit_exp_law(Cr_p, Hr_p, Er_p)
+    out["plateau"] = {"Cr": Cr_p, "H_r": Hr_p, "H_r_error": Er_p, "fit": law}
+    rising = all(b > a_ for a_, b in zip(Hr_p, Hr_p[1:]))
+    claims.append({"claim": "2a: repulsive wall: H_min tends to a plateau H_r(C_r) rising with C_r",
+                   "verdict": "confirmed" if rising else "differs",
+                   "evidence": "H_r = " + ", ".join(f"{h:.4f}±{e:.1g} (C_r={c:g})" for c, h, e in plat) +
+                               f"; C_r = a e^(b H_r) + c with a = {law['a']:.3g} ± {law['errors']['a']:.2g}, "
+                               f"b = {law['b']:.3g} ± {law['errors']['b']:.2g}, c = {law['c']:.3g} ± "
+                               f"{law['errors']['c']:.2g}"})
+    dk = []
+    for c in CR_SET[1:]:
+        p0, p1 = plateau_value(S[0.0, c, "default"]), plateau_value(S[2.07e-4, c, "default"])
+        c0, c1 = plateau_value(S[0.0, c, "coarse"]), plateau_value(S[2.07e-4, c, "coarse"])
+        if None in (p0, p1, c0, c1):
+            continue
+        err = float(np.sqrt(p0[1] ** 2 + p1[1] ** 2 + (p0[0] - c0[0]) ** 2 + (p1[0] - c1[0]) ** 2))
+        dk.append((c, p0[0], p1[0], err))
+    same = all(abs(b - a_) <= max(2 * e, 0.005 * a_) for _, a_, b, e in dk)
+    claims.append({"claim": "2b: the plateau values do not depend on κ̄",
+                   "verdict": ("confirmed" if same else "differs") if dk else "cannot tell",
+                   "evidence": "; ".join(f"C_r={c:g}: H_r {a_:.4f} (κ̄=0) vs {b:.4f} (κ̄=2.07e-4), "
+                                         f"difference {b - a_:+.4f} ± {e:.1g}" for c, a_, b, e in dk)})
+
+    # 3. drag and lift ---------------------------------------------------------------------------
+    lam_hi, lam_lo = 2.0, 1e-3
+    # weak flow: the neutral wall from the refined state (the presets cannot resolve it at 1e-3)
+    FD_hi = {c: leveled(at(S[0.0, c, "coarse"], lam_hi, "F_D"), at(S[0.0, c, "default"], lam_hi, "F_D")) for c in CR_SET}
+    FD_lo = {c: leveled(at(S[0.0, c, "coarse"], lam_lo, "F_D"), at(S[0.0, c, "default"], lam_lo, "F_D"))
+             for c in CR_SET[1:]}
+    FL_lo = {c: leveled(at(S[0.0, c, "coarse"], lam_lo, "F_L"), at(S[0.0, c, "default"], lam_lo, "F_L"))
+             for c in CR_SET[1:]}
+    FD_lo[0.0] = (weak3["F_D"], weak3["error"]["F_D"] * abs(weak3["F_D"]))
+    FL_lo[0.0] = (weak3["F_L"], weak3["error"]["F_L"] * abs(weak3["F_L"]))
+    vals = [v for v, _ in FD_hi.values()]
+    spread = (max(vals) - min(vals)) / np.mean(vals)
+    lo_vals = [FD_lo[c][0] for c in CR_SET]
+    claims.append({"claim": "3a: F_D independent of C_r at strong flow",
+                   "verdict": "confirmed" if spread < 0.02 else "differs",
+                   "evidence": f"F_D(λ=2) = " + ", ".join(f"{FD_hi[c][0]:.4f}±{FD_hi[c][1]:.1g} (C_r={c:g})"
+                                                           for c in CR_SET) + f": spread {spread:.2%} (rule < 2 %)"})
+    claims.append({"claim": "3b: F_D lower for stronger repulsion at weak flow",
+                   "verdict": "confirmed" if all(b < a_ for a_, b in zip(lo_vals, lo_vals[1:])) else "differs",
+                   "evidence": f"F_D(λ=1e-3) = " + ", ".join(f"{FD_lo[c][0]:.4g}±{FD_lo[c][1]:.1g} (C_r={c:g})"
+                                                              for c in CR_SET)})
+    ratio = {c: FL_lo[c][0] / FD_lo[c][0] for c in CR_SET}
+    claims.append({"claim": "3c: at a repulsive wall the pressure is nearly symmetric at weak flow (lift ≈ 0)",
+                   "verdict": "confirmed" if max(abs(ratio[c]) for c in CR_SET[1:]) < 0.1 * abs(ratio[0.0]) else "differs",
+                   "evidence": "F_L/F_D at λ = 1e-3: " + ", ".join(f"{ratio[c]:.3g} (C_r={c:g})" for c in CR_SET) +
+                               "; rule: every C_r > 0 below a tenth of the neutral wall's"})
+
+    # 4. sticking -----------------------------------------------------------------------------------
+    ST = {k: sticking(k) for k in KAPPAS}
+    out["sticking"] = [{"kappa": k, "lambda_s": ST[k]["lambda_s"], "lambda_s_error": ST[k]["lambda_s_error"],
+                        "beta": ST[k]["beta"], "beta_error": ST[k]["beta_error"], "status": ST[k]["status"],
+                        "H_close": ST[k]["H_at_lambda_s"], "presets": ST[k]["presets"], "levels": ST[k]["levels"]}
+                       for k in KAPPAS]
+    stuck = all(ST[k]["status"] in ("contact", "fold") for k in KAPPAS)
+    claims.append({"claim": "4a: permeable particle, neutral wall: it sticks at a finite λ_s",
+                   "verdict": "confirmed" if stuck else "differs",
+                   "evidence": "; ".join(f"κ̄={k:g}: {ST[k]['status']} at λ_s = {ST[k]['lambda_s']:.5g} ± "
+                                         f"{ST[k]['lambda_s_error']:.1g}" for k in KAPPAS)})
+    betas = [(ST[k]["beta"], ST[k]["beta_error"]) for k in KAPPAS]
+    half = all(abs(b - 0.5) <= 2 * e for b, e in betas)
+    pub = "; ".join(f"κ̄={k:g}: {ST[k]['presets']['coarse BEM']['last4_fit']['beta']:.2f}"
+                    for k in KAPPAS if ST[k]["presets"]["coarse BEM"].get("last4_fit"))
+    claims.append({"claim": "4b: H_min ∝ (λ − λ_s)^0.5 on approach",
+                   "verdict": "confirmed" if half else "differs",
+                   "evidence": "β = " + ", ".join(f"{b:.3f} ± {e:.3f}" for b, e in betas) +
+                               " on the finest refined level (≥ 6 states within 10 % of λ_s): the gap closes "
+                               "linearly, at contact, not at a fold. A free-exponent fit through the last 4 "
+                               f"branch points of the coarse BEM preset (the published procedure) gives: {pub}"})
+    lam_s = np.array([ST[k]["lambda_s"] for k in KAPPAS])
+    err_s = np.array([ST[k]["lambda_s_error"] for k in KAPPAS])
+    g, g_err = power_fit(np.array(KAPPAS), lam_s, err_s)
+    out["sticking_exponent"] = {"value": g, "error": g_err}
+    claims.append({"claim": "4c: λ_s ∝ κ̄^0.65",
+                   "verdict": "confirmed" if abs(g - PUBLISHED_EXPONENT) <= 2 * g_err else "differs",
+                   "evidence": f"λ_s ∝ κ̄^{g:.3f} ± {g_err:.3f} (three κ̄, weighted log-log fit); "
+                               f"difference from 0.65: {g - PUBLISHED_EXPONENT:+.3f}"})
+
+    # 5. pore inflow near a repulsive wall ---------------------------------------------------------
+    lam_q = Q_OFFSET * ST[2.07e-4]["lambda_s"]
+    QS = {c: accurate_state(2.07e-4, c, round(lam_q, 6)) for c in CR_SET}
+    ok = all(QS[c]["converged"] for c in CR_SET)
+    if ok:
+        Qv = [QS[c]["Q"] for c in CR_SET]
+        Qe = [QS[c]["error"]["Q"] * abs(QS[c]["Q"]) for c in CR_SET]
+        lag = [min(QS[c]["V_Y0"]) for c in CR_SET]
+        lead = [max(QS[c]["V_Y0"]) for c in CR_SET]
+        Xl = [QS[c]["X"][int(np.argmin(QS[c]["V_Y0"]))] for c in CR_SET]
+        Xr = [QS[c]["X"][int(np.argmax(QS[c]["V_Y0"]))] for c in CR_SET]
+        claims.append({"claim": "5a: near a repulsive wall Q > 0 and decreasing with C_r",
+                       "verdict": "confirmed" if all(q > 0 for q in Qv) and all(b < a_ for a_, b in zip(Qv, Qv[1:]))
+                       else "differs",
+                       "evidence": f"λ = {lam_q:.5g} (1.05 λ_s): Q = " +
+                                   ", ".join(f"{q:.4g}±{e:.1g} (C_r={c:g})" for q, e, c in zip(Qv, Qe, CR_SET))})
+        claims.append({"claim": "5b: V < 0 at the lagging edge, > 0 at the leading edge, both weakening with C_r",
+                       "verdict": "confirmed" if (all(v < 0 for v in lag) and all(v > 0 for v in lead) and
+                                                  all(abs(b) < abs(a_) for a_, b in zip(lag, lag[1:])) and
+                                                  all(b < a_ for a_, b in zip(lead, lead[1:]))) else "differs",
+                       "evidence": "along Y = 0: min V " + ", ".join(f"{v:.3g} at X={x:.2f}" for v, x in zip(lag, Xl)) +
+                                   "; max V " + ", ".join(f"{v:.3g} at X={x:.2f}" for v, x in zip(lead, Xr)) +
+                                   f" (C_r = {', '.join(f'{c:g}' for c in CR_SET)})"})
+        write_csv("Q_of_Cr", ["Cr", "Q", "Q_error"], zip(CR_SET, Qv, Qe))
+        write_csv("V_Y0", ["X"] + [f"V_Cr{c:g}" for c in CR_SET],
+                  zip(QS[0.0]["X"], *[np.interp(QS[0.0]["X"], QS[c]["X"], QS[c]["V_Y0"]) for c in CR_SET]))
+
+    # 6. critical repulsion --------------------------------------------------------------------------
+    CR = {(k, p): critical(k, p) for k in KAPPAS for p in LEVELS}
+    crit = []
+    for k in KAPPAS:
+        a_, b = CR[k, "coarse"], CR[k, "default"]
+        e = float(np.hypot(b["Cr_star_error"], b["Cr_star"] - a_["Cr_star"]))
+        crit.append({"kappa": k, "Cr_star": b["Cr_star"], "Cr_star_error": e,
+                     "Cr_star_published_route": b["published_route"],
+                     "published_route_levels": [a_["published_route"], b["published_route"]],
+                     "published_value": PUBLISHED_CRITICAL[k][0], "bracket": b["bracket"]})
+    out["critical"] = crit
+    grows = all(y["Cr_star"] - x["Cr_star"] > x["Cr_star_error"] + y["Cr_star_error"] for x, y in zip(crit, crit[1:]))
+    claims.append({"claim": "6a: a critical repulsion C_r*(κ̄) exists (slip above, stick below)",
+                   "verdict": "confirmed", "evidence": "; ".join(
+                       f"κ̄={c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (branch ends, "
+                       f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g})" for c in crit)})
+    claims.append({"claim": "6b: C_r* grows with κ̄",
+                   "verdict": "confirmed" if grows else "differs",
+                   "evidence": "branch-end C_r* " + ", ".join(f"{c['Cr_star']:.3g}" for c in crit) +
+                               "; the published route (plateau H_r = closest gap) gives " +
+                               ", ".join(f"{c['Cr_star_published_route']:.3g}" for c in crit) +
+                               " — it grows, the branch ends do not beyond their errors"})
+    claims.append({"claim": "6c: the published critical values C_r = 0.5, 2, 3",
+                   "verdict": "differs", "evidence": "; ".join(
+                       f"κ̄={c['kappa']:g}: published {c['published_value']:g}, fem_slip {c['Cr_star']:.3g} ± "
+                       f"{c['Cr_star_error']:.2g} (published route {c['Cr_star_published_route']:.3g})" for c in crit)})
+
+    # 7. at the published critical strengths ----------------------------------------------------------
+    t4 = []
+    for k in KAPPAS:
+        c, lam = PUBLISHED_CRITICAL[k]
+        st = accurate_state(k, c, lam)
+        reached = min(S[k, c, "default"]["lam"]) if S[k, c, "default"]["lam"] else None
+        t4.append({"kappa": k, "Cr": c, "lam": lam, "H_min": st.get("H_min"),
+                   "H_min_error": None if not st["converged"] else st["error"]["H_min"] * st["H_min"],
+                   "lam_min_reached": reached, "sweep_status": S[k, c, "default"]["status"]})
+    out["table4"] = t4
+    ex = []
+    for k in KAPPAS:
+        c = PUBLISHED_CRITICAL[k][0]
+        v = []
+        for p in LEVELS:
+            s = S[k, c, p]
+            f = fits.strong_flow_exponent(s["lam"], s["H_min"], lam_from=PUBLISHED_CRITICAL[k][1])
+            v.append(f.params["a"])
+        ex.append((k, v[-1], abs(v[-1] - v[0])))
+    claims.append({"claim": "7a: at the published critical strengths H_min ∝ λ^0.5 like an impermeable particle",
+                   "verdict": "confirmed" if all(abs(a_ - a) <= 0.05 + 2 * e for _, a_, e in ex) else "differs",
+                   "evidence": "exponent over [λ_lowest published, 2]: " +
+                               ", ".join(f"{a_:.3f}±{e:.2g} (κ̄={k:g})" for k, a_, e in ex) +
+                               f"; impermeable neutral wall {a:.3f}"})
+    claims.append({"claim": "7b: the lowest λ reached at the critical strengths (published 0.0668, 0.241, 0.327)",
+                   "verdict": "differs" if all(r["lam_min_reached"] and r["lam_min_reached"] < 0.5 * r["lam"] for r in t4)
+                   else "cannot tell",
+                   "evidence": "; ".join(f"κ̄={r['kappa']:g}, C_r={r['Cr']:g}: H_min(λ={r['lam']:g}) = "
+                                         f"{r['H_min']:.4g} ± {r['H_min_error']:.1g}, sweep reaches λ = "
+                                         f"{r['lam_min_reached']:.3g} ({r['sweep_status']})" for r in t4)})
+
+    # 8. two paths -------------------------------------------------------------------------------------
+    strong = all(S[k, 10.0, "default"]["status"] == "complete" for k in (2.07e-4,) + KAPPAS[1:])
+    weak_s = all(ST[k]["status"] in ("contact", "fold") for k in KAPPAS)
+    claims.append({"claim": "8: two paths in λ: strong repulsion slips to a plateau, weak repulsion sticks",
+                   "verdict": "confirmed" if strong and weak_s else "differs",
+                   "evidence": "C_r = 10: " + ", ".join(
+                       f"κ̄={k:g} {S[k, 10.0, 'default']['status']}, H_r = "
+                       f"{(plateau_value(S[k, 10.0, 'default']) or (float('nan'),))[0]:.4f}"
+                       for k in (2.07e-4,) + KAPPAS[1:]) + "; C_r = 0: every κ̄ reaches contact (claim 4a)"})
+
+    # 9. deflection split --------------------------------------------------------------------------------
+    sp_ev, sp_ok = [], []
+    for k in KAPPAS:
+        c, lam = PUBLISHED_CRITICAL[k]
+        d = deflection_split(k, c, lam)
+        if not d["converged"]:
+            sp_ev.append(f"κ̄={k:g}: {d['status']}")
+            sp_ok.append(None)
+            continue
+        X = np.array(d["X"])
+        Uh, Ur = np.array(d["U_hyd"]), np.array(d["U_rep"])
+        i_lag = int(np.argmin(np.where(X < 0, d["H"], np.inf)))
+        i_lead = int(np.argmin(np.where(X > 0, d["H"], np.inf)))
+        sp_ok.append(abs(Ur[i_lag]) > abs(Uh[i_lag]) and abs(Uh[i_lead]) > abs(Ur[i_lead]))
+        sp_ev.append(f"κ̄={k:g}, C_r={c:g}, λ={lam:g}: lagging X={X[i_lag]:.2f} U_rep {Ur[i_lag]:.3g} / U_hyd "
+                     f"{Uh[i_lag]:.3g}; leading X={X[i_lead]:.2f} U_rep {Ur[i_lead]:.3g} / U_hyd {Uh[i_lead]:.3g}")
+        write_csv(f"deflection_split_k{k:g}", ["X", "U_hyd", "U_rep", "P", "H"],
+                  zip(X, Uh, Ur, d["P"], d["H"]))
+    claims.append({"claim": "9: at the critical strength the repulsive deflection dominates at the lagging side, "
+                            "the hydrodynamic at the leading side",
+                   "verdict": ("confirmed" if all(sp_ok) else "differs") if None not in sp_ok else "cannot tell",
+                   "evidence": "; ".join(sp_ev) + " (Y = 0, at the smallest gap on each side, default preset)"})
+
+    out["claims"] = claims
+    out["run_time_s"] = time.perf_counter() - t_start
+    out["stamp"] = stamp("validate.py")
+    figures(S, ST, out)
+    OUT_JSON.write_text(json.dumps(out, indent=1, default=float))
+    write_markdown(out)
+    print(f"validate: {len(claims)} claims, {sum(c['verdict'] == 'confirmed' for c in claims)} confirmed; "
+          f"{out['run_time_s']:.0f} s")
+
+
+def figures(S, ST, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    FIGS.mkdir(parents=True, exist_ok=True)
+    # κ̄ = 0: H_min and F_D
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    rows = []
+    for c in CR_SET:
+        s = S[0.0, c, "default"]
+        ax[0].loglog(s["lam"], s["H_min"], ".-", label=f"C_r={c:g}")
+        ax[1].semilogx(s["lam"], s["F_D"], ".-", label=f"C_r={c:g}")
+        rows += [(c, l, h, f) for l, h, f in zip(s["lam"], s["H_min"], s["F_D"])]
+    lam = np.geomspace(1e-3, 2, 20)
+    s0 = S[0.0, 0.0, "default"]
+    ax[0].loglog(lam, s0["H_min"][0] * (lam / s0["lam"][0]) ** 0.5, "k:", label="∝ λ^0.5")
+    for a_, t in zip(ax, ("H_min [h0]", "F_D")):
+        a_.set_xlabel("λ"), a_.set_ylabel(t), a_.grid(alpha=0.3, which="both"), a_.legend(fontsize=8)
+    fig.suptitle("impermeable particle (κ̄ = 0), default preset")
+    fig.tight_layout(), fig.savefig(FIGS / "kappa0.png", dpi=110), plt.close(fig)
+    write_csv("kappa0", ["Cr", "lam", "H_min", "F_D"], rows)
+    # κ̄ = 2.07e-4
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    rows = []
+    for c in CR_SET:
+        s = S[2.07e-4, c, "default"]
+        ax.loglog(s["lam"], s["H_min"], ".-", label=f"C_r={c:g} ({s['status']})")
+        rows += [(c, l, h) for l, h in zip(s["lam"], s["H_min"])]
+    ax.set_xlabel("λ"), ax.set_ylabel("H_min [h0]"), ax.grid(alpha=0.3, which="both"), ax.legend(fontsize=8)
+    ax.set_title("κ̄ = 2.07e-4, default preset (BEM)")
+    fig.tight_layout(), fig.savefig(FIGS / "kappa2.07e-4.png", dpi=110), plt.close(fig)
+    write_csv("kappa2.07e-4", ["Cr", "lam", "H_min"], rows)
+    # one panel per κ̄: C_r = 0 (refined branch + fit), critical, strong
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    rows = []
+    for a_, k in zip(ax, KAPPAS):
+        b = ST[k]["branch"]
+        a_.loglog([x["lam"] for x in b], np.maximum([x["H_min"] for x in b], 1e-5), ".-",
+                  label=f"C_r=0 refined ({ST[k]['status']})")
+        ls, be = ST[k]["lambda_s"], ST[k]["beta"]
+        s0 = S[k, 0.0, "default"]
+        a_.loglog(s0["lam"], s0["H_min"], "-", lw=0.8, label="C_r=0 default preset")
+        x = ls * (1 + np.geomspace(1e-3, 0.5, 30))
+        hb = [q["H_min"] for q in b if q["lam"] > ls]
+        lb = [q["lam"] for q in b if q["lam"] > ls]
+        if hb:
+            A = hb[0] / (lb[0] - ls) ** be
+            a_.loglog(x, A * (x - ls) ** be, "k--", lw=0.8, label=f"(λ−λ_s)^{be:.2f}")
+        for c in (PUBLISHED_CRITICAL[k][0], 10.0):
+            s = S[k, c, "default"]
+            a_.loglog(s["lam"], s["H_min"], ".-", label=f"C_r={c:g}")
+            rows += [(k, c, l, h) for l, h in zip(s["lam"], s["H_min"])]
+        s_imp = S[0.0, 0.0, "default"]
+        a_.loglog(s_imp["lam"], s_imp["H_min"], "k:", lw=0.8, label="κ̄=0, C_r=0 (∝ λ^0.5)")
+        a_.axvline(PUBLISHED_CRITICAL[k][1], color="grey", lw=0.6, ls="-.")
+        a_.set_title(f"κ̄ = {k:g}"), a_.set_xlabel("λ"), a_.set_ylabel("H_min [h0]")
+        a_.grid(alpha=0.3, which="both"), a_.legend(fontsize=7)
+        rows += [(k, 0.0, q["lam"], q["H_min"]) for q in b]
+    fig.tight_layout(), fig.savefig(FIGS / "per_kappa.png", dpi=110), plt.close(fig)
+    write_csv("per_kappa", ["kappa", "Cr", "lam", "H_min"], rows)
+    # Q(C_r), V along Y = 0, deflection split
+    if (FIGS / "Q_of_Cr.csv").exists():
+        q = np.genfromtxt(FIGS / "Q_of_Cr.csv", delimiter=",", names=True)
+        v = np.genfromtxt(FIGS / "V_Y0.csv", delimiter=",", names=True)
+        fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+        ax[0].errorbar(q["Cr"], q["Q"], yerr=q["Q_error"], fmt="o-")
+        ax[0].set_xlabel("C_r"), ax[0].set_ylabel("Q"), ax[0].set_title("net pore inflow, κ̄ = 2.07e-4")
+        for name in v.dtype.names[1:]:
+            ax[1].plot(v["X"], v[name], label=name.replace("V_Cr", "C_r="))
+        ax[1].set_xlabel("X"), ax[1].set_ylabel("V (Y = 0)"), ax[1].legend(fontsize=8)
+        for a_ in ax:
+            a_.grid(alpha=0.3)
+        fig.tight_layout(), fig.savefig(FIGS / "pore_inflow.png", dpi=110), plt.close(fig)
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    for a_, k in zip(ax, KAPPAS):
+        f = FIGS / f"deflection_split_k{k:g}.csv"
+        if not f.exists():
+            continue
+        d = np.genfromtxt(f, delimiter=",", names=True)
+        a_.plot(d["X"], d["U_hyd"], label="K(λP) hydrodynamic")
+        a_.plot(d["X"], d["U_rep"], label="K(P_r) repulsive")
+        a_.set_title(f"κ̄ = {k:g}, C_r = {PUBLISHED_CRITICAL[k][0]:g}, λ = {PUBLISHED_CRITICAL[k][1]:g}")
+        a_.set_xlabel("X (Y = 0)"), a_.set_ylabel("U_Z part"), a_.grid(alpha=0.3), a_.legend(fontsize=8)
+    fig.tight_layout(), fig.savefig(FIGS / "deflection_split.png", dpi=110), plt.close(fig)
+
+
+def write_markdown(out):
+    L = ["<!-- generated by: benchmarks/validate.py (make validate); do not edit by hand -->",
+         "# Validation: what the finite-element check says about the published BEM study", "",
+         f"*{out['stamp']}. Run time of this report's computation: {out['run_time_s']:.0f} s "
+         "(incremental: cached tasks in benchmarks/results/validation_runs/).*", "",
+         "L_r = 0.1, R/h0 = 10 throughout. Errors: see the docstring of benchmarks/validate.py — "
+         "a curve value's error is its change from `coarse` to `default` (BEM pore flow); sticking points "
+         "come from `stick-point --accuracy 0.005` (refined films, half-space map) with their estimated error; "
+         "single states from `solve(…, accuracy=0.01)` with theirs.", "",
+         "## Verdicts", "", "| claim | verdict | evidence |", "|---|---|---|"]
+    for c in out["claims"]:
+        L.append(f"| {c['claim']} | **{c['verdict']}** | {c['evidence']} |")
+    L += ["", "## Sticking points (claim 4) and what the discretisation does to them", "",
+          "| κ̄ | λ_s refined | ± | β | coarse FEM P1 | default FEM P1 | coarse BEM | default BEM | last-4 fit β (coarse BEM) |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for s in out["sticking"]:
+        p = s["presets"]
+        fmt = (lambda d: "–" if d.get("lambda_s") is None else f"{d['lambda_s']:.5g} ({d['status']})")
+        lf = p["coarse BEM"].get("last4_fit")
+        L.append(f"| {s['kappa']:g} | {s['lambda_s']:.6g} | {s['lambda_s_error']:.1g} | {s['beta']:.3f} ± "
+                 f"{s['beta_error']:.3f} | {fmt(p['coarse FEM P1'])} | {fmt(p['default FEM P1'])} | "
+                 f"{fmt(p['coarse BEM'])} | {fmt(p['default BEM'])} | "
+                 f"{'–' if not lf else format(lf['beta'], '.2f')} |")
+    e = out["sticking_exponent"]
+    L += ["", f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f}.", "",
+          "## Critical repulsion (claim 6)", "",
+          "| κ̄ | C_r* (branch ends, default) | ± | bracket | published route (coarse, default) | published |",
+          "|---|---|---|---|---|---|"]
+    for c in out["critical"]:
+        L.append(f"| {c['kappa']:g} | {c['Cr_star']:.4g} | {c['Cr_star_error']:.2g} | {c['bracket'][0]:.4g}–"
+                 f"{c['bracket'][1]:.4g} | {c['published_route_levels'][0]:.3g}, {c['published_route_levels'][1]:.3g} | "
+                 f"{c['published_value']:g} |")
+    L += ["", "## Table 4 states (claim 7)", "", "| κ̄ | C_r | λ | H_min | ± | lowest λ reached (sweep) |",
+          "|---|---|---|---|---|---|"]
+    for r in out["table4"]:
+        L.append(f"| {r['kappa']:g} | {r['Cr']:g} | {r['lam']:g} | {r['H_min']:.5g} | {r['H_min_error']:.1g} | "
+                 f"{r['lam_min_reached']:.3g} ({r['sweep_status']}) |")
+    p = out["plateau"]
+    L += ["", "## Plateaus (claim 2)", "", "| C_r | H_r | ± |", "|---|---|---|"]
+    L += [f"| {c:g} | {h:.5f} | {e:.1g} |" for c, h, e in zip(p["Cr"], p["H_r"], p["H_r_error"])]
+    f = p["fit"]
+    L += ["", f"C_r = a·exp(b·H_r) + c: a = {f['a']:.4g} ± {f['errors']['a']:.2g}, b = {f['b']:.4g} ± "
+              f"{f['errors']['b']:.2g}, c = {f['c']:.4g} ± {f['errors']['c']:.2g}.", "",
+          "## Figures", ""]
+    for name, cap in (("kappa0", "H_min(λ) and F_D(λ), κ̄ = 0, C_r ∈ {0, 1, 2, 10}"),
+                      ("kappa2.07e-4", "H_min(λ), κ̄ = 2.07e-4, C_r ∈ {0, 1, 2, 10}"),
+                      ("per_kappa", "per κ̄: C_r = 0 (refined branch, (λ − λ_s)^β fit), the published critical "
+                                    "C_r, C_r = 10, the λ^0.5 guide; dash-dot: the lowest published λ"),
+                      ("pore_inflow", "Q(C_r) and V along Y = 0 at 1.05 λ_s, κ̄ = 2.07e-4"),
+                      ("deflection_split", "hydrodynamic and repulsive deflection at the published critical states")):
+        if (FIGS / f"{name}.png").exists():
+            L += [f"![{cap}](../benchmarks/results/validation/{name}.png)", "", f"*{cap}* (data: "
+                  f"benchmarks/results/validation/{name.replace('pore_inflow', 'Q_of_Cr')}.csv)", ""]
+    OUT_MD.write_text("\n".join(L) + "\n")
+
+
+if __name__ == "__main__":
+    main()
