@@ -11,6 +11,7 @@ results/critical_runs/ (gitignored; resumed when rerun).
     .venv/bin/python benchmarks/bench_critical_branches.py [--refined-only]
 """
 from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
+import json
 import logging
 import sys
 import tempfile
@@ -54,10 +55,12 @@ def main():
             r = critical_repulsion(spec, d, log=lambda *a: None)
         print(_row(kappa, preset, engine, r, time.perf_counter() - t0), flush=True)
     for kappa, acc in REFINED:
-        t0 = time.perf_counter()
         r = refined_critical(kappa, acc)
-        # the time of a resumed run is what was left to compute: the branch ends' own times add up the rest
-        print(_row(kappa, f"refined {acc:g}", "half-space", r, time.perf_counter() - t0), flush=True)
+        # the branch ends' own level times (a resumed run computes only what is missing); the
+        # published route's coarse sweeps take ~20 s more
+        spent = sum(lev["time_s"] for f in (RUNS / f"k{kappa:g}_acc{acc:g}").glob("branch_Cr=*/stick.json")
+                    for lev in json.loads(f.read_text())["levels"])
+        print(_row(kappa, f"refined {acc:g}", "half-space", r, spent), flush=True)
 
 
 if __name__ == "__main__":

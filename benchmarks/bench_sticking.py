@@ -2,7 +2,7 @@
 (not a test): for each κ̄ at C_r = 0 (L_r = 0.1, R/h0 = 10) the branch from
 λ = 1 traced by pseudo-arclength on the film presets coarse → default → fine
 (each with its cap preset, FEM P1), and beside them the BEM map and a P2 cap
-on the coarse level. Columns: status (fold | contact | slips |
+on the coarse level (P2 also on the sphere: halfspace vs sphere). Columns: status (fold | contact | slips |
 solver_failed), λ_s (the fold λ, or the contact λ), H_min at λ_s, the
 approach exponent β ± its standard error (fit within 10 % of λ_s), how the
 fold was located, nodes, cap dofs, time. Then the refined levels of
@@ -18,10 +18,9 @@ from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
 import json
 import logging
-from dataclasses import asdict
 from pathlib import Path
 
-from fem_slip.workflows.sticking import StickSpec, stick_point, trace_level
+from fem_slip.workflows.sticking import StickSpec, same_spec, stick_point, trace_level
 
 RUNS = Path(__file__).parent / "results" / "sticking_runs"
 
@@ -33,7 +32,7 @@ def adaptive_stick(kappa, accuracy, Cr=0.0):
     f = out / "stick.json"
     if f.exists():
         doc = json.loads(f.read_text())
-        if doc.get("spec") == json.loads(json.dumps(asdict(spec))):
+        if same_spec(doc.get("spec", {}), spec):
             return doc
     return stick_point(spec, out, log=lambda *a: None)
 
@@ -66,7 +65,9 @@ def main():
             lam_s.append(lev["lambda_s"])
             print(_row(kappa, f"{preset} (FEM P1)", lev), flush=True)
         for label, spec in (("coarse (BEM)", StickSpec(kappa=kappa, darcy="bem", levels=("coarse",))),
-                            ("coarse (FEM P2)", StickSpec(kappa=kappa, degree=2, levels=("coarse",)))):
+                            ("coarse (FEM P2)", StickSpec(kappa=kappa, degree=2, levels=("coarse",))),
+                            ("coarse (FEM P2 sphere)", StickSpec(kappa=kappa, degree=2, geometry="sphere",
+                                                                 levels=("coarse",)))):
             print(_row(kappa, label, trace_level(spec, "coarse")), flush=True)
         if len(lam_s) >= 2 and None not in lam_s[-2:]:
             d = abs(lam_s[-1] - lam_s[-2])

@@ -1,7 +1,7 @@
 """`make validate`: the published BEM study's claims, one by one, checked with
 fem_slip's own commands — every number with its discretisation error.
 
-    .venv/bin/python benchmarks/validate.py [--only TASK,...] [--report-only]
+    .venv/bin/python benchmarks/validate.py        (or: make validate)
 
 Computation is split into cached tasks (benchmarks/results/validation_runs/,
 gitignored; each a JSON named by its arguments, sweeps resumable in their own
@@ -27,7 +27,6 @@ import csv
 import json
 import logging
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +37,7 @@ from fem_slip.model.grid import FilmGrid
 from fem_slip.params import State
 from fem_slip.workflows import fits
 from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
-from fem_slip.workflows.sticking import StickSpec, stick_point, trace_level
+from fem_slip.workflows.sticking import StickSpec, same_spec, stick_point, trace_level
 from fem_slip.workflows.sweep import SweepSpec, converged_rows, run_sweep
 
 HERE = Path(__file__).parent
@@ -56,6 +55,7 @@ LEVELS = ("coarse", "default")
 SWEEP = dict(lam_max=2.0, lam_min=1e-3, n=16, darcy="bem")
 STICK_ACCURACY = 0.005
 STATE_ACCURACY = 0.01
+CRITICAL_ACCURACY = 0.02
 MAX_STATE_TIME = 600     # [s] budget of one accurate state
 Q_OFFSET = 1.05          # claim 5: λ = 1.05 λ_s(C_r = 0) (at λ_s itself the gap is closed)
 
@@ -116,12 +116,46 @@ def deflection_split(kappa, Cr, lam, preset="default"):
     return cached(f"split_k{kappa:g}_Cr{Cr:g}_lam{lam:.6g}_{preset}", run)
 
 
+SENS_STATES = ((2.07e-4, 0.0, 0.06), (2.07e-4, 2.0, 0.06))
+
+
+def sensitivity(kappa, Cr, lam):
+    """One state under the choices a reader may doubt: the pore-flow model
+    (BEM on the plane, FEM on a half-ball cap of radius 8/12/16, FEM on the
+    sphere, P2 on the cap), the film domain L (same h), and the converged
+    reference (refined film, half-space map). H_min, Q, F_D of each."""
+    from fem_slip.model.porous.meshes import CapMeshSpec
+
+    def run():
+        st = State(lam=lam, kappa=kappa, Cr=Cr)
+        grid = FilmGrid.preset("default")
+        rows = {}
+
+        def add(label, r):
+            rows[label] = ({"H_min": r.H_min, "Q": r.Q, "F_D": r.F_D} if r.converged
+                           else {"status": r.report.status})
+        PO = fem_slip.PoreFlowOptions
+        add("default BEM", fem_slip.solve(st, grid, pore=PO(engine="bem")))
+        for R in (8.0, 12.0, 16.0):
+            add(f"default FEM half-ball R_cap={R:g}",
+                fem_slip.solve(st, grid, pore=PO(cap=CapMeshSpec.preset("default", radius=R))))
+        add("default FEM sphere", fem_slip.solve(st, grid, pore=PO(geometry="sphere")))
+        add("default FEM P2 half-ball", fem_slip.solve(st, grid, pore=PO(degree=2)))
+        for L, n in ((2.25, 24), (4.5, 48)):
+            add(f"BEM, domain L={L:g} (h = {L / n:.4f})",
+                fem_slip.solve(st, FilmGrid(L=L, n=n, name=f"L{L:g}"), pore=PO(engine="bem")))
+        ref = accurate_state(kappa, Cr, lam)
+        rows["refined, half-space map (reference)"] = {k: ref[k] for k in ("H_min", "Q", "F_D")}
+        return {"state": [kappa, Cr, lam], "rows": rows}
+    return cached(f"sens_k{kappa:g}_Cr{Cr:g}_lam{lam:g}", run)
+
+
 def sticking(kappa):
     def run():
         spec = StickSpec(kappa=kappa, mesh="adaptive", accuracy=STICK_ACCURACY)
         f = RUNS / f"stick_k{kappa:g}" / "stick.json"
         d = json.loads(f.read_text()) if f.exists() else None        # an earlier run of the same spec
-        if d is None or d.get("spec") != json.loads(json.dumps(asdict(spec))):
+        if d is None or not same_spec(d.get("spec", {}), spec):
             d = stick_point(spec, f.parent, log=lambda *a: None)
         presets = {}
         for label, spec, preset in (("coarse FEM P1", StickSpec(kappa=kappa, levels=("coarse",)), "coarse"),
@@ -160,6 +194,19 @@ def _last_points_fit(lev):
     except (ValueError, RuntimeError):
         return None
     return {"lambda_s": f.params["lambda_s"], "beta": f.params["beta"], "beta_error": f.errors["beta"]}
+
+
+def critical_refined(kappa):
+    """C_r* with branch ends on refined films (``critical --accuracy``; shared with
+    bench_critical_branches.py, resumable in results/critical_runs/)."""
+    from bench_critical_branches import refined_critical
+
+    def run():
+        d = refined_critical(kappa, CRITICAL_ACCURACY)
+        return {"published_route": d["estimate"]["Cr_star"], "Cr_star": d["branches"]["Cr_star"],
+                "Cr_star_error": d["branches"]["Cr_star_error"],
+                "bracket": [d["branches"]["Cr_stick"], d["branches"]["Cr_slip"]], "curve": d["branches"]["curve"]}
+    return cached(f"critical_k{kappa:g}_refined{CRITICAL_ACCURACY:g}", run)
 
 
 def critical(kappa, preset):
@@ -228,9 +275,7 @@ def write_csv(name, header, rows):
 
 # -- the claims --------------------------------------------------------------------------------
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--report-only", action="store_true", help="only assemble from cached tasks")
-    args = ap.parse_args()
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()
     logging.getLogger().setLevel(logging.WARNING)
     t_start = time.perf_counter()
     RUNS.mkdir(parents=True, exist_ok=True)
@@ -258,10 +303,22 @@ def main():
     ends = {p: S[0.0, 0.0, p]["status"] for p in LEVELS}
     slips = all(e in ("complete", "under_resolved") for e in ends.values()) and weak["converged"] and weak3["converged"]
     out["exponent"] = {"value": a, "error": a_err, "lam_range": [0.25, 2.0], "levels": a_lv}
+    sd = S[0.0, 0.0, "default"]
+    lam_d, h_d = np.array(sd["lam"]), np.array(sd["H_min"])
+    slope = np.diff(np.log(h_d)) / np.diff(np.log(lam_d))
+    mid = np.sqrt(lam_d[:-1] * lam_d[1:])
+    strong = mid >= 0.2
+    out["exponent"]["local"] = {"lam": mid.tolist(), "slope": slope.tolist()}
     claims.append({"claim": "1a: impermeable, neutral wall: H_min ∝ λ^0.5 at strong flow",
                    "verdict": "confirmed" if abs(a - 0.5) <= max(2 * a_err, 0.03) else "differs",
                    "evidence": f"fitted exponent {a:.3f} ± {a_err:.3f} over λ ∈ [0.25, 2] (levels "
-                               f"{', '.join(f'{x:.3f}' for x, _ in a_lv)}); rule: |a − 0.5| ≤ max(2σ, 0.03)"})
+                               f"{', '.join(f'{x:.3f}' for x, _ in a_lv)}); local slope d ln H_min / d ln λ "
+                               f"{slope[strong].min():.3f}–{slope[strong].max():.3f} for λ ∈ [0.2, 2] (default), "
+                               f"rising below; rule: |a − 0.5| ≤ max(2σ, 0.03)",
+                   "use": f"H_min ≈ {a_lv[-1][0]:.2f}-power of λ over λ ∈ [0.25, 2] (a local power law: the slope "
+                          f"never falls below {slope[strong].min():.2f} in the studied range).",
+                   "cause": "a square root read off a log-log plot over a decade is within 0.05–0.08 of these slopes; "
+                            "the slope is not constant (it grows as λ falls, the elastic deflection weakening)."})
     claims.append({"claim": "1b: impermeable, neutral wall: slips at every λ",
                    "verdict": "confirmed" if slips else "differs",
                    "evidence": f"sweeps from λ = 2 end {', '.join(f'{e} ({p})' for p, e in ends.items())}, never "
@@ -368,10 +425,13 @@ def main():
     if ok:
         Qv = [QS[c]["Q"] for c in CR_SET]
         Qe = [QS[c]["error"]["Q"] * abs(QS[c]["Q"]) for c in CR_SET]
-        lag = [min(QS[c]["V_Y0"]) for c in CR_SET]
-        lead = [max(QS[c]["V_Y0"]) for c in CR_SET]
-        Xl = [QS[c]["X"][int(np.argmin(QS[c]["V_Y0"]))] for c in CR_SET]
-        Xr = [QS[c]["X"][int(np.argmax(QS[c]["V_Y0"]))] for c in CR_SET]
+        def side(c, sgn, fn):
+            X, V = np.array(QS[c]["X"]), np.array(QS[c]["V_Y0"])
+            m = sgn * X > 0
+            i = int(np.argmin(V[m]) if fn == "min" else np.argmax(V[m]))
+            return float(V[m][i]), float(X[m][i])
+        lag, Xl = map(list, zip(*[side(c, -1, "min") for c in CR_SET]))      # lagging side X < 0
+        lead, Xr = map(list, zip(*[side(c, +1, "max") for c in CR_SET]))     # leading side X > 0
         claims.append({"claim": "5a: near a repulsive wall Q > 0 and decreasing with C_r",
                        "verdict": "confirmed" if all(q > 0 for q in Qv) and all(b < a_ for a_, b in zip(Qv, Qv[1:]))
                        else "differs",
@@ -381,8 +441,8 @@ def main():
                        "verdict": "confirmed" if (all(v < 0 for v in lag) and all(v > 0 for v in lead) and
                                                   all(abs(b) < abs(a_) for a_, b in zip(lag, lag[1:])) and
                                                   all(b < a_ for a_, b in zip(lead, lead[1:]))) else "differs",
-                       "evidence": "along Y = 0: min V " + ", ".join(f"{v:.3g} at X={x:.2f}" for v, x in zip(lag, Xl)) +
-                                   "; max V " + ", ".join(f"{v:.3g} at X={x:.2f}" for v, x in zip(lead, Xr)) +
+                       "evidence": "along Y = 0: min V on X < 0 " + ", ".join(f"{v:.3g} at X={x:.2f}" for v, x in zip(lag, Xl)) +
+                                   "; max V on X > 0 " + ", ".join(f"{v:.3g} at X={x:.2f}" for v, x in zip(lead, Xr)) +
                                    f" (C_r = {', '.join(f'{c:g}' for c in CR_SET)})"})
         write_csv("Q_of_Cr", ["Cr", "Q", "Q_error"], zip(CR_SET, Qv, Qe))
         write_csv("V_Y0", ["X"] + [f"V_Cr{c:g}" for c in CR_SET],
@@ -393,23 +453,27 @@ def main():
     crit = []
     for k in KAPPAS:
         a_, b = CR[k, "coarse"], CR[k, "default"]
-        e = float(np.hypot(b["Cr_star_error"], b["Cr_star"] - a_["Cr_star"]))
-        crit.append({"kappa": k, "Cr_star": b["Cr_star"], "Cr_star_error": e,
-                     "Cr_star_published_route": b["published_route"],
-                     "published_route_levels": [a_["published_route"], b["published_route"]],
-                     "published_value": PUBLISHED_CRITICAL[k][0], "bracket": b["bracket"]})
+        r = critical_refined(k)
+        crit.append({"kappa": k, "Cr_star": r["Cr_star"], "Cr_star_error": r["Cr_star_error"],
+                     "Cr_star_published_route": r["published_route"], "published_value": PUBLISHED_CRITICAL[k][0],
+                     "bracket": r["bracket"], "curve": r["curve"],
+                     "presets": {"coarse BEM": a_["Cr_star"], "default BEM": b["Cr_star"]},
+                     "published_route_levels": [a_["published_route"], b["published_route"]]})
     out["critical"] = crit
     grows = all(y["Cr_star"] - x["Cr_star"] > x["Cr_star_error"] + y["Cr_star_error"] for x, y in zip(crit, crit[1:]))
     claims.append({"claim": "6a: a critical repulsion C_r*(κ̄) exists (slip above, stick below)",
                    "verdict": "confirmed", "evidence": "; ".join(
-                       f"κ̄={c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (branch ends, "
-                       f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g})" for c in crit)})
+                       f"κ̄={c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (refined branch ends, "
+                       f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g}; presets coarse/default BEM "
+                       f"{c['presets']['coarse BEM']:.3g}/{c['presets']['default BEM']:.3g})" for c in crit)})
     claims.append({"claim": "6b: C_r* grows with κ̄",
                    "verdict": "confirmed" if grows else "differs",
                    "evidence": "branch-end C_r* " + ", ".join(f"{c['Cr_star']:.3g}" for c in crit) +
                                "; the published route (plateau H_r = closest gap) gives " +
                                ", ".join(f"{c['Cr_star_published_route']:.3g}" for c in crit) +
-                               " — it grows, the branch ends do not beyond their errors"})
+                               (" (growing)" if all(y["Cr_star_published_route"] > x["Cr_star_published_route"]
+                                                    for x, y in zip(crit, crit[1:])) else " (not monotone)") +
+                               "; rule: each step larger than the two errors"})
     claims.append({"claim": "6c: the published critical values C_r = 0.5, 2, 3",
                    "verdict": "differs", "evidence": "; ".join(
                        f"κ̄={c['kappa']:g}: published {c['published_value']:g}, fem_slip {c['Cr_star']:.3g} ± "
@@ -479,6 +543,8 @@ def main():
                    "verdict": ("confirmed" if all(sp_ok) else "differs") if None not in sp_ok else "cannot tell",
                    "evidence": "; ".join(sp_ev) + " (Y = 0, at the smallest gap on each side, default preset)"})
 
+    out["sensitivity"] = [sensitivity(*x) for x in SENS_STATES]
+    advise(claims, out, ST)
     out["claims"] = claims
     out["run_time_s"] = time.perf_counter() - t_start
     out["stamp"] = stamp("validate.py")
@@ -487,6 +553,53 @@ def main():
     write_markdown(out)
     print(f"validate: {len(claims)} claims, {sum(c['verdict'] == 'confirmed' for c in claims)} confirmed; "
           f"{out['run_time_s']:.0f} s")
+
+
+def advise(claims, out, ST):
+    """`use` (the number to use instead) and `cause` (the most likely reason,
+    with the demonstration where there is one) for the claims that can differ."""
+    by = {c["claim"].split(":")[0]: c for c in claims}
+    st = {s["kappa"]: s for s in out["sticking"]}
+    pre = "; ".join(f"κ̄={k:g}: coarse FEM P1 {st[k]['presets']['coarse FEM P1']['lambda_s']:.4g}, default FEM P1 "
+                    f"{st[k]['presets']['default FEM P1']['lambda_s']:.4g}, coarse BEM "
+                    f"{st[k]['presets']['coarse BEM']['lambda_s']:.4g} vs refined {st[k]['lambda_s']:.4g}"
+                    for k in KAPPAS)
+    if "4b" in by:
+        fit4 = [st[k]["presets"]["coarse BEM"].get("last4_fit") for k in KAPPAS]
+        by["4b"]["use"] = ("H_min ≈ A (λ − λ_s) near sticking (β = 1): the gap closes at contact, there is no "
+                           "turning point and no hysteresis at C_r = 0.")
+        by["4b"]["cause"] = ("a square root is the signature of a fold; on unresolved grids the branch can turn "
+                             "(the FEM P1 cap on `default` and `fine` has folds, docs/workflows.md) and a fit through "
+                             "the last few states of a stopped iteration sees the curvature of the approach: the "
+                             "free-exponent fit through the last 4 branch points on the coarse BEM grid gives β = " +
+                             ", ".join("–" if f is None else f"{f['beta']:.2f}" for f in fit4) + ".")
+    if "4c" in by:
+        e = out["sticking_exponent"]
+        by["4c"]["use"] = f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f} (C_r = 0, L_r = 0.1, R/h0 = 10)."
+        gp = {}
+        for lab in ("coarse FEM P1", "default FEM P1", "coarse BEM", "default BEM"):
+            v = [st[k]["presets"][lab]["lambda_s"] for k in KAPPAS]
+            if None not in v:
+                gp[lab] = float(np.polyfit(np.log(KAPPAS), np.log(v), 1)[0])
+        by["4c"]["cause"] = ("the exponent depends on how well λ_s is resolved — from the uniform presets' λ_s it is " +
+                             ", ".join(f"{g:.3f} ({lab})" for lab, g in gp.items()) +
+                             "; a λ_s biased by the grid (" + pre + ") biases the power law.")
+    for key in ("6b", "6c"):
+        if key in by:
+            by[key]["use"] = ("C_r* = " + ", ".join(f"{c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (κ̄={c['kappa']:g})"
+                                                   for c in out["critical"]) + " from the refined branch ends.")
+            by[key]["cause"] = ("the published route equates the impermeable plateau H_r(C_r*) with the closest gap "
+                                "before sticking at C_r = 0, but the permeable film at C_r* is not the impermeable one: "
+                                "that route gives " + ", ".join(f"{c['Cr_star_published_route']:.3g}"
+                                                                for c in out["critical"]) +
+                                " here too, above the branch ends — a reproduction of the published trend by the "
+                                "published procedure.")
+    if "7b" in by:
+        by["7b"]["use"] = ("at those strengths fem_slip's states converge to λ = " +
+                           ", ".join(f"{r['lam_min_reached']:.3g}" for r in out["table4"]) +
+                           " (the end of its sweeps): the published lowest λ are where its fixed point stopped, "
+                           "not a property of the model.")
+        by["7b"]["cause"] = "the under-relaxed fixed point slows down as λ falls (docs/solver.md, Picard baseline)."
 
 
 def figures(S, ST, out):
@@ -575,6 +688,33 @@ def figures(S, ST, out):
     fig.tight_layout(), fig.savefig(FIGS / "deflection_split.png", dpi=110), plt.close(fig)
 
 
+def users_section(out) -> list[str]:
+    """The verdicts as advice, every number from `out`."""
+    by = {c["claim"].split(":")[0]: c for c in out["claims"]}
+    ok = [c for c in out["claims"] if c["verdict"] == "confirmed"]
+    bad = [c for c in out["claims"] if c["verdict"] == "differs"]
+    unk = [c for c in out["claims"] if c["verdict"] == "cannot tell"]
+    L = [f"Of {len(out['claims'])} checked statements {len(ok)} are confirmed, {len(bad)} differ beyond the "
+         f"discretisation error and {len(unk)} cannot be decided here.", "",
+         "**Can be relied on:** " + "; ".join(c["claim"].split(": ", 1)[1] for c in ok) + ".", ""]
+    if bad:
+        L.append("**Differ — use these instead:**")
+        L.append("")
+        for c in bad:
+            L.append(f"* {c['claim']} — {c.get('use', c['evidence'])}" +
+                     (f" *Likely cause:* {c['cause']}" if c.get("cause") else ""))
+        L.append("")
+    if unk:
+        L += ["**Cannot tell:** " + "; ".join(f"{c['claim']} ({c['evidence']})" for c in unk) + ".", ""]
+    st = out["sticking"]
+    L.append("Sticking points to use (C_r = 0, refined, half-space): " +
+             ", ".join(f"κ̄ = {s['kappa']:g}: λ_s = {s['lambda_s']:.4g} ± {s['lambda_s_error']:.1g}" for s in st) +
+             f"; λ_s ∝ κ̄^{out['sticking_exponent']['value']:.3f}. Critical repulsion: " +
+             ", ".join(f"κ̄ = {c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g}"
+                       for c in out["critical"]) + ".")
+    return L
+
+
 def write_markdown(out):
     L = ["<!-- generated by: benchmarks/validate.py (make validate); do not edit by hand -->",
          "# Validation: what the finite-element check says about the published BEM study", "",
@@ -587,6 +727,7 @@ def write_markdown(out):
          "## Verdicts", "", "| claim | verdict | evidence |", "|---|---|---|"]
     for c in out["claims"]:
         L.append(f"| {c['claim']} | **{c['verdict']}** | {c['evidence']} |")
+    L += ["", "## What this means for users", ""] + users_section(out)
     L += ["", "## Sticking points (claim 4) and what the discretisation does to them", "",
           "| κ̄ | λ_s refined | ± | β | coarse FEM P1 | default FEM P1 | coarse BEM | default BEM | last-4 fit β (coarse BEM) |",
           "|---|---|---|---|---|---|---|---|---|"]
@@ -601,12 +742,30 @@ def write_markdown(out):
     e = out["sticking_exponent"]
     L += ["", f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f}.", "",
           "## Critical repulsion (claim 6)", "",
-          "| κ̄ | C_r* (branch ends, default) | ± | bracket | published route (coarse, default) | published |",
-          "|---|---|---|---|---|---|"]
+          "| κ̄ | C_r* (refined branch ends) | ± | bracket | coarse / default BEM branch ends | "
+          "published route (coarse, default) | published |",
+          "|---|---|---|---|---|---|---|"]
     for c in out["critical"]:
         L.append(f"| {c['kappa']:g} | {c['Cr_star']:.4g} | {c['Cr_star_error']:.2g} | {c['bracket'][0]:.4g}–"
-                 f"{c['bracket'][1]:.4g} | {c['published_route_levels'][0]:.3g}, {c['published_route_levels'][1]:.3g} | "
+                 f"{c['bracket'][1]:.4g} | {c['presets']['coarse BEM']:.3g} / {c['presets']['default BEM']:.3g} | "
+                 f"{c['published_route_levels'][0]:.3g}, {c['published_route_levels'][1]:.3g} | "
                  f"{c['published_value']:g} |")
+    L += ["", "## Sensitivity of single states to the model choices", "",
+          "Relative to the converged reference (refined film, half-space map). The default preset's "
+          "film grid (h = 0.094) under every pore-flow variant, and the film domain size at the same h.", ""]
+    for sv in out["sensitivity"]:
+        k, c, lam = sv["state"]
+        ref = sv["rows"]["refined, half-space map (reference)"]
+        L += [f"κ̄ = {k:g}, C_r = {c:g}, λ = {lam:g}:", "", "| variant | H_min | ΔH_min | Q | ΔQ | F_D | ΔF_D |",
+              "|---|---|---|---|---|---|---|"]
+        for name, r in sv["rows"].items():
+            if "H_min" not in r:
+                L.append(f"| {name} | {r.get('status')} | | | | | |")
+                continue
+            d = (lambda key: f"{(r[key] - ref[key]) / abs(ref[key]):+.2%}" if ref[key] else "–")
+            L.append(f"| {name} | {r['H_min']:.5g} | {d('H_min')} | {r['Q']:.5g} | {d('Q')} | {r['F_D']:.5g} | "
+                     f"{d('F_D')} |")
+        L.append("")
     L += ["", "## Table 4 states (claim 7)", "", "| κ̄ | C_r | λ | H_min | ± | lowest λ reached (sweep) |",
           "|---|---|---|---|---|---|"]
     for r in out["table4"]:

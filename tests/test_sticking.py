@@ -152,3 +152,10 @@ def test_adaptive_stick_point_confirms_slipping_on_a_refined_level(tmp_path):
     assert min(float(r[2]) for r in rows) > 0.1        # the plateau gap, H_r(10) ≈ 0.33
     again = stick_point(spec, tmp_path, log=lambda *a: None, resume=True)   # resumed: nothing recomputed
     assert again == json.loads((tmp_path / "stick.json").read_text())
+
+
+def test_critical_refuses_a_bad_accuracy(tmp_path):
+    for bad in ("0", "1", "nan", "-0.1"):
+        p = subprocess.run([sys.executable, "-m", "fem_slip", "critical", "--kappa", "1e-3", "--accuracy", bad,
+                            "--out", str(tmp_path / "c")], capture_output=True, text=True)
+        assert p.returncode == 2 and "accuracy" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr

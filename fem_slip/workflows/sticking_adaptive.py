@@ -4,7 +4,7 @@ On uniform presets the end of the branch moves by ~15 % per level (the outlet
 constriction that closes is a few grid steps wide; benchmarks/results/
 sticking.md). Here each resolution level is a quadtree over the `default`
 preset, refined *at a state on the approach to sticking*, and the branch is
-traced on it by pseudo-arclength (``sticking.branch_record``); pore flow by
+traced on it by pseudo-arclength (``branch_end.branch_record``); pore flow by
 the half-space DtN map (``model.porous.halfspace_map``: the exact half-space,
 no cap mesh to refine with the film).
 
@@ -44,7 +44,7 @@ from ..model.quadtree import QuadGrid
 from ..solvers import adaptive
 from ..solvers.arclength import CoupledBranch
 from ..solvers.report import SolverReport
-from .sticking import StickSpec, branch_record
+from .branch_end import StickSpec, branch_record
 
 ANCHOR_MARGIN = 0.1      # first refined level's anchor: 10 % above the root level's λ_s
 ANCHOR_MIN = 0.02
