@@ -52,6 +52,8 @@ def main():
     ap.add_argument("--kappas", default="2.07e-4,1.03e-3,2.07e-3")
     ap.add_argument("--levels", default="coarse,default,fine")
     ap.add_argument("--accuracy", type=float, default=0.005)
+    ap.add_argument("--check-kappas", default="2.07e-3",
+                    help="κ̄ whose refined λ_s is checked by a run at 4× tighter accuracy (honesty of the estimate)")
     args = ap.parse_args()
     print(stamp(__file__.split("/")[-1]))
     logging.getLogger().setLevel(logging.WARNING)
@@ -84,6 +86,12 @@ def main():
               f"{'reached' if doc['accuracy_reached'] else 'NOT reached'}** | | | **{doc['status']}** | "
               f"**{doc['lambda_s'] if doc['lambda_s'] is None else round(doc['lambda_s'], 7)}** ± {est} | | "
               f"**{beta}** | | {total:.0f} |", flush=True)
+        if any(abs(kappa - float(k)) < 1e-12 for k in args.check_kappas.split(",") if k):
+            tight = adaptive_stick(kappa, args.accuracy / 4)
+            d = abs(tight["lambda_s"] - doc["lambda_s"])
+            print(f"| {kappa:g} | check: accuracy {args.accuracy / 4:g} | | | {tight['status']} | "
+                  f"{tight['lambda_s']:.7g} ± {tight['lambda_s_error']:.2g} | | | |Δλ_s| = {d:.2g} = "
+                  f"{d / err:.2f} × the estimate | {sum(lev['time_s'] for lev in tight['levels']):.0f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -61,13 +61,19 @@ Q_OFFSET = 1.05          # claim 5: λ = 1.05 λ_s(C_r = 0) (at λ_s itself the 
 
 
 # -- cached tasks ------------------------------------------------------------------------------
+TASK_TIMES = {}          # task → its compute time [s] when it was computed (the from-scratch cost)
+
+
 def cached(name, fn):
     f = RUNS / f"{name}.json"
     if f.exists():
-        return json.loads(f.read_text())
+        doc = json.loads(f.read_text())
+        TASK_TIMES[name] = doc.get("_time_s", 0.0)
+        return doc
     t0 = time.perf_counter()
     doc = fn()
     doc["_time_s"] = time.perf_counter() - t0
+    TASK_TIMES[name] = doc["_time_s"]
     f.parent.mkdir(parents=True, exist_ok=True)
     f.write_text(json.dumps(doc, indent=1, default=float))
     print(f"  task {name}: {doc['_time_s']:.0f} s", flush=True)
@@ -204,9 +210,18 @@ def critical_refined(kappa):
     def run():
         d = refined_critical(kappa, CRITICAL_ACCURACY)
         return {"published_route": d["estimate"]["Cr_star"], "Cr_star": d["branches"]["Cr_star"],
-                "Cr_star_error": d["branches"]["Cr_star_error"],
+                "Cr_star_error": d["branches"]["Cr_star_error"], "Cr_star_lambda0": d["branches"]["Cr_star_lambda0"],
                 "bracket": [d["branches"]["Cr_stick"], d["branches"]["Cr_slip"]], "curve": d["branches"]["curve"]}
     return cached(f"critical_k{kappa:g}_refined{CRITICAL_ACCURACY:g}", run)
+
+
+def _stored_branch_times():
+    """Level times of the stick-point runs the refined tasks resumed (computed by a benchmark)."""
+    t = 0.0
+    for f in list((HERE / "results" / "critical_runs").glob("*/branch_Cr=*/stick.json")) + \
+            list(RUNS.glob("stick_k*/stick.json")):
+        t += sum(lev["time_s"] for lev in json.loads(f.read_text())["levels"])
+    return t
 
 
 def critical(kappa, preset):
@@ -390,10 +405,13 @@ def main():
 
     # 4. sticking -----------------------------------------------------------------------------------
     ST = {k: sticking(k) for k in KAPPAS}
+    # H_close: the published quantity — H_min at the last converged λ of a sweep before it sticks
+    # (default preset, BEM); H_at_lambda_s: the gap at the branch end (0 at contact)
     out["sticking"] = [{"kappa": k, "lambda_s": ST[k]["lambda_s"], "lambda_s_error": ST[k]["lambda_s_error"],
                         "beta": ST[k]["beta"], "beta_error": ST[k]["beta_error"], "status": ST[k]["status"],
-                        "H_close": ST[k]["H_at_lambda_s"], "presets": ST[k]["presets"], "levels": ST[k]["levels"]}
-                       for k in KAPPAS]
+                        "H_at_lambda_s": ST[k]["H_at_lambda_s"], "H_close": S[k, 0.0, "default"]["H_min"][-1],
+                        "H_close_lambda": S[k, 0.0, "default"]["lam"][-1],
+                        "presets": ST[k]["presets"], "levels": ST[k]["levels"]} for k in KAPPAS]
     stuck = all(ST[k]["status"] in ("contact", "fold") for k in KAPPAS)
     claims.append({"claim": "4a: permeable particle, neutral wall: it sticks at a finite λ_s",
                    "verdict": "confirmed" if stuck else "differs",
@@ -456,7 +474,7 @@ def main():
         r = critical_refined(k)
         crit.append({"kappa": k, "Cr_star": r["Cr_star"], "Cr_star_error": r["Cr_star_error"],
                      "Cr_star_published_route": r["published_route"], "published_value": PUBLISHED_CRITICAL[k][0],
-                     "bracket": r["bracket"], "curve": r["curve"],
+                     "bracket": r["bracket"], "curve": r["curve"], "Cr_star_lambda0": r["Cr_star_lambda0"],
                      "presets": {"coarse BEM": a_["Cr_star"], "default BEM": b["Cr_star"]},
                      "published_route_levels": [a_["published_route"], b["published_route"]]})
     out["critical"] = crit
@@ -464,7 +482,8 @@ def main():
     claims.append({"claim": "6a: a critical repulsion C_r*(κ̄) exists (slip above, stick below)",
                    "verdict": "confirmed", "evidence": "; ".join(
                        f"κ̄={c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (refined branch ends, "
-                       f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g}; presets coarse/default BEM "
+                       f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g} at lam_min = 1e-3, contact curve "
+                       f"extrapolated to λ = 0: {c['Cr_star_lambda0'] or float('nan'):.3g}; presets coarse/default BEM "
                        f"{c['presets']['coarse BEM']:.3g}/{c['presets']['default BEM']:.3g})" for c in crit)})
     claims.append({"claim": "6b: C_r* grows with κ̄",
                    "verdict": "confirmed" if grows else "differs",
@@ -547,6 +566,9 @@ def main():
     advise(claims, out, ST)
     out["claims"] = claims
     out["run_time_s"] = time.perf_counter() - t_start
+    # from scratch: every task's own compute time (the refined C_r* and sticking tasks resume
+    # branch ends computed by the benchmarks: their stored level times are added)
+    out["from_scratch_s"] = float(sum(TASK_TIMES.values()) + _stored_branch_times())
     out["stamp"] = stamp("validate.py")
     figures(S, ST, out)
     OUT_JSON.write_text(json.dumps(out, indent=1, default=float))
@@ -718,8 +740,9 @@ def users_section(out) -> list[str]:
 def write_markdown(out):
     L = ["<!-- generated by: benchmarks/validate.py (make validate); do not edit by hand -->",
          "# Validation: what the finite-element check says about the published BEM study", "",
-         f"*{out['stamp']}. Run time of this report's computation: {out['run_time_s']:.0f} s "
-         "(incremental: cached tasks in benchmarks/results/validation_runs/).*", "",
+         f"*{out['stamp']}. This run: {out['run_time_s']:.0f} s; from scratch (the sum of every task's compute "
+         f"time): {out['from_scratch_s'] / 60:.0f} min on this machine. Incremental: cached tasks in "
+         "benchmarks/results/validation_runs/ and results/critical_runs/.*", "",
          "L_r = 0.1, R/h0 = 10 throughout. Errors: see the docstring of benchmarks/validate.py — "
          "a curve value's error is its change from `coarse` to `default` (BEM pore flow); sticking points "
          "come from `stick-point --accuracy 0.005` (refined films, half-space map) with their estimated error; "

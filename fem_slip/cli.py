@@ -388,7 +388,8 @@ def _critical(args) -> int:
     r = critical_repulsion(spec, args.out)
     b, w = r["branches"], r["sweeps"]
     sw = "" if w is None else f", sweeps [{w['Cr_stick']:.4g}, {w['Cr_slip']:.4g}]"
-    print(f"critical C_r* = {b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} (branch ends){sw}, "
+    lam0 = "" if b.get("Cr_star_lambda0") is None else f", contact curve at λ → 0: {b['Cr_star_lambda0']:.4g}"
+    print(f"critical C_r* = {b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} (branch ends{lam0}){sw}, "
           f"published route {r['estimate']['Cr_star']:.4g}")
     print(f"wrote    {Path(args.out) / 'critical.json'}")
     return EXIT_OK

@@ -137,6 +137,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     b_lo, b_hi = _bracket(branch_slips, estimate, bisections)
     curve.sort(key=lambda c: c["Cr"])
     log(f"branches C_r* in [{b_lo:.4g}, {b_hi:.4g}] → {np.sqrt(b_lo * b_hi):.4g}")
+    cr_lam0 = extrapolated_critical(curve)
 
     # 3. bracketing sweeps, bisected in ln C_r
     sweeps = {}
@@ -156,7 +157,8 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
         "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
                      "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
         "branches": {"Cr_stick": b_lo, "Cr_slip": b_hi, "Cr_star": float(np.sqrt(b_lo * b_hi)),
-                     "Cr_star_error": 0.5 * (b_hi - b_lo), "curve": curve},
+                     "Cr_star_error": 0.5 * (b_hi - b_lo), "curve": curve,
+                     "Cr_star_lambda0": cr_lam0},
         "sweeps": ({"Cr_stick": lo, "Cr_slip": hi, "Cr_star": float(np.sqrt(lo * hi)), "runs": sweeps}
                    if spec.check_sweeps else None),
     }
@@ -164,6 +166,19 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
         log(f"sweeps   C_r* in [{lo:.4g}, {hi:.4g}] → {np.sqrt(lo * hi):.4g} (estimate {estimate:.4g})")
     atomic_write(out / "critical.json", json.dumps(result, indent=1))
     return result
+
+
+def extrapolated_critical(curve):
+    """C_r where the contact curve λ_s(C_r) reaches λ = 0, extrapolated
+    linearly from its two highest-C_r sticking points (None with fewer): the
+    bracket says where the branch slips down to lam_min; this says where it
+    would slip at every λ > 0 (λ_s falls almost linearly to zero there)."""
+    st = sorted((c["Cr"], c["lambda_s"]) for c in curve if c["lambda_s"] is not None)
+    if len(st) < 2 or st[-1][0] == st[-2][0]:
+        return None
+    (c1, l1), (c2, l2) = st[-2], st[-1]
+    slope = (l2 - l1) / (c2 - c1)
+    return float(c2 - l2 / slope) if slope < 0 else None
 
 
 def _bracket(slips, estimate, bisections):
