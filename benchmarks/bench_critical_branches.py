@@ -8,7 +8,7 @@ found on the way, time. The refined rows: branch ends by `stick-point
 --accuracy` (refined films, half-space map; ``critical --accuracy``), kept in
 results/critical_runs/ (gitignored; resumed when rerun).
 
-    .venv/bin/python benchmarks/bench_critical_branches.py [--refined-only]
+    .venv/bin/python benchmarks/bench_critical_branches.py [--refined-only] [--kappas=K1,K2]
 """
 from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import json
@@ -54,7 +54,10 @@ def main():
         with tempfile.TemporaryDirectory() as d:
             r = critical_repulsion(spec, d, log=lambda *a: None)
         print(_row(kappa, preset, engine, r, time.perf_counter() - t0), flush=True)
+    only = [float(k) for a in sys.argv if a.startswith("--kappas=") for k in a.split("=", 1)[1].split(",")]
     for kappa, acc in REFINED:
+        if only and not any(abs(kappa - k) < 1e-12 for k in only):
+            continue
         r = refined_critical(kappa, acc)
         # the branch ends' own level times (a resumed run computes only what is missing); the
         # published route's coarse sweeps take ~20 s more

@@ -479,8 +479,10 @@ def main():
                      "published_route_levels": [a_["published_route"], b["published_route"]]})
     out["critical"] = crit
     grows = all(y["Cr_star"] - x["Cr_star"] > x["Cr_star_error"] + y["Cr_star_error"] for x, y in zip(crit, crit[1:]))
+    exists = all(any(x["status"] in ("contact", "fold") for x in c["curve"]) and
+                 any(x["status"] == "slips" for x in c["curve"]) for c in crit)
     claims.append({"claim": "6a: a critical repulsion C_r*(κ̄) exists (slip above, stick below)",
-                   "verdict": "confirmed", "evidence": "; ".join(
+                   "verdict": "confirmed" if exists else "differs", "evidence": "; ".join(
                        f"κ̄={c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (refined branch ends, "
                        f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g} at lam_min = 1e-3, contact curve "
                        f"extrapolated to λ = 0: {c['Cr_star_lambda0'] or float('nan'):.3g}; presets coarse/default BEM "
@@ -493,8 +495,9 @@ def main():
                                (" (growing)" if all(y["Cr_star_published_route"] > x["Cr_star_published_route"]
                                                     for x, y in zip(crit, crit[1:])) else " (not monotone)") +
                                "; rule: each step larger than the two errors"})
+    agree = all(abs(c["published_value"] - c["Cr_star"]) <= 2 * c["Cr_star_error"] for c in crit)
     claims.append({"claim": "6c: the published critical values C_r = 0.5, 2, 3",
-                   "verdict": "differs", "evidence": "; ".join(
+                   "verdict": "confirmed" if agree else "differs", "evidence": "; ".join(
                        f"κ̄={c['kappa']:g}: published {c['published_value']:g}, fem_slip {c['Cr_star']:.3g} ± "
                        f"{c['Cr_star_error']:.2g} (published route {c['Cr_star_published_route']:.3g})" for c in crit)})
 
@@ -697,6 +700,21 @@ def figures(S, ST, out):
         for a_ in ax:
             a_.grid(alpha=0.3)
         fig.tight_layout(), fig.savefig(FIGS / "pore_inflow.png", dpi=110), plt.close(fig)
+    # phase boundary: the contact curves λ_s(C_r) of the refined branch ends
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    rows = []
+    for c in out["critical"]:
+        pts = sorted((x["Cr"], x["lambda_s"], x["status"]) for x in c["curve"])
+        st = [(a_, b) for a_, b, s_ in pts if b is not None]
+        sl = [a_ for a_, b, s_ in pts if s_ == "slips"]
+        line, = ax.semilogy([a_ for a_, _ in st], [b for _, b in st], "o-", label=f"κ̄ = {c['kappa']:g}: sticks")
+        ax.semilogy(sl, [1e-3] * len(sl), "v", color=line.get_color(), mfc="none", label="slips to λ = 1e-3")
+        ax.axvline(c["Cr_star"], color=line.get_color(), lw=0.6, ls=":")
+        rows += [(c["kappa"], a_, "" if b is None else b, s_) for a_, b, s_ in pts]
+    ax.set_xlabel("C_r"), ax.set_ylabel("λ_s (contact)"), ax.grid(alpha=0.3, which="both"), ax.legend(fontsize=7)
+    ax.set_title("slip/stick boundary: refined branch ends (stick below the curve)")
+    fig.tight_layout(), fig.savefig(FIGS / "phase_boundary.png", dpi=110), plt.close(fig)
+    write_csv("phase_boundary", ["kappa", "Cr", "lambda_s", "status"], rows)
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
     for a_, k in zip(ax, KAPPAS):
         f = FIGS / f"deflection_split_k{k:g}.csv"
@@ -806,10 +824,13 @@ def write_markdown(out):
                       ("per_kappa", "per κ̄: C_r = 0 (refined branch, (λ − λ_s)^β fit), the published critical "
                                     "C_r, C_r = 10, the λ^0.5 guide; dash-dot: the lowest published λ"),
                       ("pore_inflow", "Q(C_r) and V along Y = 0 at 1.05 λ_s, κ̄ = 2.07e-4"),
+                      ("phase_boundary", "the contact curves λ_s(C_r) (refined branch ends) and C_r*"),
                       ("deflection_split", "hydrodynamic and repulsive deflection at the published critical states")):
         if (FIGS / f"{name}.png").exists():
+            data = {"pore_inflow": "Q_of_Cr.csv, V_Y0.csv",
+                    "deflection_split": "deflection_split_k*.csv"}.get(name, f"{name}.csv")
             L += [f"![{cap}](../benchmarks/results/validation/{name}.png)", "", f"*{cap}* (data: "
-                  f"benchmarks/results/validation/{name.replace('pore_inflow', 'Q_of_Cr')}.csv)", ""]
+                  f"benchmarks/results/validation/{data})", ""]
     OUT_MD.write_text("\n".join(L) + "\n")
 
 

@@ -74,7 +74,7 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
     when it was written for the same spec."""
     if resume and out_dir is not None and (Path(out_dir) / "stick.json").exists():
         doc = json.loads((Path(out_dir) / "stick.json").read_text())
-        if same_spec(doc.get("spec", {}), spec):
+        if same_spec(doc.get("spec", {}), spec) and doc["status"] != "solver_failed":
             return doc
     if spec.kappa == 0.0:
         doc = {"status": "slips", "lambda_s": None, "lambda_s_error": None, "beta": None, "beta_error": None,
@@ -105,14 +105,19 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
         if len(levels) > 1 and levels[-1]["lambda_s"] is not None and levels[-2]["lambda_s"] is not None:
             err = abs(levels[-1]["lambda_s"] - levels[-2]["lambda_s"])
         note = "lambda_s_error: |difference of the last two levels| (no finer level behind it)"
-    fin = levels[-1]
+    # a refined level that failed (its record says why) leaves the last level that did not as the answer
+    done = [lev for lev in levels if lev["status"] != "solver_failed"]
+    fin = done[-1] if done and spec.mesh == "adaptive" else levels[-1]
     beta_err = fin.get("beta_error")
-    if beta_err is not None and len(levels) > 1 and levels[-2].get("beta") is not None:
-        beta_err = float(np.hypot(beta_err, fin["beta"] - levels[-2]["beta"]))
+    prev = done[-2] if spec.mesh == "adaptive" and len(done) > 1 else (levels[-2] if len(levels) > 1 else None)
+    if beta_err is not None and prev is not None and prev.get("beta") is not None:
+        beta_err = float(np.hypot(beta_err, fin["beta"] - prev["beta"]))
     doc = {"status": fin["status"], "lambda_s": fin["lambda_s"], "lambda_s_error": err,
            "beta": fin.get("beta"), "beta_error": beta_err, "H_at_lambda_s": fin["H_at_lambda_s"],
            "levels": [{k: v for k, v in lev.items() if k != "branch"} for lev in levels],
            "accuracy_requested": spec.accuracy, "accuracy_reached": reached,
+           "message": "; ".join(f"{lev['preset']}: {lev['message']}" for lev in levels
+                                if lev["status"] == "solver_failed" and lev.get("message")),
            "spec": asdict(spec), "note": note}
     _write(out_dir, doc, levels)
     return doc

@@ -24,6 +24,9 @@ Level 0 is the uniform root, traced down from lam_start. Level k ≥ 1:
    — dense, so that the finest level has the ≥ 6 stable points within 10 %
    of λ_s that β needs — to the fold, contact or lam_min.
 
+A refined level that fails (no anchor, Newton on a refined grid, or the
+trace) is kept as a `solver_failed` record saying why, and the levels stop:
+the answer is the last level that did not fail, with accuracy not reached.
 A level that slips (reaches lam_min) is checked once: the next level is
 anchored at (1 + ANCHOR_MARGIN) lam_min and refined there; if it slips too,
 `slips` stands (accuracy reached: λ_s has no error to estimate), if it sticks
