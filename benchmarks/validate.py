@@ -333,7 +333,7 @@ def main():
                    "use": f"H_min ≈ {a_lv[-1][0]:.2f}-power of λ over λ ∈ [0.25, 2] (a local power law: the slope "
                           f"never falls below {slope[strong].min():.2f} in the studied range).",
                    "cause": "a square root read off a log-log plot over a decade is within 0.05–0.08 of these slopes; "
-                            "the slope is not constant (it grows as λ falls, the elastic deflection weakening)."})
+                            "the slope is not constant (it grows as λ falls, towards weak deformation)."})
     claims.append({"claim": "1b: impermeable, neutral wall: slips at every λ",
                    "verdict": "confirmed" if slips else "differs",
                    "evidence": f"sweeps from λ = 2 end {', '.join(f'{e} ({p})' for p, e in ends.items())}, never "
@@ -485,7 +485,8 @@ def main():
                    "verdict": "confirmed" if exists else "differs", "evidence": "; ".join(
                        f"κ̄={c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (refined branch ends, "
                        f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g} at lam_min = 1e-3, contact curve "
-                       f"extrapolated to λ = 0: {c['Cr_star_lambda0'] or float('nan'):.3g}; presets coarse/default BEM "
+                       f"extrapolated to λ = 0: {'–' if c['Cr_star_lambda0'] is None else format(c['Cr_star_lambda0'], '.3g')}; "
+                       f"presets coarse/default BEM "
                        f"{c['presets']['coarse BEM']:.3g}/{c['presets']['default BEM']:.3g})" for c in crit)})
     claims.append({"claim": "6b: C_r* grows with κ̄",
                    "verdict": "confirmed" if grows else "differs",
@@ -593,10 +594,13 @@ def advise(claims, out, ST):
         fit4 = [st[k]["presets"]["coarse BEM"].get("last4_fit") for k in KAPPAS]
         by["4b"]["use"] = ("H_min ≈ A (λ − λ_s) near sticking (β = 1): the gap closes at contact, there is no "
                            "turning point and no hysteresis at C_r = 0.")
-        by["4b"]["cause"] = ("a square root is the signature of a fold; on unresolved grids the branch can turn "
-                             "(the FEM P1 cap on `default` and `fine` has folds, docs/workflows.md) and a fit through "
-                             "the last few states of a stopped iteration sees the curvature of the approach: the "
-                             "free-exponent fit through the last 4 branch points on the coarse BEM grid gives β = " +
+        folds = [(k, lab, p) for k in KAPPAS for lab, p in st[k]["presets"].items() if p["status"] == "fold"]
+        by["4b"]["cause"] = ("a square root is the signature of a fold (a saddle-node), and unresolved pore flow "
+                             "makes folds: " + ("; ".join(f"{lab} at κ̄={k:g} turns at λ = {p['lambda_s']:.4g}, "
+                                                          f"H_min = {p['H_at_lambda_s']:.3g}, approached with β = "
+                                                          f"{p['beta']:.2f}" for k, lab, p in folds) or "none here") +
+                             ". The coarseness of the film grid alone does not give it: with the BEM map the "
+                             "free-exponent fit through the last 4 branch points on `coarse` gives β = " +
                              ", ".join("–" if f is None else f"{f['beta']:.2f}" for f in fit4) + ".")
     if "4c" in by:
         e = out["sticking_exponent"]
@@ -679,8 +683,12 @@ def figures(S, ST, out):
             s = S[k, c, "default"]
             a_.loglog(s["lam"], s["H_min"], ".-", label=f"C_r={c:g}")
             rows += [(k, c, l, h) for l, h in zip(s["lam"], s["H_min"])]
+        # the neutral wall: the preset where it resolves the outlet (λ ≥ 0.01), refined states below
         s_imp = S[0.0, 0.0, "default"]
-        a_.loglog(s_imp["lam"], s_imp["H_min"], "k:", lw=0.8, label="κ̄=0, C_r=0 (∝ λ^0.5)")
+        keep = [i for i, l in enumerate(s_imp["lam"]) if l >= 0.01]
+        ref = [accurate_state(0.0, 0.0, 1e-3, 0.01), accurate_state(0.0, 0.0, 1e-4, 0.02)]
+        a_.loglog([s_imp["lam"][i] for i in keep] + [1e-3, 1e-4], [s_imp["H_min"][i] for i in keep] +
+                  [r["H_min"] for r in ref], "k:", lw=0.8, label="κ̄=0, C_r=0 (λ < 0.01 refined)")
         a_.axvline(PUBLISHED_CRITICAL[k][1], color="grey", lw=0.6, ls="-.")
         a_.set_title(f"κ̄ = {k:g}"), a_.set_xlabel("λ"), a_.set_ylabel("H_min [h0]")
         a_.grid(alpha=0.3, which="both"), a_.legend(fontsize=7)
@@ -703,8 +711,10 @@ def figures(S, ST, out):
     # phase boundary: the contact curves λ_s(C_r) of the refined branch ends
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     rows = []
+    lam0 = {s_["kappa"]: s_["lambda_s"] for s_ in out["sticking"]}
     for c in out["critical"]:
-        pts = sorted((x["Cr"], x["lambda_s"], x["status"]) for x in c["curve"])
+        pts = sorted([(0.0, lam0[c["kappa"]], "contact")] +
+                     [(x["Cr"], x["lambda_s"], x["status"]) for x in c["curve"]])
         st = [(a_, b) for a_, b, s_ in pts if b is not None]
         sl = [a_ for a_, b, s_ in pts if s_ == "slips"]
         line, = ax.semilogy([a_ for a_, _ in st], [b for _, b in st], "o-", label=f"κ̄ = {c['kappa']:g}: sticks")
@@ -712,6 +722,7 @@ def figures(S, ST, out):
         ax.axvline(c["Cr_star"], color=line.get_color(), lw=0.6, ls=":")
         rows += [(c["kappa"], a_, "" if b is None else b, s_) for a_, b, s_ in pts]
     ax.set_xlabel("C_r"), ax.set_ylabel("λ_s (contact)"), ax.grid(alpha=0.3, which="both"), ax.legend(fontsize=7)
+    ax.set_xlim(-0.01, 0.45)
     ax.set_title("slip/stick boundary: refined branch ends (stick below the curve)")
     fig.tight_layout(), fig.savefig(FIGS / "phase_boundary.png", dpi=110), plt.close(fig)
     write_csv("phase_boundary", ["kappa", "Cr", "lambda_s", "status"], rows)
@@ -752,15 +763,28 @@ def users_section(out) -> list[str]:
              f"; λ_s ∝ κ̄^{out['sticking_exponent']['value']:.3f}. Critical repulsion: " +
              ", ".join(f"κ̄ = {c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g}"
                        for c in out["critical"]) + ".")
+    for sv in out["sensitivity"]:
+        r = sv["rows"]
+        ref = r["refined, half-space map (reference)"]
+        dom = [v for k, v in r.items() if k.startswith("BEM, domain") and "Q" in v]
+        sph = r.get("default FEM sphere", {})
+        k, c, lam = sv["state"]
+        if dom and "Q" in sph:
+            L += ["", f"At κ̄ = {k:g}, C_r = {c:g}, λ = {lam:g} (sensitivity table): the BEM's Q moves by up to "
+                  f"{max(abs(v['Q'] / ref['Q'] - 1) for v in dom):.0%} and F_D by up to "
+                  f"{max(abs(v['F_D'] / ref['F_D'] - 1) for v in dom):.0%} when the film domain changes by 1.5–2× "
+                  f"(H_min by {max(abs(v['H_min'] / r['default BEM']['H_min'] - 1) for v in dom):.1%}): compare Q and "
+                  f"F_D only at the same domain; the sphere's Q is {sph['Q'] / ref['Q']:.2f} × the half-space's."]
     return L
 
 
 def write_markdown(out):
     L = ["<!-- generated by: benchmarks/validate.py (make validate); do not edit by hand -->",
          "# Validation: what the finite-element check says about the published BEM study", "",
-         f"*{out['stamp']}. This run: {out['run_time_s']:.0f} s; from scratch (the sum of every task's compute "
-         f"time): {out['from_scratch_s'] / 60:.0f} min on this machine. Incremental: cached tasks in "
-         "benchmarks/results/validation_runs/ and results/critical_runs/.*", "",
+         out["stamp"].splitlines()[-1], "",
+         f"*Run time: from scratch (the sum of every task's compute time) {out['from_scratch_s'] / 60:.0f} min on "
+         f"this machine; this run {out['run_time_s']:.0f} s (cached tasks reused from "
+         "benchmarks/results/validation_runs/ and results/critical_runs/).*", "",
          "L_r = 0.1, R/h0 = 10 throughout. Errors: see the docstring of benchmarks/validate.py — "
          "a curve value's error is its change from `coarse` to `default` (BEM pore flow); sticking points "
          "come from `stick-point --accuracy 0.005` (refined films, half-space map) with their estimated error; "

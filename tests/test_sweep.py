@@ -215,10 +215,12 @@ def test_critical_repulsion_brackets_by_sweeps(tmp_path):
 def test_critical_extrapolated_to_zero_lambda():
     """The contact curve λ_s(C_r) extrapolated linearly to λ = 0 from its two
     highest-C_r sticking points (slipping ends and lower points ignored); no
-    answer from one point or a curve that does not fall."""
+    answer from one point, a curve that does not fall, or outside the bracket."""
     from fem_slip.workflows.critical import extrapolated_critical
     line = [{"Cr": c, "lambda_s": 0.4 * (0.2 - c)} for c in (0.1, 0.17, 0.185)] + [{"Cr": 0.3, "lambda_s": None}]
     assert extrapolated_critical(line) == pytest.approx(0.2, rel=1e-12)
+    assert extrapolated_critical(line, 0.185, 0.3) == pytest.approx(0.2, rel=1e-12)
+    assert extrapolated_critical(line, 0.185, 0.19) is None           # beyond the slipping end of the bracket
     assert extrapolated_critical(line[:1]) is None
     assert extrapolated_critical([{"Cr": 0.1, "lambda_s": 0.01}, {"Cr": 0.2, "lambda_s": 0.02}]) is None
 

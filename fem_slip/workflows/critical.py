@@ -137,7 +137,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     b_lo, b_hi = _bracket(branch_slips, estimate, bisections)
     curve.sort(key=lambda c: c["Cr"])
     log(f"branches C_r* in [{b_lo:.4g}, {b_hi:.4g}] → {np.sqrt(b_lo * b_hi):.4g}")
-    cr_lam0 = extrapolated_critical(curve)
+    cr_lam0 = extrapolated_critical(curve, b_lo, b_hi)
 
     # 3. bracketing sweeps, bisected in ln C_r
     sweeps = {}
@@ -168,17 +168,23 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     return result
 
 
-def extrapolated_critical(curve):
+def extrapolated_critical(curve, lo=None, hi=None):
     """C_r where the contact curve λ_s(C_r) reaches λ = 0, extrapolated
     linearly from its two highest-C_r sticking points (None with fewer): the
-    bracket says where the branch slips down to lam_min; this says where it
-    would slip at every λ > 0 (λ_s falls almost linearly to zero there)."""
+    bracket [lo, hi] says where the branch slips down to lam_min; this says
+    where it would slip at every λ > 0 (λ_s falls almost linearly to zero
+    there). None too where it falls outside the bracket: the two points are
+    then too far from C_r* for a line (κ̄ = 2.07e-3: 0.238 from C_r = 0.112
+    and 0.158, while C_r = 0.188 already slips)."""
     st = sorted((c["Cr"], c["lambda_s"]) for c in curve if c["lambda_s"] is not None)
     if len(st) < 2 or st[-1][0] == st[-2][0]:
         return None
     (c1, l1), (c2, l2) = st[-2], st[-1]
     slope = (l2 - l1) / (c2 - c1)
-    return float(c2 - l2 / slope) if slope < 0 else None
+    if slope >= 0:
+        return None
+    c0 = float(c2 - l2 / slope)
+    return None if (lo is not None and c0 < lo) or (hi is not None and c0 > hi) else c0
 
 
 def _bracket(slips, estimate, bisections):

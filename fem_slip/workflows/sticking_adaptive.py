@@ -54,6 +54,8 @@ ANCHOR_MIN = 0.02
 PASSES = 3               # refinement passes at one threshold (each splits a marked leaf once)
 MAX_LEVELS = 7
 STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
+ANCHOR_TIME = 180.0      # [s] budget of the anchor solve, and of the refinement solves, of one level (a failing one took 335 s
+#                          near C_r*; the successful ones take < 60 s)
 
 
 def adaptive_levels(spec: StickSpec, log=print, deadline=None):
@@ -90,12 +92,15 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
             before = levels[-2]["lambda_s"] if k > 1 else None
             m = (ANCHOR_MARGIN if before is None else
                  float(np.clip(3 * abs(lam_s - before) / lam_s, ANCHOR_MIN, ANCHOR_MARGIN)))
+        sv.deadline = time.monotonic() + ANCHOR_TIME
         anchor = _anchor(sv, pb, pc, points, spec, (1 + m) * lam_s, rep)
         if anchor is None:
             levels.append(_failed(pb, k, t0, f"no converged anchor state above lambda = {(1 + m) * lam_s:.6g}"))
             break
         state, z = anchor
+        sv.deadline = time.monotonic() + ANCHOR_TIME
         out = _refine(sv, pb, pc, z, state, tau, rep)
+        sv.deadline = None
         if out is None:
             levels.append(_failed(pb, k, t0, "refinement at the anchor did not converge"))
             break
