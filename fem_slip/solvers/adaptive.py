@@ -136,8 +136,9 @@ def estimate(values: list[float], nodes: list[int] | None = None, order: float =
     return max(max(d1, r * d0) * r / (1.0 - r), e_n)
 
 
-class _Solver:
-    """Newton on a quadtree grid, preconditioned on the root grid."""
+class LevelSolver:
+    """Newton on a quadtree grid, preconditioned on the root grid (also used by
+    ``workflows.sticking_adaptive``, which traces branches on its grids)."""
 
     def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False, full_smoother=False):
         self.root, self.full_smoother = root, full_smoother
@@ -178,7 +179,7 @@ def _l2_change(pb, V, prev: Level) -> float:
     return float(np.sqrt(max(d @ (M @ d), 0.0) / max(V @ (M @ V), 1e-300)))
 
 
-def _refined(pb, z, tau, state):
+def refined_grid(pb, z, tau, state):
     """(new grid, P, H transferred) refined where the indicator exceeds tau,
     or None if nothing is marked."""
     g = pb.grid
@@ -200,7 +201,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     accuracy_reached whether the estimate met the request)."""
     run = AdaptiveRun()
     rep = run.report
-    sv = _Solver(root, tol, max_iterations, deadline, permeable=state.permeable)
+    sv = LevelSolver(root, tol, max_iterations, deadline, permeable=state.permeable)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
     pb, pc = sv.problem(g)
     pb.set_state(state)
@@ -229,7 +230,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             # equal meshes would give a meaningless difference
             while True:
                 tau /= 2
-                nxt = _refined(pb, z, tau, state)
+                nxt = refined_grid(pb, z, tau, state)
                 if (nxt is not None and nxt[0].size >= GROWTH * pb.grid.size) or tau < TAU_MIN:
                     break
             if nxt is None:
@@ -295,7 +296,7 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
     while True:
         # adapt at the current λ (PATH_ADAPT times at most, or until nothing is marked)
         for _ in range(PATH_ADAPT):
-            nxt = _refined(pb, z, TAU_PATH, pb.state)
+            nxt = refined_grid(pb, z, TAU_PATH, pb.state)
             if nxt is None:
                 break
             gn, P, H = nxt

@@ -16,7 +16,7 @@ Level 0 is the uniform root, traced down from lam_start. Level k ≥ 1:
    sticking that the constriction is as thin as on the approach, far enough
    that the state still exists on the finer grid (λ_s falls under
    refinement).
-2. *Refine at the anchor*: up to PASSES passes of ``adaptive._refined`` at
+2. *Refine at the anchor*: up to PASSES passes of ``adaptive.refined_grid`` at
    the level's threshold τ_k (τ_1 = adaptive.TAU_PATH, halved per level, and
    halved further until the grid has ≥ adaptive.GROWTH × the nodes of the
    last), each followed by Newton from the exactly interpolated state.
@@ -54,15 +54,16 @@ ANCHOR_MIN = 0.02
 PASSES = 3               # refinement passes at one threshold (each splits a marked leaf once)
 MAX_LEVELS = 7
 STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
-ANCHOR_TIME = 180.0      # [s] budget of the anchor solve, and of the refinement solves, of one level (a failing one took 335 s
-#                          near C_r*; the successful ones take < 60 s)
+# [s] budget of the anchor solve, and of the refinement solves, of one level
+# (a failing one took 335 s near C_r*; the successful ones take < 60 s)
+ANCHOR_TIME = 180.0
 
 
 def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     """(levels, accuracy reached, λ_s error estimate) on refined quadtrees."""
     root = FilmGrid.preset("default")
     # the bordered solves near contact need the whole near-field LU as smoother with repulsion
-    sv = adaptive._Solver(root, 1e-9, 40, None, permeable=spec.kappa > 0, full_smoother=spec.Cr > 0)
+    sv = adaptive.LevelSolver(root, 1e-9, 40, None, permeable=spec.kappa > 0, full_smoother=spec.Cr > 0)
     rep = SolverReport()
     t0 = time.perf_counter()
     pb, pc = sv.problem(QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive"))
@@ -172,7 +173,7 @@ def _refine(sv, pb, pc, z, state, tau, rep):
     while True:
         cur, cur_pc, cur_z = pb, pc, z
         for _ in range(PASSES):
-            nxt = adaptive._refined(cur, cur_z, tau, state)
+            nxt = adaptive.refined_grid(cur, cur_z, tau, state)
             if nxt is None:
                 break
             gn, P, H = nxt
