@@ -50,7 +50,7 @@ bench: setup
 	$(PY) benchmarks/bench_sticking_refined.py | tee benchmarks/results/sticking_refined.md
 	$(PY) benchmarks/update_docs.py
 
-# docs/validation.md: the published claims checked one by one (benchmarks/validate.py; ~1 h from
+# docs/validation.md: the published claims checked one by one (benchmarks/validate.py; ~80 min from
 # scratch on two cores, incremental: cached tasks in benchmarks/results/validation_runs/)
 validate: setup
 	cd benchmarks && ../$(PY) validate.py
