@@ -641,9 +641,17 @@ def figures(S, ST, out):
     rows = []
     for c in CR_SET:
         s = S[0.0, c, "default"]
-        ax[0].loglog(s["lam"], s["H_min"], ".-", label=f"C_r={c:g}")
-        ax[1].semilogx(s["lam"], s["F_D"], ".-", label=f"C_r={c:g}")
-        rows += [(c, l, h, f) for l, h, f in zip(s["lam"], s["H_min"], s["F_D"])]
+        lam_s, h_s, f_s = s["lam"], s["H_min"], s["F_D"]
+        if c == 0.0:
+            # the neutral wall: the preset where it resolves the outlet (λ ≥ 0.01), refined states below
+            keep = [i for i, l in enumerate(lam_s) if l >= 0.01]
+            ref = [accurate_state(0.0, 0.0, 1e-3, 0.01), accurate_state(0.0, 0.0, 1e-4, 0.02)]
+            lam_s = [lam_s[i] for i in keep] + [1e-3, 1e-4]
+            h_s = [h_s[i] for i in keep] + [r["H_min"] for r in ref]
+            f_s = [f_s[i] for i in keep] + [r["F_D"] for r in ref]
+        ax[0].loglog(lam_s, h_s, ".-", label=f"C_r={c:g}" + (" (λ < 0.01 refined)" if c == 0.0 else ""))
+        ax[1].loglog(lam_s, f_s, ".-", label=f"C_r={c:g}")
+        rows += [(c, l, h, f) for l, h, f in zip(lam_s, h_s, f_s)]
     lam = np.geomspace(1e-3, 2, 20)
     s0 = S[0.0, 0.0, "default"]
     ax[0].loglog(lam, s0["H_min"][0] * (lam / s0["lam"][0]) ** 0.5, "k:", label="∝ λ^0.5")
