@@ -134,7 +134,7 @@ def _parser():
 
     t = _sub(sub, "stick-point", "the sticking point λ_s as the end of the solution branch (pseudo-arclength: "
              "fold, contact or slips), on successive resolution levels",
-             "fem-slip stick-point --kappa 2.07e-3 --levels coarse,default --out out/stick")
+             "fem-slip stick-point --kappa 2.07e-3 --accuracy 0.005 --out out/stick")
     t.add_argument("--kappa", type=float, required=True, help="permeability κ̄, 0 <= kappa <= 1 (0: slips, "
                    "nothing computed)")
     t.add_argument("--Cr", type=float, default=0.0, help="repulsion strength C_r, 0 <= Cr <= 1e4")
