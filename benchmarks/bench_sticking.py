@@ -16,11 +16,10 @@ reused when the spec is unchanged.
 """
 from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
-import json
 import logging
 from pathlib import Path
 
-from fem_slip.workflows.sticking import StickSpec, same_spec, stick_point, trace_level
+from fem_slip.workflows.sticking import StickSpec, stick_point, trace_level
 
 RUNS = Path(__file__).parent / "results" / "sticking_runs"
 
@@ -28,13 +27,7 @@ RUNS = Path(__file__).parent / "results" / "sticking_runs"
 def adaptive_stick(kappa, accuracy, Cr=0.0):
     """stick_point on refined levels, cached in RUNS by its spec."""
     spec = StickSpec(kappa=kappa, Cr=Cr, mesh="adaptive", accuracy=accuracy)
-    out = RUNS / f"k{kappa:g}_Cr{Cr:g}_acc{accuracy:g}"
-    f = out / "stick.json"
-    if f.exists():
-        doc = json.loads(f.read_text())
-        if same_spec(doc.get("spec", {}), spec):
-            return doc
-    return stick_point(spec, out, log=lambda *a: None)
+    return stick_point(spec, RUNS / f"k{kappa:g}_Cr{Cr:g}_acc{accuracy:g}", log=lambda *a: None, resume=True)
 
 
 def _row(kappa, label, lev):

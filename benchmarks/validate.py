@@ -37,7 +37,7 @@ from fem_slip.model.grid import FilmGrid
 from fem_slip.params import State
 from fem_slip.workflows import fits
 from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
-from fem_slip.workflows.sticking import StickSpec, same_spec, stick_point, trace_level
+from fem_slip.workflows.sticking import StickSpec, stick_point, trace_level
 from fem_slip.workflows.sweep import SweepSpec, converged_rows, run_sweep
 
 HERE = Path(__file__).parent
@@ -158,11 +158,8 @@ def sensitivity(kappa, Cr, lam):
 
 def sticking(kappa):
     def run():
-        spec = StickSpec(kappa=kappa, mesh="adaptive", accuracy=STICK_ACCURACY)
-        f = RUNS / f"stick_k{kappa:g}" / "stick.json"
-        d = json.loads(f.read_text()) if f.exists() else None        # an earlier run of the same spec
-        if d is None or not same_spec(d.get("spec", {}), spec):
-            d = stick_point(spec, f.parent, log=lambda *a: None)
+        d = stick_point(StickSpec(kappa=kappa, mesh="adaptive", accuracy=STICK_ACCURACY), RUNS / f"stick_k{kappa:g}",
+                        log=lambda *a: None, resume=True)
         presets = {}
         for label, spec, preset in (("coarse FEM P1", StickSpec(kappa=kappa, levels=("coarse",)), "coarse"),
                                     ("default FEM P1", StickSpec(kappa=kappa, levels=("default",)), "default"),
@@ -176,7 +173,7 @@ def sticking(kappa):
                                      "accuracy_reached")},
                 "levels": [{k: L.get(k) for k in ("preset", "nodes", "h", "status", "lambda_s", "beta", "beta_points",
                                                   "time_s")} for L in d["levels"]],
-                "branch": [b for L in d["levels"][-1:] for b in _branch_of(RUNS / f"stick_k{kappa:g}")],
+                "branch": _branch_of(RUNS / f"stick_k{kappa:g}"),
                 "presets": presets}
     return cached(f"stick_k{kappa:g}_acc{STICK_ACCURACY:g}", run)
 

@@ -117,6 +117,23 @@ def _window(prob, stable_points, lam_s, h_contact, gap_min):
     return np.exp([q.p for q in pts]), np.array([gap_min(q.z, q.p) for q in pts])
 
 
+def stable_part(points) -> list:
+    """The branch points before the first fold (where the λ-component of the
+    tangent first turns positive)."""
+    for i, q in enumerate(points[1:], 1):
+        if q.tangent[-1] > 0:
+            return points[:i]
+    return list(points)
+
+
+def level_line(lev) -> str:
+    """One log line for a resolution level's record."""
+    f = (lambda v: "–" if v is None else f"{v:.6g}")
+    return (f"level    {lev['preset']:<11s} {lev['status']:<13s} lambda_s={f(lev['lambda_s'])} "
+            f"H={f(lev['H_at_lambda_s'])} beta={f(lev.get('beta'))} nodes={lev['nodes']} "
+            f"h_min={lev['h']:.3g} ({len(lev['branch'])} branch points, {lev['time_s']:.1f} s)")
+
+
 def branch_record(prob, z0, p0, spec: StickSpec, ds, ds_max, window=True) -> dict:
     """Trace the branch of `prob` (a CoupledBranch in ln λ) down from the
     solution (z0, p0) and say how it ends: status, λ_s, H_min there, what
@@ -138,12 +155,7 @@ def branch_record(prob, z0, p0, spec: StickSpec, ds, ds_max, window=True) -> dic
         f = branch.folds[0]
         h_s = gap_min(f.z, f.p)
     lam = np.exp(branch.p)
-    # the stable part: before the first fold (where the λ-component first turns)
-    stable = len(lam)
-    for i, q in enumerate(branch.points[1:], 1):
-        if q.tangent[-1] > 0:
-            stable = i
-            break
+    stable = len(stable_part(branch.points))
     beta = beta_err = None
     n_beta = 0
     if lam_s is not None:

@@ -125,7 +125,6 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
             lev = trace_level(st, base.preset)
         else:
             lev = stick_point(st, out / f"branch_Cr={Cr:.6g}", log=lambda *a: None, resume=True)
-            lev["message"] = lev.get("message") or lev["levels"][-1].get("message", "")
         curve.append({"Cr": float(Cr), "status": lev["status"], "lambda_s": lev["lambda_s"],
                       "H_at_lambda_s": lev["H_at_lambda_s"], "lambda_s_error": lev.get("lambda_s_error")})
         log(f"branch   C_r={Cr:<8.4g} {lev['status']}" +

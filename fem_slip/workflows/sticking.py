@@ -39,7 +39,7 @@ from ..options import PoreFlowOptions, SolverOptions
 from ..solvers.arclength import CoupledBranch
 from ..storage import atomic_write
 from .branch_end import (MESHES, STATUSES, StickSpec, approach_exponent, branch_record,  # noqa: F401 (re-exported)
-                         same_spec)
+                         level_line, same_spec)
 from .sticking_adaptive import adaptive_levels
 
 
@@ -92,9 +92,7 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
         for preset in spec.levels:
             lev = trace_level(spec, preset, cache)
             levels.append(lev)
-            log(f"level    {preset:<8s} {lev['status']:<13s} lambda_s={_f(lev['lambda_s'])} "
-                f"H={_f(lev['H_at_lambda_s'])} beta={_f(lev.get('beta'))} "
-                f"({len(lev['branch'])} branch points, {lev['time_s']:.1f} s)")
+            log(level_line(lev))
             if spec.accuracy is not None and len(levels) > 1:
                 a, b = levels[-2]["lambda_s"], lev["lambda_s"]
                 reached = (a is None and b is None) or (a is not None and b is not None and
@@ -107,9 +105,10 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
         note = "lambda_s_error: |difference of the last two levels| (no finer level behind it)"
     # a refined level that failed (its record says why) leaves the last level that did not as the answer
     done = [lev for lev in levels if lev["status"] != "solver_failed"]
-    fin = done[-1] if done and spec.mesh == "adaptive" else levels[-1]
+    answering = done if spec.mesh == "adaptive" and done else levels
+    fin = answering[-1]
+    prev = answering[-2] if len(answering) > 1 else None
     beta_err = fin.get("beta_error")
-    prev = done[-2] if spec.mesh == "adaptive" and len(done) > 1 else (levels[-2] if len(levels) > 1 else None)
     if beta_err is not None and prev is not None and prev.get("beta") is not None:
         beta_err = float(np.hypot(beta_err, fin["beta"] - prev["beta"]))
     doc = {"status": fin["status"], "lambda_s": fin["lambda_s"], "lambda_s_error": err,
@@ -121,10 +120,6 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
            "spec": asdict(spec), "note": note}
     _write(out_dir, doc, levels)
     return doc
-
-
-def _f(v):
-    return "–" if v is None else f"{v:.6g}"
 
 
 def _write(out_dir, doc, levels):

@@ -47,7 +47,7 @@ from ..model.quadtree import QuadGrid
 from ..solvers import adaptive
 from ..solvers.arclength import CoupledBranch
 from ..solvers.report import SolverReport
-from .branch_end import StickSpec, branch_record
+from .branch_end import StickSpec, branch_record, level_line, stable_part
 
 ANCHOR_MARGIN = 0.1      # first refined level's anchor: 10 % above the root level's λ_s
 ANCHOR_MIN = 0.02
@@ -75,7 +75,7 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     prob = CoupledBranch(pb, s0, pc)
     lev = _level(pb, 0, None, s0.lam, branch_record(prob, z, np.log(s0.lam), spec, ds=0.1, ds_max=0.3), t0)
     levels, points = [lev], lev.pop("_points")
-    log(_line(lev))
+    log(level_line(lev))
     tau, reached, err = adaptive.TAU_PATH, False, None
     for k in range(1, MAX_LEVELS):
         prev = levels[-1]
@@ -117,7 +117,7 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
         tau /= 2
         err = _error(levels)
         lev["lambda_s_error"] = err
-        log(_line(lev))
+        log(level_line(lev))
         if lev["status"] == "solver_failed":
             break
         if k >= adaptive.MIN_LEVELS - 1 and err is not None and err <= spec.accuracy * lev["lambda_s"]:
@@ -130,7 +130,7 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
 
 def _error(levels):
     """``adaptive.estimate`` of the λ_s sequence of the converged levels."""
-    ok = [L for L in levels if L["lambda_s"] is not None and L["status"] != "solver_failed"]
+    ok = [L for L in levels if L["lambda_s"] is not None]         # failed levels have none
     if len(ok) < 2:
         return None
     return float(adaptive.estimate([L["lambda_s"] for L in ok], [L["nodes"] for L in ok]))
@@ -140,12 +140,7 @@ def _anchor(sv, pb, pc, points, spec, lam_a, rep):
     """(state, z) at λ_a on the current grid: Newton from the nearest stable
     branch point above λ_a (its pressure rescaled to keep the load λP); the
     point itself where that fails. None without a point above."""
-    stable = []
-    for q in points:
-        if q.tangent[-1] > 0:
-            break
-        stable.append(q)
-    above = [q for q in stable if np.exp(q.p) >= lam_a]
+    above = [q for q in stable_part(points) if np.exp(q.p) >= lam_a]
     if not above:
         return None
     q = above[-1]
@@ -186,7 +181,6 @@ def _refine(sv, pb, pc, z, state, tau, rep):
         if cur.grid.size >= adaptive.GROWTH * n0 or tau < adaptive.TAU_MIN:
             return cur, cur_pc, cur_z, tau
         pb, pc, z = cur, cur_pc, cur_z
-        n0 = min(n0, pb.grid.size)
         tau /= 2
 
 
@@ -198,12 +192,6 @@ def _level(pb, k, tau, lam_anchor, rec, t0) -> dict:
 
 
 def _failed(pb, k, t0, message) -> dict:
-    return {**_level(pb, k, None, float("nan"), {"status": "solver_failed", "lambda_s": None,
-                                                  "H_at_lambda_s": None, "branch": [], "message": message}, t0)}
+    return _level(pb, k, None, float("nan"), {"status": "solver_failed", "lambda_s": None,
+                                              "H_at_lambda_s": None, "branch": [], "message": message}, t0)
 
-
-def _line(lev) -> str:
-    f = (lambda v: "–" if v is None else f"{v:.6g}")
-    return (f"level    {lev['preset']:<11s} {lev['status']:<13s} lambda_s={f(lev['lambda_s'])} "
-            f"H={f(lev['H_at_lambda_s'])} beta={f(lev.get('beta'))} nodes={lev['nodes']} "
-            f"h_min={lev['h']:.3g} ({len(lev['branch'])} branch points, {lev['time_s']:.1f} s)")
