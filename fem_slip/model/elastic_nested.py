@@ -103,25 +103,48 @@ class Box:
 
 
 class BoxConvolution:
-    """u(t) = Σ_s k_h(t − s) f(s) over the mirrored source box, at the nodes
-    of a target box of the same lattice (spacing h): a zero-padded FFT
-    convolution whose kernel block (offsets target − source) is transformed
-    once."""
+    """u(t) = Σ_s k_h(t − s) f(s) over the source box and its mirror image in
+    Y = 0, at the nodes of a target box of the same lattice (spacing h).
+
+    The mirror is not built: with f' = f, its row j = 0 halved,
+    u(t) = Σ_s f'(s) [k(t − s) + k(t − s̄)] (s̄ = (s_i, −s_j)). The first term is
+    a zero-padded convolution; the second a correlation in j, i.e. the
+    convolution of the j-reversed f', whose real 2D transform is
+    conj(F(−k_x, k_y)). One forward and one inverse FFT of (n_s + n_t) × (n_s
+    + n_t) points instead of (n_s + n_t) × (2 n_s + n_t) for the explicit
+    mirror (measured: 1.5× faster at the finest box of λ = 1e-3). The two
+    kernel blocks are transformed once."""
 
     def __init__(self, src: Box, tgt: Box, h: float):
         nis, njs = src.shape
         nit, njt = tgt.shape
-        # x: offsets tgt − src; y: the mirrored source rows −(njs−1)…njs−1
+        # x: offsets tgt − src, laid out linearly (output from index nis − 1)
         a = np.arange(nis + nit - 1) - (nis - 1) + (tgt.i0 - src.i0)
-        b = np.arange(2 * njs - 2 + njt) - (njs - 1)
-        self._shape = (next_fast_len(a.size, real=True), next_fast_len(b.size, real=True))
-        self._khat = rfft2(h * unit_kernel(a[:, None], b[None, :]), s=self._shape, workers=FFT_WORKERS)
-        self._cut = (slice(nis - 1, nis - 1 + nit), slice(2 * njs - 2, 2 * njs - 2 + njt))
+        mx = next_fast_len(a.size, real=True)
+        my = next_fast_len(njs + njt - 1, real=True)
+        self._shape = (mx, my)
+        k = h * unit_kernel(a[:, None], np.arange(njs + njt - 1)[None, :])   # even in the j offset
+        k1 = np.zeros((a.size, my))                 # offsets t_j − s_j ∈ [−(njs−1), njt−1], circular in j
+        k1[:, :njt] = k[:, :njt]
+        if njs > 1:
+            k1[:, my - njs + 1:] = k[:, njs - 1:0:-1]
+        self._k1 = rfft2(k1, s=self._shape, workers=FFT_WORKERS)
+        self._k2 = rfft2(k, s=self._shape, workers=FFT_WORKERS)   # offsets t_j + s_j ∈ [0, njs+njt−2]
+        self._negx = (-np.arange(mx)) % mx
+        self._cut = (slice(nis - 1, nis - 1 + nit), slice(0, njt))
+        self._buf = None
 
     def __call__(self, f: np.ndarray) -> np.ndarray:
-        full = np.concatenate([f[:, :0:-1], f], axis=1)
-        fh = rfft2(full, s=self._shape, workers=FFT_WORKERS)
-        fh *= self._khat
+        f = f.copy()
+        f[:, 0] *= 0.5
+        fh = rfft2(f, s=self._shape, workers=FFT_WORKERS)
+        if self._buf is None:
+            self._buf = np.empty_like(fh)
+        b = np.take(fh, self._negx, axis=0, out=self._buf)      # in place: these arrays are large
+        np.conjugate(b, out=b)
+        b *= self._k2
+        fh *= self._k1
+        fh += b
         return irfft2(fh, s=self._shape, workers=FFT_WORKERS)[self._cut]
 
 

@@ -74,6 +74,12 @@ PATH_STEP = np.log(4.0)  # first continuation step in log λ (×1.5 after easy s
 PATH_ADAPT = 1         # re-refinements after each continuation step
 MIN_STEP = 1e-3        # smallest continuation step in log λ
 OBSERVABLES = ("H_min", "F_D", "F_L", "Q")
+# Newton tolerance of the path steps and the levels, relative to the requested
+# accuracy (the last level is polished to the solver's tolerance): a residual
+# this small moves the observables by far less than the request (measured in
+# docs/refinement.md), and the iteration it saves per solve is the costliest
+# one (its GMRES runs to the forcing floor)
+LEVEL_TOL = 1e-4
 ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count estimate (default 1)
 
 
@@ -157,8 +163,10 @@ class LevelSolver:
         return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
                             full_smoother=self.full_smoother)
 
-    def newton(self, pb, pc, z0, report):
-        z, rep = newton(pb, z0, self.tol, self.max_iterations, precond=pc, deadline=self.deadline)
+    def newton(self, pb, pc, z0, report, tol=None):
+        """Newton to `tol` (default: the solver's)."""
+        z, rep = newton(pb, z0, self.tol if tol is None else tol, self.max_iterations, precond=pc,
+                        deadline=self.deadline)
         report.merge(rep)
         return z, rep
 
@@ -201,7 +209,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     accuracy_reached whether the estimate met the request)."""
     run = AdaptiveRun()
     rep = run.report
-    sv = LevelSolver(root, tol, max_iterations, deadline, permeable=state.permeable)
+    sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
     pb, pc = sv.problem(g)
     pb.set_state(state)
@@ -268,6 +276,14 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         if deadline is not None and time.monotonic() > deadline:
             rep.message = "time limit reached before the requested accuracy"
             break
+    if r.converged and r.residual > tol:
+        # polish the answer to the solver's tolerance; its observables replace the level's
+        z, r = sv.newton(pb, pc, z, rep, tol=tol)
+        if r.converged:
+            lev = run.levels[-1]
+            lev.observables, V = _observables(pb, z, state)
+            if state.permeable:
+                lev.V = V
     run.problem, run.z = pb, z
     rep.converged, rep.residual = r.converged, r.residual
     rep.status = "converged" if r.converged else r.status

@@ -54,7 +54,7 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
             report.status = "time_limit"
             break
         try:
-            dz, fresh = _direction(problem, z, r, rn, precond, gmres_max, report)
+            dz, fresh = _direction(problem, z, r, rn, precond, gmres_max, report, tol)
         except LINALG_ERRORS as e:
             report.status, report.message = "linear_solver_failed", f"{type(e).__name__}: {e}"
             break
@@ -89,14 +89,17 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
     return z, report
 
 
-def _direction(problem, z, r, rn, precond, gmres_max, report):
+def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
     """The Newton direction at z: (dz, whether the preconditioner was fresh)."""
     fresh = precond.needs_refresh(z.size)
     if fresh:
         precond.refresh(problem, z)
     # forcing term: superlinear convergence, floored above the noise of the
-    # single-precision preconditioner (GMRES cannot go below ~1e-7 with it)
-    eta = min(1e-2, max(0.1 * rn, ETA_FLOOR))
+    # single-precision preconditioner (GMRES cannot go below ~1e-7 with it);
+    # and no tighter than the step needs: near the end the linear residual
+    # only has to fall below a tenth of tol (the last step at ‖r‖ = 1e-7
+    # took 18 GMRES iterations at the floor 1e-5 instead of ~4)
+    eta = min(1e-2, max(0.1 * rn, ETA_FLOOR, 0.1 * tol / rn))
     dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
     report.linear_iterations += nit
     # cost model: refactorise at the next iteration once the Krylov work of

@@ -62,7 +62,9 @@ class TwoLevel(Preconditioner):
         updates use — "exact" (matrix-free, one elastic product each) or
         "near" (the sparse near-field Jacobian: on a quadtree the elastic
         product is an FFT on the finest lattice, and the cycle's two updates
-        would triple the cost of a GMRES iteration); full_smoother: with
+        would triple the cost of a GMRES iteration; where the smoother is
+        the exact near-field LU — C_r = 0 or full_smoother — the cycle then
+        reduces to that LU, and the coarse level is skipped); full_smoother: with
         repulsion too, smooth by the LU of the whole near-field Jacobian (the
         bordered solves of pseudo-arclength near contact need it: with the
         film block alone the tangent's GMRES failed at H_min = 0.007,
@@ -93,10 +95,17 @@ class TwoLevel(Preconditioner):
         s = problem.state
         H, A, B = problem.film_blocks(z)
         P = problem.pressure(z)
-        self.coarse.set_state(s)
-        self._lu_c.refresh(self.coarse, self.coarse.pack(P[self.inject], H[self.inject]))
         self._repulsive = s.repulsive                 # the unknowns include the gap
         self._split = s.repulsive and not self.full_smoother
+        # with cycle="near" and the exact near-field LU as the smoother, the
+        # residual after the first smoothing, r − J_near S⁻¹ r, is zero: the
+        # coarse correction and the second smoothing would add nothing (the
+        # GMRES iterations are the same to the count, measured) — the cycle
+        # is the near-field LU alone, and the coarse level is not built
+        self._one_level = self.cycle == "near" and not self._split
+        if not self._one_level:
+            self.coarse.set_state(s)
+            self._lu_c.refresh(self.coarse, self.coarse.pack(P[self.inject], H[self.inject]))
         if self._split:
             # film block and the gap block's diagonal: the near-field (n + m)²
             # LU would halve the GMRES iterations but cost more than it saves
@@ -110,7 +119,10 @@ class TwoLevel(Preconditioner):
         self._matvec = (Jn.__matmul__ if self.cycle == "near"
                         else problem.jacobian_operator(z)[0])
         self._g, self._n = g, problem.n_free
-        return self._lu_c.cost
+        # cost: the near-field LU alone is kept by Newton's rule as the cycle
+        # was (the coarse grid's reduced dimension); refreshing it whenever a
+        # step took > 8 iterations cost 3 s more at λ = 1e-3 (16.8 s vs 13.8 s)
+        return self.coarse.grid.free.size if self._one_level else self._lu_c.cost
 
     # -- pieces ---------------------------------------------------------------------
     def _smooth(self, r):
@@ -137,6 +149,8 @@ class TwoLevel(Preconditioner):
         return e
 
     def apply(self, r):
+        if self._one_level:
+            return self._S_lu.solve(r)
         e = self._smooth(r)
         e = e + self._coarse(r - self._matvec(e))
         return e + self._smooth(r - self._matvec(e))
