@@ -130,7 +130,6 @@ class BoxConvolution:
             k1[:, my - njs + 1:] = k[:, njs - 1:0:-1]
         self._k1 = rfft2(k1, s=self._shape, workers=FFT_WORKERS)
         self._k2 = rfft2(k, s=self._shape, workers=FFT_WORKERS)   # offsets t_j + s_j ∈ [0, njs+njt−2]
-        self._negx = (-np.arange(mx)) % mx
         self._cut = (slice(nis - 1, nis - 1 + nit), slice(0, njt))
         self._buf = None
 
@@ -140,8 +139,9 @@ class BoxConvolution:
         fh = rfft2(f, s=self._shape, workers=FFT_WORKERS)
         if self._buf is None:
             self._buf = np.empty_like(fh)
-        b = np.take(fh, self._negx, axis=0, out=self._buf)      # in place: these arrays are large
-        np.conjugate(b, out=b)
+        b = self._buf                       # conj(F(−k_x, k_y)), in place: these arrays are large
+        np.conjugate(fh[0], out=b[0])
+        np.conjugate(fh[:0:-1], out=b[1:])
         b *= self._k2
         fh *= self._k1
         fh += b
@@ -150,13 +150,13 @@ class BoxConvolution:
 
 def prolong(c: np.ndarray) -> np.ndarray:
     """Bilinear interpolation of a coarse box array to the fine box (2n − 1 points per axis)."""
-    for ax in (0, 1):
-        c = np.moveaxis(c, ax, 0)
-        f = np.empty((2 * c.shape[0] - 1,) + c.shape[1:])
-        f[::2] = c
-        f[1::2] = 0.5 * (c[:-1] + c[1:])
-        c = np.moveaxis(f, 0, ax)
-    return c
+    f = np.empty((2 * c.shape[0] - 1, 2 * c.shape[1] - 1))
+    f[::2, ::2] = c
+    np.add(c[:-1], c[1:], out=f[1::2, ::2])
+    f[1::2, ::2] *= 0.5
+    np.add(f[:, :-2:2], f[:, 2::2], out=f[:, 1::2])
+    f[:, 1::2] *= 0.5
+    return f
 
 
 def restrict(g: np.ndarray, box: Box) -> np.ndarray:
