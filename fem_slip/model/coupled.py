@@ -82,6 +82,7 @@ class CoupledProblem:
         self._D_ff = None
         self._D_near = None              # near field of an operator pore-flow map (preconditioners)
         self._blocks = None              # (state, z, blocks) of the last film_blocks call
+        self._fields = None              # (state, z, P, H) of the last fields call
 
     def set_darcy(self, darcy):
         """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0:
@@ -198,12 +199,18 @@ class CoupledProblem:
         return self.elastic_apply(self.state.lam * P + self.repulsive_load(H))
 
     def fields(self, z):
-        """(P, H) nodal arrays for the unknown vector z."""
+        """(P, H) nodal arrays for the unknown vector z. The last result is
+        kept: Newton asks for the fields of an accepted line-search iterate
+        again (its Jacobian blocks), which at C_r = 0 is one elastic product."""
+        c = self._fields
+        if c is not None and c[0] == self.state and np.array_equal(c[1], z):
+            return c[2].copy(), c[3].copy()
         P = self.pressure(z)
         if self.state.repulsive:
             H = z[self.n_free:].copy()
         else:
             H = self.H_rigid + self.deflection(P)
+        self._fields = (self.state, z.copy(), P.copy(), H.copy())
         return P, H
 
     def pack(self, P, H):
