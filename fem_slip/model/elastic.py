@@ -22,6 +22,7 @@ import functools
 import os
 
 from scipy.fft import irfft2, next_fast_len, rfft2
+from .quadtree import MAX_LEVEL
 
 # FFT threads: the 2D transforms split their 1D transforms over threads with
 # the same arithmetic per transform (results do not depend on it)
@@ -242,6 +243,16 @@ def cell_vertex_integrals(xt, yt, x0, x1, y0, y1) -> np.ndarray:
                      Ixy - d * Ix - b * Iy + b * d * I1], axis=1) / area[:, None]
 
 
+def _unit_cell_integrals(dx, dy) -> np.ndarray:
+    """``cell_vertex_integrals`` of the unit cell [0, 1]² at the targets
+    (dx, dy) / 2^MAX_LEVEL (integer arrays), once per distinct target."""
+    off = np.int64(1) << 30                        # |dx|, |dy| < 2^30 (offsets ≤ 2^(2 MAX_LEVEL + 6))
+    key, inv = np.unique((dx + off) * (off << 1) + (dy + off), return_inverse=True)
+    t = np.stack([key // (off << 1) - off, key % (off << 1) - off], axis=1) / float(2**MAX_LEVEL)
+    z, o = np.zeros(len(key)), np.ones(len(key))
+    return cell_vertex_integrals(t[:, 0], t[:, 1], z, o, z, o)[np.ravel(inv)]
+
+
 STRIP_EXACT = 4     # root cells from ∂Ω₂ within which the strip correction is exact
 
 
@@ -413,16 +424,22 @@ class LatticeElastic:
 
     def _integrals(self, rows, cells):
         """Exact K entries' building blocks: (len(rows), 4) cell-vertex
-        integrals at node `rows` over leaf `cells`, mirror image included."""
+        integrals at node `rows` over leaf `cells`, mirror image included.
+
+        The integral over a cell of side s is s times the unit cell's at the
+        offset / s, and the offsets are exact integers (unit h0 / 2^MAX_LEVEL):
+        it is evaluated once per distinct scaled offset (a few thousand for
+        the ~10⁵ node–cell pairs of a near field: 4× faster at 24 k nodes)."""
         g = self.grid
-        X, Y = g.XY
-        s = g.cell_size[cells]
-        x0 = -g.L + g.ii[cells] * s
-        y0 = g.y0 + g.jj[cells] * s
-        out = cell_vertex_integrals(X[rows], Y[rows], x0, x0 + s, y0, y0 + s)
+        vi = g._vertices[0][g._constraints[2]][rows]           # node integer coordinates
+        lev = g.levels[cells]
+        si = 2 ** (MAX_LEVEL - lev)
+        dx = (vi[:, 0] - g.ii[cells] * si) << lev               # offset / s, in units 2^−MAX_LEVEL
+        dy = (vi[:, 1] - g.jj[cells] * si) << lev
+        out = _unit_cell_integrals(dx, dy)
         if g.symmetric:
-            out += cell_vertex_integrals(X[rows], -Y[rows], x0, x0 + s, y0, y0 + s)
-        return out
+            out += _unit_cell_integrals(dx, -((vi[:, 1] + g.jj[cells] * si) << lev))
+        return out * g.cell_size[cells][:, None]
 
     def _matrix(self, rows, cells, shape_rows):
         """Σ over the given (node, cell) pairs of the cell-vertex integrals,
