@@ -4,7 +4,7 @@ refinement) beside the uniform presets (not a test).
 For every target state of issue 11 (κ̄ = 0 and the permeable state near
 sticking, κ̄ = 2.07e-4, λ = 0.06) it runs the adaptive solve at an accuracy
 and at 4× tighter, each in a fresh process (cold = first solve, with form
-compilation; warm = the same solve again in that process; peak = the
+compilation; warm = the faster of two more solves in that process; peak = the
 process's maximum resident memory), and checks that the tighter run lands
 within the first run's error estimate (column "honest"; "4× tighter" than
 the larger of the request and what the first run achieved, so it goes at
@@ -43,16 +43,17 @@ PRESETS = ("coarse", "default", "fine", "xfine")
 UNIFORM_STATES = [(1e-3, 0.0), (0.1, 0.0), (0.1, 2.0), (0.01, 0.0), (0.01, 2.0)]
 
 
-def worker(lam, Cr, kappa, acc, preset, repeat=2, max_time=MAX_TIME):
-    """One state in this process (twice: cold and warm; once: cold only):
-    prints a JSON line."""
+def worker(lam, Cr, kappa, acc, preset, repeat=3, max_time=MAX_TIME):
+    """One state in this process, `repeat` times (1: cold only; 3: cold, then
+    warm = the faster of two warm solves — wall times on this VM vary by ±20 %
+    from run to run): prints a JSON line."""
     import logging
     import resource
     import fem_slip
     from fem_slip import SolverOptions, State
     logging.getLogger().setLevel(logging.WARNING)
     out = {"warm": float("nan")}
-    for run in ("cold", "warm")[:repeat]:
+    for run in ("cold", "warm", "warm2")[:repeat]:
         fem_slip.clear_cache()
         t = time.perf_counter()
         if preset:
@@ -61,6 +62,7 @@ def worker(lam, Cr, kappa, acc, preset, repeat=2, max_time=MAX_TIME):
             r = fem_slip.solve(State(lam=lam, Cr=Cr, kappa=kappa), accuracy=acc,
                                solver=SolverOptions(max_time=max_time))
         out[run] = time.perf_counter() - t
+    out["warm"] = min(out["warm"], out.get("warm2", float("inf")))
     out.update(status=r.report.status, converged=r.converged, mesh=r.mesh,
                obs={k: getattr(r, k) for k in OBS + ("Q",)} if r.converged else None,
                V_change=None if r.accuracy is None else r.accuracy["levels"][-1].get("V_change"),
@@ -74,7 +76,7 @@ RUNS = HERE / "results" / "accuracy_runs"    # one JSON per finished run: a reru
 FRESH = False
 
 
-def run(lam, Cr, acc=None, preset=None, repeat=2, max_time=MAX_TIME, kappa=0.0):
+def run(lam, Cr, acc=None, preset=None, repeat=3, max_time=MAX_TIME, kappa=0.0):
     args = [sys.executable, __file__, "--worker", str(lam), str(Cr), str(kappa), str(acc or 0), preset or "",
             str(repeat), str(max_time)]
     # the key of κ̄ = 0 runs is the one before κ̄ was an argument (stored runs stay valid)
@@ -114,7 +116,7 @@ def main():
     print("|" + "---|" * 18)
     rows = []
     for lam, Cr, _, acc in targets:
-        pair = [run(lam, Cr, acc, repeat=1 if (lam, Cr) in COLD_ONLY else 2)]
+        pair = [run(lam, Cr, acc, repeat=1 if (lam, Cr) in COLD_ONLY else 3)]
         # "4× tighter" than what the first run achieved (it may overshoot its
         # request), so that the check run really goes deeper
         tight = min(acc, max(pair[0]["estimate"].values()) if pair[0]["converged"] else acc) / 4
