@@ -179,6 +179,52 @@ def test_jacobian_matches_finite_differences_on_a_refined_mesh(Cr, kappa):
     assert np.abs(pb.jacobian(z) @ v - fd).max() < 1e-6 * scale, "dense Jacobian differs from finite differences"
 
 
+def test_near_field_entries_by_scaled_offsets_match_the_closed_form():
+    """The K entries of the near field (one closed-form evaluation per
+    distinct node–cell offset / cell size, scaled by the cell size) against
+    the closed form at the absolute coordinates, mirror image included."""
+    from fem_slip.model.elastic_nested import quadtree_elastic
+    g = ring_grid(L=3.0, n0=6, levels=3)
+    E = quadtree_elastic(g)
+    C = g.cell_node_incidence
+    need = ((C.T @ C) @ C.T).tocoo()
+    rows, cells = need.row, need.col
+    X, Y = g.XY
+    s = g.cell_size[cells]
+    x0, y0 = -g.L + g.ii[cells] * s, g.jj[cells] * s
+    ref = (cell_vertex_integrals(X[rows], Y[rows], x0, x0 + s, y0, y0 + s)
+           + cell_vertex_integrals(X[rows], -Y[rows], x0, x0 + s, y0, y0 + s))
+    err = np.abs(E._integrals(rows, cells) - ref).max() / np.abs(ref).max()
+    assert err < 1e-12, f"scaled-offset integrals differ by {err:.1e} (tolerance 1e-12)"
+
+
+@pytest.mark.parametrize("Cr", [0.0, 2.0])
+def test_quadtree_cycle_with_an_exact_smoother_is_the_near_field_lu(Cr):
+    """With cycle="near" the residual after an exact near-field smoothing is
+    zero, so the cycle is J_near⁻¹ and must not build its coarse level
+    (C_r = 0); with repulsion the split smoother is not exact and the coarse
+    level is used."""
+    from fem_slip.model.film import sparse_lu
+    from fem_slip.solvers.precond import TwoLevel, near_jacobian
+    from fem_slip.solvers.precond.multilevel import quadtree_transfer
+    g = ring_grid(L=3.0, n0=6, levels=2)
+    root = g.root
+    pb, coarse = CoupledProblem(g), CoupledProblem(root)
+    pb.set_state(State(lam=0.1, Cr=Cr))
+    z = pb.initial_guess()
+    pc = TwoLevel(coarse, transfer=quadtree_transfer(root, g), cycle="near")
+    pc.refresh(pb, z)
+    r = np.random.default_rng(0).standard_normal(z.size)
+    if Cr == 0:
+        e = sparse_lu(near_jacobian(pb, z, 1)).solve(r)
+        assert np.abs(pc.apply(r) - e).max() < 1e-10 * np.abs(e).max(), "cycle is not the near-field LU"
+        assert pc._lu_c.factorizations == 0, "the coarse level was factorised though it cannot act"
+    else:
+        assert pc._lu_c.factorizations == 1, "the split smoother needs the coarse level"
+        # the coarse correction does act: the cycle differs from the smoother alone
+        assert np.abs(pc.apply(r) - pc._smooth(r)).max() > 1e-6 * np.abs(pc._smooth(r)).max()
+
+
 # -- indicator and estimate ------------------------------------------------------------
 def test_refinement_concentrates_in_a_constriction():
     """A gap with a narrow groove at ρ = 1 on the lagging side (X < 0): the

@@ -95,16 +95,6 @@ class QuadGrid:
         lev, i, j = _balance(*_split(self.levels, self.ii, self.jj, mark))
         return QuadGrid(self.L, self.n0, lev, i, j, self.symmetric, self.name, self.lam_max)
 
-    def coarsened(self, depth: int) -> "QuadGrid":
-        """The tree cut at `depth`: leaves finer than it merged into their
-        ancestor of that level (a nested coarser grid: every node of it is a
-        node of this one, and it stays 2:1 balanced)."""
-        lev = np.minimum(self.levels, depth)
-        sh = self.levels - lev
-        keys = np.unique(np.stack([lev, self.ii >> sh, self.jj >> sh], axis=1), axis=0)
-        return QuadGrid(self.L, self.n0, keys[:, 0], keys[:, 1], keys[:, 2], self.symmetric, self.name,
-                        self.lam_max)
-
     # -- integer geometry (unit: h0 / 2^MAX_LEVEL) --------------------------------
     @cached_property
     def _corners(self):
