@@ -112,3 +112,32 @@ def test_coupled_problem_uses_nested_boxes_where_applicable():
     edge = edge.refine(edge.ii < 2)                          # refined at X = −L
     assert not NestedElastic.applicable(edge)
     assert type(CoupledProblem(edge).elastic) is LatticeElastic
+
+
+def test_tiles_of_the_finest_level(monkeypatch):
+    """The finest level as tiles (forced here; by default only where they are
+    cheaper than one box): a single tile is the one-box operator to rounding;
+    tiles of 32 nodes, some away from the axis, keep the finest-level nodes
+    within 3e-7 of max |U_Z| of the exact lattice convolution (measured
+    1.3e-7: the other tiles' near loads, ≥ NEAR coarse cells away, come from
+    the 6-point interpolation) and all nodes within 1e-5."""
+    import fem_slip.model.elastic_nested as en
+    monkeypatch.setattr(en, "TILE_GAIN", 100.0)
+    g = ring_grid(3)
+    X, Y = g.XY
+    rim = np.exp(-((np.hypot(X + 0.8, Y) - 0.6) / 0.05) ** 2)
+    for q in (rim, np.sqrt(np.clip(1 - X**2 - Y**2, 0, None)) + 3 * rim):
+        one = NestedElastic(g, tile=None).apply(q)
+        single = NestedElastic(g, tile=10**6)
+        assert single._tiles is not None and len(single._tiles) == 1
+        assert np.abs(single.apply(q) - one).max() < 1e-13 * np.abs(one).max(), "one tile differs from one box"
+        tiled = NestedElastic(g, tile=32)
+        assert len(tiled._tiles) > 5 and not all(t.X.axis for t in tiled._tiles), "no tiles away from the axis"
+        exact = LatticeElastic(g).apply(q)
+        err = np.abs(tiled.apply(q) - exact) / np.abs(exact).max()
+        ids = np.concatenate([i for i, _ in tiled._out[g.depth]])
+        assert err[ids].max() < 3e-7, f"finest-level nodes on tiles: {err[ids].max():.1e} (tolerance 3e-7)"
+        assert err.max() < 1e-5, f"tiled deflection error {err.max():.1e} of max |U_Z|"
+        # the vertices' assignment (pore flow) covers every vertex once
+        v = tiled.apply(q, at="vertices")
+        assert v.shape == (g.vertex_xy.shape[0],) and np.isfinite(v).all()

@@ -34,6 +34,16 @@ The outside-strip correction (the root lattice's boundary hats reach h0 beyond
 the root nodes only and carried to finer levels with the far field (a dense
 N × boundary matrix costs 30 s at 76 k nodes).
 
+**Tiles.** The finest level's leaves may be few and spread along the whole
+outlet horseshoe (λ = 1e-3: 236 leaves filling 0.05 % of a 575 × 685 box);
+there the level is split into tiles (squares of TILE nodes, each with the
+margins above) where their FFT area is below TILE_GAIN of the one box: the
+product at 24 k nodes fell from 139 to 74 ms. A tile convolves exactly the
+near load within NEAR coarse cells of its own targets, so the near loads of
+the other tiles come through the interpolated coarser field: the finest
+nodes are exact to ~1e-7 of max |U_Z| there (1.9e-8 against the one box at
+λ = 1e-3; tests/test_nested_elastic.py).
+
 Needs the refinement away from ∂Ω₂ (NEAR cells); ``NestedElastic.applicable``
 says whether a grid qualifies (else use ``LatticeElastic``).
 """
@@ -52,48 +62,68 @@ from .quadtree import MAX_LEVEL, QuadGrid
 MARGIN = 4          # target box beyond a level's sources, coarse cells
 NEAR = 8            # exactly convolved load beyond a level's targets, coarse cells
 CPAD = 2            # support growth of the coarse load: 1 (R) + 1 (Laplacian), coarse cells
+TILE = 48           # tile side on the finest lattice, nodes
+TILE_GAIN = 0.5     # tiles replace the finest box when their FFT area is below this fraction of it
+NB_REACH = 2        # residual loads within NB_REACH · MARGIN fine cells of a tile's targets are convolved exactly
+TILE_NEAR = 8      # a tile's exactly convolved near load, coarse cells (within the one box's)
+AXIS_GAP = 2        # a tile whose near load comes closer than AXIS_GAP coarse cells to Y = 0 starts at the axis
 # 6-point midpoint interpolation weights (exact for quintics)
 _W6 = np.array([3.0, -25.0, 150.0, 150.0, -25.0, 3.0]) / 256.0
 
 
 @dataclass(frozen=True)
 class Box:
-    """Node index ranges i0…i1 × 0…j1 on one lattice of the half plane Y ≥ 0
-    (every box starts at the symmetry line: fields are mirrored there)."""
+    """Node index ranges i0…i1 × j0…j1 on one lattice of the half plane Y ≥ 0.
+    A box with j0 = 0 starts at the symmetry line (fields are mirrored there)
+    and keeps j0 = 0 when grown or shrunk; a box away from it (a tile of the
+    finest level) stops at the line when grown that far."""
     i0: int
     i1: int
     j1: int
+    j0: int = 0
+
+    @property
+    def axis(self) -> bool:
+        return self.j0 == 0
 
     def grow(self, k: int) -> "Box":
-        return Box(self.i0 - k, self.i1 + k, self.j1 + k)
+        return Box(self.i0 - k, self.i1 + k, self.j1 + k, 0 if self.axis else max(0, self.j0 - k))
 
     def coarse(self) -> "Box":
         """The smallest box of the next coarser lattice containing this one."""
-        return Box(self.i0 // 2, -(-self.i1 // 2), -(-self.j1 // 2))
+        return Box(self.i0 // 2, -(-self.i1 // 2), -(-self.j1 // 2), self.j0 // 2)
 
     def fine(self) -> "Box":
-        return Box(2 * self.i0, 2 * self.i1, 2 * self.j1)
+        return Box(2 * self.i0, 2 * self.i1, 2 * self.j1, 2 * self.j0)
 
     def even(self) -> "Box":
         """Grown to even bounds (aligned with the coarser lattice)."""
-        return Box(self.i0 - self.i0 % 2, self.i1 + self.i1 % 2, self.j1 + self.j1 % 2)
+        return Box(self.i0 - self.i0 % 2, self.i1 + self.i1 % 2, self.j1 + self.j1 % 2, self.j0 - self.j0 % 2)
 
     def union(self, o: "Box") -> "Box":
-        return Box(min(self.i0, o.i0), max(self.i1, o.i1), max(self.j1, o.j1))
+        return Box(min(self.i0, o.i0), max(self.i1, o.i1), max(self.j1, o.j1), min(self.j0, o.j0))
 
     def intersect(self, o: "Box") -> "Box":
-        return Box(max(self.i0, o.i0), min(self.i1, o.i1), min(self.j1, o.j1))
+        return Box(max(self.i0, o.i0), min(self.i1, o.i1), min(self.j1, o.j1), max(self.j0, o.j0))
+
+    def overlaps(self, o: "Box") -> bool:
+        b = self.intersect(o)
+        return b.i0 <= b.i1 and b.j0 <= b.j1
 
     def contains(self, o: "Box") -> bool:
-        return self.i0 <= o.i0 and o.i1 <= self.i1 and o.j1 <= self.j1
+        return self.i0 <= o.i0 and o.i1 <= self.i1 and self.j0 <= o.j0 and o.j1 <= self.j1
 
     @property
     def shape(self) -> tuple[int, int]:
-        return (self.i1 - self.i0 + 1, self.j1 + 1)
+        return (self.i1 - self.i0 + 1, self.j1 - self.j0 + 1)
+
+    @property
+    def size(self) -> int:
+        return self.shape[0] * self.shape[1]
 
     def sub(self, a: np.ndarray, o: "Box") -> np.ndarray:
         """The part of array `a` (on this box) on the sub-box `o`."""
-        return a[o.i0 - self.i0: o.i1 - self.i0 + 1, : o.j1 + 1]
+        return a[o.i0 - self.i0: o.i1 - self.i0 + 1, o.j0 - self.j0: o.j1 - self.j0 + 1]
 
     def embed(self, a: np.ndarray, o: "Box") -> np.ndarray:
         """Array on this box, zero but `a` (on the sub-box `o`)."""
@@ -118,6 +148,20 @@ class BoxConvolution:
     def __init__(self, src: Box, tgt: Box, h: float):
         nis, njs = src.shape
         nit, njt = tgt.shape
+        self._buf = None
+        self._plain = not src.axis
+        if self._plain:
+            # a tile away from Y = 0: the mirror image of its sources is far
+            # (carried by the coarser level's interpolated field): a plain
+            # zero-padded convolution
+            assert not tgt.axis, "sources away from the axis need targets away from it"
+            a = np.arange(nis + nit - 1) - (nis - 1) + (tgt.i0 - src.i0)
+            b = np.arange(njs + njt - 1) - (njs - 1) + (tgt.j0 - src.j0)
+            self._shape = (next_fast_len(a.size, real=True), next_fast_len(b.size, real=True))
+            self._khat = rfft2(h * unit_kernel(a[:, None], b[None, :]), s=self._shape, workers=FFT_WORKERS)
+            self._cut = (slice(nis - 1, nis - 1 + nit), slice(njs - 1, njs - 1 + njt))
+            return
+        assert tgt.axis, "mirrored sources need targets from the axis"
         # x: offsets tgt − src, laid out linearly (output from index nis − 1)
         a = np.arange(nis + nit - 1) - (nis - 1) + (tgt.i0 - src.i0)
         mx = next_fast_len(a.size, real=True)
@@ -131,9 +175,12 @@ class BoxConvolution:
         self._k1 = rfft2(k1, s=self._shape, workers=FFT_WORKERS)
         self._k2 = rfft2(k, s=self._shape, workers=FFT_WORKERS)   # offsets t_j + s_j ∈ [0, njs+njt−2]
         self._cut = (slice(nis - 1, nis - 1 + nit), slice(0, njt))
-        self._buf = None
 
     def __call__(self, f: np.ndarray) -> np.ndarray:
+        if self._plain:
+            fh = rfft2(f, s=self._shape, workers=FFT_WORKERS)
+            fh *= self._khat
+            return irfft2(fh, s=self._shape, workers=FFT_WORKERS)[self._cut]
         f = f.copy()
         f[:, 0] *= 0.5
         fh = rfft2(f, s=self._shape, workers=FFT_WORKERS)
@@ -167,13 +214,15 @@ def restrict(g: np.ndarray, box: Box) -> np.ndarray:
     quadrupole (see the module docstring)."""
     cb = box.coarse().grow(CPAD)
     fb = cb.fine()
-    e = np.zeros((fb.shape[0] + 2, fb.shape[1] + 2))      # fine nodes i0−1…i1+1, j = −1…j1+1
+    e = np.zeros((fb.shape[0] + 2, fb.shape[1] + 2))      # fine nodes i0−1…i1+1, j0−1…j1+1
     fb.sub(e[1:-1, 1:-1], box)[...] = g
-    e[:, 0] = e[:, 2]                                     # mirror row j = −1
+    if cb.axis:
+        e[:, 0] = e[:, 2]                                 # mirror row j = −1
     t = 0.5 * e[0:-2:2] + e[1:-1:2] + 0.5 * e[2::2]
     c = 0.25 * (0.5 * t[:, 0:-2:2] + t[:, 1:-1:2] + 0.5 * t[:, 2::2])
     p = np.pad(c, 1)
-    p[:, 0] = p[:, 2]
+    if cb.axis:
+        p[:, 0] = p[:, 2]
     lap = p[2:, 1:-1] + p[:-2, 1:-1] + p[1:-1, 2:] + p[1:-1, :-2] - 4.0 * c
     return c - lap / 8.0
 
@@ -186,13 +235,19 @@ def _mid6(F: np.ndarray, m: int) -> np.ndarray:
     return out
 
 
-def interp6(F: np.ndarray, n: tuple[int, int]) -> np.ndarray:
+def interp6(F: np.ndarray, n: tuple[int, int], axis: bool = True) -> np.ndarray:
     """A smooth coarse field on a box grown by 3 coarse cells → the fine
     points of the inner box (n coarse points per axis); mirrored at the
-    symmetry line."""
+    symmetry line (axis=True: the inner box starts there)."""
     F = _mid6(F, n[0])
-    F = np.concatenate([F[:, 3:0:-1], F], axis=1)        # rows j = −3, −2, −1
+    if axis:
+        F = np.concatenate([F[:, 3:0:-1], F], axis=1)    # rows j = −3, −2, −1
     return _mid6(F.T, n[1]).T
+
+
+def assign_size(assign) -> int:
+    """Number of points of an assignment (``NestedElastic._assign``)."""
+    return sum(sum(ids.size for ids, _ in a) if isinstance(a, list) else a[0].size for a in assign)
 
 
 def quadtree_elastic(grid):
@@ -218,8 +273,9 @@ class NestedElastic(LatticeElastic):
     """(E) on a quadtree by nested lattice boxes (module docstring); the same
     interface as ``LatticeElastic`` (`apply`, `near`, `dense`)."""
 
-    def __init__(self, grid, margin: int = MARGIN, near: int = NEAR, boxes=None):
-        """boxes: ``_boxes(grid, margin, near)`` if already computed."""
+    def __init__(self, grid, margin: int = MARGIN, near: int = NEAR, boxes=None, tile: int | None = TILE):
+        """boxes: ``_boxes(grid, margin, near)`` if already computed; tile:
+        the finest level's tile side (None: one box)."""
         if boxes is None and grid.symmetric and grid.depth > 0:
             boxes = self._boxes(grid, margin, near)
         if boxes is None:
@@ -236,12 +292,15 @@ class NestedElastic(LatticeElastic):
         # needed (the root's with a ring of zero nodes outside Ω₂)
         self._data = [self._root_box.grow(1)] + [G[l] if l == D else G[l].union(N[l + 1])
                                                  for l in range(1, D + 1)]
-        self._Pi = [self._interp(l, b) for l, b in enumerate(self._data)]
-        self._A = [None] + [BoxConvolution(N[l], X[l].coarse().grow(3), self.h_level(l - 1))
-                            for l in range(1, D + 1)]
+        self._tiles = self._make_tiles(grid, margin, near, tile) if D >= 2 and tile else None
+        if self._tiles:
+            self._data[D] = None            # the finest interpolant lives on the tiles
+        self._Pi = [None if b is None else self._interp(l, b) for l, b in enumerate(self._data)]
+        one_box = range(1, D if self._tiles else D + 1)
+        self._A = [None] + [BoxConvolution(N[l], X[l].coarse().grow(3), self.h_level(l - 1)) for l in one_box]
         # the near load's hats reach one coarse cell beyond N: its prolongation lives on N.grow(1)
-        self._B = [None] + [BoxConvolution(N[l].grow(1).fine(), X[l], self.h_level(l)) for l in range(1, D + 1)]
-        self._out = self._assign(grid._vertices[0][grid._constraints[2]], grid.n0, X)
+        self._B = [None] + [BoxConvolution(N[l].grow(1).fine(), X[l], self.h_level(l)) for l in one_box]
+        self._out = self._assign(grid._vertices[0][grid._constraints[2]], grid.n0, X, self._tiles)
         self._out_vertices = None          # the same for all vertices, built on first need
         # the outside strip's field, exact at the root nodes; finer levels get
         # it with the far field (it lies ≥ 3 root cells from their targets)
@@ -308,31 +367,98 @@ class NestedElastic(LatticeElastic):
     def _interp(self, l, box):
         """(flat positions in box, (positions × N) matrix): exact values of the
         quadtree's Q1 field at the lattice-l nodes of box inside Ω₂ (zero outside)."""
-        I, J = np.meshgrid(np.arange(box.i0, box.i1 + 1), np.arange(0, box.j1 + 1), indexing="ij")
+        I, J = np.meshgrid(np.arange(box.i0, box.i1 + 1), np.arange(box.j0, box.j1 + 1), indexing="ij")
         I, J = I.ravel(), J.ravel()
         inside = np.flatnonzero((I >= 0) & (I <= 2 * self.grid.n0 * 2**l) & (J <= self.grid.n0 * 2**l))
         h = self.h_level(l)
         return inside, self.grid.interpolation(-self.grid.L + I[inside] * h, J[inside] * h)
 
+    def _make_tiles(self, grid, margin, near, tile):
+        """The finest level D as tiles instead of one box, or None where one
+        box is as cheap. Its leaves' lattice points are partitioned into
+        squares of `tile` nodes; per tile: G (the bounding box of its points,
+        `mask` them), S = G grown by 2 CPAD (its residual load r_t = g_t −
+        prolong(c_t), moment-free because c_t = restrict(g_t) — restriction is
+        linear, so Σ c_t is the one-box c_D), X (targets: S grown by 2 MARGIN,
+        as the one-box level), N (near load of lattice D − 1) and the source
+        box of its exact convolution, which holds the residual loads of every
+        tile within 2 MARGIN of its targets (`nb`). A tile whose near load, or a
+        neighbour's residual, would reach Y = 0 starts at the axis (mirrored);
+        the others' mirror images are ≥ NEAR coarse cells away and are carried
+        by the interpolated coarser field, like any far source."""
+        D = self.depth
+        sel = grid.levels == D
+        i, j = grid.ii[sel], grid.jj[sel]
+        pts = np.unique(np.concatenate([np.stack([i + a, j + b], 1) for a in (0, 1) for b in (0, 1)]), axis=0)
+        key = (pts[:, 0] // tile) * (1 << 20) + pts[:, 1] // tile
+        X_D = self._X[D]
+        tiles = []
+        for k in np.unique(key):
+            p = pts[key == k]
+            G = Box(int(p[:, 0].min()), int(p[:, 0].max()), int(p[:, 1].max()), int(p[:, 1].min())).even()
+            mask = np.zeros(G.shape)
+            mask[p[:, 0] - G.i0, p[:, 1] - G.j0] = 1.0
+            cbox = G.coarse().grow(CPAD)
+            S = cbox.fine()
+            tiles.append(SimpleNamespace(G=G, mask=mask, cbox=cbox, S=S,
+                                         X=S.grow(2 * margin).even().intersect(X_D)))
+        for t in tiles:
+            if t.X.coarse().j0 - TILE_NEAR < AXIS_GAP:
+                t.X = Box(t.X.i0, t.X.i1, t.X.j1)
+            while True:                  # neighbours of the final targets
+                t.nb = [k for k, u in enumerate(tiles) if u.S.grow(NB_REACH * margin).overlaps(t.X)]
+                if t.X.axis or not any(tiles[k].S.axis for k in t.nb):
+                    break
+                t.X = Box(t.X.i0, t.X.i1, t.X.j1)
+            t.N = t.X.coarse().grow(TILE_NEAR).intersect(self._N[D])
+            src = t.N.grow(1).fine()
+            for k in t.nb:
+                src = src.union(tiles[k].S)
+            t.src = src
+        area = sum(t.X.size + t.src.size for t in tiles)
+        if area > TILE_GAIN * (X_D.size + self._N[D].grow(1).fine().size):
+            return None
+        for t in tiles:
+            t.A = BoxConvolution(t.N, t.X.coarse().grow(3), self.h_level(D - 1))
+            t.B = BoxConvolution(t.src, t.X, self.h_level(D))
+            t.pos, t.P = self._interp(D, t.G)
+        return tiles
+
     @staticmethod
-    def _assign(v, n0, X):
+    def _assign(v, n0, X, tiles=None):
         """Per level: (point ids, flat index into the level's target array),
         each point (integer coordinates v, unit h0 / 2^MAX_LEVEL: nodes or
-        vertices) at the finest level whose target box holds it."""
+        vertices) at the finest level whose target box holds it; with tiles,
+        the finest level's entry is a list of those per tile."""
+        D = len(X) - 1
         level = np.zeros(v.shape[0], int)
+        owner = -np.ones(v.shape[0], int)
         for l in range(1, len(X)):
             s = 2 ** (MAX_LEVEL - l)
             on = (v[:, 0] % s == 0) & (v[:, 1] % s == 0)
             i, j = v[:, 0] // s, v[:, 1] // s
-            inside = on & (i >= X[l].i0) & (i <= X[l].i1) & (j <= X[l].j1)
-            level[inside] = l
+            for k, b in enumerate(tiles if (tiles and l == D) else [X[l]]):
+                bx = b.X if tiles and l == D else b
+                inside = on & (i >= bx.i0) & (i <= bx.i1) & (j >= bx.j0) & (j <= bx.j1)
+                if tiles and l == D:
+                    inside &= owner < 0
+                    owner[inside] = k
+                level[inside] = l
         out = []
         for l in range(len(X)):
-            ids = np.flatnonzero(level == l)
             s = 2 ** (MAX_LEVEL - l)
+            if tiles and l == D:
+                per = []
+                for k, t in enumerate(tiles):
+                    ids = np.flatnonzero((level == l) & (owner == k))
+                    i, j = v[ids, 0] // s, v[ids, 1] // s
+                    per.append((ids, (i - t.X.i0) * t.X.shape[1] + j - t.X.j0))
+                out.append(per)
+                continue
+            ids = np.flatnonzero(level == l)
             i, j = v[ids, 0] // s, v[ids, 1] // s
             b = X[l] if l else Box(0, 2 * n0, n0)
-            out.append((ids, (i - b.i0) * b.shape[1] + j))
+            out.append((ids, (i - b.i0) * b.shape[1] + j - b.j0))
         return out
 
     # -- the product ---------------------------------------------------------------
@@ -343,24 +469,42 @@ class NestedElastic(LatticeElastic):
         q = np.ravel(q)
         if at == "vertices":
             if self._out_vertices is None:
-                self._out_vertices = self._assign(self.grid._vertices[0], self.grid.n0, self._X)
+                self._out_vertices = self._assign(self.grid._vertices[0], self.grid.n0, self._X, self._tiles)
             assign = self._out_vertices
         else:
             assign = self._out
         D, G, S, X, N, Db = self.depth, self._G, self._S, self._X, self._N, self._data
+        tiles = self._tiles
         I = []
-        for (pos, P), b in zip(self._Pi, Db):
+        for Pi, b in zip(self._Pi, Db):
+            if b is None:
+                I.append(None)
+                continue
+            pos, P = Pi
             a = np.zeros(b.shape)
             a.flat[pos] = P @ q
             I.append(a)
         c, r = [None] * (D + 2), [None] * (D + 1)
         for l in range(D, 0, -1):                                  # loads, fine to coarse
+            if l == D and tiles:
+                # per tile: its share of d_D, its coarse load and residual
+                cb = G[D].coarse().grow(CPAD)
+                c[D] = np.zeros(cb.shape)
+                r[D] = []
+                for t in tiles:
+                    a = np.zeros(t.G.shape)
+                    a.flat[t.pos] = t.P @ q
+                    g = (a - prolong(Db[D - 1].sub(I[D - 1], t.G.coarse()))) * t.mask
+                    ct = restrict(g, t.G)
+                    cb.sub(c[D], t.cbox)[...] += ct
+                    r[D].append(t.S.embed(g, t.G) - prolong(ct))
+                continue
             g = Db[l].sub(I[l], G[l]) - prolong(Db[l - 1].sub(I[l - 1], G[l].coarse()))
             if l < D:
                 g += G[l].embed(c[l + 1], G[l + 1].coarse().grow(CPAD))
             c[l] = restrict(g, G[l])
             r[l] = S[l].embed(g, G[l]) - prolong(c[l])
-        out = np.empty(sum(ids.size for ids, _ in assign))
+        out = np.empty(assign_size(assign))
         lam = Db[0].sub(I[0], self._root_box) + self._root_box.embed(c[1], G[1].coarse().grow(CPAD))
         W = self.op0.apply(lam)
         if strip:
@@ -370,6 +514,17 @@ class NestedElastic(LatticeElastic):
         out[ids] = W.ravel()[k]
         for l in range(1, D + 1):                                  # fields, coarse to fine
             near = Db[l - 1].sub(I[l - 1], N[l]) + N[l].embed(c[l], G[l].coarse().grow(CPAD))
+            if l == D and tiles:
+                for t, (ids, k) in zip(tiles, assign[D]):
+                    nt = N[D].sub(near, t.N)
+                    F = Xp.sub(W, t.X.coarse().grow(3)) - t.A(nt)
+                    Ng = t.N.grow(1)
+                    src = t.src.embed(prolong(Ng.embed(nt, t.N)), Ng.fine())
+                    for u in t.nb:
+                        t.src.sub(src, tiles[u].S)[...] += r[D][u]
+                    Wt = interp6(F, t.X.coarse().shape, t.X.axis) + t.B(src)
+                    out[ids] = Wt.ravel()[k]
+                break
             T = X[l].coarse().grow(3)
             F = Xp.sub(W, T) - self._A[l](near)
             Ng = N[l].grow(1)
