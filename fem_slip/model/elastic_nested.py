@@ -65,7 +65,6 @@ CPAD = 2            # support growth of the coarse load: 1 (R) + 1 (Laplacian), 
 TILE = 48           # tile side on the finest lattice, nodes
 TILE_GAIN = 0.5     # tiles replace the finest box when their FFT area is below this fraction of it
 NB_REACH = 2        # residual loads within NB_REACH · MARGIN fine cells of a tile's targets are convolved exactly
-TILE_NEAR = 8      # a tile's exactly convolved near load, coarse cells (within the one box's)
 AXIS_GAP = 2        # a tile whose near load comes closer than AXIS_GAP coarse cells to Y = 0 starts at the axis
 # 6-point midpoint interpolation weights (exact for quintics)
 _W6 = np.array([3.0, -25.0, 150.0, 150.0, -25.0, 3.0]) / 256.0
@@ -403,14 +402,14 @@ class NestedElastic(LatticeElastic):
             tiles.append(SimpleNamespace(G=G, mask=mask, cbox=cbox, S=S,
                                          X=S.grow(2 * margin).even().intersect(X_D)))
         for t in tiles:
-            if t.X.coarse().j0 - TILE_NEAR < AXIS_GAP:
+            if t.X.coarse().j0 - near < AXIS_GAP:
                 t.X = Box(t.X.i0, t.X.i1, t.X.j1)
             while True:                  # neighbours of the final targets
                 t.nb = [k for k, u in enumerate(tiles) if u.S.grow(NB_REACH * margin).overlaps(t.X)]
                 if t.X.axis or not any(tiles[k].S.axis for k in t.nb):
                     break
                 t.X = Box(t.X.i0, t.X.i1, t.X.j1)
-            t.N = t.X.coarse().grow(TILE_NEAR).intersect(self._N[D])
+            t.N = t.X.coarse().grow(near).intersect(self._N[D])
             src = t.N.grow(1).fine()
             for k in t.nb:
                 src = src.union(tiles[k].S)
