@@ -244,9 +244,14 @@ def interp6(F: np.ndarray, n: tuple[int, int], axis: bool = True) -> np.ndarray:
     return _mid6(F.T, n[1]).T
 
 
-def assign_size(assign) -> int:
-    """Number of points of an assignment (``NestedElastic._assign``)."""
-    return sum(sum(ids.size for ids, _ in a) if isinstance(a, list) else a[0].size for a in assign)
+def _lattice_values(Pi, box: Box, q) -> np.ndarray:
+    """The quadtree's Q1 field q on the lattice nodes of `box`, with
+    Pi = (flat positions inside Ω₂, their interpolation matrix) from
+    ``NestedElastic._interp`` (zero outside Ω₂)."""
+    pos, P = Pi
+    a = np.zeros(box.shape)
+    a.flat[pos] = P @ q
+    return a
 
 
 def quadtree_elastic(grid):
@@ -420,7 +425,7 @@ class NestedElastic(LatticeElastic):
         for t in tiles:
             t.A = BoxConvolution(t.N, t.X.coarse().grow(3), self.h_level(D - 1))
             t.B = BoxConvolution(t.src, t.X, self.h_level(D))
-            t.pos, t.P = self._interp(D, t.G)
+            t.Pi = self._interp(D, t.G)
         return tiles
 
     @staticmethod
@@ -436,10 +441,10 @@ class NestedElastic(LatticeElastic):
             s = 2 ** (MAX_LEVEL - l)
             on = (v[:, 0] % s == 0) & (v[:, 1] % s == 0)
             i, j = v[:, 0] // s, v[:, 1] // s
-            for k, b in enumerate(tiles if (tiles and l == D) else [X[l]]):
-                bx = b.X if tiles and l == D else b
-                inside = on & (i >= bx.i0) & (i <= bx.i1) & (j >= bx.j0) & (j <= bx.j1)
-                if tiles and l == D:
+            tiled = bool(tiles) and l == D
+            for k, b in enumerate([t.X for t in tiles] if tiled else [X[l]]):
+                inside = on & (i >= b.i0) & (i <= b.i1) & (j >= b.j0) & (j <= b.j1)
+                if tiled:                       # the first tile holding a point owns it
                     inside &= owner < 0
                     owner[inside] = k
                 level[inside] = l
@@ -474,15 +479,7 @@ class NestedElastic(LatticeElastic):
             assign = self._out
         D, G, S, X, N, Db = self.depth, self._G, self._S, self._X, self._N, self._data
         tiles = self._tiles
-        I = []
-        for Pi, b in zip(self._Pi, Db):
-            if b is None:
-                I.append(None)
-                continue
-            pos, P = Pi
-            a = np.zeros(b.shape)
-            a.flat[pos] = P @ q
-            I.append(a)
+        I = [None if b is None else _lattice_values(Pi, b, q) for Pi, b in zip(self._Pi, Db)]
         c, r = [None] * (D + 2), [None] * (D + 1)
         for l in range(D, 0, -1):                                  # loads, fine to coarse
             if l == D and tiles:
@@ -491,9 +488,7 @@ class NestedElastic(LatticeElastic):
                 c[D] = np.zeros(cb.shape)
                 r[D] = []
                 for t in tiles:
-                    a = np.zeros(t.G.shape)
-                    a.flat[t.pos] = t.P @ q
-                    g = (a - prolong(Db[D - 1].sub(I[D - 1], t.G.coarse()))) * t.mask
+                    g = (_lattice_values(t.Pi, t.G, q) - prolong(Db[D - 1].sub(I[D - 1], t.G.coarse()))) * t.mask
                     ct = restrict(g, t.G)
                     cb.sub(c[D], t.cbox)[...] += ct
                     r[D].append(t.S.embed(g, t.G) - prolong(ct))
@@ -503,7 +498,7 @@ class NestedElastic(LatticeElastic):
                 g += G[l].embed(c[l + 1], G[l + 1].coarse().grow(CPAD))
             c[l] = restrict(g, G[l])
             r[l] = S[l].embed(g, G[l]) - prolong(c[l])
-        out = np.empty(assign_size(assign))
+        out = np.empty(self.grid.vertex_xy.shape[0] if at == "vertices" else q.size)   # each point assigned once
         lam = Db[0].sub(I[0], self._root_box) + self._root_box.embed(c[1], G[1].coarse().grow(CPAD))
         W = self.op0.apply(lam)
         if strip:
