@@ -11,7 +11,7 @@ APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshi
 STAMP    := $(VENV)/.fem_slip-installed
 RENDER   := pyvista==0.49.0 vtk==9.7.2      # off-screen pictures (PyPI), Debian's numpy kept
 
-.PHONY: setup demo test bench validate clean
+.PHONY: setup demo test test-trixie demo-trixie bench bench-stacks validate cap-meshes clean
 setup: $(STAMP)
 
 # Debian's FEniCSx is built for /usr/bin/python3; install it with apt when missing.
@@ -36,6 +36,18 @@ demo: setup
 test: setup
 	$(PY) -m pytest -q tests
 
+# the same suite (and the main demo) on Debian 13's dolfinx 0.9, in a debootstrap root that is
+# made on first use (a few minutes) and kept (.ci/trixie; needs root)
+test-trixie:
+	.ci/trixie test
+
+demo-trixie:
+	.ci/trixie demo
+
+# the presets' cap meshes shipped in meshes/caps/ (run on Debian 12's gmsh; see meshes/make_caps.py)
+cap-meshes: setup
+	$(PY) meshes/make_caps.py
+
 # the benchmark tables of docs/ (tens of minutes; results in benchmarks/results/, copied into docs/*.md)
 bench: setup
 	mkdir -p benchmarks/results
@@ -49,6 +61,13 @@ bench: setup
 	$(PY) benchmarks/bench_accuracy.py | tee benchmarks/results/accuracy.md
 	$(PY) benchmarks/bench_sticking_refined.py | tee benchmarks/results/sticking_refined.md
 	$(PY) benchmarks/update_docs.py
+
+# bench_presets on `default` on both stacks: benchmarks/results/stacks-{bookworm,trixie}.md
+bench-stacks: setup
+	mkdir -p benchmarks/results
+	$(PY) benchmarks/bench_presets.py --presets default --states 0,1,4 | tee benchmarks/results/stacks-bookworm.md
+	.ci/trixie -- '.venv/bin/python benchmarks/bench_presets.py --presets default --states 0,1,4' \
+	  | tee benchmarks/results/stacks-trixie.md
 
 # docs/validation.md: the published claims checked one by one (benchmarks/validate.py; ~80 min from
 # scratch on two cores, incremental: cached tasks in benchmarks/results/validation_runs/)

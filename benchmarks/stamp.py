@@ -17,9 +17,11 @@ def stamp(script: str) -> str:
             return subprocess.run(["git", *a], cwd=root, capture_output=True, text=True).stdout.strip()
         except OSError:
             return ""
-    commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    if git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results", ":!docs"):
+    commit = git("rev-parse", "--short", "HEAD")
+    if commit and git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results", ":!docs"):
         commit += " (+ uncommitted changes)"
+    # a copy without .git (the Debian 13 root of .ci/trixie) is told its commit
+    commit = commit or os.environ.get("FEM_SLIP_COMMIT") or "unknown"
     versions = []
     for mod in ("fem_slip", "dolfinx", "basix", "ufl", "petsc4py", "numpy", "scipy"):
         try:

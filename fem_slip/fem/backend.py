@@ -1,10 +1,21 @@
-"""The dolfinx/PETSc calls of fem_slip, written against dolfinx 0.5.2.
+"""The dolfinx/PETSc calls of fem_slip, for dolfinx 0.5.2 (Debian 12) and 0.9
+(Debian 13), and every other call whose API differs between the two stacks.
 
-Every other module talks to dolfinx and PETSc only through these helpers, so
-a port to a later dolfinx (0.9: ``fem.functionspace``, ``mesh.topology``
-changes, ``gmshio.read_from_msh`` fixed, ``u.x.petsc_vec``) is a change to
-this module alone; the import-layer test fails if any other module imports
-dolfinx, petsc4py or mpi4py's MPI for FE work.
+Every other module talks to dolfinx and PETSc only through these helpers; the
+import-layer test fails if any other module imports dolfinx, petsc4py or
+mpi4py's MPI for FE work. The differences are feature-detected once, at
+import, never by version number:
+
+| call | dolfinx 0.5.2 / ufl 2022.2 / scipy 1.10 | dolfinx 0.9 / ufl 2024.2 / scipy 1.15 |
+|---|---|---|
+| Lagrange space | ``fem.FunctionSpace(mesh, ("Lagrange", k))`` | ``fem.functionspace(...)`` |
+| quadrilateral coordinate element | ``ufl.VectorElement`` | ``basix.ufl.element(..., shape=(2,))`` |
+| dofmap cell list | ``AdjacencyList.array`` | a 2D array |
+| facet geometry | ``cpp.mesh.entities_to_geometry`` | ``mesh.entities_to_geometry`` |
+| GMRES tolerance keyword | ``tol=`` | ``rtol=`` (``tol`` removed in scipy 1.14) |
+
+gmsh 4.8 and 4.13 and PETSc 3.18 and 3.22 need nothing here: every gmsh
+option and PETSc call fem_slip uses is spelled the same in both.
 
 Weak forms themselves are written in UFL in the module of their equation
 (film, observables, pore flow): the UFL calls used there (TestFunction,
@@ -15,15 +26,43 @@ parallelises over states, not over meshes.
 """
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from mpi4py import MPI
 from petsc4py import PETSc
 
 import dolfinx
+import dolfinx.fem.petsc          # a submodule 0.9 no longer imports with dolfinx.fem
 from dolfinx import fem, mesh as dmesh
 
 COMM_SELF = MPI.COMM_SELF
+
+# -- feature detection (see the table above) ---------------------------------------
+_functionspace = getattr(fem, "functionspace", None) or fem.FunctionSpace
+_GMRES_RTOL = "rtol" if "rtol" in inspect.signature(spla.gmres).parameters else "tol"
+
+
+def _quad_coordinate_element():
+    import ufl
+    if hasattr(ufl, "VectorElement"):
+        return ufl.VectorElement("Lagrange", ufl.quadrilateral, 1)
+    import basix.ufl
+    return basix.ufl.element("Lagrange", "quadrilateral", 1, shape=(2,))
+
+
+def _entities_to_geometry(msh, dim, entities):
+    if hasattr(dmesh, "entities_to_geometry"):
+        return dmesh.entities_to_geometry(msh, dim, entities, False)
+    return dolfinx.cpp.mesh.entities_to_geometry(getattr(msh, "_mesh", msh), dim, entities, False)
+
+
+def _cell_dofs(dofmap) -> np.ndarray:
+    """(cells, dofs per cell) array of a dofmap's cell list."""
+    lst = dofmap.list
+    return np.asarray(getattr(lst, "array", lst)).reshape(-1, dofmap.dof_layout.num_dofs)
 
 
 # -- meshes and spaces -----------------------------------------------------------
@@ -39,12 +78,12 @@ def quad_mesh(x, cells, comm=COMM_SELF):
     not be conforming: a vertex inside a neighbour's edge is simply not a
     vertex of that neighbour (the caller constrains such hanging vertices)."""
     import ufl
-    domain = ufl.Mesh(ufl.VectorElement("Lagrange", ufl.quadrilateral, 1))
+    domain = ufl.Mesh(_quad_coordinate_element())
     return dmesh.create_mesh(comm, np.asarray(cells, dtype=np.int64), np.asarray(x, dtype=float), domain)
 
 
 def lagrange_space(msh, degree=1):
-    return fem.FunctionSpace(msh, ("Lagrange", degree))
+    return _functionspace(msh, ("Lagrange", degree))
 
 
 def mesh_of(space):
@@ -84,10 +123,10 @@ def p1_point_data(f):
     Function f interpolated to P1 on its mesh: a point cloud with its cells,
     for writing VTK (for P1 the dofs are the vertices)."""
     msh = f.function_space.mesh
-    V1 = fem.FunctionSpace(msh, ("Lagrange", 1))
+    V1 = _functionspace(msh, ("Lagrange", 1))
     q = fem.Function(V1)
     q.interpolate(f)
-    cells = V1.dofmap.list.array.reshape(-1, V1.dofmap.dof_layout.num_dofs)
+    cells = _cell_dofs(V1.dofmap)
     return V1.tabulate_dof_coordinates().copy(), cells.astype(np.int64), q.x.array.copy()
 
 
@@ -105,8 +144,7 @@ def locate_dofs(space, facet_tags, value) -> np.ndarray:
 def facet_vertex_coordinates(msh, facets):
     """(len(facets), 3, 3) vertex coordinates of triangular facets."""
     msh.topology.create_connectivity(2, 0)
-    geom = dolfinx.cpp.mesh.entities_to_geometry(getattr(msh, "_mesh", msh), 2,
-                                                 np.asarray(facets, dtype=np.int32), False)
+    geom = _entities_to_geometry(msh, 2, np.asarray(facets, dtype=np.int32))
     return msh.geometry.x[geom]
 
 
@@ -185,6 +223,13 @@ class CholeskySolver:
         out = X.getDenseArray().copy()
         B.destroy(), X.destroy()
         return out
+
+
+# -- Krylov ------------------------------------------------------------------------
+def gmres(A, b, rtol, restart):
+    """One cycle of scipy's GMRES with `restart` inner iterations, relative
+    tolerance `rtol` and no absolute one: (x, info), info 0 when converged."""
+    return spla.gmres(A, b, atol=0.0, restart=restart, maxiter=1, **{_GMRES_RTOL: rtol})
 
 
 # -- files --------------------------------------------------------------------------

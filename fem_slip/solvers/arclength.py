@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from ..fem import backend as fx
+
 FD_EPS = 1e-6           # relative step of the central differences (F_p, second derivatives)
 # the tangent-root fold: |dp/ds| at which it counts as located. Near a
 # quadratic fold p(s) ≈ p_f + c (s − s*)², so |dp/ds| = ε leaves an error of
@@ -102,7 +104,7 @@ def _gmres(matvec, precond, rhs, rtol, maxiter=80, accept=None):
         return matvec(precond(v))
 
     A = spla.LinearOperator((n, n), matvec=op, dtype=float)
-    y, info = spla.gmres(A, rhs, tol=rtol, atol=0.0, restart=maxiter, maxiter=1)
+    y, info = fx.gmres(A, rhs, rtol, restart=maxiter)
     if info != 0 and accept is not None:
         achieved = np.linalg.norm(rhs - op(y)) / max(np.linalg.norm(rhs), 1e-300)
         info = 0 if achieved < accept else info

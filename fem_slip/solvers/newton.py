@@ -22,6 +22,7 @@ import time
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from ..fem import backend as fx
 from .precond import Preconditioner, ReducedLU
 from .report import SolverReport, residual_norm
 
@@ -137,5 +138,5 @@ def _gmres(problem, z, r, precond, maxiter, rtol):
         return matvec(precond.apply(v))
 
     A = spla.LinearOperator((n, n), matvec=op, dtype=float)   # dtype: no probe product
-    y, info = spla.gmres(A, -r, tol=rtol, atol=0.0, restart=maxiter, maxiter=1)
+    y, info = fx.gmres(A, -r, rtol, restart=maxiter)
     return (None if info != 0 else precond.apply(y)), count[0]

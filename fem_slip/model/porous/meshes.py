@@ -19,9 +19,13 @@ Geometries:
 
 The mesh size is h_fine inside the radius r_fine around the contact (where the
 film pressure varies) and grows linearly to h_far over the distance `grading`
-(gmsh Distance → Threshold background field). Generated meshes are cached in
-the on-disk cache (``fem_slip.storage.cache_dir()``) keyed by all their
-parameters.
+(gmsh Distance → Threshold background field). Meshes are keyed by all their
+parameters. The presets' meshes ship with the package (``meshes/caps/``,
+listed in its ``MANIFEST.toml``): gmsh's tetrahedra differ between gmsh
+versions (4.8 on Debian 12, 4.13 on Debian 13) by enough to move a permeable
+state's H_min by 0.5 % on the coarse cap, so every stack reads the same files
+and computes the same numbers. Any other mesh is generated and kept in the
+on-disk cache (``fem_slip.storage.cache_dir()``).
 """
 from __future__ import annotations
 
@@ -72,19 +76,34 @@ class CapMeshSpec:
         return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
 
 
+def mesh_name(spec: CapMeshSpec) -> str:
+    return f"{spec.geometry}-{spec.key()}.msh"
+
+
+def shipped_mesh(spec: CapMeshSpec) -> Path | None:
+    """The .msh shipped with the package for `spec` (a preset's), or None."""
+    path = preset_dir() / "caps" / mesh_name(spec)
+    return path if path.exists() else None
+
+
 def cap_mesh_file(spec: CapMeshSpec) -> Path:
-    """Path of the cached .msh for `spec`, generating it with gmsh if needed."""
+    """Path of the .msh for `spec`: the shipped one, else the cached one,
+    generating it with gmsh if needed."""
+    shipped = shipped_mesh(spec)
+    if shipped is not None:
+        return shipped
     directory = cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
-    path = directory / f"{spec.geometry}-{spec.key()}.msh"
+    path = directory / mesh_name(spec)
     if not path.exists():
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.msh")   # per process: no race
-        _generate(spec, tmp)
+        generate(spec, tmp)
         tmp.replace(path)            # atomic: a killed run leaves no half file
     return path
 
 
-def _generate(spec: CapMeshSpec, path: Path):
+def generate(spec: CapMeshSpec, path: Path):
+    """Mesh `spec` with gmsh into `path` (deterministic for one gmsh version)."""
     import gmsh
     gmsh.initialize(["-noenv"])
     try:
@@ -157,6 +176,8 @@ def read_cap_mesh(spec: CapMeshSpec):
     try:
         return fx.read_gmsh(path)
     except Exception as e:           # gmsh raises plain Exceptions for unreadable files
+        if path == shipped_mesh(spec):
+            raise RuntimeError(f"the shipped cap mesh {path} is unreadable ({e}): a broken installation") from e
         log.warning("cached cap mesh %s is unreadable (%s); regenerating it", path, e)
         path.unlink(missing_ok=True)
         return fx.read_gmsh(cap_mesh_file(spec))
