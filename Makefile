@@ -7,17 +7,18 @@ VENV     := .venv
 PY       := $(VENV)/bin/python
 APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshio python3-venv \
             python3-pip python3-setuptools python3-wheel python3-scipy python3-matplotlib python3-pytest \
-            python3-mpi4py openmpi-bin
+            python3-mpi4py openmpi-bin libegl1 libegl-mesa0
 STAMP    := $(VENV)/.fem_slip-installed
 RENDER   := pyvista==0.49.0 vtk==9.7.2      # off-screen pictures (PyPI), Debian's numpy kept
 
 .PHONY: setup demo test test-trixie demo-trixie bench bench-stacks validate cap-meshes clean
 setup: $(STAMP)
 
-# Debian's FEniCSx is built for /usr/bin/python3; install it with apt when missing.
-.apt-done:
-	@if ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest, setuptools, ensurepip, mpi4py" 2>/dev/null \
-	    || ! test -e /usr/lib/x86_64-linux-gnu/openblas-pthread || ! command -v mpirun >/dev/null; then \
+# Debian's FEniCSx is built for /usr/bin/python3; install it with apt when missing. The same list
+# serves Debian 12 (dolfinx 0.5.2) and 13 (0.9); libegl* is VTK's off-screen (EGL/Mesa) context.
+.apt-done: Makefile
+	@if ! dpkg -s $(APT_PKGS) >/dev/null 2>&1 \
+	    || ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest, setuptools, ensurepip, mpi4py" 2>/dev/null; then \
 	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(APT_PKGS); \
 	fi
 	@touch $@

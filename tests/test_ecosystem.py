@@ -145,10 +145,11 @@ def test_cache_info_and_clear(tmp_path):
     p = _cli("solve", "--lam", "0.3", "--kappa", "2.07e-4", "--preset", "coarse", env=env)
     assert p.returncode == 0, p.stderr
     info = _cli("cache", "info", env=env).stdout
-    assert str(tmp_path / "c") in info and "gmsh cap meshes (*.msh): 1 files" in info
-    # the map of the coarse grid and of its grid-sequencing level (n = 10)
+    # the coarse cap mesh ships with the package; the cache holds the map of the
+    # coarse grid and of its grid-sequencing level (n = 10)
+    assert str(tmp_path / "c") in info and "gmsh cap meshes (*.msh): 0 files" in info
     assert "pore-flow maps (dtn-*.npz): 2 files" in info, info
-    assert "removed 3 files" in _cli("cache", "clear", env=env).stdout
+    assert "removed 2 files" in _cli("cache", "clear", env=env).stdout
     assert not any((tmp_path / "c").iterdir())
 
 

@@ -43,3 +43,14 @@ def test_shipped_meshes_are_what_the_generator_makes(tmp_path, geometry):
     generate(spec, tmp_path / "fresh.msh")
     assert filecmp.cmp(tmp_path / "fresh.msh", CAPS / mesh_name(spec), shallow=False), (
         f"meshes/caps/{mesh_name(spec)} is stale: run `make cap-meshes` on gmsh {MANIFEST['gmsh']}")
+
+
+def test_a_pore_flow_map_is_keyed_by_its_mesh_file(tmp_path, monkeypatch):
+    """A cached map reduced on one gmsh's tetrahedra is never reused for another's."""
+    from fem_slip.model.porous.meshes import mesh_digest
+    monkeypatch.setenv("FEM_SLIP_CACHE", str(tmp_path))
+    spec = CapMeshSpec(radius=3.0, h_fine=0.9, r_fine=1.5, h_far=1.8, grading=1.5)
+    path = cap_mesh_file(spec)
+    before = mesh_digest(spec)
+    generate(CapMeshSpec(radius=3.0, h_fine=0.7, r_fine=1.5, h_far=1.8, grading=1.5), path)
+    assert mesh_digest(spec) != before

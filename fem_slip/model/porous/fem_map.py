@@ -33,7 +33,7 @@ from ...fem import backend as fx
 from ...storage import DiskStore
 from ..grid import FilmGrid, bilinear_transfer
 from .base import DarcyInfo, outer_pressure
-from .meshes import BASE, FAR, CapMeshSpec, read_cap_mesh
+from .meshes import BASE, FAR, CapMeshSpec, mesh_digest, read_cap_mesh
 
 MAP_VERSION = 1      # bump when the reduction changes: invalidates cached maps
 MAP_STORE = DiskStore(prefix="dtn")
@@ -90,7 +90,8 @@ class DarcyFEM:
 
     def map_key(self) -> str:
         g = self.grid
-        return f"{self.spec.key()}-L{g.L:g}-n{g.n}-s{int(g.symmetric)}-p{self.degree}-{self.far_bc}-v{MAP_VERSION}"
+        return (f"{self.spec.key()}-m{mesh_digest(self.spec)}-L{g.L:g}-n{g.n}-s{int(g.symmetric)}-p{self.degree}"
+                f"-{self.far_bc}-v{MAP_VERSION}")
 
     def _stored_map(self, store):
         """(D, d0) from `store`, or reduced here and stored (atomically)."""

@@ -168,6 +168,12 @@ def generate(spec: CapMeshSpec, path: Path):
         gmsh.finalize()
 
 
+def mesh_digest(spec: CapMeshSpec) -> str:
+    """A short hash of the .msh file's content: what a map reduced on this mesh
+    is keyed by (another gmsh makes other tetrahedra from the same spec)."""
+    return hashlib.sha1(cap_mesh_file(spec).read_bytes()).hexdigest()[:12]
+
+
 def read_cap_mesh(spec: CapMeshSpec):
     """(mesh, cell_tags, facet_tags) of the cached cap mesh (serial). A cached
     file that cannot be read (truncated, corrupt) is logged, regenerated and
