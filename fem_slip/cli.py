@@ -39,17 +39,19 @@ def _state_args(p, lam=True, kappa_required=False):
         p.add_argument("--lam", type=float, required=True,
                        help="flow strength λ = 6ηUR/(G_p h0²); range 0 < lam <= 100 (study range 1e-4 … 2)")
     p.add_argument("--kappa", type=float, required=kappa_required, default=None if kappa_required else 0.0,
-                   help="permeability κ̄ = κ/h0²; range 0 <= kappa <= 1 (0: impermeable, no pore-flow work)")
+                   help="permeability κ̄ = κ/h0²; range " + ("0 < kappa <= 1" if kappa_required else
+                                                            "0 <= kappa <= 1 (0: impermeable, no pore-flow work)"))
     p.add_argument("--Cr", type=float, default=0.0,
                    help="repulsion strength C_r = c_r R^1/2/(G_p h0^1/2); range 0 <= Cr <= 1e4 (0: neutral wall)")
-    p.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r = l_r/h0; range 1e-3 <= Lr <= 10")
+    p.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r = l_r/h0; range 1e-3 <= Lr <= 10 "
+                   "(acts with --Cr > 0 only)")
     p.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; range 1 < R/h0 <= 1e6")
 
 
 def _grid_args(p, default="default"):
     p.add_argument("--preset", default=default,
-                   help="film grid: coarse, default, fine, xfine, weak (meshes/film_presets.toml) or auto "
-                        "(default, refined for a neutral-wall weak flow it cannot resolve)")
+                   help="film grid: coarse, default, fine, xfine, weak (meshes/film_presets.toml; xfine and weak: "
+                        "kappa = 0 only) or auto (default, refined for a neutral-wall weak flow it cannot resolve)")
     p.add_argument("--tol", type=float, default=1e-8,
                    help="convergence: max norm of the scaled full-system residual; range 0 < tol < 1")
 
@@ -65,24 +67,26 @@ def _parser():
     s = _sub(sub, "solve", "one steady state (λ, κ̄, C_r): fields, observables, solver report",
              "fem-slip solve --lam 0.01 --kappa 2.07e-4 --Cr 1 --preset default --out out/x --vtk --png")
     _state_args(s)
-    _grid_args(s, default=None)
+    _grid_args(s, default="auto")
     s.add_argument("--accuracy", type=float, default=None,
                    help="refine the film grid locally (quadtree over the default preset) until the estimated "
-                        "relative error of H_min, F_D, F_L, Q is <= REL; range 0 < REL < 1; not with --preset; "
-                        "kappa > 0: pore flow by the half-space DtN map (--darcy is ignored)")
+                        "relative error of H_min, F_D, F_L, Q is <= REL; range 0 < REL < 1; not with --preset, "
+                        "--solver picard or the pore-flow options (kappa > 0: pore flow by the half-space DtN map)")
     s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per solve or continuation "
-                   "step (>= 1)")
+                   f"step (>= 1); with --solver picard the fixed-point iterations (there {PICARD_ITERATIONS} "
+                   "unless given)")
     s.add_argument("--max-time", type=float, default=600.0,
                    help="time budget of the solve [s] (> 0): past it the solve stops with status time_limit "
                         "and its last converged state")
     _solver_args(s)
     _darcy_args(s)
     s.add_argument("--out", default=None, help="output directory (result.json, fields.npz); refused before "
-                   "solving if it cannot be written")
-    s.add_argument("--vtk", action="store_true", help="also write film.vtu (and pore.vtu for the FEM pore flow)")
-    s.add_argument("--xdmf", action="store_true", help="also write film.xdmf (+ .h5) through dolfinx")
+                   "solving if it cannot be written; an earlier run's files there move to DIR/previous/")
+    s.add_argument("--vtk", action="store_true", help="also write film.vtu (and pore.vtu for the FEM pore flow); "
+                   "needs --out")
+    s.add_argument("--xdmf", action="store_true", help="also write film.xdmf (+ .h5) through dolfinx; needs --out")
     s.add_argument("--png", action="store_true", help="also render film_fields.png, surface.png (and pore.png) "
-                   "off-screen with pyvista")
+                   "off-screen with pyvista; needs --out")
 
     c = _sub(sub, "compare-bem", "the same state with the FEM and BEM pore-flow engines, or FEM against a file",
              "fem-slip compare-bem --lam 0.1 --kappa 2.07e-4 --preset coarse --bem-file ref.vtu")
@@ -92,8 +96,11 @@ def _parser():
     c.add_argument("--bem-file", default=None,
                    help="compare against this reference instead of the built-in BEM: fields.npz, any meshio "
                         "format (VTU/VTK/XDMF, point data P and/or V at points with Z = 0) or CSV with header "
-                        "X,Y,P[,V]; X, Y in r0, P in P_c, V in V_c")
+                        "X,Y,P[,V]; X, Y in r0, P in P_c, V in V_c; it must cover the film domain")
     _darcy_args(c, engine=False)
+    c.add_argument("--out", default=None,
+                   help="output directory: fem/ and (built-in BEM) bem/ (result.json, fields.npz of each "
+                        "engine) and comparison.json; an earlier run's files there move to DIR/previous/")
 
     w = _sub(sub, "sweep", "walk λ from strong to weak flow (continuation), stop at sticking, fit",
              "fem-slip sweep --kappa 2.07e-3 --Cr 0 --lam-max 2 --lam-min 1e-2 --n 12 --preset coarse --out out/sw")
@@ -165,16 +172,26 @@ def _solver_args(p):
     p.add_argument("--solver", choices=["newton", "picard"], default="newton",
                    help="newton (Newton-GMRES + continuation) or picard (the published fixed-point baseline)")
     p.add_argument("--picard-omega", type=float, default=0.1,
-                   help="picard: under-relaxation factor of U_Z, 0 < omega <= 1")
+                   help="--solver picard only: under-relaxation factor of U_Z, 0 < omega <= 1")
     p.add_argument("--picard-rule", choices=["residual", "published"], default="residual",
-                   help="picard stopping rule: full-system residual <= tol, or the published pressure-change/forces rule")
+                   help="--solver picard only: stopping rule, full-system residual <= --tol, or the published "
+                        "pressure-change/forces rule (no --tol)")
+
+
+PICARD_ITERATIONS = 20000      # the fixed point's iteration limit unless --max-iterations is given
 
 
 def _solver_options(args, picard=True):
-    """SolverOptions from the flags (validated there: a bad value → exit 2)."""
+    """SolverOptions from the flags (validated there: a bad value → exit 2).
+    --max-iterations bounds whichever solver runs: Newton's iterations per
+    step, or the fixed point's iterations (PICARD_ITERATIONS unless given)."""
     from .options import SolverOptions
-    extra = (dict(solver=args.solver, picard_omega=args.picard_omega, picard_rule=args.picard_rule,
-                  picard_max_iterations=max(args.max_iterations, 20000)) if picard else {})
+    extra = {}
+    if picard:
+        extra = dict(solver=args.solver, picard_omega=args.picard_omega, picard_rule=args.picard_rule)
+        if args.solver == "picard":
+            extra["picard_max_iterations"] = (args.max_iterations if "max_iterations" in _given(args)
+                                              else PICARD_ITERATIONS)
     return SolverOptions(tol=args.tol, max_iterations=args.max_iterations,
                          max_time=getattr(args, "max_time", None), **extra)
 
@@ -194,14 +211,18 @@ def _writable(out):
     """Refuse an output directory that cannot be written, before any work."""
     if out is None:
         return
+    if not str(out).strip():
+        raise ValueError(f"--out {out!r} is empty; give a directory (created if missing)")
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a file, not a directory; give a directory (created if missing)")
     try:
         out.mkdir(parents=True, exist_ok=True)
         import tempfile
         with tempfile.NamedTemporaryFile(dir=out):
             pass
     except OSError as e:
-        raise ValueError(f"out={str(out)!r} cannot be written ({e.strerror or e})") from None
+        raise ValueError(f"--out {str(out)!r} cannot be written ({e.strerror or e})") from None
 
 
 def _summary(res) -> str:
@@ -233,20 +254,101 @@ def _state(args):
     return State(lam=args.lam, kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0)
 
 
+# Every file `solve --out DIR` can write: an earlier run's copies move to
+# DIR/previous/ before this run writes (or fails to), so DIR never mixes two runs.
+SOLVE_FILES = ("result.json", "fields.npz", "film.vtu", "film.units.json", "film.xdmf", "film.h5",
+               "pore.vtu", "pore.units.json", "pore.xdmf", "pore.h5", "film_fields.png", "surface.png",
+               "pore.png", "last_converged")
+PORE_OPTIONS = ("darcy", "geometry", "degree", "far_bc")
+
+
+def _refuse(option, why):
+    raise ValueError(f"{option} {why}")
+
+
+def _check_state_options(args, given):
+    """Options of the state that would not act, refused by name."""
+    if "Lr" in given and args.Cr == 0:
+        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
+    if args.kappa == 0:
+        for name in PORE_OPTIONS:
+            if name in given:
+                _refuse(_option(name), "sets the pore flow of a permeable particle; valid: with --kappa > 0")
+    if getattr(args, "darcy", "fem") == "bem":
+        for name in ("geometry", "degree", "far_bc"):
+            if name in given:
+                _refuse(_option(name), "sets the 3D FEM pore flow; valid: with --darcy fem (not bem)")
+    if args.geometry == "sphere" and "far_bc" in given and args.far_bc != "dirichlet":
+        _refuse("--far-bc", f"{args.far_bc} conflicts with --geometry sphere, whose far boundary (the upper "
+                "hemisphere, facing the bulk fluid) is p = 0; valid: --far-bc dirichlet or --geometry halfspace")
+
+
+def _check_solve_options(args):
+    """Every option of `solve` acts or is refused here, before any work."""
+    given = _given(args)
+    _check_state_options(args, given)
+    if args.accuracy is not None:
+        if "preset" in given:
+            _refuse("--accuracy", "refines its own grids from the default preset; give --preset or --accuracy, "
+                    "not both")
+        if args.solver != "newton":
+            _refuse("--accuracy", "needs --solver newton (it sequences its own grids)")
+        for name in PORE_OPTIONS:
+            if name in given:
+                _refuse(_option(name), "has no effect with --accuracy (its pore flow is the half-space DtN map)")
+    if args.solver == "newton":
+        for name in ("picard_omega", "picard_rule"):
+            if name in given:
+                _refuse(_option(name), "acts on the fixed point only; valid: with --solver picard")
+    elif args.picard_rule == "published" and "tol" in given:
+        _refuse("--tol", "has no effect with --picard-rule published (it stops on the pressure change or steady "
+                "forces); valid: with --picard-rule residual")
+    for flag in ("vtk", "xdmf", "png"):
+        if getattr(args, flag) and args.out is None:
+            _refuse(f"--{flag}", "writes files into --out DIR; valid: with --out DIR")
+    _writable(args.out)
+
+
+def _notes(args, state, grid) -> list[str]:
+    """What the run will do that the command line does not say: a changed
+    default, a grid known not to resolve the state."""
+    from .model.grid import lam_res
+    given, out = _given(args), []
+    accuracy = getattr(args, "accuracy", None)
+    if (state.permeable and getattr(args, "darcy", "fem") == "fem" and args.geometry == "sphere"
+            and "far_bc" not in given):
+        out.append("--geometry sphere: far condition dirichlet (p = 0 on the upper hemisphere), not robin")
+    if accuracy is None and "preset" not in given and grid.name != args.preset and args.preset == "auto":
+        out.append(f"--preset auto (the default) refines default to {grid.name}, h={grid.h:.3g}: default cannot "
+                   "resolve this neutral-wall weak flow")
+    if (accuracy is None and "preset" in given and args.preset != "auto" and not state.permeable
+            and not state.repulsive and state.lam < lam_res(grid.h)):
+        out.append(f"--lam {state.lam:g} is below what --preset {args.preset} resolves at a neutral wall "
+                   f"(lam_res ~ {lam_res(grid.h):.2g} for h={grid.h:.3g}): expect under_resolved; "
+                   "--preset auto resolves it")
+    return out
+
+
 def _solve(args) -> int:
     from . import driver
+    from .storage import set_aside
 
     logging.getLogger().setLevel(logging.WARNING)   # ffcx's compiler chatter
     state = _state(args)
     solver, pore = _solver_options(args), _pore_options(args, args.darcy)
+    _check_solve_options(args)
     if args.accuracy is not None:
-        grid = args.preset                           # None: refused with accuracy otherwise
+        grid = None
         driver.check_accurate_request(state, grid, solver, args.accuracy)
     else:
-        grid = driver.resolve_grid("default" if args.preset is None else args.preset, state)
-    _writable(args.out)
+        grid = driver.resolve_grid(args.preset, state)
+        for note in _notes(args, state, grid):
+            print(f"note     {note}", file=sys.stderr)
     res = driver.solve(state, grid, solver, pore, accuracy=args.accuracy)
     print(_summary(res))
+    moved = set_aside(args.out, SOLVE_FILES) if args.out else None
+    if moved:
+        print(f"moved    {moved.removeprefix('moved ')}")
     if not res.converged:
         r = res.report
         hint = (f"; last converged lam={r.lam_reached:g}" if r.lam_reached else "")
@@ -266,7 +368,8 @@ def _solve(args) -> int:
         out = Path(args.out)
         written = res.save(out)
         pore_p = (driver.CACHE.pore_map(grid, pore).pore_pressure(res.P)
-                  if state.permeable and pore.engine == "fem" and (args.vtk or args.png or args.xdmf) else None)
+                  if state.permeable and grid is not None and pore.engine == "fem"
+                  and (args.vtk or args.png or args.xdmf) else None)
         if args.vtk:
             from .io.vtk import write_pore_vtu
             written.append(res.write_vtk(out))
@@ -285,12 +388,11 @@ def _solve(args) -> int:
                 written.append(pore_picture(*p1_point_data(pore_p), res.full_fields(), out / "pore.png",
                                             title=f"lam={state.lam:g} kappa={state.kappa:g} Cr={state.Cr:g}"))
         print("wrote    " + ", ".join(str(w) for w in written))
-    elif args.vtk or args.png or args.xdmf:
-        print("note     --vtk/--xdmf/--png need --out DIR; nothing written", file=sys.stderr)
     return EXIT_OK
 
 
 _STATUS_HINTS = {
+    "max_iterations": " (the iteration limit: raise --max-iterations)",
     "stick": " (the gap closes: the particle sticks)",
     "fold": " (a turning point of the solution branch: no slipping state nearby below it)",
     "under_resolved": (" (the gap closes at a neutral wall: the film grid cannot resolve the outlet"
@@ -307,35 +409,84 @@ def _pore_options(args, engine):
     return PoreFlowOptions(engine=engine, geometry=args.geometry, degree=args.degree, far_bc=args.far_bc)
 
 
+COMPARE_FILES = ("fem", "bem", "comparison.json")
+
+
+def _engine_line(engine, args) -> str:
+    if engine == "bem":
+        return "engine   BEM: half-space boundary elements on the base plane (the built-in reference)"
+    far = "dirichlet" if args.geometry == "sphere" else args.far_bc
+    return f"engine   FEM: 3D Lagrange P{args.degree} on the gmsh cap ({args.geometry}, far condition {far})"
+
+
+def _film_nodes(grid):
+    """X, Y node coordinates of the whole film domain, as ``Result.full_fields``."""
+    import numpy as np
+    Y = np.concatenate([-grid.y[:0:-1], grid.y]) if grid.symmetric else grid.y
+    return grid.x, Y
+
+
 def _compare(args) -> int:
+    import json
+
     from . import driver
     from .io.reference import Reference
+    from .storage import atomic_write, set_aside
 
     logging.getLogger().setLevel(logging.WARNING)
-    ref_file = Reference.read(args.bem_file) if args.bem_file else None     # a bad file: exit 2 before solving
     state = _state(args)
     if not state.permeable:
-        raise ValueError(f"kappa={args.kappa!r} is out of range; valid range for compare-bem: kappa > 0")
+        raise ValueError(f"kappa={args.kappa!r} is out of range; valid range for compare-bem: 0 < kappa <= 1")
+    _check_state_options(args, _given(args))
     grid = driver.resolve_grid(args.preset, state)
     solver = _solver_options(args, picard=False)
+    ref_file = None
+    if args.bem_file:                               # a bad or partial file: exit 2 before solving
+        ref_file = Reference.read(args.bem_file)
+        ref_file.check_covers(*_film_nodes(grid))
+    _writable(args.out)
+    for note in _notes(args, state, grid):
+        print(f"note     {note}", file=sys.stderr)
     solve = lambda engine: driver.solve(state, grid, solver, _pore_options(args, engine))
+    print(_engine_line("fem", args))
     fem_res = solve("fem")
     print(_summary(fem_res))
+    bem_res = None
     if ref_file is not None:
         ref, label = ref_file, args.bem_file
+        print(f"engine   reference: {args.bem_file}")
     else:
+        print(_engine_line("bem", args))
         bem_res = solve("bem")
         print(_summary(bem_res))
         ref = (Reference.from_fields({**bem_res.full_fields(), **bem_res.observable_dict()}, "built-in BEM")
                if bem_res.converged else None)
         label = "built-in BEM"
+    moved = set_aside(args.out, COMPARE_FILES) if args.out else None
+    if moved:
+        print(f"moved    {moved.removeprefix('moved ')}")
     if not fem_res.converged or ref is None:
-        print("fem-slip: a state did not converge; no comparison", file=sys.stderr)
+        print("fem-slip: a state did not converge; no comparison written", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     from .io.compare import differences, markdown
     mine = {**fem_res.full_fields(), **fem_res.observable_dict()}
+    rows = differences(mine, ref)
     print(f"\nFEM vs {label} (relative differences)")
-    print(markdown(differences(mine, ref), label="reference"))
+    print(markdown(rows, label="reference" if ref_file is not None else "BEM"))
+    if args.out:
+        out = Path(args.out)
+        written = fem_res.save(out / "fem")
+        if bem_res is not None:
+            written += bem_res.save(out / "bem")
+        doc = {"params": state.as_dict(), "preset": grid.name, "tol": solver.tol,
+               "fem": {"dir": "fem", "engine": "fem", "geometry": args.geometry, "degree": args.degree,
+                       "far_bc": "dirichlet" if args.geometry == "sphere" else args.far_bc},
+               "reference": ({"dir": "bem", "engine": "bem"} if bem_res is not None else
+                             {"file": str(Path(args.bem_file).resolve())}),
+               "rows": [{"quantity": k, "fem": a, "reference": b, "relative_difference": d}
+                        for k, a, b, d in rows]}
+        written.append(atomic_write(out / "comparison.json", json.dumps(doc, indent=2)))
+        print("wrote    " + ", ".join(str(w) for w in written))
     return EXIT_OK
 
 
@@ -419,7 +570,7 @@ def _stick_point(args) -> int:
 
 def _cache(args) -> int:
     from .storage import cache_dir
-    d = cache_dir()
+    d = cache_dir()                                  # FEM_SLIP_CACHE naming a file: refused by name
     files = sorted(p for p in d.glob("*") if p.is_file()) if d.exists() else []
     if args.action == "clear":
         for p in files:
@@ -429,23 +580,82 @@ def _cache(args) -> int:
     kinds = {"gmsh cap meshes (*.msh)": [p for p in files if p.suffix == ".msh"],
              "pore-flow maps (dtn-*.npz)": [p for p in files if p.name.startswith("dtn-")]}
     other = [p for p in files if not any(p in v for v in kinds.values())]
-    print(f"cache    {d} (set FEM_SLIP_CACHE to move it)")
+    state = "" if d.exists() else ", not created yet: nothing cached"
+    print(f"cache    {d} (set FEM_SLIP_CACHE to move it{state})")
     for name, ps in {**kinds, "other": other}.items():
         print(f"         {name}: {len(ps)} files, {sum(p.stat().st_size for p in ps) / 1e6:.1f} MB")
     return EXIT_OK
 
 
+def _given_dests(argv) -> set:
+    """The dests of the options typed on the command line, told apart from
+    argparse defaults by a second parse in which every default is suppressed
+    (so help texts keep showing the effective defaults)."""
+    p = _parser()
+    parsers = [p, *p._subparsers._group_actions[0].choices.values()]
+    for sp in parsers:
+        for a in sp._actions:
+            a.default = argparse.SUPPRESS
+    return set(vars(p.parse_args(argv)))
+
+
+def _given(args) -> set:
+    return getattr(args, "_given", set())
+
+
+# Python names in library messages → the options as typed on the command line
+# (library messages keep the Python names; the CLI translates them, here only).
+_OPTIONS = {"lam": "--lam", "kappa": "--kappa", "Cr": "--Cr", "Lr": "--Lr", "R_over_h0": "--R-over-h0",
+            "tol": "--tol", "max_iterations": "--max-iterations", "max_time": "--max-time",
+            "solver": "--solver", "picard_omega": "--picard-omega", "picard_rule": "--picard-rule",
+            "accuracy": "--accuracy", "engine": "--darcy", "darcy": "--darcy", "geometry": "--geometry",
+            "degree": "--degree", "far_bc": "--far-bc", "preset": "--preset", "grid": "--preset",
+            "out": "--out", "bem-file": "--bem-file", "lam_max": "--lam-max", "lam-max": "--lam-max",
+            "lam_min": "--lam-min", "lam-min": "--lam-min", "lam_start": "--lam-start",
+            "lam-start": "--lam-start", "n": "--n", "levels": "--levels", "bisections": "--bisections",
+            "batch": "--batch"}
+
+
+def _option(name: str) -> str:
+    return _OPTIONS.get(name, "--" + name.replace("_", "-"))
+
+
+def _cli_terms(message: str) -> str:
+    """A library message in the command line's terms: `name=value` → `--name
+    value`, identifiers with underscores (R_over_h0, max_time, …) → their
+    options, Python's None dropped."""
+    import re
+    names = "|".join(sorted(map(re.escape, _OPTIONS), key=len, reverse=True))
+    message = re.sub(rf"(^|(?<=[\s(]))({names})=\s*", lambda m: _OPTIONS[m.group(2)] + " ", message)
+    message = re.sub(r"(?<![\w-])(" + "|".join(k for k in _OPTIONS if "_" in k) + r")\b",
+                     lambda m: _OPTIONS[m.group(1)], message)
+    return message.replace(" (or None)", "").strip()
+
+
+def _os_error(e: OSError) -> str:
+    """A file problem in one line: the file and what is wrong, without errno."""
+    if e.filename and e.strerror:
+        return f"{e.filename}: {e.strerror}"
+    return str(e)
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    args._given = _given_dests(argv)
     commands = {"solve": _solve, "compare-bem": _compare, "sweep": _sweep, "critical": _critical,
                 "cache": _cache, "stick-point": _stick_point}
     try:
+        from .storage import cache_dir
+        cache_dir()                                  # a FEM_SLIP_CACHE that cannot be used: before any work
         return commands[args.command](args)
     except RuntimeError as e:                        # a workflow that found no answer
         print(f"fem-slip: {e}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
-    except (ValueError, OSError, KeyError) as e:    # ParameterError is a ValueError
-        print(f"fem-slip: error: {e}", file=sys.stderr)
+    except OSError as e:
+        print(f"fem-slip: error: {_os_error(e)}", file=sys.stderr)
+        return EXIT_INPUT
+    except (ValueError, KeyError) as e:             # ParameterError is a ValueError
+        print(f"fem-slip: error: {_cli_terms(str(e))}", file=sys.stderr)
         return EXIT_INPUT
 
 

@@ -32,7 +32,7 @@ import numpy as np
 from .io.result import Result
 from .model import repulsion
 from .model.coupled import CoupledProblem
-from .model.grid import FilmGrid
+from .model.grid import FilmGrid, load_presets
 from .model.porous.bem_map import DarcyBEM
 from .model.porous.fem_map import MAP_STORE, DarcyFEM
 from .model.porous.meshes import CapMeshSpec
@@ -49,6 +49,11 @@ from .solvers.report import residual_norm
 
 DENSE_MAX = 3000        # grid nodes above which Newton never uses the dense reduced LU
 TWO_LEVEL_MIN = 1500    # grid nodes from which C_r = 0 uses the two-level preconditioner
+# Film nodes above which a permeable state is refused: the pore-flow map is a dense
+# (nodes × nodes) matrix — `fine` 4753 nodes 0.18 GB, `weak` 8385 0.56 GB, `xfine`
+# 18 721 2.8 GB, each of its columns a 3D solve (FEM) — the README's "xfine and
+# weak rule out permeable particles".
+PERMEABLE_MAX_NODES = 5000
 SEQUENCE_MIN_N = 10     # coarsest level of grid sequencing (h = L/10 = 0.3 on L = 3)
 SEQUENCE_TOL = 1e-6     # residual of a sequencing level: only a starting guess, whose
                         # interpolation error (residual ~5 on the next grid) dwarfs it
@@ -131,12 +136,19 @@ def resolve_grid(grid, state: State) -> FilmGrid:
     refined for a neutral-wall weak flow it cannot resolve) or a FilmGrid;
     checks that λ is in the grid's range."""
     if isinstance(grid, str):
+        if grid != "auto" and grid not in load_presets():
+            raise ParameterError(f"preset={grid!r} is unknown; valid presets: "
+                                 f"{', '.join([*load_presets(), 'auto'])}")
         grid = FilmGrid.auto(state) if grid == "auto" else FilmGrid.preset(grid)
     elif not isinstance(grid, FilmGrid):
         raise TypeError("grid must be a preset name, 'auto' or a FilmGrid")
     if state.lam > grid.lam_max:
         raise ParameterError(f"lam={state.lam:g} is out of range for the film grid {grid.name!r}; "
                              f"valid range: lam <= {grid.lam_max:g} (use a larger domain, e.g. preset default)")
+    if state.permeable and grid.size > PERMEABLE_MAX_NODES:
+        raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) is for impermeable particles only: its "
+                             f"dense pore-flow map would need {8e-9 * grid.size**2:.1f} GB; valid for kappa > 0: "
+                             f"grids of <= {PERMEABLE_MAX_NODES} nodes (coarse, default, fine) or accuracy=")
     return grid
 
 

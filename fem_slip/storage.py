@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -41,10 +42,40 @@ def atomic_write(path: Path, data):
     return path
 
 
+PREVIOUS = "previous"      # where set_aside moves an earlier run's files
+
+
+def set_aside(out_dir, names) -> str | None:
+    """Make `out_dir` hold only what the coming run writes: the entries
+    (files or directories, glob patterns of top-level names) an earlier run
+    left there under `names` move to ``out_dir/previous/`` — replacing what
+    an even earlier run left there, so one earlier run is kept, never mixed
+    with this one. Returns a one-line note of what moved (None: nothing)."""
+    out = Path(out_dir)
+    if not out.is_dir():
+        return None
+    found = sorted({p for pat in names for p in out.glob(pat) if p.name != PREVIOUS})
+    if not found:
+        return None
+    prev = out / PREVIOUS
+    if prev.is_dir() and not prev.is_symlink():
+        shutil.rmtree(prev)
+    elif prev.exists() or prev.is_symlink():
+        prev.unlink()
+    prev.mkdir()
+    for p in found:
+        os.replace(p, prev / p.name)
+    return f"moved {', '.join(p.name for p in found)} of an earlier run to {prev}/"
+
+
 def cache_dir() -> Path:
-    """The on-disk cache directory (created on first use)."""
+    """The on-disk cache directory (created on first use); a FEM_SLIP_CACHE
+    that names an existing non-directory is refused by name (NotADirectoryError)."""
     env = os.environ.get("FEM_SLIP_CACHE")
     if env:
+        if os.path.exists(env) and not os.path.isdir(env):
+            raise NotADirectoryError(f"FEM_SLIP_CACHE={env!r} is a file, not a directory; point it at a "
+                                     "directory (created on first use) or unset it")
         return Path(env)
     xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(xdg) / "fem_slip"

@@ -31,7 +31,10 @@ def differences(mine: dict, ref: Reference) -> list[tuple]:
 
 
 def markdown(rows, label="reference") -> str:
-    out = [f"| quantity | FEM | {label} | rel. diff |", "|---|---|---|---|"]
+    """A markdown table of `rows` (pipes inside a cell, as in max|P|, escaped)."""
+    cell = lambda t: str(t).replace("|", "\\|")
+    out = [f"| quantity | FEM | {cell(label)} | rel. diff |", "|---|---|---|---|"]
     for k, a, b, d in rows:
-        out.append(f"| {k} | {'' if a is None else f'{a:.6g}'} | {'' if b is None else f'{b:.6g}'} | {d:.2e} |")
+        out.append(f"| {cell(k)} | {'' if a is None else f'{a:.6g}'} | {'' if b is None else f'{b:.6g}'} "
+                   f"| {d:.2e} |")
     return "\n".join(out)

@@ -100,6 +100,13 @@ class Reference:
             raise ValueError(f"{self.source}: {out.sum()} of {out.size} reference points lie outside the "
                              f"film domain [-{L:g}, {L:g}]^2 (e.g. X={self.x[out][0]:g}, Y={self.y[out][0]:g})")
 
+    def check_covers(self, X, Y):
+        """Raise ValueError (one line) unless every field can be interpolated
+        onto the film nodes X × Y — checked before a solve, from the grid alone."""
+        self.check_domain(max(abs(X[0]), abs(X[-1])))
+        for name in self.fields:
+            self.on(name, X, Y)
+
     def on(self, name: str, X, Y) -> np.ndarray:
         """Field `name` at the film nodes X × Y (1D node coordinates), (nx, ny)."""
         if name not in self.fields:
@@ -111,13 +118,18 @@ class Reference:
             f = RegularGridInterpolator((r["X"], r["Y"]), r[name], bounds_error=False, fill_value=None)
             return f(np.column_stack([XX.ravel(), YY.ravel()])).reshape(XX.shape)
         from scipy.interpolate import LinearNDInterpolator
-        from scipy.spatial import cKDTree
+        from scipy.spatial import QhullError, cKDTree
         x, y, v = self.x, self.y, self.fields[name]
         if y.min() >= -1e-12 * max(1.0, np.abs(y).max()):       # a half-domain reference: mirror it
             x, y, v = np.concatenate([x, x]), np.concatenate([y, -y]), np.concatenate([v, v])
         pts = np.column_stack([x, y])
         q = np.column_stack([XX.ravel(), YY.ravel()])
-        out = LinearNDInterpolator(pts, v)(q)
+        try:
+            out = LinearNDInterpolator(pts, v)(q)
+        except QhullError as e:          # too few or collinear points: Qhull's multi-line report, in one line
+            raise ValueError(f"{self.source}: its {len(self.x)} point(s) cannot be triangulated (Qhull: "
+                             f"{str(e).strip().splitlines()[0]}); the reference must cover the film "
+                             "domain with points spread in X and Y") from None
         miss = ~np.isfinite(out)
         if miss.any():                     # nodes on the hull up to round-off: the coincident point
             dist, idx = cKDTree(pts).query(q[miss])

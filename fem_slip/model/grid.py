@@ -12,6 +12,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
+from ..params import ParameterError
 from ..storage import preset_dir
 
 
@@ -64,7 +65,7 @@ class FilmGrid:
     def preset(cls, name: str, symmetric: bool = True) -> "FilmGrid":
         presets = load_presets()
         if name not in presets:
-            raise ValueError(f"preset={name!r} is unknown; valid presets: {', '.join(presets)}")
+            raise ParameterError(f"preset={name!r} is unknown; valid presets: {', '.join(presets)}")
         p = presets[name]
         return cls(L=float(p["L"]), n=int(p["n"]), symmetric=symmetric, name=name,
                    lam_max=float(p.get("lam_max", np.inf)))
