@@ -318,7 +318,7 @@ def _notes(args, state, grid) -> list[str]:
     if (state.permeable and getattr(args, "darcy", "fem") == "fem" and args.geometry == "sphere"
             and "far_bc" not in given):
         out.append("--geometry sphere: far condition dirichlet (p = 0 on the upper hemisphere), not robin")
-    if accuracy is None and "preset" not in given and grid.name != args.preset and args.preset == "auto":
+    if accuracy is None and "preset" not in given and args.preset == "auto" and grid.name != "default":
         out.append(f"--preset auto (the default) refines default to {grid.name}, h={grid.h:.3g}: default cannot "
                    "resolve this neutral-wall weak flow")
     if (accuracy is None and "preset" in given and args.preset != "auto" and not state.permeable
@@ -612,7 +612,7 @@ _OPTIONS = {"lam": "--lam", "kappa": "--kappa", "Cr": "--Cr", "Lr": "--Lr", "R_o
             "degree": "--degree", "far_bc": "--far-bc", "preset": "--preset", "grid": "--preset",
             "out": "--out", "bem-file": "--bem-file", "lam_max": "--lam-max", "lam-max": "--lam-max",
             "lam_min": "--lam-min", "lam-min": "--lam-min", "lam_start": "--lam-start",
-            "lam-start": "--lam-start", "n": "--n", "levels": "--levels", "bisections": "--bisections",
+            "lam-start": "--lam-start", "levels": "--levels", "bisections": "--bisections",
             "batch": "--batch"}
 
 

@@ -152,7 +152,7 @@ def _cli(*args):
 
 @pytest.mark.parametrize("args, name", [
     (["--lam", "0"], "lam"), (["--lam", "1", "--Cr", "-1"], "Cr"),
-    (["--lam", "1", "--Lr", "0"], "Lr"), (["--lam", "1", "--R-over-h0", "0.5"], "R_over_h0"),
+    (["--lam", "1", "--Lr", "0"], "Lr"), (["--lam", "1", "--R-over-h0", "0.5"], "--R-over-h0"),
     (["--lam", "1", "--kappa", "-1"], "kappa"),
     (["--lam", "1", "--preset", "nope"], "preset"), (["--lam", "inf"], "lam"),
     (["--lam", "0.1", "--preset", "weak"], "lam"),          # above the preset's lam_max

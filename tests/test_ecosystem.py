@@ -179,7 +179,7 @@ def test_concurrent_builds_of_the_same_cache_entry_both_succeed(tmp_path):
 @pytest.mark.parametrize("args,name", [
     (["--lam", "1e300"], "lam"), (["--lam", "0.1", "--kappa", "10"], "kappa"),
     (["--lam", "0.1", "--Cr", "1e10"], "Cr"), (["--lam", "0.1", "--Lr", "1e-6"], "Lr"),
-    (["--lam", "0.1", "--max-time", "0"], "max_time"), (["--lam", "0.1", "--tol", "2"], "tol")])
+    (["--lam", "0.1", "--max-time", "0"], "--max-time"), (["--lam", "0.1", "--tol", "2"], "tol")])
 def test_refusals_are_immediate(args, name):
     t0 = time.perf_counter()
     p = _cli("solve", *args)
@@ -191,7 +191,7 @@ def test_unwritable_out_is_refused_before_solving(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
     p = _cli("solve", "--lam", "0.1", "--out", str(blocker / "sub"))
-    assert p.returncode == 2 and "out=" in p.stderr and "cannot be written" in p.stderr, p.stderr
+    assert p.returncode == 2 and "--out" in p.stderr and "cannot be written" in p.stderr, p.stderr
     assert "state" not in p.stdout, "nothing solved"
 
 

@@ -1,0 +1,202 @@
+"""Honest outputs of solve, compare-bem and cache: an output directory holds
+only what its last run wrote, every option acts or is refused before any work,
+messages name the options as typed, file problems are one line."""
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import fem_slip
+from fem_slip import State
+from fem_slip.params import ParameterError
+
+
+def _cli(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "fem_slip", *args], capture_output=True, text=True, env=env)
+
+
+def _one_line_refusal(p, *words):
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1, p.stdout + p.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert "state    " not in p.stdout, "refused before solving"
+    return lines[0]
+
+
+# -- 3: no stale files ------------------------------------------------------------------
+def test_set_aside_moves_only_the_named_files_and_keeps_one_earlier_run(tmp_path):
+    from fem_slip.storage import set_aside
+    assert set_aside(tmp_path / "missing", ["result.json"]) is None
+    (tmp_path / "result.json").write_text("old")
+    (tmp_path / "last_converged").mkdir()
+    (tmp_path / "last_converged" / "result.json").write_text("old lc")
+    (tmp_path / "notes.txt").write_text("the user's")
+    note = set_aside(tmp_path, ["result.json", "last_converged", "pore.vtu"])
+    assert "result.json" in note and "last_converged" in note and "pore.vtu" not in note
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "previous"]
+    assert (tmp_path / "previous" / "last_converged" / "result.json").read_text() == "old lc"
+    (tmp_path / "pore.vtu").write_text("newer")
+    set_aside(tmp_path, ["result.json", "last_converged", "pore.vtu"])
+    assert sorted(p.name for p in (tmp_path / "previous").iterdir()) == ["pore.vtu"], "one earlier run only"
+    assert set_aside(tmp_path, ["result.json"]) is None
+
+
+def test_solve_leaves_no_file_of_an_earlier_run(tmp_path):
+    """An impermeable solve into a permeable run's directory: the old pore
+    files and pictures move to previous/, said in one line."""
+    out = tmp_path / "d"
+    out.mkdir()
+    for name in ("result.json", "pore.vtu", "pore.png", "surface.png", "last_converged"):
+        (out / name).write_text("earlier run")
+    p = _cli("solve", "--lam", "0.1", "--preset", "coarse", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert sorted(x.name for x in out.iterdir()) == ["fields.npz", "previous", "result.json"]
+    assert json.loads((out / "result.json").read_text())["params"]["lam"] == 0.1
+    moved = [ln for ln in p.stdout.splitlines() if ln.startswith("moved")]
+    assert len(moved) == 1 and "pore.vtu" in moved[0] and "previous" in moved[0], p.stdout
+    assert (out / "previous" / "pore.png").read_text() == "earlier run"
+
+
+def test_a_run_without_a_result_leaves_no_result_json(tmp_path):
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "result.json").write_text(json.dumps({"params": {"lam": 0.01}}))
+    p = _cli("solve", "--lam", "0.1", "--preset", "coarse", "--max-iterations", "1", "--out", str(out))
+    assert p.returncode == 3, p.stdout + p.stderr
+    assert not (out / "result.json").exists() and (out / "previous" / "result.json").exists()
+
+
+# -- 5, 6, 9: every option acts or is refused, in the user's terms ------------------------
+@pytest.mark.parametrize("args, words", [
+    (["--solver", "newton", "--picard-omega", "0.2"], ["--picard-omega", "--solver picard"]),
+    (["--picard-rule", "published"], ["--picard-rule", "--solver picard"]),
+    (["--kappa", "2e-4", "--darcy", "bem", "--degree", "2"], ["--degree", "--darcy fem"]),
+    (["--kappa", "2e-4", "--darcy", "bem", "--geometry", "sphere"], ["--geometry", "--darcy fem"]),
+    (["--kappa", "2e-4", "--geometry", "sphere", "--far-bc", "robin"], ["--far-bc", "--geometry sphere"]),
+    (["--darcy", "bem"], ["--darcy", "--kappa > 0"]),
+    (["--degree", "2"], ["--degree", "--kappa > 0"]),
+    (["--Lr", "0.2"], ["--Lr", "--Cr > 0"]),
+    (["--solver", "picard", "--picard-rule", "published", "--tol", "1e-6"], ["--tol", "--picard-rule"]),
+    (["--out", ""], ["--out", "empty"]),
+    (["--vtk"], ["--vtk", "--out"]), (["--png"], ["--png", "--out"]), (["--xdmf"], ["--xdmf", "--out"]),
+    (["--accuracy", "0.01", "--preset", "fine"], ["--accuracy", "--preset"]),
+    (["--accuracy", "0.01", "--solver", "picard"], ["--accuracy", "--solver newton"]),
+    (["--kappa", "2e-4", "--accuracy", "0.01", "--darcy", "bem"], ["--darcy", "--accuracy"]),
+    (["--kappa", "2e-4", "--preset", "xfine"], ["--preset 'xfine'", "kappa > 0", "GB"]),
+    (["--kappa", "2e-4", "--preset", "weak", "--lam", "0.01"], ["--preset 'weak'", "kappa > 0"]),
+    (["--R-over-h0", "0.5"], ["--R-over-h0 0.5", "1 < --R-over-h0"]),
+    (["--max-time", "-1"], ["--max-time -1"]),
+    (["--solver", "picard", "--picard-omega", "2"], ["--picard-omega 2"]),
+    (["--preset", "corse"], ["--preset 'corse'", "auto"]),
+])
+def test_solve_refuses_options_that_would_not_act(args, words):
+    t0 = time.perf_counter()
+    argv = ["solve", "--lam", "0.1", *args] if "--lam" not in args else ["solve", *args]
+    line = _one_line_refusal(_cli(*argv), *words)
+    for python_name in ("R_over_h0", "max_time", "picard_omega", "accuracy=", "(or None)"):
+        assert python_name not in line, line
+    assert time.perf_counter() - t0 < 20
+
+
+def test_picard_respects_max_iterations():
+    p = _cli("solve", "--lam", "0.1", "--preset", "coarse", "--solver", "picard", "--max-iterations", "5")
+    assert p.returncode == 3 and "max_iterations" in p.stdout and "iterations=5 (picard)" in p.stdout, p.stdout
+    assert "--max-iterations" in p.stderr
+
+
+def test_changed_defaults_are_said_before_the_solve():
+    from fem_slip import cli, driver
+    from fem_slip.model.grid import FilmGrid
+
+    def notes(*argv):
+        args = cli._parser().parse_args(["solve", *argv])
+        args._given = cli._given_dests(["solve", *argv])
+        state = cli._state(args)
+        return cli._notes(args, state, driver.resolve_grid(args.preset, state))
+    assert notes("--lam", "0.1") == [] and notes("--lam", "0.1", "--kappa", "2e-4") == []
+    sphere = notes("--lam", "0.1", "--kappa", "2e-4", "--geometry", "sphere")
+    assert len(sphere) == 1 and "dirichlet" in sphere[0]
+    assert notes("--lam", "0.1", "--kappa", "2e-4", "--geometry", "sphere", "--far-bc", "dirichlet") == []
+    auto = notes("--lam", "1e-3")                     # the default auto: refined, and said so
+    assert len(auto) == 1 and "--preset auto" in auto[0] and FilmGrid.auto(State(lam=1e-3)).name in auto[0]
+    below = notes("--lam", "1e-3", "--preset", "default")      # measured: 32 s to end under_resolved
+    assert len(below) == 1 and "under_resolved" in below[0] and "--preset auto" in below[0]
+    assert notes("--lam", "1e-3", "--Cr", "1", "--preset", "default") == []
+
+
+def test_help_shows_the_preset_default_and_auto():
+    h = _cli("solve", "-h").stdout
+    assert "(default: auto)" in " ".join(h.split())
+    assert "0 < kappa <= 1" in " ".join(_cli("compare-bem", "-h").stdout.split())
+
+
+def test_cli_terms_translate_python_names_only_as_names():
+    from fem_slip.cli import _cli_terms
+    assert _cli_terms("max_time=0.0 is out of range; valid range: max_time > 0 seconds (or None)") == \
+        "--max-time 0.0 is out of range; valid range: --max-time > 0 seconds"
+    assert _cli_terms("accuracy= needs solver='newton'") == "--accuracy needs --solver 'newton'"
+    assert _cli_terms("grid auto(n=40): H_min lam") == "grid auto(n=40): H_min lam"
+
+
+# -- 11: Python errors stay ParameterError with Python names --------------------------------
+def test_python_unknown_preset_is_a_parameter_error_listing_auto():
+    with pytest.raises(ParameterError, match=r"preset='corse'.*auto"):
+        fem_slip.solve(State(lam=0.1), "corse")
+    with pytest.raises(ParameterError, match="kappa > 0"):
+        fem_slip.solve(State(lam=0.1, kappa=2e-4), "xfine")
+
+
+# -- 10: file problems in one line ------------------------------------------------------------
+def test_file_problems_are_one_line(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    _one_line_refusal(_cli("solve", "--lam", "0.1", "--out", str(afile)), "--out", "is a file")
+    env = {**os.environ, "FEM_SLIP_CACHE": str(afile)}
+    for argv in (["cache", "info"], ["solve", "--lam", "0.1"]):
+        _one_line_refusal(_cli(*argv, env=env), "FEM_SLIP_CACHE", "is a file")
+    line = _one_line_refusal(_cli("sweep", "--batch", str(tmp_path / "none.txt"), "--out", str(tmp_path / "s")),
+                             "none.txt", "No such file")
+    assert "Errno" not in line
+
+
+def test_compare_bem_refuses_a_reference_it_cannot_use_before_solving(tmp_path):
+    one = tmp_path / "one.csv"
+    one.write_text("X,Y,P\n0,0,1\n")
+    base = ["compare-bem", "--lam", "0.1", "--kappa", "2.07e-4", "--preset", "coarse", "--bem-file"]
+    line = _one_line_refusal(_cli(*base, str(one)), "cannot be triangulated")
+    assert "QH6214" in line                           # Qhull's reason, in the same line
+    inner = tmp_path / "inner.csv"
+    x = np.linspace(-1, 1, 5)
+    XX, YY = np.meshgrid(x, x, indexing="ij")
+    np.savetxt(inner, np.column_stack([XX.ravel(), YY.ravel(), 0 * XX.ravel()]), delimiter=",",
+               header="X,Y,P", comments="")
+    _one_line_refusal(_cli(*base, str(inner)), "must cover the film domain")
+
+
+# -- 13: compare-bem explains itself -------------------------------------------------------------
+def test_compare_bem_labels_engines_writes_out_and_a_valid_table(tmp_path):
+    import re
+    out = tmp_path / "cmp"
+    out.mkdir()
+    (out / "comparison.json").write_text("{}")                  # an earlier run's
+    p = _cli("compare-bem", "--lam", "0.3", "--kappa", "2.07e-4", "--preset", "coarse", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    engines = [ln for ln in p.stdout.splitlines() if ln.startswith("engine")]
+    assert len(engines) == 2 and "FEM" in engines[0] and "BEM" in engines[1], p.stdout
+    table = [ln for ln in p.stdout.splitlines() if ln.startswith("|")]
+    assert len(table) == 10
+    for ln in table:
+        assert len(re.split(r"(?<!\\)\|", ln)) == 6, f"not 4 cells: {ln}"
+    doc = json.loads((out / "comparison.json").read_text())
+    assert [r["quantity"] for r in doc["rows"]][:4] == ["H_min", "F_D", "F_L", "Q"]
+    for engine in ("fem", "bem"):
+        d = json.loads((out / engine / "result.json").read_text())
+        assert d["converged"] and d["darcy"]["engine"] == engine
+    fem = json.loads((out / "fem" / "result.json").read_text())
+    assert doc["rows"][0]["fem"] == fem["H_min"]
+    assert (out / "previous" / "comparison.json").read_text() == "{}"
