@@ -97,8 +97,10 @@ def _parser():
 
     w = _sub(sub, "sweep", "walk λ from strong to weak flow (continuation), stop at sticking, fit",
              "fem-slip sweep --kappa 2.07e-3 --Cr 0 --lam-max 2 --lam-min 1e-2 --n 12 --preset coarse --out out/sw")
-    w.add_argument("--kappa", type=float, default=None, help="permeability κ̄, 0 <= kappa <= 1 (or use --batch)")
-    w.add_argument("--Cr", type=float, default=None, help="repulsion strength C_r, 0 <= Cr <= 1e4 (or use --batch)")
+    w.add_argument("--kappa", type=float, default=None, help="permeability κ̄, 0 <= kappa <= 1 (required, "
+                   "unless --batch: not with it)")
+    w.add_argument("--Cr", type=float, default=None, help="repulsion strength C_r, 0 <= Cr <= 1e4 (required, "
+                   "unless --batch: not with it)")
     w.add_argument("--batch", default=None,
                    help="file of 'kappa, Cr' lines: one sweep per pair (under MPI the pairs go over the ranks)")
     w.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r; 1e-3 <= Lr <= 10")
@@ -107,11 +109,15 @@ def _parser():
     w.add_argument("--lam-min", type=float, default=1e-4, help="last (weakest) λ of the sweep, > 0")
     w.add_argument("--n", type=int, default=20, help="number of λ values, log-spaced (>= 2)")
     _grid_args(w)
-    w.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine (κ̄ > 0)")
-    w.add_argument("--out", required=True, help="output directory (sweep.csv, sweep.json; resumable)")
-    w.add_argument("--figures", action="store_true", help="also write H_min(λ), F_D(λ) figures (PNG + CSV)")
+    w.add_argument("--darcy", choices=["fem", "bem"], default=None,
+                   help="pore-flow engine (default: fem); only for kappa > 0")
+    w.add_argument("--out", required=True, help="output directory (sweep.csv, sweep.json, state-<k>.npz; "
+                   "resumable); exit 3 when the sweep stops short of lam-min without sticking")
+    w.add_argument("--figures", action="store_true", help="also write H_min(λ), F_D(λ) figures (PNG + CSV; "
+                   "all pairs in one with --batch)")
     w.add_argument("--vtk", action="store_true",
-                   help="also write vtk/film-<k>.vtu for every converged state and sweep.pvd (ParaView time series)")
+                   help="also write vtk/film-<k>-lam=<λ>.vtu for every converged state and sweep.pvd (ParaView "
+                        "time series); serial or with --batch")
     w.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
 
     k = _sub(sub, "critical", "critical repulsion C_r*(κ̄): estimate by the published route, check by sweeps",
@@ -127,7 +133,8 @@ def _parser():
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
     k.add_argument("--accuracy", type=float, default=None,
                    help="0 < REL < 1: branch ends on refined films (stick-point --accuracy REL, half-space map) "
-                        "instead of the preset")
+                        "instead of the preset; slow: about bisections + 4 branch ends of ~2 min × "
+                        "sqrt(0.02/REL) each (11–16 min at 0.02), the estimate printed before the run")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
     k.add_argument("--out", required=True, help="output directory (critical.json and every sweep; resumable)")
@@ -145,15 +152,18 @@ def _parser():
     t.add_argument("--levels", default=None,
                    help="resolution levels, coarsest first (film presets, each with its cap preset); the "
                         "error estimate of λ_s is the difference of the last two (default: coarse,default); "
-                        "with --accuracy: stop once two successive levels agree to it")
+                        "with --accuracy (then at least two levels): stop once two successive levels agree to it")
     t.add_argument("--accuracy", type=float, default=None,
                    help="0 < REL < 1: without --levels, quadtree films refined on the approach to sticking "
                         "(pore flow by the half-space map) until the estimated error of λ_s is <= REL·λ_s; "
                         "stick.json says whether it was reached")
-    t.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine")
-    t.add_argument("--degree", type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure")
+    t.add_argument("--darcy", choices=["fem", "bem"], default=None,
+                   help="pore-flow engine on the preset levels (default: fem); not with --accuracy alone")
+    t.add_argument("--degree", type=int, choices=[1, 2], default=None,
+                   help="fem: Lagrange degree of the pore pressure (default: 1); not with --darcy bem")
     t.add_argument("--out", required=True, help="output directory (stick.json, branch.csv, stick.png); refused "
-                   "before any work if it cannot be written")
+                   "before any work if it cannot be written; exit 3 when the branch cannot be traced or "
+                   "--accuracy is not reached")
 
     h = _sub(sub, "cache", "show or empty the on-disk cache (gmsh cap meshes, pore-flow maps)",
              "fem-slip cache info")
@@ -342,79 +352,255 @@ def _compare(args) -> int:
 def _sweep(args) -> int:
     from .workflows import sweep as sw
     logging.getLogger().setLevel(logging.WARNING)
+    if args.batch is not None and (args.kappa is not None or args.Cr is not None):
+        given = " and ".join(o for o, v in (("--kappa", args.kappa), ("--Cr", args.Cr)) if v is not None)
+        raise ValueError(f"{given} cannot be combined with --batch: the (kappa, Cr) pairs come from the batch file")
     if args.batch is None and (args.kappa is None or args.Cr is None):
         raise ValueError("sweep needs --kappa and --Cr (or --batch FILE)")
+    _nonempty_out(args.out)
+    comm = sw._comm()
+    if args.vtk and args.batch is None and comm is not None and comm.size > 1:
+        raise ValueError("--vtk writes the states of one sweep in order, on one rank: not under mpirun with "
+                         f"{comm.size} ranks (run it serially, or with --batch)")
+    if args.darcy is not None and args.kappa == 0:
+        raise ValueError("--darcy needs --kappa > 0: an impermeable particle has no pore flow")
     kappa = 0.0 if args.kappa is None else args.kappa
     Cr = 0.0 if args.Cr is None else args.Cr
     spec = sw.SweepSpec(kappa=kappa, Cr=Cr, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
-                        lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy, tol=args.tol)
-    if args.batch:
-        docs = sw.run_batch(sw.read_pairs(args.batch), spec, args.out, progress=not args.no_progress)
-        if docs is not None:
-            print(f"batch    {len(docs)} sweeps → {Path(args.out) / 'batch.csv'}")
+                        lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy or "fem",
+                        tol=args.tol)
+    pairs = sw.read_pairs(args.batch) if args.batch else None
+    _writable(args.out)
+    out = Path(args.out)
+    if pairs is not None:
+        docs = sw.run_batch(pairs, spec, out, progress=not args.no_progress, vtk=args.vtk)
+        if docs is None:                # an MPI rank other than 0
+            return EXIT_OK
+        dirs = [out / sw.pair_dir(k, c) for k, c in pairs]
+        for d, doc in zip(dirs, docs):
+            print(_sweep_summary(doc, d))
+        written = [out / "batch.csv"] + [f for d, doc in zip(dirs, docs) for f in _sweep_files(d, doc)]
+        if args.figures:
+            from .workflows.figures import sweep_figures
+            written += sweep_figures(docs, out)
+        print(f"batch    {len(docs)} sweeps → {out / 'batch.csv'}")
+        print("wrote    " + ", ".join(str(w) for w in written))
+        failed = [(pair, doc) for pair, doc in zip(pairs, docs) if doc["status"] not in _SWEEP_ANSWERS]
+        if failed:
+            print("fem-slip: " + "; ".join(f"kappa={k:g} Cr={c:g}: {_sweep_failure(doc)}" for (k, c), doc in failed),
+                  file=sys.stderr)
+            return EXIT_NOT_CONVERGED
         return EXIT_OK
     if args.vtk:
-        doc = sw.run_sweep(spec, args.out, progress=not args.no_progress, vtk=True)
+        doc = sw.run_sweep(spec, out, progress=not args.no_progress, vtk=True)
     else:
-        doc = sw.run_distributed(spec, args.out, progress=not args.no_progress)
+        doc = sw.run_distributed(spec, out, progress=not args.no_progress)
     if doc is None:                     # an MPI rank other than 0
         return EXIT_OK
     print(_sweep_summary(doc))
+    written = _sweep_files(out, doc)
     if args.figures:
         from .workflows.figures import sweep_figures
-        print("wrote    " + ", ".join(str(p) for p in sweep_figures([doc], Path(args.out))))
+        written += sweep_figures([doc], out)
+    print("wrote    " + ", ".join(str(w) for w in written))
+    if doc["status"] not in _SWEEP_ANSWERS:
+        print(f"fem-slip: {_sweep_failure(doc)}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     return EXIT_OK
 
 
-def _sweep_summary(doc) -> str:
+# how a sweep may end with an answer: down to lam-min, or at the sticking point
+_SWEEP_ANSWERS = ("complete", "stick", "fold")
+
+
+def _sweep_failure(doc) -> str:
+    """One line: why a sweep stopped short of lam-min without sticking, and what to do."""
+    failed = next((r for r in reversed(doc["rows"]) if r["status"] != "converged"), None)
+    at = "" if failed is None else f" at lam={_num(failed['lam'])}"
+    last = doc.get("lam_last_converged")
+    return (f"sweep not completed: {doc['status']}{at}"
+            + ("" if last is None else f", last converged lam={_num(last)}")
+            + _STATUS_HINTS.get(doc["status"], "") + "; the rows so far are in sweep.csv")
+
+
+def _sweep_files(out, doc) -> list:
+    """What the sweep wrote into `out`."""
+    files = [out / "sweep.csv", out / "sweep.json"]
+    if doc.get("start"):
+        files.append(out / doc["start"])
+    if doc.get("segments"):
+        files += [out / f"segment{i}" for i in range(doc["segments"])]
+    if doc.get("vtk"):
+        v = doc["vtk"]
+        files += [out / v[0][2]] if len(v) == 1 else [out / "vtk" / f"film-*.vtu ({len(v)} files)"]
+        files += [out / "vtk" / "units.json", out / "sweep.pvd"]
+    return files
+
+
+def _sweep_summary(doc, where=None) -> str:
     a = doc["args"]
     conv = [r for r in doc["rows"] if r["status"] == "converged"]
+    last = doc["lam_last_converged"]
     lines = [f"sweep    kappa={a['kappa']:g} Cr={a['Cr']:g} λ {a['lam_max']:g} → {a['lam_min']:g} "
-             f"({a['n']} values, preset {a['preset']}): {doc['status']}, {len(conv)} converged states",
-             f"         last converged λ={doc['lam_last_converged']}"]
+             f"({a['n']} values, preset {a['preset']}): {doc['status']}, {len(conv)} converged states"
+             + ("" if where is None else f" ({where})"),
+             f"         last converged λ={'none' if last is None else _num(last)}"]
+    end = doc.get("branch_end")
+    if end is not None:
+        lines.append("sticking " + _branch_end_line(end))
     for name, fit in doc["fits"].items():
-        ps = ", ".join(f"{k}={v:.5g} ± {fit['errors'][k]:.1e}" for k, v in fit["params"].items())
-        lines.append(f"fit      {name}: {ps}  ({fit['n_points']} points)")
+        label = {"sticking": "sticking (square-root fit)"}.get(name, name)
+        if fit.get("undetermined"):
+            lines.append(f"fit      {label}: undetermined ({fit['undetermined']})")
+            continue
+        ps = ", ".join(f"{k}={_pm(v, fit['errors'][k])}" for k, v in fit["params"].items())
+        lo, hi = fit["lam_range"]
+        lines.append(f"fit      {label}: {ps}  ({fit['n_points']} points, λ {_num(lo, 4)} … {_num(hi, 4)})")
     return "\n".join(lines)
+
+
+def _branch_end_line(end) -> str:
+    """The sweep's sticking point: how its branch ends, in one line."""
+    if end["lambda_s"] is None:
+        why = (f"the branch from λ={_num(end['traced_from'])} reaches lam-min with an open gap"
+               if end["status"] == "slips" else end.get("message") or "the branch could not be traced")
+        head = "" if end["status"] == "undetermined" else f"{end['status']}: "
+        return f"{head}lambda_s undetermined ({why})"
+    where = "contact (the gap closes)" if end["status"] == "contact" else \
+        f"fold (turning point) at H_min={_num(end['H_at_lambda_s'], 4)}"
+    beta = ("beta n/a (fewer than 3 states within 10 % of lambda_s)" if end.get("beta") is None else
+            f"beta = {_pm(end['beta'], end['beta_error'])} ({end['beta_points']} states)")
+    return (f"{where}: lambda_s = {_num(end['lambda_s'])} (branch end, pseudo-arclength from "
+            f"λ={_num(end['traced_from'])}), {beta}")
+
+
+def _num(v, digits=6) -> str:
+    """A float for people: `digits` significant digits."""
+    return f"{v:.{digits}g}"
+
+
+def _pm(v, e) -> str:
+    """value ± error, the error to two significant digits and the value to the
+    same decimal place; six significant digits where there is no error."""
+    import math
+    if v is None:
+        return "n/a"
+    if e is None or not math.isfinite(e) or e <= 0 or not math.isfinite(v):
+        return _num(v)
+    if e < 1e-6 * abs(v):                               # below print precision
+        return f"{v:.7g} ± {e:.1e}"
+    place = math.floor(math.log10(e)) - 1               # the error's second digit
+    mag = math.floor(math.log10(abs(v))) if v != 0 else place
+    if -4 <= mag < 6 and place < 6:
+        dec = max(0, -place)
+        return f"{round(v, -place):.{dec}f} ± {round(e, -place):.{dec}f}"
+    sig = max(mag - place + 1, 1)
+    return f"{v:.{sig - 1}e} ± {e:.1e}"
+
+
+def _nonempty_out(out):
+    if out is not None and not str(out).strip():
+        raise ValueError("--out '' is empty; valid: a directory path")
 
 
 def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
     logging.getLogger().setLevel(logging.WARNING)
+    _nonempty_out(args.out)
     spec = CriticalSpec.of(args.kappa, bisections=args.bisections, check_sweeps=not args.no_check_sweeps,
                            accuracy=args.accuracy, Lr=args.Lr, R_over_h0=args.R_over_h0,
                            lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, preset=args.preset,
                            darcy=args.darcy)
+    _writable(args.out)
+    if args.accuracy is not None:
+        print(f"note     {_critical_cost(args.accuracy, args.bisections)}", file=sys.stderr)
     r = critical_repulsion(spec, args.out)
     b, w = r["branches"], r["sweeps"]
     sw = "" if w is None else f", sweeps [{w['Cr_stick']:.4g}, {w['Cr_slip']:.4g}]"
     lam0 = "" if b.get("Cr_star_lambda0") is None else f", contact curve at λ → 0: {b['Cr_star_lambda0']:.4g}"
-    print(f"critical C_r* = {b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} (branch ends{lam0}){sw}, "
+    print(f"critical C_r* = {_pm(b['Cr_star'], b['Cr_star_error'])} (branch ends{lam0}){sw}, "
           f"published route {r['estimate']['Cr_star']:.4g}")
-    print(f"wrote    {Path(args.out) / 'critical.json'}")
+    out = Path(args.out)
+    subdirs = sorted(p.name for p in out.iterdir() if p.is_dir() and p.name.split("_Cr=")[0] in
+                     ("plateau", "neutral", "check", "branch"))
+    print(f"wrote    {out / 'critical.json'}" + (f" and the runs behind it in {out}/: {', '.join(subdirs)}"
+                                                  if subdirs else ""))
     return EXIT_OK
+
+
+# measured (docs/workflows.md, critical branches): 11–16 min at --accuracy 0.02 with
+# 6–8 refined branch ends; one branch end's time grows roughly as 1/sqrt(REL)
+# (stick-point: ~2 min at 0.02, 1–5 min at 0.005, 5 min at 0.00125)
+_BRANCH_END_S = 120.0
+
+
+def _critical_cost(accuracy, bisections) -> str:
+    """The up-front estimate of `critical --accuracy REL`'s run time."""
+    ends = bisections + 4
+    minutes = ends * _BRANCH_END_S * (0.02 / accuracy) ** 0.5 / 60
+    return (f"--accuracy {accuracy:g}: about {ends} refined branch ends (stick-point --accuracy {accuracy:g} "
+            f"each), estimated {minutes:.0f} min on two cores (measured 11–16 min at 0.02; each branch end "
+            f"takes about 2 min × sqrt(0.02/REL)); rerun with the same --out to resume")
 
 
 def _stick_point(args) -> int:
     from .workflows.sticking import StickSpec, stick_point
     logging.getLogger().setLevel(logging.WARNING)
     adaptive = args.accuracy is not None and args.levels is None
-    levels = args.levels or "coarse,default"
+    levels = tuple(x for x in (args.levels or "coarse,default").split(",") if x)
+    _stick_point_refusals(args, adaptive, levels)
+    _nonempty_out(args.out)
     spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
-                     lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy, degree=args.degree,
-                     levels=tuple(x for x in levels.split(",") if x), accuracy=args.accuracy,
+                     lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy or "fem",
+                     degree=args.degree or 1, levels=levels, accuracy=args.accuracy,
                      mesh="adaptive" if adaptive else "presets")
     _writable(args.out)
     doc = stick_point(spec, args.out)
-    err = "" if doc["lambda_s_error"] is None else f" ± {doc['lambda_s_error']:.2g}"
-    lam_s = "–" if doc["lambda_s"] is None else f"{doc['lambda_s']:.6g}{err}"
-    print(f"stick    {doc['status']}: lambda_s = {lam_s}, H_min there = {doc['H_at_lambda_s']}, "
-          f"beta = {doc['beta']}" + (f" ({doc['message']})" if doc.get("message") else ""))
+    print("stick    " + _stick_line(doc))
+    not_reached = doc.get("accuracy_requested") is not None and doc.get("accuracy_reached") is False
     if doc.get("accuracy_requested") is not None:
-        print(f"accuracy {doc['accuracy_requested']:g} {'reached' if doc['accuracy_reached'] else 'NOT reached'} "
+        print(f"accuracy {doc['accuracy_requested']:g} {'NOT reached' if not_reached else 'reached'} "
               f"after {len(doc['levels'])} levels")
-    print(f"wrote    {Path(args.out) / 'stick.json'}")
-    return EXIT_NOT_CONVERGED if doc["status"] == "solver_failed" else EXIT_OK
+    print(f"wrote    {', '.join(str(Path(args.out) / f) for f in ('stick.json', 'branch.csv', 'stick.png') if (Path(args.out) / f).exists())}")
+    if doc["status"] == "solver_failed":
+        print(f"fem-slip: the branch could not be traced ({doc.get('message') or 'solver_failed'}); "
+              "stick.json records the levels", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    if not_reached:
+        err = doc.get("lambda_s_error")
+        est = "" if err is None or not doc.get("lambda_s") else f" (estimated error {err / doc['lambda_s']:.2g})"
+        print(f"fem-slip: --accuracy {doc['accuracy_requested']:g} not reached after {len(doc['levels'])} "
+              f"levels{est}; stick.json holds the last level's answer", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK
+
+
+def _stick_point_refusals(args, adaptive, levels):
+    """Options stick-point would not use: refused before any work."""
+    if args.accuracy is not None and not adaptive and len(levels) < 2:
+        raise ValueError(f"--accuracy needs two or more --levels (it stops once two successive levels agree "
+                         f"to REL); got --levels {args.levels}")
+    if adaptive:
+        for opt, v in (("--darcy", args.darcy), ("--degree", args.degree)):
+            if v is not None:
+                raise ValueError(f"{opt} cannot be combined with --accuracy without --levels: the refined films "
+                                 "use the half-space pore-flow map")
+    if args.degree is not None and args.darcy == "bem":
+        raise ValueError("--degree is the FEM pore pressure's degree: not with --darcy bem")
+
+
+def _stick_line(doc) -> str:
+    """How the branch ends, in one line, without a None."""
+    if doc["lambda_s"] is None:
+        why = doc.get("message") or ("the branch reaches lam-min with an open gap" if doc["status"] == "slips"
+                                     else "no branch end found")
+        return f"{doc['status']}: no sticking point ({why})"
+    lam_s = _pm(doc["lambda_s"], doc["lambda_s_error"])
+    h = "0 (contact)" if doc["status"] == "contact" else _num(doc["H_at_lambda_s"], 4)
+    beta = ("n/a (fewer than 3 branch points within 10 % of lambda_s)" if doc["beta"] is None else
+            _pm(doc["beta"], doc["beta_error"]))
+    msg = f" ({doc['message']})" if doc.get("message") else ""
+    return f"{doc['status']}: lambda_s = {lam_s}, H_min there = {h}, beta = {beta}{msg}"
 
 
 def _cache(args) -> int:

@@ -103,16 +103,15 @@ def test_coupled_branch_rounds_a_fold_at_a_finite_gap():
 def test_accuracy_stops_refining_once_two_levels_agree():
     """λ_s on coarse and default (BEM map) differ by a few per cent: a loose
     request is met after these two levels, a tight one is not met on the
-    levels given — and says so; a single level cannot be checked."""
+    levels given — and says so; a single level cannot be checked, so it is refused."""
     kw = dict(kappa=2.07e-3, darcy="bem", levels=("coarse", "default"))
     loose = stick_point(StickSpec(**kw, accuracy=0.5), None, log=lambda *a: None)
     err = loose["lambda_s_error"] / loose["lambda_s"]
     assert loose["accuracy_reached"] is True and len(loose["levels"]) == 2 and 1e-4 < err < 0.5, err
     tight = stick_point(StickSpec(**kw, accuracy=err / 2), None, log=lambda *a: None)
     assert tight["accuracy_reached"] is False and tight["lambda_s"] == pytest.approx(loose["lambda_s"], rel=1e-9)
-    one = stick_point(StickSpec(kappa=2.07e-3, darcy="bem", levels=("coarse",), accuracy=1e-3), None,
-                      log=lambda *a: None)
-    assert one["accuracy_reached"] is None and one["accuracy_requested"] == 1e-3
+    with pytest.raises(fem_slip.ParameterError, match="levels"):     # one level cannot meet an accuracy
+        StickSpec(kappa=2.07e-3, darcy="bem", levels=("coarse",), accuracy=1e-3)
 
 
 def test_adaptive_stick_point_refines_until_lambda_s_is_estimated():

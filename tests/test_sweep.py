@@ -2,6 +2,7 @@
 bad sweep arguments."""
 import csv
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -57,6 +58,35 @@ def test_fits_reject_too_few_points():
         fits.plateau([0.1, 0.01], [0.2, 0.15])
 
 
+def test_a_fit_needs_more_points_than_parameters_inside_its_range():
+    """An exactly determined fit has no scatter, hence no error bar (it used
+    to print ± 1e-16), and points outside a fit's range are not borrowed (a
+    strong-flow exponent from λ = 0.01 and 1e-3 used to print a = 9.94)."""
+    with pytest.raises(fits.Undetermined, match="got 0") as e:
+        fits.strong_flow_exponent([0.01, 1e-3], [0.02, 0.01])
+    rec = e.value.record
+    assert rec["undetermined"] and rec["params"] == {"a": None, "C": None} and rec["errors"]["a"] is None
+    with pytest.raises(fits.Undetermined, match="got 2"):
+        fits.strong_flow_exponent([2.0, 0.5, 0.1], [0.7, 0.35, 0.15])     # two points in range: exact
+    lam = np.geomspace(0.5, 1e-3, 4)[:3]                                     # three points, three parameters
+    with pytest.raises(fits.Undetermined, match="at least 4"):
+        fits.plateau(lam, 0.1 * lam + 0.2 * np.sqrt(lam) + 0.15)
+    with pytest.raises(fits.Undetermined, match="at least 4"):
+        fits.sticking_power([0.3, 0.25, 0.21], [0.2, 0.1, 0.02])
+    # one point more than parameters: a value with the scatter's error bar
+    lam = np.array([2.0, 1.0, 0.5])
+    f = fits.strong_flow_exponent(lam, 0.5 * lam**0.5 * np.array([1.0, 1.01, 0.99]))
+    assert f.to_dict()["undetermined"] is None and 1e-4 < f.errors["a"] < 0.1, f
+
+
+def test_a_square_root_fit_above_a_converged_state_is_undetermined():
+    """H_min closing linearly: the √ fit through the lowest four states put λ_s
+    above the lowest of them (0.2146 for a state converged at 0.2077)."""
+    lam = np.array([0.42, 0.33, 0.26, 0.2077])
+    with pytest.raises(fits.Undetermined, match="not a square root"):
+        fits.sticking_point(lam, 2.0 * (lam - 0.2077 + 2e-4))
+
+
 # -- sweeps through the command line --------------------------------------------------
 SWEEP = ["sweep", "--kappa", "2.07e-3", "--Cr", "0", "--lam-max", "1", "--lam-min", "0.05",
          "--n", "6", "--preset", "coarse", "--darcy", "bem", "--no-progress"]
@@ -73,11 +103,19 @@ def _rows(path):
 
 
 @pytest.fixture(scope="module")
-def serial_sweep(tmp_path_factory):
+def serial_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("serial")
     p = _cli(*SWEEP, "--out", str(out))
     assert p.returncode == 0, p.stderr
-    return out
+    return out, p
+
+
+@pytest.fixture(scope="module")
+def serial_sweep(serial_run):
+    return serial_run[0]
+
+
+LONG_FLOAT = re.compile(r"\d\.\d{8,}")       # a number printed at full precision
 
 
 def test_sweep_writes_rows_and_stops_at_sticking(serial_sweep):
@@ -90,11 +128,87 @@ def test_sweep_writes_rows_and_stops_at_sticking(serial_sweep):
     lam = [float(r["lam"]) for r in rows]
     assert lam == sorted(lam, reverse=True), "rows walk from strong to weak flow"
     doc = json.loads((serial_sweep / "sweep.json").read_text())
-    fit = doc["fits"]["sticking"]["params"]
+    end = doc["branch_end"]
     last = doc["lam_last_converged"]
-    # converged states right up to the sticking point (within 1 % of the fitted λ_s)
-    assert abs(last - fit["lambda_s"]) < 0.03 * fit["lambda_s"], (last, fit)
+    # converged states right up to the sticking point: the branch end, within 1 %
+    # below the last converged λ (as stick-point finds it on this grid: 0.160328)
+    assert end["status"] == "contact" and last - 0.01 * last < end["lambda_s"] < last, (last, end)
+    assert end["lambda_s"] == pytest.approx(0.160328, rel=1e-4)
+    assert end["beta"] == pytest.approx(1.0, abs=0.05) and end["beta_points"] >= 3, end
     assert abs(doc["fits"]["sticking_power"]["params"]["lambda_s"] - last) < 0.01 * last
+
+
+def test_sweep_sticking_point_is_the_branch_end_never_above_a_converged_state(serial_run):
+    """The √ fit put λ_s above a converged state (0.2146 beside 0.2077) and the
+    figure drew it right of the last point: the sticking point is now the
+    branch end, the √ fit undetermined where the data contradict it, and the
+    figure marks the branch end."""
+    import json
+    from fem_slip.workflows.figures import sticking_mark
+    out, p = serial_run
+    doc = json.loads((out / "sweep.json").read_text())
+    conv = [r["lam"] for r in doc["rows"] if r["status"] == "converged"]
+    sq = doc["fits"]["sticking"]
+    assert sq["undetermined"] or sq["params"]["lambda_s"] < min(conv), sq
+    assert sq["undetermined"] is None or "square root" in sq["undetermined"]
+    assert sticking_mark(doc) == doc["branch_end"]["lambda_s"] < min(conv)
+    assert f"lambda_s = {doc['branch_end']['lambda_s']:.6g} (branch end" in p.stdout, p.stdout
+    assert "sticking (square-root fit): undetermined" in p.stdout or sq["undetermined"] is None
+    # numbers to their meaningful digits (no "λ=0.20767703593699455"), every file written named
+    assert not LONG_FLOAT.search(p.stdout), p.stdout
+    wrote = next(line for line in p.stdout.splitlines() if line.startswith("wrote"))
+    for f in ("sweep.csv", "sweep.json", doc["start"]):
+        assert str(out / f) in wrote, wrote
+
+
+def test_under_resolved_sweep_exits_3_with_the_hint_and_undetermined_fits(tmp_path):
+    """A neutral-wall sweep below the coarse grid's λ_res ends under_resolved:
+    exit 3 with solve's hint (it exited 0), the progress bar completed with
+    why it stopped (it stopped at "1/2"), and the strong-flow fit from two
+    points outside λ >= 0.25 undetermined in print, JSON (it printed
+    a=9.9413 ± 3.4e-14)."""
+    import json
+    out = tmp_path / "ur"
+    p = _cli("sweep", "--kappa", "0", "--Cr", "0", "--lam-max", "0.01", "--lam-min", "1e-3", "--n", "2",
+             "--preset", "coarse", "--out", str(out))
+    assert p.returncode == 3, p.stdout + p.stderr
+    assert "under_resolved" in p.stderr and "--preset auto" in p.stderr, p.stderr
+    bar = [line for line in p.stderr.splitlines() if line.startswith("[")]
+    assert bar[-1].startswith("[" + "#" * 24 + "] stopped after 2/2: under_resolved"), bar
+    assert "strong_flow: undetermined" in p.stdout and "± 3.4e-14" not in p.stdout, p.stdout
+    fit = json.loads((out / "sweep.json").read_text())["fits"]["strong_flow"]
+    assert fit["undetermined"] and fit["params"]["a"] is None
+
+
+def test_batch_rows_stay_below_lam_max_and_undetermined_fits_say_so(tmp_path):
+    """A sticking particle whose first λ already fails: the continuation's last
+    converged state above --lam-max (λ = 0.16 for --lam-max 0.1) is no row;
+    batch.csv writes "undetermined" where it wrote exactly determined fits;
+    --kappa/--Cr beside --batch are refused (they were ignored)."""
+    batch = tmp_path / "pairs.txt"
+    batch.write_text("0 1\n2.07e-3 0\n")
+    args = ["sweep", "--batch", str(batch), "--lam-max", "0.1", "--lam-min", "0.01", "--n", "3",
+            "--preset", "coarse", "--darcy", "bem", "--no-progress", "--out", str(tmp_path / "b")]
+    p = _cli(*args)
+    assert p.returncode == 0, p.stderr
+    for d in ("kappa=0_Cr=1", "kappa=0.00207_Cr=0"):
+        assert all(float(r["lam"]) <= 0.1 for r in _rows(tmp_path / "b" / d / "sweep.csv")), d
+    with open(tmp_path / "b" / "batch.csv") as f:
+        rows = {r["Cr"]: r for r in csv.DictReader(f)}
+    assert rows["1"]["H_r"] == rows["1"]["a_strong_flow"] == "undetermined", rows     # 3 points, 3 parameters
+    assert rows["0"]["status"] == "stick" and rows["0"]["lambda_s"] == "undetermined", rows
+    for extra in (["--kappa", "0"], ["--Cr", "1"]):
+        q = _cli(*args, *extra)
+        assert q.returncode == 2 and extra[0] in q.stderr and "--batch" in q.stderr, q.stderr
+        assert len(q.stderr.strip().splitlines()) == 1
+    q = _cli("sweep", "--batch", str(tmp_path / "missing.txt"), "--out", str(tmp_path / "m"))
+    assert q.returncode == 2 and q.stderr.count("\n") == 1 and "missing.txt" in q.stderr, q.stderr
+
+
+def test_sweep_help_names_the_files_it_writes():
+    from fem_slip.cli import _parser
+    sub = _parser()._subparsers._group_actions[0].choices["sweep"]
+    assert "vtk/film-<k>-lam=<λ>.vtu" in sub.format_help().replace("\n", " ").replace("  ", "")
 
 
 def test_killed_sweep_resumes_to_the_same_csv(serial_sweep, tmp_path):

@@ -60,6 +60,9 @@ class StickSpec:
             raise ParameterError(f"accuracy={self.accuracy!r} is out of range; valid range: 0 < accuracy < 1")
         if self.mesh not in MESHES:
             raise ParameterError(f"mesh={self.mesh!r} is unknown; valid: {', '.join(MESHES)}")
+        if self.mesh == "presets" and self.accuracy is not None and len(self.levels) < 2:
+            raise ParameterError(f"accuracy={self.accuracy!r} needs two or more levels= (it stops once two "
+                                 f"successive levels agree to it); got levels={self.levels!r}")
         if self.mesh == "adaptive" and self.accuracy is None:
             raise ParameterError("mesh='adaptive' needs accuracy= (0 < accuracy < 1): it refines until λ_s "
                                  "is estimated to that relative error")

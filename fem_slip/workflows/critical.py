@@ -88,7 +88,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     for Cr in ladder:
         doc = run_sweep(replace(base, kappa=0.0, Cr=Cr, lam_max=0.1, n=6), out / f"plateau_Cr={Cr:g}", progress)
         fit = doc["fits"].get("plateau")
-        if doc["status"] == "complete" and fit is not None:
+        if doc["status"] == "complete" and fit is not None and not fit.get("undetermined"):
             plateaus.append((Cr, fit["params"]["H_r"], fit["errors"]["H_r"]))
             log(f"plateau  C_r={Cr:<5g} H_r={fit['params']['H_r']:.5f} ± {fit['errors']['H_r']:.1e}")
     if len(plateaus) < 2:
@@ -97,7 +97,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     beta, alpha = np.polyfit(np.log(C), Hr, 1)
 
     # 1b. closest gap before sticking at a neutral wall
-    neutral = run_sweep(base, out / "neutral_Cr=0", progress)
+    neutral = run_sweep(base, out / "neutral_Cr=0", progress, trace_end=False)   # the branch ends come in 2.
     rows = [r for r in converged_rows(neutral) if r["lam"] in set(base.lams())]
     if neutral["status"] == "complete" or not rows:
         raise RuntimeError(f"the permeable particle (kappa={kappa:g}) did not stick at C_r = 0 down to "
@@ -108,8 +108,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
                                       left=np.nan, right=np.nan)))
     if not np.isfinite(estimate):
         estimate = float(np.exp((H_close - alpha) / beta))     # outside the ladder: the log fit
-    log(f"neutral  sticks near λ={neutral['lam_last_converged']:.4g} "
-        f"(fit λ_s={neutral['fits'].get('sticking', {}).get('params', {}).get('lambda_s', float('nan')):.4g}); "
+    log(f"neutral  sticks near λ={neutral['lam_last_converged']:.4g} (last converged); "
         f"closest grid gap H_close={H_close:.5f}")
     log(f"estimate C_r* = {estimate:.4g}  (H_r(C_r) = {alpha:.4f} + {beta:.4f} ln C_r)")
 
@@ -142,7 +141,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     sweeps = {}
 
     def slips(Cr):
-        doc = run_sweep(replace(base, Cr=float(Cr)), out / f"check_Cr={Cr:.6g}", progress)
+        doc = run_sweep(replace(base, Cr=float(Cr)), out / f"check_Cr={Cr:.6g}", progress, trace_end=False)
         sweeps[f"{Cr:.6g}"] = {"status": doc["status"], "lam_last_converged": doc["lam_last_converged"]}
         ok = doc["status"] == "complete"
         log(f"check    C_r={Cr:<8.4g} {'slips' if ok else 'sticks (' + doc['status'] + ')'} "

@@ -97,8 +97,17 @@ def _label(a):
     return f"κ̄={a['kappa']:g}, C_r={a['Cr']:g}"
 
 
+def sticking_mark(doc):
+    """The λ_s a sweep's figure marks: its branch end (None without one),
+    which no converged state of the sweep lies below."""
+    end = doc.get("branch_end") or {}
+    return end.get("lambda_s")
+
+
 def sweep_figures(docs, out_dir, stem="sweep") -> list[Path]:
-    """H_min(λ) and F_D(λ) of several sweeps (sweep.json documents)."""
+    """H_min(λ) and F_D(λ) of several sweeps (sweep.json documents): the
+    fits that are determined, the branch end λ_s of a sweep that sticks
+    (dashed)."""
     plt = _plt()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -115,13 +124,15 @@ def sweep_figures(docs, out_dir, stem="sweep") -> list[Path]:
         lam_all += list(lam)
         line, = a1.loglog(lam, h, "o-", ms=3, label=_label(doc["args"]))
         a2.loglog(lam, fd, "o-", ms=3, color=line.get_color(), label=_label(doc["args"]))
-        f = doc["fits"]
+        f = {k: v for k, v in doc["fits"].items() if not v.get("undetermined")}
         ll = np.geomspace(lam.min(), lam.max(), 100)
         if "sticking" in f:
             p = f["sticking"]["params"]
             x = ll[ll > p["lambda_s"]]
             a1.loglog(x, p["A"] * np.sqrt(x - p["lambda_s"]), ":", color=line.get_color(), lw=1)
-            a1.axvline(p["lambda_s"], color=line.get_color(), lw=0.5, ls="--")
+        lam_s = sticking_mark(doc)
+        if lam_s is not None:
+            a1.axvline(lam_s, color=line.get_color(), lw=0.5, ls="--")
         if "plateau" in f:
             p = f["plateau"]["params"]
             a1.loglog(ll, p["a"] * ll + p["b"] * np.sqrt(ll) + p["H_r"], ":", color=line.get_color(), lw=1)

@@ -7,7 +7,11 @@
 
 Each fit is linear least squares in suitable variables and returns its
 parameters with one-standard-error uncertainties from the fit covariance
-(scaled by the residual variance), plus the points it used.
+(scaled by the residual variance), plus the points it used. A fit needs more
+points inside its range than it has parameters — the scatter about the fit is
+its error bar, and an exactly determined fit has none — and a sticking point
+no converged state contradicts; otherwise it raises ``Undetermined``, whose
+``record`` is the fit's dictionary with every value None and the reason.
 """
 from __future__ import annotations
 
@@ -25,33 +29,48 @@ class Fit:
     lam_range: tuple
 
     def to_dict(self):
-        return asdict(self)
+        return {**asdict(self), "undetermined": None}
+
+
+class Undetermined(ValueError):
+    """A fit its data cannot support: too few points inside its range, or a
+    value the data contradict. ``record``: the fit's dictionary with the
+    reason under "undetermined" and every parameter and error None."""
+
+    def __init__(self, name, params, reason, n_points=0):
+        super().__init__(f"{name} fit undetermined: {reason}")
+        self.record = {"name": name, "params": dict.fromkeys(params), "errors": dict.fromkeys(params),
+                       "n_points": int(n_points), "lam_range": None, "undetermined": reason}
 
 
 def _lstsq(A, y):
     """Coefficients and their standard errors of y ≈ A c."""
     c, *_ = np.linalg.lstsq(A, y, rcond=None)
-    dof = max(A.shape[0] - A.shape[1], 1)
+    dof = A.shape[0] - A.shape[1]          # > 0: the callers need more points than parameters
     s2 = float(np.sum((A @ c - y) ** 2)) / dof
     cov = s2 * np.linalg.pinv(A.T @ A)
     return c, np.sqrt(np.maximum(np.diag(cov), 0.0)), cov
 
 
-def _check(lam, h, k):
+def _check(lam, h, name, params, where="", n=None):
+    """The usable points; Undetermined unless more than len(params) of them
+    (``n``: the number inside the fit's range, when it has one)."""
     lam, h = np.asarray(lam, float), np.asarray(h, float)
     ok = np.isfinite(lam) & np.isfinite(h) & (lam > 0) & (h > 0)
     lam, h = lam[ok], h[ok]
-    if lam.size < k:
-        raise ValueError(f"a fit needs at least {k} converged points, got {lam.size}")
+    got = lam.size if n is None else n(lam)
+    need = len(params) + 1
+    if got < need:
+        raise Undetermined(name, params, f"needs at least {need} converged points{where} ({len(params)} "
+                                         f"parameters and their scatter), got {got}", got)
     return lam, h
 
 
 def strong_flow_exponent(lam, h_min, lam_from: float = 0.25) -> Fit:
-    """H_min ≈ C λ^a over the points with λ ≥ lam_from (at least the top three)."""
-    lam, h = _check(lam, h_min, 2)
+    """H_min ≈ C λ^a over the points with λ ≥ lam_from (at least three)."""
+    lam, h = _check(lam, h_min, "strong_flow", ("a", "C"), f" with λ >= {lam_from:g}",
+                    n=lambda x: int((x >= lam_from).sum()))
     use = lam >= lam_from
-    if use.sum() < 3:
-        use = lam >= np.sort(lam)[-min(3, lam.size)]
     A = np.vstack([np.log(lam[use]), np.ones(use.sum())]).T
     c, e, _ = _lstsq(A, np.log(h[use]))
     return Fit("strong_flow", {"a": float(c[0]), "C": float(np.exp(c[1]))},
@@ -62,15 +81,22 @@ def strong_flow_exponent(lam, h_min, lam_from: float = 0.25) -> Fit:
 def sticking_point(lam, h_min, n_last: int = 4) -> Fit:
     """H_min² ≈ A² (λ − λ_s) through the `n_last` lowest-λ converged points
     (the square-root law holds only close to sticking). λ_s = −c/a of the line
-    H² = a λ + c; its error by the delta method."""
-    lam, h = _check(lam, h_min, 2)
-    order = np.argsort(lam)[: max(2, n_last)]
+    H² = a λ + c; its error by the delta method. Undetermined where λ_s would
+    lie at or above the lowest of these λ (a converged state there: the data
+    do not follow the law)."""
+    params = ("lambda_s", "A")
+    lam, h = _check(lam, h_min, "sticking", params, " near sticking")
+    order = np.argsort(lam)[: max(3, n_last)]
     x, y = lam[order], h[order] ** 2
     A = np.vstack([x, np.ones_like(x)]).T
     (a, c), _, cov = _lstsq(A, y)
     if a <= 0:
-        raise ValueError("H_min does not decrease towards sticking: no sticking-point fit")
+        raise Undetermined("sticking", params, "H_min does not decrease towards sticking", x.size)
     lam_s = -c / a
+    if lam_s >= x.min():
+        raise Undetermined("sticking", params, f"the square-root law puts lambda_s = {lam_s:.4g} above the "
+                                               f"converged state at {x.min():.4g}: the approach is not a "
+                                               "square root", x.size)
     grad = np.array([c / a**2, -1.0 / a])           # ∂λ_s/∂(a, c)
     err = float(np.sqrt(max(grad @ cov @ grad, 0.0)))
     return Fit("sticking", {"lambda_s": float(lam_s), "A": float(np.sqrt(a))},
@@ -83,8 +109,9 @@ def sticking_power(lam, h_min, n_last: int = 4) -> Fit:
     lowest-λ points (nonlinear least squares, λ_s below the lowest λ): tells
     whether the data really follow the square-root law near sticking."""
     from scipy.optimize import curve_fit
-    lam, h = _check(lam, h_min, 3)
-    order = np.argsort(lam)[: max(3, n_last)]
+    params = ("lambda_s", "beta", "A")
+    lam, h = _check(lam, h_min, "sticking_power", params, " near sticking")
+    order = np.argsort(lam)[: max(4, n_last)]
     x, y = lam[order], h[order]
     lo = x.min()
     try:
@@ -93,19 +120,26 @@ def sticking_power(lam, h_min, n_last: int = 4) -> Fit:
         base = lo - 0.1 * np.ptp(x)
     p0 = [min(base, lo - 1e-6 * lo), 0.5, max(y.max(), 1e-12) / np.sqrt(max(x.max() - min(base, lo), 1e-12))]
     f = lambda l, ls, beta, A: A * np.clip(l - ls, 1e-300, None) ** beta
-    p, cov = curve_fit(f, x, y, p0=p0, bounds=([0.0, 0.05, 0.0], [lo * (1 - 1e-9), 3.0, np.inf]), maxfev=20000)
-    e = np.sqrt(np.maximum(np.diag(cov), 0.0)) if np.all(np.isfinite(cov)) else np.full(3, np.inf)
+    try:
+        p, cov = curve_fit(f, x, y, p0=p0, bounds=([0.0, 0.05, 0.0], [lo * (1 - 1e-9), 3.0, np.inf]),
+                           maxfev=20000)
+    except RuntimeError as e:                   # no convergence within maxfev
+        raise Undetermined("sticking_power", params, f"the fit did not converge ({e})", x.size) from None
+    if not np.all(np.isfinite(cov)):
+        raise Undetermined("sticking_power", params, "the fit's covariance is singular", x.size)
+    if p[0] >= lo * (1 - 1e-6):
+        raise Undetermined("sticking_power", params, "lambda_s ends on its bound, the lowest converged λ", x.size)
+    e = np.sqrt(np.maximum(np.diag(cov), 0.0))
     return Fit("sticking_power", {"lambda_s": float(p[0]), "beta": float(p[1]), "A": float(p[2])},
                {"lambda_s": float(e[0]), "beta": float(e[1]), "A": float(e[2])}, int(x.size),
                (float(x.min()), float(x.max())))
 
 
 def plateau(lam, h_min, lam_to: float = 0.5) -> Fit:
-    """H_min ≈ a λ + b λ^{1/2} + H_r over the points with λ ≤ lam_to."""
-    lam, h = _check(lam, h_min, 3)
+    """H_min ≈ a λ + b λ^{1/2} + H_r over the points with λ ≤ lam_to (at least four)."""
+    lam, h = _check(lam, h_min, "plateau", ("a", "b", "H_r"), f" with λ <= {lam_to:g}",
+                    n=lambda x: int((x <= lam_to).sum()))
     use = lam <= lam_to
-    if use.sum() < 3:
-        use = lam <= np.sort(lam)[min(2, lam.size - 1)]
     x = lam[use]
     A = np.vstack([x, np.sqrt(x), np.ones_like(x)]).T
     c, e, _ = _lstsq(A, h[use])

@@ -9,12 +9,19 @@ state does not converge the sweep stops: the row of that λ carries the status
 (``stick``, ``fold``, …); if the continuation got closer, rows for the last
 converged λ on the way (within ~0.1 % of where it stopped) and for REFINE
 states between it and the last swept λ are added, so the sticking fit has
-converged states right up to the sticking point.
+converged states right up to the sticking point. A sweep that stops at
+sticking (``stick``, ``fold``) then traces the branch on from its last
+converged state by pseudo-arclength (``branch_end.branch_record``, the
+machinery of ``stick-point``): where it ends — contact or fold, never above
+a converged λ — is the sweep's sticking point, ``branch_end`` in sweep.json.
+Only λ ≤ lam_max is ever a row: a start state the continuation had to reach
+from above lam_max is not one.
 
 Files in the output directory, all written atomically after every state:
 
 * ``sweep.csv``  — lam, H_min, F_D, F_L, Q, status, iterations, residual, wall_time_s
-* ``sweep.json`` — the arguments, the rows, the fits (``fits.py``), the progress
+* ``sweep.json`` — the arguments, the rows, the fits (``fits.py``; an
+  undetermined fit is kept with its reason), the branch end, the progress
 * ``state-<k>.npz`` — fields of the last converged state (the resume point)
 
 Resumable: rerun with the same arguments and the sweep continues from
@@ -43,6 +50,7 @@ from ..options import PoreFlowOptions, SolverOptions
 from ..params import State
 from ..storage import atomic_write
 from . import fits
+from .branch_end import StickSpec, approach_exponent, branch_record, stable_part
 
 REFINE = 3          # extra states between the last swept λ and the sticking point
 
@@ -106,10 +114,12 @@ class SweepSpec:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 
 
-def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False) -> dict:
+def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False, trace_end: bool = True) -> dict:
     """Run (or resume) one sweep into `out_dir`; returns the sweep.json content.
-    `vtk`: also write every converged state as vtk/film-<k>.vtu and the
-    collection sweep.pvd (timestep = the state's index, λ in the file name)."""
+    `vtk`: also write every converged state as vtk/film-<k>-lam=<λ>.vtu and
+    the collection sweep.pvd (timestep = the state's index, λ in the file
+    name). `trace_end`: a sweep that sticks traces its branch to its end
+    (``branch_end`` in sweep.json; ``critical`` traces its own)."""
     out = Path(out_dir)
     grid, solver, pore = spec.grid(), spec.solver(), spec.pore()
 
@@ -136,7 +146,9 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False
             doc["start"] = _save_start(out, res, k)
         else:
             last = res.last_converged
-            if last is not None and last.state.lam < (start.state.lam if start else np.inf):
+            # a row only below the last one (or, for the first λ, not above it: a
+            # continuation that started above lam_max is not part of the sweep)
+            if last is not None and last.state.lam < (start.state.lam if start else lam * (1 + 1e-12)):
                 # states right up to the sticking point: a few between the last
                 # swept λ and the last converged one (for the square-root fit)
                 if start is not None and res.report.status in ("stick", "fold"):
@@ -156,12 +168,52 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False
         doc["fits"] = sweep_fits(doc, spec)
         _write(out, doc)              # the commit point of state k
         _remove_stale_starts(out, doc.get("start"))
-    if progress:
-        sys.stderr.write("\n" if sys.stderr.isatty() else "")
     if doc["status"] is None and doc["finished"]:
         doc["status"] = "complete"
         _write(out, doc)
+    if trace_end and doc["status"] in ("stick", "fold") and "branch_end" not in doc:
+        last = _load_start(out, spec, doc) if doc.get("start") else None     # the last converged state
+        doc["branch_end"] = sweep_branch_end(spec, doc, last, grid, pore)
+        _write(out, doc)
+    if progress:
+        _progress_end(lams.size, doc)
     return doc
+
+
+def sweep_branch_end(spec: SweepSpec, doc: dict, start, grid, pore) -> dict:
+    """The branch through the sweep's last converged state (`start`) traced
+    down by pseudo-arclength to its end (``branch_end.branch_record``): status
+    (contact | fold | slips | solver_failed), lambda_s, H_at_lambda_s, β of
+    H_min − H_s ≈ A (λ − λ_s)^β from the converged rows and branch points
+    within 10 % of λ_s (None with fewer than three), and how it was found."""
+    if start is None:
+        return {"status": "undetermined", "lambda_s": None, "H_at_lambda_s": None, "beta": None,
+                "beta_error": None, "beta_points": 0,
+                "message": "no converged state at or below lam-max to trace the branch from: the particle "
+                           "sticks above lam-max" + ("" if doc.get("lam_critical") is None else
+                                                     f" (estimated at λ={doc['lam_critical']:.4g})")}
+    lam0 = float(start.state.lam)
+    st = StickSpec(kappa=spec.kappa, Cr=spec.Cr, Lr=spec.Lr, R_over_h0=spec.R_over_h0, lam_start=lam0,
+                   lam_min=spec.lam_min, darcy=spec.darcy, degree=spec.degree)
+    problem, precond = driver.branch_setup(grid, start.state, pore)
+    from ..solvers.arclength import CoupledBranch
+    prob = CoupledBranch(problem, start.state, precond)
+    z0 = problem.pack(np.asarray(start.P).ravel(), np.asarray(start.H).ravel())
+    rec = branch_record(prob, z0, np.log(lam0), st, ds=0.02, ds_max=0.1, window=False)
+    points = rec.pop("_points")
+    branch = rec.pop("branch")
+    out = {k: rec.get(k) for k in ("status", "lambda_s", "H_at_lambda_s", "lambda_fold2", "contact_beyond",
+                                   "trace_status", "message")}
+    beta = beta_err = None
+    n_beta = 0
+    if rec["lambda_s"] is not None:
+        stable = branch[:len(stable_part(points))]
+        lam = [r["lam"] for r in converged_rows(doc)] + [b["lam"] for b in stable]
+        gap = [r["H_min"] for r in converged_rows(doc)] + [b["H_min"] for b in stable]
+        beta, beta_err, n_beta = approach_exponent(lam, gap, rec["lambda_s"], rec["H_at_lambda_s"] or 0.0)
+    out.update(beta=beta, beta_error=beta_err, beta_points=n_beta, branch_points=len(branch),
+               traced_from=lam0, method="pseudo-arclength from the last converged state (as stick-point)")
+    return out
 
 
 def _add_vtk(out: Path, doc: dict, res):
@@ -194,7 +246,8 @@ def converged_rows(doc):
 
 
 def sweep_fits(doc, spec: SweepSpec) -> dict:
-    """The fits that apply to this sweep (each omitted if its data are insufficient)."""
+    """The fits that apply to this sweep; one its data cannot support is kept
+    as its ``fits.Undetermined`` record (values None, the reason)."""
     rows = converged_rows(doc)
     lam = np.array([r["lam"] for r in rows])
     h = np.array([r["H_min"] for r in rows])
@@ -209,8 +262,8 @@ def sweep_fits(doc, spec: SweepSpec) -> dict:
         if when:
             try:
                 out[name] = fn().to_dict()
-            except (ValueError, RuntimeError, np.linalg.LinAlgError):
-                pass
+            except fits.Undetermined as e:
+                out[name] = e.record
     return out
 
 
@@ -279,15 +332,35 @@ def _load_start(out: Path, spec: SweepSpec, doc):
         return _Start(spec.state(float(f["lam"])), f["P"], f["H"])
 
 
+_WIDTH = 24
+
+
 def _progress(on, k, n, lam, doc):
     if not on:
         return
     rows = converged_rows(doc)
     h = f"{rows[-1]['H_min']:.4g}" if rows else "–"
-    width = 24
-    done = int(width * k / n)
-    line = f"[{'#' * done}{'.' * (width - done)}] {k}/{n}  λ={lam:.3e}  last H_min={h}"
+    done = int(_WIDTH * k / n)
+    line = f"[{'#' * done}{'.' * (_WIDTH - done)}] {k}/{n}  λ={lam:.3e}  last H_min={h}"
     sys.stderr.write(("\r" + line) if sys.stderr.isatty() else line + "\n")
+    sys.stderr.flush()
+
+
+def _progress_end(n, doc):
+    """The bar's last line: full, with why the sweep ended (a sweep that
+    sticks leaves the λ values below its sticking point unsolved)."""
+    done = doc["next"]
+    if doc["status"] == "complete":
+        why = f"{n}/{n} done"
+    else:
+        failed = next((r for r in reversed(doc["rows"]) if r["status"] != "converged"), None)
+        last = doc.get("lam_last_converged")
+        why = (f"stopped after {done}/{n}: {doc['status']} at λ={failed['lam']:.3e}" if failed else
+               f"stopped after {done}/{n}: {doc['status']}")
+        why += "" if last is None else f", last converged λ={last:.4g}"
+        why += f"; the {n - done} weaker λ values are not reached" if done < n else ""
+    line = f"[{'#' * _WIDTH}] {why}"
+    sys.stderr.write(("\r\033[K" + line + "\n") if sys.stderr.isatty() else line + "\n")
     sys.stderr.flush()
 
 
@@ -321,6 +394,8 @@ def run_distributed(spec: SweepSpec, out_dir, progress=True) -> dict | None:
             doc["rows"].append(r)
             if r["status"] != "converged":
                 doc.update(status=r["status"], lam_critical=p["lam_critical"])
+                if "branch_end" in p:
+                    doc["branch_end"] = p["branch_end"]
                 break
         if doc["status"] != "complete":
             break
@@ -329,10 +404,12 @@ def run_distributed(spec: SweepSpec, out_dir, progress=True) -> dict | None:
     return doc
 
 
-def run_batch(pairs, base: SweepSpec, out_dir, progress=False) -> list | None:
+def run_batch(pairs, base: SweepSpec, out_dir, progress=False, vtk=False) -> list | None:
     """Whole sweeps of many (κ̄, C_r) pairs, pair i on rank i mod K, each into
     out_dir/kappa=<κ̄>_Cr=<C_r>/; rank 0 writes out_dir/batch.csv (one line per
-    pair: status, last converged λ, fitted λ_s / H_r / exponent)."""
+    pair: status, last converged λ, the branch end λ_s, the fitted H_r and
+    strong-flow exponent; "undetermined" where the sweep sticks without a
+    branch end or a fit that applies has too few points)."""
     comm = _comm()
     rank, size = (0, 1) if comm is None else (comm.rank, comm.size)
     out = Path(out_dir)
@@ -340,7 +417,7 @@ def run_batch(pairs, base: SweepSpec, out_dir, progress=False) -> list | None:
     for i, (kappa, Cr) in enumerate(pairs):
         if i % size == rank:
             spec = replace(base, kappa=float(kappa), Cr=float(Cr))
-            doc = run_sweep(spec, out / pair_dir(kappa, Cr), progress and rank == 0)
+            doc = run_sweep(spec, out / pair_dir(kappa, Cr), progress and rank == 0, vtk=vtk)
             mine.append((i, kappa, Cr, doc))
     alldocs = [mine] if comm is None else comm.gather(mine, root=0)
     if rank != 0:
@@ -350,14 +427,20 @@ def run_batch(pairs, base: SweepSpec, out_dir, progress=False) -> list | None:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["kappa", "Cr", "status", "lam_last_converged", "lambda_s", "H_r", "a_strong_flow"])
     for _, kappa, Cr, doc in rows:
-        f = doc["fits"]
-        w.writerow([f"{kappa:g}", f"{Cr:g}", doc["status"], doc.get("lam_last_converged"),
-                    f.get("sticking", {}).get("params", {}).get("lambda_s", ""),
-                    f.get("plateau", {}).get("params", {}).get("H_r", ""),
-                    f.get("strong_flow", {}).get("params", {}).get("a", "")])
+        f, end = doc["fits"], doc.get("branch_end")
+        lam_s = "" if end is None else ("undetermined" if end["lambda_s"] is None else end["lambda_s"])
+        w.writerow([f"{kappa:g}", f"{Cr:g}", doc["status"], doc.get("lam_last_converged"), lam_s,
+                    _fit_cell(f.get("plateau"), "H_r"), _fit_cell(f.get("strong_flow"), "a")])
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "batch.csv", buf.getvalue())
     return [d for *_, d in rows]
+
+
+def _fit_cell(fit, key):
+    """batch.csv cell of a fit parameter: empty where the fit does not apply."""
+    if fit is None:
+        return ""
+    return "undetermined" if fit.get("undetermined") else fit["params"][key]
 
 
 def pair_dir(kappa, Cr) -> str:
@@ -368,7 +451,11 @@ def read_pairs(path) -> list[tuple[float, float]]:
     """(κ̄, C_r) pairs from a batch file: one 'kappa, Cr' per line (commas or
     spaces; '#' comments and a 'kappa,Cr' header allowed)."""
     pairs = []
-    for lineno, line in enumerate(Path(path).read_text().splitlines(), 1):
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise ValueError(f"batch file {path} cannot be read ({e.strerror or e})") from None
+    for lineno, line in enumerate(text.splitlines(), 1):
         line = line.split("#")[0].replace(",", " ").split()
         if not line or line[0].lower() == "kappa":
             continue
