@@ -33,12 +33,15 @@ from fem_slip.io.compare import differences, markdown
 from fem_slip.io.reference import Reference
 from fem_slip.io.vtk import write_pore_vtu
 
-parser = argparse.ArgumentParser(description="FEM vs BEM pore flow for one state")
-parser.add_argument("--lam", type=float, default=0.1)
-parser.add_argument("--kappa", type=float, default=2.07e-4)
-parser.add_argument("--Cr", type=float, default=0.5)
-parser.add_argument("--preset", default="default")
-parser.add_argument("--out", default="out/cross_validate")
+parser = argparse.ArgumentParser(
+    description="One permeable state solved with the FEM and the built-in BEM pore flow: the table of their "
+                "relative differences, the fields.npz exchange format read back, VTK files and a P/V figure.",
+    formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+parser.add_argument("--lam", type=float, default=0.1, help="flow strength λ, 0 < lam <= 100")
+parser.add_argument("--kappa", type=float, default=2.07e-4, help="permeability κ̄ = κ/h0², 0 < kappa <= 1")
+parser.add_argument("--Cr", type=float, default=0.5, help="repulsion strength C_r, 0 <= Cr <= 1e4")
+parser.add_argument("--preset", default="default", help="film grid and cap mesh preset (coarse, default, fine)")
+parser.add_argument("--out", default="out/cross_validate", help="output directory (fem/, bem/, P_V_fem_bem.png)")
 args = parser.parse_args()
 logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)

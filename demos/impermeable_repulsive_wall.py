@@ -31,11 +31,14 @@ import numpy as np
 
 import fem_slip
 
-parser = argparse.ArgumentParser(description=__doc__)
-parser.add_argument("--lam", type=float, default=0.01, help="flow strength λ")
-parser.add_argument("--Cr", type=float, default=2.0, help="repulsion strength of the repulsive wall")
-parser.add_argument("--preset", default="default", help="film grid preset")
-parser.add_argument("--out", default="out/demo", help="output directory")
+parser = argparse.ArgumentParser(
+    description="An impermeable particle at one flow strength, near a neutral (C_r = 0) and a repulsive wall: "
+                "result files, VTK, pictures and the gap/pressure profiles along the sliding direction.",
+    formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+parser.add_argument("--lam", type=float, default=0.01, help="flow strength λ, 0 < lam <= 100")
+parser.add_argument("--Cr", type=float, default=2.0, help="repulsion strength of the repulsive wall, > 0")
+parser.add_argument("--preset", default="default", help="film grid preset (coarse, default, fine, auto, …)")
+parser.add_argument("--out", default="out/demo", help="output directory (neutral/, repulsive/, profiles.png)")
 args = parser.parse_args()
 logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)

@@ -40,11 +40,15 @@ from fem_slip.io.render import pore_picture
 from fem_slip.io.vtk import write_pore_vtu
 from fem_slip.workflows.sweep import SweepSpec, last_converged, run_sweep
 
-parser = argparse.ArgumentParser(description="permeable particle approaching sticking")
-parser.add_argument("--kappa", type=float, default=1.03e-3, help="permeability κ̄ = κ/h0²")
-parser.add_argument("--preset", default="coarse", help="film grid and cap mesh preset")
-parser.add_argument("--n", type=int, default=12, help="λ values of the sweep")
-parser.add_argument("--out", default="out/permeable")
+parser = argparse.ArgumentParser(
+    description="A permeable particle at a neutral wall swept from λ = 2 to its sticking point: three states "
+                "with film and 3D pore pressure (VTK), pictures right before sticking, P and V profiles.",
+    formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+parser.add_argument("--kappa", type=float, default=1.03e-3, help="permeability κ̄ = κ/h0², 0 < kappa <= 1")
+parser.add_argument("--preset", default="coarse", help="film grid and cap mesh preset (coarse, default, fine)")
+parser.add_argument("--n", type=int, default=12, help="λ values of the sweep from 2 to 0.01 (>= 2)")
+parser.add_argument("--out", default="out/permeable",
+                    help="output directory (sweep/, lam=*/, pictures/, P_V_profiles.png)")
 args = parser.parse_args()
 logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)
@@ -52,17 +56,17 @@ out = Path(args.out)
 # ## The sweep
 #
 # From λ = 2 down to 0.01 with continuation. It stops cleanly where the gap
-# closes (status `stick`), after adding states right up to the sticking point;
-# the fits estimate λ_s.
+# closes (status `stick`), after adding states right up to the sticking point,
+# and traces the branch on to where it ends: the sticking point λ_s.
 spec = SweepSpec(kappa=args.kappa, Cr=0.0, lam_max=2.0, lam_min=0.01, n=args.n, preset=args.preset)
 doc = run_sweep(spec, out / "sweep", progress=False)
 for r in doc["rows"]:
     h = "" if r["H_min"] is None else f"H_min={r['H_min']:.5f}  Q={r['Q']:.5f}"
     print(f"λ={r['lam']:.5g}  {r['status']:>9s}  {h}")
-fit = doc["fits"].get("sticking")
-if fit:
-    print(f"sticking point λ_s = {fit['params']['lambda_s']:.5g} ± {fit['errors']['lambda_s']:.1e} "
-          f"(√ law); last converged λ = {doc['lam_last_converged']:.5g}")
+end = doc.get("branch_end")
+if end and end["lambda_s"] is not None:
+    print(f"sticking point λ_s = {end['lambda_s']:.5g} ({end['status']}, the branch end); "
+          f"last converged λ = {doc['lam_last_converged']:.5g}")
 
 # ## Three states in detail
 #

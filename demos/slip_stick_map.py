@@ -7,7 +7,7 @@
 # on a plateau H_r at weak flow (H_min ≈ a λ + b λ^{1/2} + H_r).
 #
 # This demo maps that behaviour for one permeability with a handful of sweeps
-# on the coarse film preset (a few minutes on two cores):
+# on the coarse film preset (about a minute on two cores):
 #
 # 1. λ sweeps from strong (λ = 2) to weak flow (λ = 1e-3) for several C_r,
 #    each walked by continuation and stopped cleanly where the gap closes;
@@ -28,14 +28,17 @@ from fem_slip.workflows.figures import regime_map, state_figures, sweep_figures
 from fem_slip.workflows.sticking import StickSpec, trace_level
 from fem_slip.workflows.sweep import SweepSpec, run_sweep
 
-parser = argparse.ArgumentParser(description="slip/stick map of a permeable particle")
-parser.add_argument("--kappa", type=float, default=2.07e-3, help="permeability κ̄")
+parser = argparse.ArgumentParser(
+    description="Slip/stick map of a permeable particle: λ sweeps (2 → 1e-3) for several C_r, their fits and "
+                "branch ends, H_min(λ)/F_D(λ) figures, the regime map and one state in detail.",
+    formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+parser.add_argument("--kappa", type=float, default=2.07e-3, help="permeability κ̄, 0 < kappa <= 1")
 parser.add_argument("--Cr", default="0,0.15,0.3,1,3", help="repulsion strengths C_r (comma list)")
-parser.add_argument("--preset", default="coarse")
+parser.add_argument("--preset", default="coarse", help="film grid preset of every sweep (coarse, default, …)")
 parser.add_argument("--darcy", default="bem", choices=["fem", "bem"],
                     help="pore-flow engine (bem: the fast built-in half-space reference)")
-parser.add_argument("--n", type=int, default=14, help="λ values per sweep")
-parser.add_argument("--out", default="out/slip_stick")
+parser.add_argument("--n", type=int, default=14, help="λ values per sweep (>= 2)")
+parser.add_argument("--out", default="out/slip_stick", help="output directory (Cr=*/ sweeps, figures, state/)")
 args = parser.parse_args()
 logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)
@@ -50,19 +53,22 @@ for Cr in (float(c) for c in args.Cr.split(",")):
                      preset=args.preset, darcy=args.darcy)
     doc = run_sweep(spec, out / f"Cr={Cr:g}", progress=False)
     docs.append(doc)
-    fits = doc["fits"]
+    # a fit its points cannot support (too few in its λ range) is "undetermined"
+    fits = {k: (None if f.get("undetermined") else f) for k, f in doc["fits"].items()}
     line = f"C_r={Cr:<5g} {doc['status']:>8s}, last converged λ={doc['lam_last_converged']:.4g}"
-    if "sticking" in fits:
-        p, e = fits["sticking"]["params"], fits["sticking"]["errors"]
-        line += f" | λ_s = {p['lambda_s']:.4g} ± {e['lambda_s']:.1e}"
-    if "sticking_power" in fits:
+    end = doc.get("branch_end")
+    if end and end["lambda_s"] is not None:
+        line += f" | λ_s = {end['lambda_s']:.4g} ({end['status']}, branch end)"
+    if fits.get("sticking_power"):
         p = fits["sticking_power"]["params"]
-        line += f" (free exponent: β = {p['beta']:.2f}, λ_s = {p['lambda_s']:.4g})"
+        line += f" (free-exponent fit: β = {p['beta']:.2f})"
     if "plateau" in fits:
-        p, e = fits["plateau"]["params"], fits["plateau"]["errors"]
-        line += f" | H_r = {p['H_r']:.4f} ± {e['H_r']:.1e}"
+        f = fits["plateau"]
+        line += " | H_r undetermined" if f is None else f" | H_r = {f['params']['H_r']:.4f} ± {f['errors']['H_r']:.1e}"
     if "strong_flow" in fits:
-        line += f" | strong-flow exponent a = {fits['strong_flow']['params']['a']:.3f}"
+        f = fits["strong_flow"]
+        line += (" | strong-flow exponent undetermined" if f is None else
+                 f" | strong-flow exponent a = {f['params']['a']:.3f} ± {f['errors']['a']:.1e}")
     print(line)
 
 # ## Where each branch ends
@@ -80,7 +86,7 @@ for Cr in (float(c) for c in args.Cr.split(",")):
 # ## Figures
 #
 # Every PNG has a CSV with the numbers behind it. The H_min(λ) family shows
-# the λ^{1/2} guide; sticking sweeps end at a dashed line at their fitted λ_s.
+# the λ^{1/2} guide; sticking sweeps end at a dashed line at their branch end λ_s.
 written = sweep_figures(docs, out, stem="sweeps")
 written += regime_map(docs, out, curve=curve)
 

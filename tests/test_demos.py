@@ -1,5 +1,6 @@
 """Every demo runs end to end on a small preset (as dolfinx's demo/test.py
 does), so none can rot: exit code 0 and the files it promises."""
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -23,10 +24,32 @@ def test_every_demo_is_tested():
 
 
 @pytest.mark.parametrize("demo", sorted(CASES))
+def test_demo_help_describes_every_option(demo):
+    """`--help` has a description and, for every option, what it means and its
+    default (cross_validate_bem.py had neither)."""
+    src = (DEMOS / demo).read_text()
+    p = subprocess.run([sys.executable, str(DEMOS / demo), "--help"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    usage, _, rest = p.stdout.partition("\n\n")
+    description = rest.split("\n\n")[0]
+    assert len(description) > 40 and not description.startswith("options"), p.stdout
+    options = [o for o in set(_OPTION.findall(src)) if o != "--help"]
+    assert options, src
+    text = " ".join(p.stdout.split())
+    for opt in options:
+        entry = text.split(f" {opt} ", 1)[1].split(" --", 1)[0]
+        assert "(default:" in entry and len(entry) > 25, (opt, entry)
+
+
+_OPTION = re.compile(r'add_argument\("(--[\w-]+)"')
+
+
+@pytest.mark.parametrize("demo", sorted(CASES))
 def test_demo_runs(demo, tmp_path):
     args, files = CASES[demo]
     p = subprocess.run([sys.executable, str(DEMOS / demo), *args, "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
+    assert not re.search(r"± \d\.\de-1\d", p.stdout), "an error bar of round-off: an exactly determined fit"
     for f in files:
         assert (tmp_path / f).stat().st_size > 0, f"{demo} did not write {f}"

@@ -2,8 +2,10 @@
 branch ends, the approach exponent, a coupled state that reaches contact,
 and the stick-point command."""
 import json
+import re
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -66,6 +68,7 @@ def test_stick_point_command(tmp_path):
         return subprocess.run([sys.executable, "-m", "fem_slip", "stick-point", *a], capture_output=True, text=True)
     p = cli("--kappa", "0", "--out", str(tmp_path / "a"))
     assert p.returncode == 0 and "slips" in p.stdout, p.stderr
+    assert "None" not in p.stdout and "no sticking point (impermeable" in p.stdout, p.stdout   # was "= None"
     doc = json.loads((tmp_path / "a" / "stick.json").read_text())
     assert doc["status"] == "slips" and doc["lambda_s"] is None
     p = cli("--kappa", "2.07e-3", "--darcy", "bem", "--levels", "coarse", "--out", str(tmp_path / "b"))
@@ -74,12 +77,66 @@ def test_stick_point_command(tmp_path):
     for k in ("lambda_s", "lambda_s_error", "beta", "beta_error", "H_at_lambda_s", "status", "levels"):
         assert k in doc, k
     assert doc["status"] == "contact" and (tmp_path / "b" / "stick.png").stat().st_size > 0
+    stick = next(line for line in p.stdout.splitlines() if line.startswith("stick"))
+    assert not re.search(r"\d\.\d{8,}", stick) and "None" not in stick, stick     # was "beta = 0.9931876669077394"
+    assert f"beta = {doc['beta']:.4f} ± {doc['beta_error']:.4f}" in stick, (stick, doc["beta_error"])
     assert (tmp_path / "b" / "branch.csv").read_text().startswith("level,lam,H_min,dp_ds")
     for bad in (["--kappa", "-1"], ["--kappa", "nan"], ["--kappa", "1e-3", "--levels", "nope"],
                 ["--kappa", "1e-3", "--lam-min", "2"], ["--kappa", "1e-3", "--accuracy", "0"],
                 ["--kappa", "1e-3", "--accuracy", "1"], ["--kappa", "1e-3", "--accuracy", "nan"]):
         p = cli(*bad, "--out", str(tmp_path / "c"))
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, (bad, p.stderr)
+
+
+@pytest.mark.parametrize("args, names", [
+    (["--levels", "coarse", "--accuracy", "0.05"], ("--accuracy", "--levels")),   # ran, then "NOT reached"
+    (["--accuracy", "0.05", "--darcy", "bem"], ("--darcy", "--accuracy")),        # refined films: half-space map
+    (["--accuracy", "0.05", "--degree", "2"], ("--degree", "--accuracy")),
+    (["--darcy", "bem", "--degree", "2"], ("--degree", "--darcy bem")),
+])
+def test_stick_point_refuses_options_it_would_not_use(args, names, tmp_path):
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "fem_slip", "stick-point", "--kappa", "2.07e-3", *args,
+                        "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert all(n in p.stderr for n in names), p.stderr
+    assert time.perf_counter() - t0 < 20 and not (tmp_path / "x").exists(), "refused before any work"
+
+
+def test_stick_point_not_reached_exits_3(tmp_path, monkeypatch, capsys):
+    """A run whose accuracy is not reached answers with exit 3 (it exited 0
+    after printing "NOT reached")."""
+    from fem_slip import cli
+    from fem_slip.workflows import sticking
+
+    def fake(spec, out_dir, **kw):
+        doc = {"status": "contact", "lambda_s": 0.16, "lambda_s_error": 0.004, "beta": 1.0, "beta_error": 0.01,
+               "H_at_lambda_s": 0.0, "levels": [{}, {}], "accuracy_requested": spec.accuracy,
+               "accuracy_reached": spec.accuracy > 0.1, "message": ""}
+        sticking._write(out_dir, doc, [])
+        return doc
+
+    monkeypatch.setattr(sticking, "stick_point", fake)
+    base = ["stick-point", "--kappa", "2.07e-3", "--levels", "coarse,default", "--out", str(tmp_path)]
+    assert cli.main(base + ["--accuracy", "0.01"]) == 3
+    err = capsys.readouterr().err
+    assert "--accuracy 0.01 not reached after 2 levels (estimated error 0.025)" in err, err
+    assert cli.main(base + ["--accuracy", "0.2"]) == 0
+
+
+def test_critical_prints_the_cost_of_an_accuracy_before_the_run(tmp_path, monkeypatch, capsys):
+    """critical --accuracy 0.001 ran long without a word: the estimate comes first."""
+    from fem_slip import cli
+    from fem_slip.workflows import critical
+
+    def fake(spec, out_dir, **kw):
+        note = capsys.readouterr().err
+        assert "estimated 63 min" in note and "about 7 refined branch ends" in note, note
+        raise RuntimeError("stopped by the test")
+
+    monkeypatch.setattr(critical, "critical_repulsion", fake)
+    assert cli.main(["critical", "--kappa", "1e-3", "--accuracy", "0.001", "--out", str(tmp_path)]) == 3
+    assert "stopped by the test" in capsys.readouterr().err
 
 
 def test_coupled_branch_rounds_a_fold_at_a_finite_gap():
