@@ -7,7 +7,7 @@
 # on a plateau H_r at weak flow (H_min ≈ a λ + b λ^{1/2} + H_r).
 #
 # This demo maps that behaviour for one permeability with a handful of sweeps
-# on the coarse film preset (about a minute on two cores):
+# on the coarse film preset (about 1.5 min on two cores, 96 s measured with warm caches):
 #
 # 1. λ sweeps from strong (λ = 2) to weak flow (λ = 1e-3) for several C_r,
 #    each walked by continuation and stopped cleanly where the gap closes;

@@ -592,9 +592,10 @@ def _stick_point_refusals(args, adaptive, levels):
 def _stick_line(doc) -> str:
     """How the branch ends, in one line, without a None."""
     if doc["lambda_s"] is None:
-        why = doc.get("message") or ("the branch reaches lam-min with an open gap" if doc["status"] == "slips"
-                                     else "no branch end found")
-        return f"{doc['status']}: no sticking point ({why})"
+        if doc["status"] == "slips":
+            why = doc.get("message") or "the branch reaches lam-min with an open gap"
+            return f"slips: no sticking point ({why})"
+        return f"{doc['status']}: lambda_s undetermined ({doc.get('message') or 'no branch end found'})"
     lam_s = _pm(doc["lambda_s"], doc["lambda_s_error"])
     h = "0 (contact)" if doc["status"] == "contact" else _num(doc["H_at_lambda_s"], 4)
     beta = ("n/a (fewer than 3 branch points within 10 % of lambda_s)" if doc["beta"] is None else
