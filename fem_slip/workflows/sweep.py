@@ -207,7 +207,7 @@ def sweep_branch_end(spec: SweepSpec, doc: dict, start, grid, pore) -> dict:
     beta = beta_err = None
     n_beta = 0
     if rec["lambda_s"] is not None:
-        stable = branch[:len(stable_part(points))]
+        stable = branch[1:len(stable_part(points))]         # [0] is the start: the last converged row
         lam = [r["lam"] for r in converged_rows(doc)] + [b["lam"] for b in stable]
         gap = [r["H_min"] for r in converged_rows(doc)] + [b["H_min"] for b in stable]
         beta, beta_err, n_beta = approach_exponent(lam, gap, rec["lambda_s"], rec["H_at_lambda_s"] or 0.0)
