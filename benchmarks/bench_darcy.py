@@ -129,8 +129,9 @@ def part_c():
         with tempfile.TemporaryDirectory() as d:
             doc = run_sweep(spec, d, progress=False)
         f = doc["fits"]
-        s = f.get("sticking", {}).get("params", {})
-        pw = f.get("sticking_power", {}).get("params", {})
+        # an undetermined fit (too few points, or the √ law contradicted) prints as nan
+        s = {k: v for k, v in f.get("sticking", {}).get("params", {}).items() if v is not None}
+        pw = {k: v for k, v in f.get("sticking_power", {}).get("params", {}).items() if v is not None}
         print(f"| {engine.upper()} | {preset or '–'} | {degree or '–'} | {doc['status']} | "
               f"{doc['lam_last_converged']:.5g} | {s.get('lambda_s', float('nan')):.5g} | "
               f"{pw.get('lambda_s', float('nan')):.5g}, {pw.get('beta', float('nan')):.2f} |", flush=True)

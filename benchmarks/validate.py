@@ -247,7 +247,7 @@ def leveled(a, b):
 
 def plateau_value(s):
     f = s["fits"].get("plateau")
-    return None if f is None else (f["params"]["H_r"], f["errors"]["H_r"])
+    return None if f is None or f.get("undetermined") else (f["params"]["H_r"], f["errors"]["H_r"])
 
 
 def fit_exp_law(Cr, Hr, err):

@@ -48,6 +48,7 @@ from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions, SolverOptions
 from ..params import State
+from ..solvers.arclength import CoupledBranch
 from ..storage import atomic_write
 from . import fits
 from .branch_end import StickSpec, approach_exponent, branch_record, stable_part
@@ -196,7 +197,6 @@ def sweep_branch_end(spec: SweepSpec, doc: dict, start, grid, pore) -> dict:
     st = StickSpec(kappa=spec.kappa, Cr=spec.Cr, Lr=spec.Lr, R_over_h0=spec.R_over_h0, lam_start=lam0,
                    lam_min=spec.lam_min, darcy=spec.darcy, degree=spec.degree)
     problem, precond = driver.branch_setup(grid, start.state, pore)
-    from ..solvers.arclength import CoupledBranch
     prob = CoupledBranch(problem, start.state, precond)
     z0 = problem.pack(np.asarray(start.P).ravel(), np.asarray(start.H).ravel())
     rec = branch_record(prob, z0, np.log(lam0), st, ds=0.02, ds_max=0.1, window=False)
@@ -217,7 +217,7 @@ def sweep_branch_end(spec: SweepSpec, doc: dict, start, grid, pore) -> dict:
 
 
 def _add_vtk(out: Path, doc: dict, res):
-    """film-<k>.vtu of a converged state and the updated sweep.pvd (units of
+    """vtk/film-<k>-lam=<λ>.vtu of a converged state and the updated sweep.pvd (units of
     all frames in vtk/units.json)."""
     from ..io.vtk import FILM_UNITS, write_film_vtu, write_pvd, write_units
     entries = doc.setdefault("vtk", [])
