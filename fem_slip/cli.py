@@ -577,6 +577,12 @@ def _stick_point(args) -> int:
 
 def _stick_point_refusals(args, adaptive, levels):
     """Options stick-point would not use: refused before any work."""
+    from .model.grid import load_presets
+    presets = load_presets()
+    unknown = [x for x in levels if x not in presets]
+    if unknown:
+        raise ValueError(f"--levels {args.levels}: {', '.join(unknown)} is not a film preset; valid levels: "
+                         f"{', '.join(presets)} (comma-separated, coarsest first)")
     if args.accuracy is not None and not adaptive and len(levels) < 2:
         raise ValueError(f"--accuracy needs two or more --levels (it stops once two successive levels agree "
                          f"to REL); got --levels {args.levels}")

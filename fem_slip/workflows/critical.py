@@ -114,14 +114,16 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
 
     # 2. the branch ends (pseudo-arclength, ``sticking``): contact/fold curve λ_s(C_r)
     curve = []
+    # `auto` is the default grid for every state here (each is permeable or repulsive)
+    preset = "default" if base.preset == "auto" else base.preset
 
     def branch_slips(Cr):
         st = StickSpec(kappa=kappa, Cr=float(Cr), Lr=base.Lr, R_over_h0=base.R_over_h0,
                        lam_start=min(1.0, base.lam_max), lam_min=base.lam_min, darcy=base.darcy,
-                       levels=(base.preset,), accuracy=spec.accuracy,
+                       levels=(preset,), accuracy=spec.accuracy,
                        mesh="presets" if spec.accuracy is None else "adaptive")
         if spec.accuracy is None:
-            lev = trace_level(st, base.preset)
+            lev = trace_level(st, preset)
         else:
             lev = stick_point(st, out / f"branch_Cr={Cr:.6g}", log=lambda *a: None, resume=True)
         curve.append({"Cr": float(Cr), "status": lev["status"], "lambda_s": lev["lambda_s"],
