@@ -578,6 +578,12 @@ def _stick_point(args) -> int:
 def _stick_point_refusals(args, adaptive, levels):
     """Options stick-point would not use: refused before any work."""
     from .model.grid import load_presets
+    if args.kappa == 0:
+        typed = [o for o, v in (("--levels", args.levels), ("--accuracy", args.accuracy), ("--darcy", args.darcy),
+                                ("--degree", args.degree)) if v is not None]
+        if typed:
+            raise ValueError(f"{', '.join(typed)}: nothing is computed at --kappa 0 (an impermeable particle "
+                             "slips); valid: --kappa > 0 with them, or --kappa 0 without")
     presets = load_presets()
     unknown = [x for x in levels if x not in presets]
     if unknown:

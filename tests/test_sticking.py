@@ -93,6 +93,7 @@ def test_stick_point_command(tmp_path):
     (["--accuracy", "0.05", "--darcy", "bem"], ("--darcy", "--accuracy")),        # refined films: half-space map
     (["--accuracy", "0.05", "--degree", "2"], ("--degree", "--accuracy")),
     (["--darcy", "bem", "--degree", "2"], ("--degree", "--darcy bem")),
+    (["--kappa", "0", "--levels", "coarse", "--darcy", "bem"], ("--levels", "--darcy", "--kappa 0")),
 ])
 def test_stick_point_refuses_options_it_would_not_use(args, names, tmp_path):
     t0 = time.perf_counter()
