@@ -561,7 +561,8 @@ def _stick_point(args) -> int:
     if doc.get("accuracy_requested") is not None:
         print(f"accuracy {doc['accuracy_requested']:g} {'NOT reached' if not_reached else 'reached'} "
               f"after {len(doc['levels'])} levels")
-    print(f"wrote    {', '.join(str(Path(args.out) / f) for f in ('stick.json', 'branch.csv', 'stick.png') if (Path(args.out) / f).exists())}")
+    files = ("stick.json", "branch.csv") + (("stick.png",) if doc["levels"] else ())     # no figure without a branch
+    print("wrote    " + ", ".join(str(Path(args.out) / f) for f in files))
     if doc["status"] == "solver_failed":
         print(f"fem-slip: the branch could not be traced ({doc.get('message') or 'solver_failed'}); "
               "stick.json records the levels", file=sys.stderr)
