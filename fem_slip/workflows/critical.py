@@ -146,8 +146,9 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
         doc = run_sweep(replace(base, Cr=float(Cr)), out / f"check_Cr={Cr:.6g}", progress, trace_end=False)
         sweeps[f"{Cr:.6g}"] = {"status": doc["status"], "lam_last_converged": doc["lam_last_converged"]}
         ok = doc["status"] == "complete"
+        last = doc["lam_last_converged"]         # None: sticks already at lam_max
         log(f"check    C_r={Cr:<8.4g} {'slips' if ok else 'sticks (' + doc['status'] + ')'} "
-            f"down to λ={doc['lam_last_converged']:.4g}")
+            + ("above lam_max" if last is None else f"down to λ={last:.4g}"))
         return ok
 
     lo, hi = _bracket(slips, estimate, bisections) if spec.check_sweeps else (None, None)
