@@ -713,6 +713,11 @@ def _stick_point(args) -> int:
         print(f"accuracy {doc['accuracy_requested']:g} {'NOT reached' if not_reached else 'reached'} "
               f"after {len(doc['levels'])} levels")
     files = ("stick.json", "branch.csv") + (("stick.png",) if doc["levels"] else ())     # no figure without a branch
+    if not doc["levels"]:
+        from .storage import set_aside
+        moved = set_aside(args.out, ("stick.png",))      # an earlier run's figure is not this run's
+        if moved:
+            print(f"moved    {moved.removeprefix('moved ')}")
     print("wrote    " + ", ".join(str(Path(args.out) / f) for f in files))
     if doc["status"] == "solver_failed":
         print(f"fem-slip: the branch could not be traced ({doc.get('message') or 'solver_failed'}); "

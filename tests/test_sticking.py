@@ -71,6 +71,11 @@ def test_stick_point_command(tmp_path):
     assert "None" not in p.stdout and "no sticking point (impermeable" in p.stdout, p.stdout   # was "= None"
     doc = json.loads((tmp_path / "a" / "stick.json").read_text())
     assert doc["status"] == "slips" and doc["lambda_s"] is None
+    # a slipping run draws no figure: an earlier run's stick.png moves aside, said so
+    (tmp_path / "a" / "stick.png").write_bytes(b"an earlier run's figure")
+    p = cli("--kappa", "0", "--out", str(tmp_path / "a"))
+    assert p.returncode == 0 and not (tmp_path / "a" / "stick.png").exists(), p.stdout
+    assert (tmp_path / "a" / "previous" / "stick.png").exists() and "moved    stick.png" in p.stdout, p.stdout
     p = cli("--kappa", "2.07e-3", "--darcy", "bem", "--levels", "coarse", "--out", str(tmp_path / "b"))
     assert p.returncode == 0, p.stderr
     doc = json.loads((tmp_path / "b" / "stick.json").read_text())
