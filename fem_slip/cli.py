@@ -5,6 +5,7 @@ looks like a result is written), 2 invalid input (one-line message)."""
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from pathlib import Path
@@ -51,7 +52,8 @@ def _state_args(p, lam=True, kappa_required=False):
 def _grid_args(p, default="default"):
     p.add_argument("--preset", default=default,
                    help="film grid: coarse, default, fine, xfine, weak (meshes/film_presets.toml; xfine and weak: "
-                        "kappa = 0 only) or auto (default, refined for a neutral-wall weak flow it cannot resolve)")
+                        "kappa = 0 only) or auto (the preset default, refined for a neutral-wall weak flow it "
+                        "cannot resolve)")
     p.add_argument("--tol", type=float, default=1e-8,
                    help="convergence: max norm of the scaled full-system residual; range 0 < tol < 1")
 
@@ -72,8 +74,9 @@ def _parser():
                    help="refine the film grid locally (quadtree over the default preset) until the estimated "
                         "relative error of H_min, F_D, F_L, Q is <= REL; range 0 < REL < 1; not with --preset, "
                         "--solver picard or the pore-flow options (kappa > 0: pore flow by the half-space DtN map)")
-    s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per solve or continuation "
-                   f"step (>= 1); with --solver picard the fixed-point iterations (there {PICARD_ITERATIONS} "
+    s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations of each solve: each "
+                   "grid-sequencing level and each continuation step gets this many, and the report counts them "
+                   f"all (>= 1); with --solver picard the fixed-point iterations (there {PICARD_ITERATIONS} "
                    "unless given)")
     s.add_argument("--max-time", type=float, default=600.0,
                    help="time budget of the solve [s] (> 0): past it the solve stops with status time_limit "
@@ -270,6 +273,28 @@ SOLVE_FILES = ("result.json", "fields.npz", "film.vtu", "film.units.json", "film
                "pore.vtu", "pore.units.json", "pore.xdmf", "pore.h5", "film_fields.png", "surface.png",
                "pore.png", "last_converged")
 PORE_OPTIONS = ("darcy", "geometry", "degree", "far_bc")
+# What the other commands write at the top of their --out (their resumable runs included).
+OTHER_FILES = {
+    "sweep": ("sweep.csv", "sweep.json", "state-*.npz", "segment*", "vtk", "sweep.pvd", "batch.csv",
+              "kappa=*_Cr=*", "sweep_*.png", "sweep_*.csv", "regime_map*"),
+    "stick-point": ("stick.json", "branch.csv", "stick.png"),
+    "critical": ("critical.json", "plateau_Cr=*", "check_Cr=*", "branch_Cr=*"),
+}
+
+
+def _outputs_of_others(command) -> tuple:
+    """Every file another command writes into --out: never mixed with this one's.
+    (sweep, stick-point and critical keep their own files: they resume from them.)"""
+    own = {"solve": SOLVE_FILES, "compare-bem": COMPARE_FILES}
+    return tuple(f for name, files in {**own, **OTHER_FILES}.items() if name != command for f in files)
+
+
+def _set_aside(out, names):
+    """Move an earlier run's `names` in --out to --out/previous/, saying so."""
+    from .storage import set_aside
+    moved = set_aside(out, names) if out else None
+    if moved:
+        print(f"moved    {moved.removeprefix('moved ')}")
 
 
 def _refuse(option, why):
@@ -341,7 +366,6 @@ def _notes(args, state, grid) -> list[str]:
 
 def _solve(args) -> int:
     from . import driver
-    from .storage import set_aside
 
     logging.getLogger().setLevel(logging.WARNING)   # ffcx's compiler chatter
     state = _state(args)
@@ -356,9 +380,7 @@ def _solve(args) -> int:
             print(f"note     {note}", file=sys.stderr)
     res = driver.solve(state, grid, solver, pore, accuracy=args.accuracy)
     print(_summary(res))
-    moved = set_aside(args.out, SOLVE_FILES) if args.out else None
-    if moved:
-        print(f"moved    {moved.removeprefix('moved ')}")
+    _set_aside(args.out, SOLVE_FILES + _outputs_of_others("solve"))
     if not res.converged:
         r = res.report
         hint = (f"; last converged lam={r.lam_reached:g}" if r.lam_reached else "")
@@ -437,11 +459,10 @@ def _film_nodes(grid):
 
 
 def _compare(args) -> int:
-    import json
 
     from . import driver
     from .io.reference import Reference
-    from .storage import atomic_write, set_aside
+    from .storage import atomic_write
 
     logging.getLogger().setLevel(logging.WARNING)
     state = _state(args)
@@ -452,6 +473,10 @@ def _compare(args) -> int:
     solver = _solver_options(args, picard=False)
     ref_file = None
     if args.bem_file:                               # a bad or partial file: exit 2 before solving
+        if args.out and any(Path(args.bem_file).resolve().is_relative_to(Path(args.out).resolve() / f)
+                            for f in COMPARE_FILES):
+            raise ValueError(f"--bem-file {args.bem_file!r} lies in what --out {args.out!r} replaces "
+                             f"({', '.join(COMPARE_FILES)}): copy it elsewhere or use another --out")
         ref_file = Reference.read(args.bem_file)
         ref_file.check_covers(*_film_nodes(grid))
     _writable(args.out)
@@ -472,9 +497,7 @@ def _compare(args) -> int:
         ref = (Reference.from_fields({**bem_res.full_fields(), **bem_res.observable_dict()}, "built-in BEM")
                if bem_res.converged else None)
         label = "built-in BEM"
-    moved = set_aside(args.out, COMPARE_FILES) if args.out else None
-    if moved:
-        print(f"moved    {moved.removeprefix('moved ')}")
+    _set_aside(args.out, COMPARE_FILES + _outputs_of_others("compare-bem"))
     if not fem_res.converged or ref is None:
         print("fem-slip: a state did not converge; no comparison written", file=sys.stderr)
         return EXIT_NOT_CONVERGED
@@ -517,12 +540,20 @@ def _sweep(args) -> int:
         raise ValueError("--darcy needs --kappa > 0: an impermeable particle has no pore flow")
     kappa = 0.0 if args.kappa is None else args.kappa
     Cr = 0.0 if args.Cr is None else args.Cr
+    if "Lr" in _given(args) and args.batch is None and Cr == 0:
+        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
     spec = sw.SweepSpec(kappa=kappa, Cr=Cr, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
                         lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy or "fem",
                         tol=args.tol)
     pairs = sw.read_pairs(args.batch) if args.batch else None
     _writable(args.out)
     out = Path(args.out)
+    done = json.loads((out / "sweep.json").read_text()) if (out / "sweep.json").exists() else {}
+    if args.vtk and done.get("finished") and not done.get("vtk"):
+        raise ValueError(f"--vtk: the sweep in --out {str(out)!r} is finished and keeps only its last state; "
+                         "write the VTK series into a new --out directory")
+    if comm is None or comm.rank == 0:
+        _set_aside(args.out, _outputs_of_others("sweep"))
     if pairs is not None:
         docs = sw.run_batch(pairs, spec, out, progress=not args.no_progress, vtk=args.vtk)
         if docs is None:                # an MPI rank other than 0
@@ -536,7 +567,7 @@ def _sweep(args) -> int:
             written += sweep_figures(docs, out)
         print(f"batch    {len(docs)} sweeps → {out / 'batch.csv'}")
         print("wrote    " + ", ".join(str(w) for w in written))
-        failed = [(pair, doc) for pair, doc in zip(pairs, docs) if doc["status"] not in _SWEEP_ANSWERS]
+        failed = [(pair, doc) for pair, doc in zip(pairs, docs) if not _sweep_answered(doc)]
         if failed:
             print("fem-slip: " + "; ".join(f"kappa={k:g} Cr={c:g}: {_sweep_failure(doc)}" for (k, c), doc in failed),
                   file=sys.stderr)
@@ -554,7 +585,7 @@ def _sweep(args) -> int:
         from .workflows.figures import sweep_figures
         written += sweep_figures([doc], out)
     print("wrote    " + ", ".join(str(w) for w in written))
-    if doc["status"] not in _SWEEP_ANSWERS:
+    if not _sweep_answered(doc):
         print(f"fem-slip: {_sweep_failure(doc)}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK
@@ -564,8 +595,16 @@ def _sweep(args) -> int:
 _SWEEP_ANSWERS = ("complete", "stick", "fold")
 
 
+def _sweep_answered(doc) -> bool:
+    """Down to lam-min, or to a sticking point below a converged state."""
+    return doc["status"] in _SWEEP_ANSWERS and doc.get("lam_last_converged") is not None
+
+
 def _sweep_failure(doc) -> str:
     """One line: why a sweep stopped short of lam-min without sticking, and what to do."""
+    if doc["status"] in _SWEEP_ANSWERS:
+        return (f"sweep has no answer: no state converged from --lam-max {doc['args']['lam_max']:g} down "
+                f"(status {doc['status']}); the particle sticks above --lam-max: raise it")
     failed = next((r for r in reversed(doc["rows"]) if r["status"] != "converged"), None)
     at = "" if failed is None else f" at lam={_num(failed['lam'])}"
     last = doc.get("lam_last_converged")
@@ -663,6 +702,7 @@ def _critical(args) -> int:
                            lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, preset=args.preset,
                            darcy=args.darcy)
     _writable(args.out)
+    _set_aside(args.out, _outputs_of_others("critical"))
     if args.accuracy is not None:
         print(f"note     {_critical_cost(args.accuracy, args.bisections)}", file=sys.stderr)
     r = critical_repulsion(spec, args.out)
@@ -700,12 +740,15 @@ def _stick_point(args) -> int:
     adaptive = args.accuracy is not None and args.levels is None
     levels = tuple(x for x in (args.levels or "coarse,default").split(",") if x)
     _stick_point_refusals(args, adaptive, levels)
+    if "Lr" in _given(args) and args.Cr == 0:
+        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
     _nonempty_out(args.out)
     spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
                      lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy or "fem",
                      degree=args.degree or 1, levels=levels, accuracy=args.accuracy,
                      mesh="adaptive" if adaptive else "presets")
     _writable(args.out)
+    _set_aside(args.out, _outputs_of_others("stick-point"))
     doc = stick_point(spec, args.out)
     print("stick    " + _stick_line(doc))
     not_reached = doc.get("accuracy_requested") is not None and doc.get("accuracy_reached") is False
@@ -714,10 +757,7 @@ def _stick_point(args) -> int:
               f"after {len(doc['levels'])} levels")
     files = ("stick.json", "branch.csv") + (("stick.png",) if doc["levels"] else ())     # no figure without a branch
     if not doc["levels"]:
-        from .storage import set_aside
-        moved = set_aside(args.out, ("stick.png",))      # an earlier run's figure is not this run's
-        if moved:
-            print(f"moved    {moved.removeprefix('moved ')}")
+        _set_aside(args.out, ("stick.png",))      # an earlier run's figure is not this run's
     print("wrote    " + ", ".join(str(Path(args.out) / f) for f in files))
     if doc["status"] == "solver_failed":
         print(f"fem-slip: the branch could not be traced ({doc.get('message') or 'solver_failed'}); "
@@ -774,21 +814,27 @@ def _stick_line(doc) -> str:
 
 
 def _cache(args) -> int:
-    from .storage import cache_dir
+    import os
+
+    from .storage import cache_dir, cache_entries
     d = cache_dir()                                  # FEM_SLIP_CACHE naming a file: refused by name
-    files = sorted(p for p in d.glob("*") if p.is_file()) if d.exists() else []
+    files = cache_entries(d)                         # fem_slip's entries only: nothing else is touched
     if args.action == "clear":
         for p in files:
             p.unlink(missing_ok=True)
         print(f"cache    {d}: removed {len(files)} files")
         return EXIT_OK
-    kinds = {"gmsh cap meshes (*.msh)": [p for p in files if p.suffix == ".msh"],
+    kinds = {"gmsh cap meshes (*.msh)": [p for p in files if p.name.endswith(".msh") and ".tmp" not in p.name],
              "pore-flow maps (dtn-*.npz)": [p for p in files if p.name.startswith("dtn-")]}
-    other = [p for p in files if not any(p in v for v in kinds.values())]
+    kinds["unfinished temporaries"] = [p for p in files if not any(p in v for v in kinds.values())]
+    foreign = [p for p in d.glob("*") if p.is_file() and p not in files] if d.is_dir() else []
+    where = "FEM_SLIP_CACHE" if os.environ.get("FEM_SLIP_CACHE") else "the default; set FEM_SLIP_CACHE to move it"
     state = "" if d.exists() else ", not created yet: nothing cached"
-    print(f"cache    {d} (set FEM_SLIP_CACHE to move it{state})")
-    for name, ps in {**kinds, "other": other}.items():
+    print(f"cache    {d} ({where}{state})")
+    for name, ps in kinds.items():
         print(f"         {name}: {len(ps)} files, {sum(p.stat().st_size for p in ps) / 1e6:.1f} MB")
+    if foreign:
+        print(f"         not fem_slip's (left alone by cache clear): {len(foreign)} files")
     return EXIT_OK
 
 
@@ -818,7 +864,7 @@ _OPTIONS = {"lam": "--lam", "kappa": "--kappa", "Cr": "--Cr", "Lr": "--Lr", "R_o
             "out": "--out", "bem-file": "--bem-file", "lam_max": "--lam-max", "lam-max": "--lam-max",
             "lam_min": "--lam-min", "lam-min": "--lam-min", "lam_start": "--lam-start",
             "lam-start": "--lam-start", "levels": "--levels", "bisections": "--bisections",
-            "batch": "--batch"}
+            "batch": "--batch", "n": "--n"}
 
 
 def _option(name: str) -> str:
@@ -850,8 +896,9 @@ def main(argv=None) -> int:
     commands = {"solve": _solve, "compare-bem": _compare, "sweep": _sweep, "critical": _critical,
                 "cache": _cache, "stick-point": _stick_point}
     try:
-        from .storage import cache_dir
-        cache_dir()                                  # a FEM_SLIP_CACHE that cannot be used: before any work
+        from .storage import cache_dir, usable_cache_dir
+        # a FEM_SLIP_CACHE that cannot be used: refused before any work
+        cache_dir() if args.command == "cache" else usable_cache_dir()
         return commands[args.command](args)
     except RuntimeError as e:                        # a workflow that found no answer
         print(f"fem-slip: {e}", file=sys.stderr)

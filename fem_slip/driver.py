@@ -145,11 +145,17 @@ def resolve_grid(grid, state: State) -> FilmGrid:
     if state.lam > grid.lam_max:
         raise ParameterError(f"lam={state.lam:g} is out of range for the film grid {grid.name!r}; "
                              f"valid range: lam <= {grid.lam_max:g} (use a larger domain, e.g. preset default)")
-    if state.permeable and grid.size > PERMEABLE_MAX_NODES:
+    if state.permeable:
+        check_permeable_grid(grid)
+    return grid
+
+
+def check_permeable_grid(grid: FilmGrid):
+    """ParameterError for a grid too large for a permeable particle's dense pore-flow map."""
+    if grid.size > PERMEABLE_MAX_NODES:
         raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) is for impermeable particles only: its "
                              f"dense pore-flow map would need {8e-9 * grid.size**2:.1f} GB; valid for kappa > 0: "
-                             f"grids of <= {PERMEABLE_MAX_NODES} nodes (coarse, default, fine) or accuracy=")
-    return grid
+                             f"grids of <= {PERMEABLE_MAX_NODES} nodes (coarse, default, fine)")
 
 
 def coarser_grid(grid: FilmGrid) -> FilmGrid | None:

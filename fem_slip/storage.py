@@ -58,14 +58,38 @@ def set_aside(out_dir, names) -> str | None:
     if not found:
         return None
     prev = out / PREVIOUS
+    replaced = prev.exists() or prev.is_symlink()
     if prev.is_dir() and not prev.is_symlink():
         shutil.rmtree(prev)
-    elif prev.exists() or prev.is_symlink():
+    elif replaced:
         prev.unlink()
     prev.mkdir()
     for p in found:
         os.replace(p, prev / p.name)
-    return f"moved {', '.join(p.name for p in found)} of an earlier run to {prev}/"
+    return (f"moved {', '.join(p.name for p in found)} of an earlier run to {prev}/"
+            + (" (replacing the older run kept there)" if replaced else ""))
+
+
+# fem_slip's own entries in the cache directory (anything else there is left alone)
+CACHE_ENTRIES = ("halfspace-*.msh", "sphere-*.msh", "dtn-*.npz", "*.tmp", "*.tmp.msh")
+
+
+def cache_entries(directory: Path) -> list[Path]:
+    """The files of `directory` that fem_slip wrote there (cap meshes, maps, temporaries)."""
+    d = Path(directory)
+    return sorted({p for pat in CACHE_ENTRIES for p in d.glob(pat) if p.is_file()}) if d.is_dir() else []
+
+
+def usable_cache_dir() -> Path:
+    """cache_dir(), created if missing; an OSError names FEM_SLIP_CACHE when it is set."""
+    d = cache_dir()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        what = f"FEM_SLIP_CACHE={str(d)!r}" if os.environ.get("FEM_SLIP_CACHE") else f"the cache directory {d}"
+        raise OSError(f"{what} cannot be created ({e.strerror or e}); point FEM_SLIP_CACHE at a "
+                               "writable directory") from None
+    return d
 
 
 def cache_dir() -> Path:

@@ -200,3 +200,91 @@ def test_compare_bem_labels_engines_writes_out_and_a_valid_table(tmp_path):
     fem = json.loads((out / "fem" / "result.json").read_text())
     assert doc["rows"][0]["fem"] == fem["H_min"]
     assert (out / "previous" / "comparison.json").read_text() == "{}"
+
+
+# -- what a review as a new user found next ------------------------------------------
+def test_previous_says_when_it_replaces_an_older_run(tmp_path):
+    from fem_slip.storage import set_aside
+    (tmp_path / "result.json").write_text("run 1")
+    assert "replacing" not in set_aside(tmp_path, ("result.json",))
+    (tmp_path / "result.json").write_text("run 2")
+    assert "(replacing the older run kept there)" in set_aside(tmp_path, ("result.json",))
+    assert (tmp_path / "previous" / "result.json").read_text() == "run 2"
+
+
+def test_another_commands_files_move_aside(tmp_path):
+    out = tmp_path / "d"
+    out.mkdir()
+    for f in ("sweep.csv", "sweep.json", "state-3.npz", "stick.json"):
+        (out / f).write_text("an earlier sweep and stick-point")
+    p = _cli("solve", "--lam", "0.1", "--preset", "coarse", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert sorted(f.name for f in out.iterdir() if f.is_file()) == ["fields.npz", "result.json"]
+    assert "moved" in p.stdout and (out / "previous" / "sweep.json").exists(), p.stdout
+    # and a sweep into a solve's directory moves the solve's files
+    p = _cli("sweep", "--kappa", "0", "--Cr", "1", "--lam-max", "0.2", "--lam-min", "0.1", "--n", "2",
+             "--preset", "coarse", "--no-progress", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert not (out / "result.json").exists() and (out / "previous" / "result.json").exists(), p.stdout
+
+
+def test_cache_clear_removes_only_fem_slips_entries(tmp_path):
+    env = {**os.environ, "FEM_SLIP_CACHE": str(tmp_path)}
+    (tmp_path / "thesis.tex").write_text("not a cache entry")
+    (tmp_path / "dtn-0123.npz").write_bytes(b"x")
+    info = _cli("cache", "info", env=env).stdout
+    assert "left alone by cache clear): 1 files" in info and "set FEM_SLIP_CACHE" not in info, info
+    assert "removed 1 files" in _cli("cache", "clear", env=env).stdout
+    assert [p.name for p in tmp_path.iterdir()] == ["thesis.tex"]
+
+
+def test_a_cache_that_cannot_be_created_is_named(tmp_path):
+    (tmp_path / "f").write_text("a file")
+    env = {**os.environ, "FEM_SLIP_CACHE": str(tmp_path / "f" / "cache")}
+    _one_line_refusal(_cli("solve", "--lam", "0.1", "--preset", "coarse", env=env), "FEM_SLIP_CACHE")
+
+
+@pytest.mark.parametrize("name, text, words", [
+    ("bad.vtu", "garbage", ("meshio cannot read it",)),
+    ("ragged.csv", "X,Y,P\n0,0,1\n1,1\n0.5,0.2,1\n", ("Line #3",)),
+    ("junk.npz", "junk", ("junk.npz", "not a fields.npz")),
+])
+def test_unreadable_references_are_one_line(tmp_path, name, text, words):
+    (tmp_path / name).write_text(text)
+    _one_line_refusal(_cli("compare-bem", "--lam", "0.3", "--kappa", "2.07e-4", "--preset", "coarse",
+                           "--bem-file", str(tmp_path / name)), *words)
+
+
+def test_a_reference_inside_what_out_replaces_is_refused(tmp_path):
+    (tmp_path / "bem").mkdir()
+    (tmp_path / "bem" / "fields.npz").write_text("x")
+    _one_line_refusal(_cli("compare-bem", "--lam", "0.3", "--kappa", "2.07e-4", "--preset", "coarse",
+                           "--bem-file", str(tmp_path / "bem" / "fields.npz"), "--out", str(tmp_path)),
+                      "--bem-file", "--out")
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["sweep", "--kappa", "0", "--Cr", "0", "--Lr", "0.2", "--lam-max", "1", "--lam-min", "0.1", "--n", "3"],
+     ("--Lr", "--Cr > 0")),
+    (["stick-point", "--kappa", "1e-3", "--Lr", "0.2"], ("--Lr", "--Cr > 0")),
+    (["stick-point", "--kappa", "1e-3", "--lam-min", "0"], ("--lam-min 0",)),
+    # a permeable particle on a grid whose dense map does not fit: before the first state or level
+    (["sweep", "--kappa", "1e-3", "--Cr", "0", "--preset", "xfine", "--lam-max", "1", "--lam-min", "0.1",
+      "--n", "3"], ("--preset 'xfine'", "impermeable particles only")),
+    (["stick-point", "--kappa", "1e-3", "--levels", "coarse,xfine"], ("--levels 'xfine'",)),
+    (["critical", "--kappa", "1e-3", "--preset", "xfine"], ("--preset 'xfine'",)),
+])
+def test_options_that_would_not_act_in_the_workflows(tmp_path, argv, words):
+    _one_line_refusal(_cli(*argv, "--out", str(tmp_path / "o")), *words)
+
+
+def test_batch_lines_with_extra_columns_are_refused(tmp_path):
+    (tmp_path / "pairs.txt").write_text("0, 1, 3\n")
+    _one_line_refusal(_cli("sweep", "--batch", str(tmp_path / "pairs.txt"), "--lam-max", "1", "--lam-min",
+                           "0.1", "--n", "3", "--out", str(tmp_path / "o")), "line 1", "kappa, Cr")
+
+
+def test_a_sweep_without_a_converged_state_has_no_answer(tmp_path):
+    p = _cli("sweep", "--kappa", "2.07e-3", "--Cr", "0", "--lam-max", "0.1", "--lam-min", "0.05", "--n", "3",
+             "--preset", "coarse", "--darcy", "bem", "--no-progress", "--out", str(tmp_path / "o"))
+    assert p.returncode == 3 and "raise it" in p.stderr, p.stdout + p.stderr

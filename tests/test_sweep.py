@@ -241,8 +241,9 @@ def test_sweep_with_other_arguments_in_the_same_directory_is_refused(serial_swee
 
 @pytest.mark.parametrize("args, name", [
     (["--lam-max", "0.01", "--lam-min", "1"], "lam-min"),
-    (["--n", "1"], "n="),
-    (["--preset", "nope"], "preset"),
+    (["--n", "1"], "--n 1"),
+    (["--preset", "nope"], "auto"),                   # the unknown-preset message lists auto too
+    (["--lam-max", "200"], "--lam-max 200"),          # named as typed, not as a state's --lam
     (["--lam-min", "-1"], "lam-min"),
     (["--lam-max", "1", "--lam-min", "1e-3", "--preset", "weak"], "lam-max"),   # weak: lam <= 0.02
 ])

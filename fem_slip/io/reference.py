@@ -47,7 +47,11 @@ class Reference:
             raise ValueError(f"bem-file={str(path)!r} does not exist")
         suffix = path.suffix.lower()
         if suffix == ".npz":
-            return cls.from_fields(load_fields(path), str(path))
+            try:
+                return cls.from_fields(load_fields(path), str(path))
+            except (OSError, ValueError, KeyError) as e:
+                msg = str(e) if str(path) in str(e) else f"{path}: not a fields.npz file ({e})"
+                raise ValueError(msg.splitlines()[0]) from None
         if suffix == ".csv":
             return cls._read_csv(path)
         return cls._read_mesh(path)
@@ -65,8 +69,10 @@ class Reference:
     def _read_csv(cls, path):
         try:
             data = np.genfromtxt(path, delimiter=",", names=True, dtype=float, encoding="utf-8")
-        except ValueError as e:
-            raise ValueError(f"{path}: not a CSV table with a header X,Y,P[,V] ({e})") from None
+        except ValueError as e:          # numpy's message spans lines: its first one says where
+            lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+            first = next((ln for ln in lines if ln.startswith("Line #")), lines[0] if lines else "")
+            raise ValueError(f"{path}: not a CSV table with a header X,Y,P[,V] ({first})") from None
         names = data.dtype.names or ()
         if "X" not in names or "Y" not in names:
             raise ValueError(f"{path}: the CSV header must name columns X and Y (found: {', '.join(names)})")
@@ -75,11 +81,16 @@ class Reference:
 
     @classmethod
     def _read_mesh(cls, path):
+        import contextlib
+        import io
+
         import meshio
         try:
-            m = meshio.read(path)
-        except Exception as e:           # meshio raises several types for unreadable files
-            raise ValueError(f"{path}: meshio cannot read it ({type(e).__name__}: {e})") from None
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                m = meshio.read(path)          # (its own complaints would come before ours)
+        except (Exception, SystemExit) as e:   # meshio raises several types, and its VTU reader sys.exit(1)s
+            why = f"{type(e).__name__}: {e}" if not isinstance(e, SystemExit) else "not a readable mesh file"
+            raise ValueError(f"{path}: meshio cannot read it ({why})") from None
         pts = np.asarray(m.points, float)
         z = pts[:, 2] if pts.shape[1] > 2 else np.zeros(len(pts))
         scale = max(1.0, np.abs(pts[:, :2]).max())

@@ -11,9 +11,10 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions
-from ..params import ParameterError, State
+from ..params import RANGES, ParameterError, State
 from ..solvers.arclength import classify, trace
 
 STATUSES = ("fold", "contact", "slips", "solver_failed")
@@ -44,15 +45,25 @@ class StickSpec:
     #                                 adaptive (quadtrees refined on the approach, half-space map; needs accuracy)
 
     def __post_init__(self):
+        lam_ok, lam_valid = next((ok, valid) for name, ok, valid in RANGES if name == "lam")
+        for name in ("lam_start", "lam_min"):        # named as given, not as a State's lam
+            v = getattr(self, name)
+            if not (np.isfinite(v) and lam_ok(v)):
+                raise ParameterError(f"{name}={v!r} is out of range; valid range: "
+                                     + lam_valid.replace("lam", name, 1))
         State(lam=self.lam_start, kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
-        State(lam=self.lam_min)
         if not self.lam_min < self.lam_start:
             raise ParameterError(f"lam_min={self.lam_min!r} is out of range; valid range: lam_min < lam_start "
                                  f"= {self.lam_start!r}")
         if not self.levels:
             raise ParameterError("levels=() is out of range; valid: one or more film presets")
         for name in self.levels:
-            FilmGrid.preset(name)
+            grid = FilmGrid.preset(name)
+            if self.kappa > 0 and self.mesh == "presets":     # before the first level is solved
+                try:
+                    driver.check_permeable_grid(grid)
+                except ParameterError as e:
+                    raise ParameterError(str(e).replace("preset=", "levels=", 1)) from None
         if not (np.isfinite(self.h_contact) and 0 < self.h_contact < 0.1):
             raise ParameterError(f"h_contact={self.h_contact!r} is out of range; valid range: 0 < h_contact < 0.1")
         PoreFlowOptions(engine=self.darcy, degree=self.degree, geometry=self.geometry)

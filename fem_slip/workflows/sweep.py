@@ -45,9 +45,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import driver
-from ..model.grid import FilmGrid
+from ..model.grid import FilmGrid, load_presets
 from ..options import PoreFlowOptions, SolverOptions
-from ..params import State
+from ..params import RANGES, State
 from ..solvers.arclength import CoupledBranch
 from ..storage import atomic_write
 from . import fits
@@ -75,17 +75,24 @@ class SweepSpec:
     cap: str | None = None            # fem pore flow: cap preset (None: the film preset's)
 
     def __post_init__(self):
+        lam_ok, lam_valid = next((ok, valid) for name, ok, valid in RANGES if name == "lam")
         for name in ("lam_max", "lam_min"):
             v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name.replace('_', '-')}={v!r} is out of range; valid range: > 0")
+            if not (np.isfinite(v) and lam_ok(v)):
+                raise ValueError(f"{name.replace('_', '-')}={v!r} is out of range; valid range: "
+                                 + lam_valid.replace("lam", name.replace("_", "-"), 1))
         if not self.lam_min < self.lam_max:
             raise ValueError(f"lam-min={self.lam_min!r} must be below lam-max={self.lam_max!r} "
                              "(sweeps walk from strong to weak flow)")
         if int(self.n) != self.n or self.n < 2:
             raise ValueError(f"n={self.n!r} is out of range; valid range: integer >= 2")
         self.state(self.lam_max)                     # κ̄, C_r, L_r, R/h0 validated by State
-        grid = self.grid()                           # unknown preset → ValueError
+        if self.preset != "auto" and self.preset not in load_presets():
+            raise ValueError(f"preset={self.preset!r} is unknown; valid presets: "
+                             f"{', '.join([*load_presets(), 'auto'])}")
+        grid = self.grid()
+        if self.kappa > 0:
+            driver.check_permeable_grid(grid)          # before the first state
         if self.lam_max > grid.lam_max:
             raise ValueError(f"lam-max={self.lam_max!r} is out of range for preset {self.preset!r}; "
                              f"valid range: <= {grid.lam_max:g}")
@@ -460,10 +467,13 @@ def read_pairs(path) -> list[tuple[float, float]]:
         if not line or line[0].lower() == "kappa":
             continue
         try:
+            if len(line) != 2:
+                raise ValueError
             kappa, Cr = float(line[0]), float(line[1])
-        except (ValueError, IndexError):
-            raise ValueError(f"batch file {path}, line {lineno}: expected 'kappa, Cr'") from None
-        State(lam=1.0, kappa=kappa, Cr=Cr)       # validated like any state
+            State(lam=1.0, kappa=kappa, Cr=Cr)   # validated like any state
+        except (ValueError, IndexError) as e:
+            why = f": {e}" if str(e) else f" (got {' '.join(line)!r})"
+            raise ValueError(f"batch file {path}, line {lineno}: expected 'kappa, Cr'{why}") from None
         pairs.append((kappa, Cr))
     if not pairs:
         raise ValueError(f"batch file {path} lists no (kappa, Cr) pairs")
