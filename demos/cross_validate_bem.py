@@ -28,7 +28,7 @@ import matplotlib.pyplot as plt
 
 import fem_slip
 from fem_slip import PoreFlowOptions
-from fem_slip.driver import CACHE
+from fem_slip.driver import CACHE, resolve_grid
 from fem_slip.io.compare import differences, markdown
 from fem_slip.io.reference import Reference
 from fem_slip.io.vtk import write_pore_vtu
@@ -46,7 +46,13 @@ args = parser.parse_args()
 logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)
 
-state = fem_slip.State(lam=args.lam, kappa=args.kappa, Cr=args.Cr)
+try:                                     # bad arguments: one line and exit 2, before any solve
+    state = fem_slip.State(lam=args.lam, kappa=args.kappa, Cr=args.Cr)
+    if not state.permeable:
+        raise ValueError(f"kappa={args.kappa:g} is out of range; valid range: 0 < kappa <= 1 (pore flow to compare)")
+    resolve_grid(args.preset, state)
+except ValueError as e:
+    parser.error(str(e))
 fem = fem_slip.solve(state, args.preset, pore=PoreFlowOptions(engine="fem"))
 bem = fem_slip.solve(state, args.preset, pore=PoreFlowOptions(engine="bem"))
 for name, r in (("FEM", fem), ("BEM", bem)):

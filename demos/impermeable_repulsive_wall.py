@@ -30,6 +30,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import fem_slip
+from fem_slip.driver import resolve_grid
 
 parser = argparse.ArgumentParser(
     description="An impermeable particle at one flow strength, near a neutral (C_r = 0) and a repulsive wall: "
@@ -42,6 +43,13 @@ parser.add_argument("--out", default="out/demo", help="output directory (neutral
 args = parser.parse_args()
 logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)
+# bad arguments: one line and exit 2, before any solve
+if not args.Cr > 0:
+    parser.error(f"--Cr {args.Cr:g} is out of range; valid range: Cr > 0 (the repulsive wall)")
+try:
+    resolve_grid(args.preset, fem_slip.State(lam=args.lam, Cr=args.Cr))
+except ValueError as e:
+    parser.error(str(e))
 
 # ## Two states: neutral and repulsive wall
 #

@@ -52,6 +52,8 @@ parser.add_argument("--out", default="out/permeable",
 args = parser.parse_args()
 logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)
+if not 0 < args.kappa <= 1:          # bad arguments: one line and exit 2, before any solve
+    parser.error(f"--kappa {args.kappa:g} is out of range; valid range: 0 < kappa <= 1 (a permeable particle)")
 
 # ## The sweep
 #

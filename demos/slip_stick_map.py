@@ -20,6 +20,7 @@
 # (the same sweeps from the command line: `fem-slip sweep --kappa … --Cr …`).
 
 import argparse
+import json
 import logging
 from pathlib import Path
 
@@ -43,14 +44,27 @@ args = parser.parse_args()
 logging.getLogger().setLevel(logging.WARNING)
 out = Path(args.out)
 
+# Every sweep's arguments are checked before the first one runs (one line, exit 2),
+# and so is a directory holding this demo's sweeps of other arguments.
+try:
+    Crs = [float(c) for c in args.Cr.split(",")]
+    specs = [SweepSpec(kappa=args.kappa, Cr=Cr, lam_max=2.0, lam_min=1e-3, n=args.n, preset=args.preset,
+                       darcy=args.darcy) for Cr in Crs]
+except ValueError as e:
+    parser.error(f"{e} (--Cr takes a comma list of numbers >= 0)" if "float" in str(e) else str(e))
+if args.kappa <= 0:
+    parser.error(f"--kappa {args.kappa:g} is out of range; valid range: 0 < kappa <= 1 (a permeable particle)")
+for spec in specs:
+    old = out / f"Cr={spec.Cr:g}" / "sweep.json"
+    if old.exists() and json.loads(old.read_text()).get("args") != spec.signature():
+        parser.error(f"--out {args.out}: {old.parent} holds a sweep with other arguments; use another --out")
+
 # ## The sweeps
 #
 # `run_sweep` writes sweep.csv / sweep.json into its own directory after every
 # state, so rerunning this demo resumes (and finishes instantly once done).
 docs = []
-for Cr in (float(c) for c in args.Cr.split(",")):
-    spec = SweepSpec(kappa=args.kappa, Cr=Cr, lam_max=2.0, lam_min=1e-3, n=args.n,
-                     preset=args.preset, darcy=args.darcy)
+for Cr, spec in zip(Crs, specs):
     doc = run_sweep(spec, out / f"Cr={Cr:g}", progress=False)
     docs.append(doc)
     # a fit its points cannot support (too few in its λ range) is "undetermined"
@@ -78,7 +92,7 @@ for Cr in (float(c) for c in args.Cr.split(",")):
 # in contact (the gap closes), at a fold (a turning point), or not at all
 # (slips). Its end points λ_s(C_r) are the phase boundary of the map.
 curve = []
-for Cr in (float(c) for c in args.Cr.split(",")):
+for Cr in Crs:
     lev = trace_level(StickSpec(kappa=args.kappa, Cr=Cr, darcy=args.darcy, levels=(args.preset,)), args.preset)
     curve.append({"Cr": Cr, "status": lev["status"], "lambda_s": lev["lambda_s"]})
     print(f"C_r={Cr:<5g} branch: {lev['status']}" + ("" if lev["lambda_s"] is None else f" at λ_s={lev['lambda_s']:.5g}"))

@@ -53,3 +53,30 @@ def test_demo_runs(demo, tmp_path):
     assert not re.search(r"± \d\.\de-1\d", p.stdout), "an error bar of round-off: an exactly determined fit"
     for f in files:
         assert (tmp_path / f).stat().st_size > 0, f"{demo} did not write {f}"
+
+
+@pytest.mark.parametrize("demo, args, word", [
+    ("impermeable_repulsive_wall.py", ["--Cr", "0"], "--Cr"),
+    ("impermeable_repulsive_wall.py", ["--preset", "corse"], "auto"),
+    ("cross_validate_bem.py", ["--kappa", "0"], "kappa"),
+    ("permeable_neutral_wall.py", ["--kappa", "0"], "--kappa"),
+    ("slip_stick_map.py", ["--Cr", "0,x"], "--Cr"),
+    ("slip_stick_map.py", ["--Cr", "-1"], "Cr=-1"),
+    ("slip_stick_map.py", ["--preset", "corse"], "corse"),
+])
+def test_demo_refuses_bad_arguments_in_one_line(demo, args, word, tmp_path):
+    """Bad arguments: argparse's usage and one error line, exit 2, before any solve (no traceback)."""
+    p = subprocess.run([sys.executable, str(DEMOS / demo), *args, "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=120)
+    last = p.stderr.strip().splitlines()[-1]
+    assert p.returncode == 2 and "Traceback" not in p.stderr and word in last, p.stderr
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").rglob("*.json")), "refused before solving"
+
+
+def test_slip_stick_map_refuses_a_directory_of_other_sweeps(tmp_path):
+    d = tmp_path / "o" / "Cr=0"
+    d.mkdir(parents=True)
+    (d / "sweep.json").write_text('{"args": {"n": 99}}')
+    p = subprocess.run([sys.executable, str(DEMOS / "slip_stick_map.py"), "--Cr", "0", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "other arguments" in p.stderr.strip().splitlines()[-1], p.stderr
