@@ -63,12 +63,15 @@ bench: setup
 	$(PY) benchmarks/bench_sticking_refined.py | tee benchmarks/results/sticking_refined.md
 	$(PY) benchmarks/update_docs.py
 
-# bench_presets on `default` on both stacks: benchmarks/results/stacks-{bookworm,trixie}.md
+# bench_presets on `default` on both stacks, with OpenBLAS's default threads and with one:
+# benchmarks/results/stacks-{bookworm,trixie}[-1thread].md
+STACK_BENCH := benchmarks/bench_presets.py --presets default --states 0,1,4
 bench-stacks: setup
 	mkdir -p benchmarks/results
-	$(PY) benchmarks/bench_presets.py --presets default --states 0,1,4 | tee benchmarks/results/stacks-bookworm.md
-	.ci/trixie -- '.venv/bin/python benchmarks/bench_presets.py --presets default --states 0,1,4' \
-	  | tee benchmarks/results/stacks-trixie.md
+	$(PY) $(STACK_BENCH) | tee benchmarks/results/stacks-bookworm.md
+	.ci/trixie -- '.venv/bin/python $(STACK_BENCH)' | tee benchmarks/results/stacks-trixie.md
+	OPENBLAS_NUM_THREADS=1 $(PY) $(STACK_BENCH) | tee benchmarks/results/stacks-bookworm-1thread.md
+	OPENBLAS_NUM_THREADS=1 .ci/trixie -- '.venv/bin/python $(STACK_BENCH)' | tee benchmarks/results/stacks-trixie-1thread.md
 
 # docs/validation.md: the published claims checked one by one (benchmarks/validate.py; ~80 min from
 # scratch on two cores, incremental: cached tasks in benchmarks/results/validation_runs/)
