@@ -74,6 +74,11 @@ class SolverOptions:
         if self.max_time is not None:
             object.__setattr__(self, "max_time", _check("max_time", self.max_time, lambda v: v > 0,
                                                         "max_time > 0 seconds (or None)"))
+        if self.solver != "picard":          # options of the fixed point would not act: refused
+            for name in ("picard_omega", "picard_rule", "picard_max_iterations"):
+                if getattr(self, name) != getattr(SolverOptions, name):
+                    raise ParameterError(f"{name}={getattr(self, name)!r} sets the fixed point and has no "
+                                         f"effect with solver={self.solver!r}; valid: with solver='picard'")
 
     def with_(self, **changes) -> "SolverOptions":
         return replace(self, **changes)

@@ -85,3 +85,13 @@ def test_grid_range_is_checked_before_any_work():
 def test_cli_version():
     p = subprocess.run([sys.executable, "-m", "fem_slip", "--version"], capture_output=True, text=True)
     assert p.returncode == 0 and p.stdout.strip() == f"fem-slip {fem_slip.__version__}"
+
+
+@pytest.mark.parametrize("kw", [dict(picard_omega=0.3), dict(picard_rule="published"),
+                                dict(picard_max_iterations=5)])
+def test_fixed_point_options_under_newton_are_refused(kw):
+    """They would not act: refused by name, not silently ignored."""
+    name = next(iter(kw))
+    with pytest.raises(ParameterError, match=f"^{name}=.*solver='picard'"):
+        SolverOptions(**kw)
+    assert getattr(SolverOptions(solver="picard", **kw), name) == kw[name]
