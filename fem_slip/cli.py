@@ -864,7 +864,7 @@ _OPTIONS = {"lam": "--lam", "kappa": "--kappa", "Cr": "--Cr", "Lr": "--Lr", "R_o
             "out": "--out", "bem-file": "--bem-file", "lam_max": "--lam-max", "lam-max": "--lam-max",
             "lam_min": "--lam-min", "lam-min": "--lam-min", "lam_start": "--lam-start",
             "lam-start": "--lam-start", "levels": "--levels", "bisections": "--bisections",
-            "batch": "--batch", "n": "--n"}
+            "batch": "--batch"}
 
 
 def _option(name: str) -> str:
@@ -880,6 +880,7 @@ def _cli_terms(message: str) -> str:
     message = re.sub(rf"(^|(?<=[\s(]))({names})=\s*", lambda m: _OPTIONS[m.group(2)] + " ", message)
     message = re.sub(r"(?<![\w-])(" + "|".join(k for k in _OPTIONS if "_" in k) + r")\b",
                      lambda m: _OPTIONS[m.group(1)], message)
+    message = re.sub(r"^n=\s*", "--n ", message)   # a sweep's n leads its message ("grid auto(n=40)" is no option)
     return message.replace(" (or None)", "").strip()
 
 
