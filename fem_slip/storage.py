@@ -15,6 +15,7 @@ import logging
 import os
 import shutil
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -22,14 +23,29 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 
+_UMASK_LOCK = threading.Lock()
+
+
+def _umask() -> int:
+    """The process's umask (os.umask can only be read by setting it; the lock
+    keeps another thread from creating a file in between)."""
+    with _UMASK_LOCK:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
 def atomic_write(path: Path, data):
     """Write `data` (str, bytes, or a function writing to a binary file) to
     `path` through a temporary file in the same directory and a rename, so a
     killed run leaves the old file or the new one, never half of one (and two
-    processes writing the same file both succeed: the last rename wins)."""
+    processes writing the same file both succeed: the last rename wins).
+    The file gets the mode any tool's new file gets, 0666 less the umask
+    (mkstemp's own 0600 would hide results from colleagues and web servers)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             if callable(data):
                 data(f)

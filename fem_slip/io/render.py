@@ -90,18 +90,29 @@ def _film_grid(pv, fields, z=None):
 
 
 def film_maps(fields: dict, path, title: str = "") -> Path:
-    """P, H, U_Z, P_r, V on the whole Ω₂, one coloured map each (top view)."""
+    """P, H, U_Z, P_r, V on the whole Ω₂, one coloured map each (top view).
+    A field that is identically zero (P_r at a neutral wall, V of an
+    impermeable particle) gets no map: the last panel says so. Each map's
+    name and unit are a caption above it, and its colour bar has no title
+    (VTK draws a horizontal bar's title over its tick labels)."""
     pv = _pv()
     grid = _film_grid(pv, fields)
+    drawn = [k for k in FILM_FIELDS if np.any(grid.point_data[k] != 0.0)]
     p = pv.Plotter(off_screen=True, shape=(2, 3), window_size=WINDOW)
-    for n, k in enumerate(FILM_FIELDS):
+    for n, k in enumerate(drawn):
         p.subplot(n // 3, n % 3)
+        # scalar bars are keyed by title: distinct blank titles keep one bar per map
         p.add_mesh(grid.copy(), scalars=k, cmap="coolwarm" if k in ("P", "V") else "viridis",
-                   scalar_bar_args={"title": f"{k} [{UNITS[k]}]", "vertical": False})
+                   scalar_bar_args={"title": " " * (n + 1), "vertical": False, "n_labels": 4,
+                                    "fmt": "%.3g", "position_x": 0.15, "position_y": 0.03,
+                                    "width": 0.7, "height": 0.08})
+        p.add_text(f"{k} [{UNITS[k]}]", position="upper_edge", font_size=10)
         p.view_xy()
-        p.camera.zoom(1.2)
+        p.camera.zoom(1.05)
     p.subplot(1, 2)
-    p.add_text(title or "film fields", font_size=10)
+    zero = [k for k in FILM_FIELDS if k not in drawn]
+    note = f"\n{', '.join(zero)} identically zero: not drawn" if zero else ""
+    p.add_text((title or "film fields") + note, font_size=10)
     return _save(p, path)
 
 
@@ -116,7 +127,8 @@ def surface(fields: dict, path, extent: float = 1.6, exaggeration: float = 1.0, 
     sub.update(X=X[ix], Y=Y[iy])
     grid = _film_grid(pv, sub, z=exaggeration * sub["H"])
     p = pv.Plotter(off_screen=True, window_size=WINDOW)
-    p.add_mesh(grid, scalars="P", cmap="coolwarm", smooth_shading=True, scalar_bar_args={"title": "P [P_c]"})
+    p.add_mesh(grid, scalars="P", cmap="coolwarm", smooth_shading=True,
+               scalar_bar_args=_vertical_bar("P [P_c]", 0.88))
     p.add_mesh(pv.Plane(center=(0, 0, 0), i_size=2 * extent, j_size=2 * extent), color="lightgray", opacity=0.5)
     p.add_text(title + f"  particle surface Z = {exaggeration:g} H over the wall, coloured by P "
                "(sliding towards +X)", font_size=9)
@@ -137,7 +149,7 @@ def pore(points, cells, p_values, base_V: dict | None, path, extent: float = 4.0
     cap.point_data["p"] = p_values
     near = cap.clip_box([-extent, extent, -1.0, extent, -1.0, extent], invert=False)
     p = pv.Plotter(off_screen=True, window_size=WINDOW)
-    p.add_mesh(near, scalars="p", cmap="coolwarm", scalar_bar_args={"title": "p [P_c]"})
+    p.add_mesh(near, scalars="p", cmap="coolwarm", scalar_bar_args=_vertical_bar("p [P_c]", 0.88))
     if base_V is not None:
         X, Y = np.asarray(base_V["X"]), np.asarray(base_V["Y"])
         ix, iy = np.abs(X) <= extent, (Y <= 1e-12) & (Y >= -extent)
@@ -145,11 +157,19 @@ def pore(points, cells, p_values, base_V: dict | None, path, extent: float = 4.0
         sub.update(X=X[ix], Y=Y[iy])
         base = _film_grid(pv, sub, z=np.full(sub["V"].size, -0.05))
         p.add_mesh(base, scalars="V", cmap="PiYG",
-                   scalar_bar_args={"title": "V [V_c] (base, Y < 0)", "vertical": True, "position_x": 0.85})
+                   scalar_bar_args=_vertical_bar("V [V_c] (base, Y < 0)", 0.70))
     p.add_text(title + "  pore pressure p in the cap (symmetry plane Y = 0 in front), base inflow V",
                font_size=9)
     p.camera_position = [(2.0, -3.2 * extent, 0.8 * extent), (0.0, 0.0, 0.6 * extent), (0.0, 0.0, 1.0)]
     return _save(p, path)
+
+
+def _vertical_bar(title, x) -> dict:
+    """A vertical colour bar at `x` (fraction of the window): VTK puts its
+    title above the bar and the tick labels beside it, so they never meet
+    (a horizontal bar draws its title over its labels)."""
+    return {"title": title, "vertical": True, "position_x": x, "position_y": 0.3, "height": 0.45,
+            "width": 0.05, "fmt": "%.3g", "n_labels": 5}
 
 
 def _save(p, path) -> Path:
