@@ -87,6 +87,7 @@ def _parser():
     s.add_argument("--xdmf", action="store_true", help="also write film.xdmf (+ .h5) through dolfinx; needs --out")
     s.add_argument("--png", action="store_true", help="also render film_fields.png, surface.png (and pore.png) "
                    "off-screen with pyvista; needs --out")
+    _si_args(s, "lam, kappa, Cr, Lr, R/h0 from eta, U, R, h0, E/nu or G_p, kappa, c_r, l_r; result.json gets si")
 
     c = _sub(sub, "compare-bem", "the same state with the FEM and BEM pore-flow engines, or FEM against a file",
              "fem-slip compare-bem --lam 0.1 --kappa 2.07e-4 --preset coarse --bem-file ref.vtu")
@@ -120,6 +121,7 @@ def _parser():
     w.add_argument("--vtk", action="store_true",
                    help="also write vtk/film-<k>.vtu for every converged state and sweep.pvd (ParaView time series)")
     w.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    _si_args(w, "kappa, Cr, Lr, R/h0 (U optional: its λ is printed); not with --batch")
 
     k = _sub(sub, "critical", "critical repulsion C_r*(κ̄): estimate by the published route, check by sweeps",
              "fem-slip critical --kappa 2.07e-3 --preset coarse --darcy bem --out out/crit")
@@ -138,6 +140,8 @@ def _parser():
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
     k.add_argument("--out", required=True, help="output directory (critical.json and every sweep; resumable)")
+    _si_args(k, "kappa, Lr, R/h0 (c_r optional: whether it keeps the particle slipping; U not needed); "
+             "critical.json gets si.c_r_star [Pa]")
 
     t = _sub(sub, "stick-point", "the sticking point λ_s as the end of the solution branch (pseudo-arclength: "
              "fold, contact or slips), on successive resolution levels",
@@ -161,11 +165,142 @@ def _parser():
     t.add_argument("--degree", type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure")
     t.add_argument("--out", required=True, help="output directory (stick.json, branch.csv, stick.png); refused "
                    "before any work if it cannot be written")
+    _si_args(t, "kappa, Cr, Lr, R/h0 (U optional: whether it sticks at U); stick.json gets si.U_s [m/s]")
+
+    u = _sub(sub, "scales", "a physical case (CASE.toml, SI) as the dimensionless state and the units of the "
+             "results", "fem-slip scales microgel.toml")
+    u.add_argument("case", metavar="CASE.toml", help="top-level keys, SI: eta [Pa s], U [m/s], R [m], h0 [m], "
+                   "E [Pa] and nu (default 0.5) or G_p [Pa], kappa [m²], c_r [Pa], l_r [m]; U and c_r optional "
+                   "here")
 
     h = _sub(sub, "cache", "show or empty the on-disk cache (gmsh cap meshes, pore-flow maps)",
              "fem-slip cache info")
     h.add_argument("action", choices=["info", "clear"], help="info: where it is and what it holds; clear: empty it")
     return p
+
+
+# --si CASE.toml: which keys of the case a command can do without (it computes
+# them), and which dimensionless options the case sets (given beside it: refused)
+SI_COMMANDS = {"solve": ((), ("lam", "kappa", "Cr", "Lr", "R_over_h0")),
+               "sweep": (("U",), ("kappa", "Cr", "Lr", "R_over_h0", "batch")),
+               "stick-point": (("U",), ("kappa", "Cr", "Lr", "R_over_h0")),
+               "critical": (("U", "c_r"), ("kappa", "Lr", "R_over_h0"))}
+
+
+def _si_args(p, sets):
+    """--si CASE.toml; the options it replaces become optional (checked by
+    `_apply_si`: one of the two is needed)."""
+    p.add_argument("--si", metavar="CASE.toml", default=None,
+                   help="the state in physical units: a TOML file, top-level keys in SI: eta [Pa s], U [m/s], "
+                        "R [m], h0 [m], E [Pa] and nu (default 0.5) or G_p [Pa], kappa [m²], c_r [Pa], l_r [m] "
+                        f"(when c_r > 0); sets {sets}; outputs in SI beside the dimensionless ones "
+                        "(fem-slip scales CASE.toml shows the conversion)")
+    for a in p._actions:
+        if a.dest in ("lam", "kappa") and a.required:
+            a.required = False
+            a.help += " (required unless --si)"
+
+
+def _apply_si(args):
+    """Read --si CASE.toml (refused before any work: missing/unknown key, a
+    value out of its range, a dimensionless option given beside it) and set
+    the dimensionless options from it; without --si, check that the options
+    _si_args made optional are there."""
+    path = getattr(args, "si", None)
+    optional, sets = SI_COMMANDS[args.command]
+    if path is None:
+        args._case = None
+        for name in ("lam", "kappa"):
+            if getattr(args, name, 0.0) is None and name in sets:
+                _refuse(_option(name), "is required; valid: " + ("0 < lam <= 100" if name == "lam" else
+                        "0 <= kappa <= 1") + ", or --si CASE.toml")
+        return
+    from .params import read_case
+    case = read_case(path, optional=optional, name=path, repulsion=args.command == "critical")
+    groups = case.groups()
+    for name in sets:
+        if name in _given(args):
+            what = (f"sets {name} = {groups[name]:.6g}" if name in groups else "gives one state")
+            _refuse(_option(name), f"conflicts with --si {path}, which {what}; give one or the other")
+    for name in sets:
+        if name in groups:
+            setattr(args, name, groups[name])
+    if args.command == "sweep" and args.Cr is None:
+        args.Cr = 0.0
+    args._case = case
+
+
+def _si_line(si: dict) -> str:
+    return (f"si       H_min={si['H_min']:.4g} m  F_D={si['F_D']:.4g} N  F_L={si['F_L']:.4g} N  "
+            f"Q={si['Q']:.4g} m³/s")
+
+
+def _si_stick(args, doc):
+    """stick-point --si: the sticking speed U_s [m/s] into stick.json and the summary."""
+    case = getattr(args, "_case", None)
+    if case is None:
+        return
+    import json
+
+    from .storage import atomic_write
+    lam, err = doc["lambda_s"], doc["lambda_s_error"]
+    si = {"U_s": None if lam is None else case.U_of(lam), "U_s_error": None if err is None else case.U_of(err),
+          "inputs": case.as_dict()}
+    line = "it slips at every speed down to the branch's end" if lam is None else (
+        f"U_s = {si['U_s']:.4g} m/s" + ("" if err is None else f" ± {si['U_s_error']:.2g}")
+        + ": it sticks below this speed")
+    if case.U is not None and lam is not None:
+        si["sticks_at_U"] = bool(case.U < si["U_s"])
+        line += f"; at U = {case.U:.4g} m/s it {'sticks' if si['sticks_at_U'] else 'slips'}"
+    doc["si"] = si
+    atomic_write(Path(args.out) / "stick.json", json.dumps(doc, indent=1))
+    print(f"si       {line}")
+
+
+def _si_critical(args, r):
+    """critical --si: the critical repulsion c_r* [Pa] into critical.json and the summary."""
+    case = getattr(args, "_case", None)
+    if case is None:
+        return
+    import json
+
+    from .storage import atomic_write
+    b = r["branches"]
+    si = {"c_r_star": case.c_r_of(b["Cr_star"]), "c_r_star_error": case.c_r_of(b["Cr_star_error"]),
+          "inputs": case.as_dict()}
+    line = (f"c_r* = {si['c_r_star']:.4g} ± {si['c_r_star_error']:.2g} Pa (at l_r = {case.Lr * case.h0:.3g} m): "
+            "a weaker repulsion lets the particle stick at low speed")
+    if case.c_r is not None:
+        si["keeps_slipping"] = bool(case.c_r > si["c_r_star"])
+        line += f"; c_r = {case.c_r:.4g} Pa {'keeps it slipping' if si['keeps_slipping'] else 'does not'}"
+    r["si"] = si
+    atomic_write(Path(args.out) / "critical.json", json.dumps(r, indent=1))
+    print(f"si       {line}")
+
+
+def _scales(args) -> int:
+    """fem-slip scales CASE.toml: the dimensionless state and the units."""
+    from .params import SCALE_UNITS, read_case
+    case = read_case(args.case, optional=("U", "c_r"), name=args.case)
+    g = case.groups()
+    names = {"lam": "λ = 6ηUR/(G_p h0²)", "kappa": "κ̄ = κ/h0²", "Cr": "C_r = c_r R^1/2/(G_p h0^1/2)",
+             "Lr": "L_r = l_r/h0", "R_over_h0": "R/h0"}
+    print(f"case     {args.case}: G_p = π E/(1 − ν²) = {case.Gp:.6g} Pa")
+    for k in ("lam", "kappa", "Cr", "Lr", "R_over_h0"):
+        v = g.get(k)
+        print(f"state    {names[k]:<28} " + (f"{v:.6g}" if v is not None else
+              {"lam": "– (no U: solve needs it; stick-point gives U_s)",
+               "Cr": "– (no c_r: critical gives c_r*)", "Lr": "– (no repulsion)"}[k]))
+    s = case.scales()
+    what = {"r0": "in-plane length √(R h0)", "h0": "gap, deflection", "elastic_pressure":
+            "P_r, C_r, film load λP: G_p (h0/R)^1/2", "P_c": "film pressure 6ηU R^1/2/h0^3/2",
+            "V_c": "pore inflow U h0^1/2/(2 R^1/2)", "F": "drag, lift 6ηRU", "Q": "net inflow V_c r0²"}
+    for k in ("r0", "h0", "elastic_pressure", "P_c", "V_c", "F", "Q"):
+        val = f"{s[k]:.6g} {SCALE_UNITS[k]}" if k in s else "– (needs U)"
+        print(f"scale    {k:<17} {val:<18} {what[k]}")
+    if case.U is None:
+        print(f"speed    λ = 1 is U = {case.U_of(1.0):.6g} m/s (U = λ · G_p h0²/(6ηR))")
+    return EXIT_OK
 
 
 def _solver_args(p):
@@ -346,6 +481,9 @@ def _solve(args) -> int:
             print(f"note     {note}", file=sys.stderr)
     res = driver.solve(state, grid, solver, pore, accuracy=args.accuracy)
     print(_summary(res))
+    if args._case is not None and res.converged:
+        res.si = args._case.si_observables(res.H_min, res.F_D, res.F_L, res.Q)
+        print(_si_line(res.si))
     moved = set_aside(args.out, SOLVE_FILES) if args.out else None
     if moved:
         print(f"moved    {moved.removeprefix('moved ')}")
@@ -542,6 +680,7 @@ def _critical(args) -> int:
     lam0 = "" if b.get("Cr_star_lambda0") is None else f", contact curve at λ → 0: {b['Cr_star_lambda0']:.4g}"
     print(f"critical C_r* = {b['Cr_star']:.4g} ± {b['Cr_star_error']:.2g} (branch ends{lam0}){sw}, "
           f"published route {r['estimate']['Cr_star']:.4g}")
+    _si_critical(args, r)
     print(f"wrote    {Path(args.out) / 'critical.json'}")
     return EXIT_OK
 
@@ -564,6 +703,7 @@ def _stick_point(args) -> int:
     if doc.get("accuracy_requested") is not None:
         print(f"accuracy {doc['accuracy_requested']:g} {'reached' if doc['accuracy_reached'] else 'NOT reached'} "
               f"after {len(doc['levels'])} levels")
+    _si_stick(args, doc)
     print(f"wrote    {Path(args.out) / 'stick.json'}")
     return EXIT_NOT_CONVERGED if doc["status"] == "solver_failed" else EXIT_OK
 
@@ -613,7 +753,7 @@ _OPTIONS = {"lam": "--lam", "kappa": "--kappa", "Cr": "--Cr", "Lr": "--Lr", "R_o
             "out": "--out", "bem-file": "--bem-file", "lam_max": "--lam-max", "lam-max": "--lam-max",
             "lam_min": "--lam-min", "lam-min": "--lam-min", "lam_start": "--lam-start",
             "lam-start": "--lam-start", "levels": "--levels", "bisections": "--bisections",
-            "batch": "--batch"}
+            "batch": "--batch", "si": "--si"}
 
 
 def _option(name: str) -> str:
@@ -643,10 +783,12 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     args._given = _given_dests(argv)
     commands = {"solve": _solve, "compare-bem": _compare, "sweep": _sweep, "critical": _critical,
-                "cache": _cache, "stick-point": _stick_point}
+                "cache": _cache, "stick-point": _stick_point, "scales": _scales}
     try:
         from .storage import cache_dir
         cache_dir()                                  # a FEM_SLIP_CACHE that cannot be used: before any work
+        if args.command in SI_COMMANDS:
+            _apply_si(args)
         return commands[args.command](args)
     except RuntimeError as e:                        # a workflow that found no answer
         print(f"fem-slip: {e}", file=sys.stderr)

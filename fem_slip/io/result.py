@@ -49,6 +49,7 @@ class Result:
     last_converged: "Result | None" = None   # non-converged path: its last converged state
     error_estimate: dict | None = None       # accuracy= runs: estimated relative errors
     accuracy: dict | None = None             # accuracy= runs: request, reached, levels
+    si: dict | None = None                   # a physical case: observables in SI and the scales
 
     @property
     def refined(self) -> bool:
@@ -158,6 +159,8 @@ class Result:
             "darcy": None if self.darcy is None else asdict(self.darcy),
             "units": {"lengths X,Y": "r0", "H, U_Z": "h0", "P": "P_c", "P_r": "G_p (h0/R)^1/2",
                       "V": "V_c", "F_D, F_L": "6 eta R U", "Q": "V_c r0^2"},
+            # only for a physical case (--si): H_min [m], F_D, F_L [N], Q [m³/s], scales [SI]
+            **({} if self.si is None else {"si": self.si}),
         }
 
     def to_json(self) -> str:
