@@ -15,6 +15,8 @@ CASES = {
                                                                       "pictures/film_fields.png"]),
     "slip_stick_map.py": (["--preset", "coarse", "--n", "6", "--Cr", "0,1"],
                           ["regime_map.png", "regime_map.csv", "regime_map_boundary.csv", "state_deflection.png"]),
+    "microgel_in_si_units.py": (["--levels", "coarse"], ["answer.json", "stick/stick.json",
+                                                         "critical/critical.json", "microgel_1mM.toml"]),
 }
 
 
