@@ -88,6 +88,8 @@ def _parser():
     s.add_argument("--png", action="store_true", help="also render film_fields.png, surface.png (and pore.png) "
                    "off-screen with pyvista; needs --out")
     _si_args(s, "lam, kappa, Cr, Lr, R/h0 from eta, U, R, h0, E/nu or G_p, kappa, c_r, l_r; result.json gets si")
+    _limit_args(s, time=False)
+    _progress_args(s)
 
     c = _sub(sub, "compare-bem", "the same state with the FEM and BEM pore-flow engines, or FEM against a file",
              "fem-slip compare-bem --lam 0.1 --kappa 2.07e-4 --preset coarse --bem-file ref.vtu")
@@ -142,6 +144,8 @@ def _parser():
     k.add_argument("--out", required=True, help="output directory (critical.json and every sweep; resumable)")
     _si_args(k, "kappa, Lr, R/h0 (c_r optional: whether it keeps the particle slipping; U not needed); "
              "critical.json gets si.c_r_star [Pa]")
+    _limit_args(k)
+    _progress_args(k)
 
     t = _sub(sub, "stick-point", "the sticking point λ_s as the end of the solution branch (pseudo-arclength: "
              "fold, contact or slips), on successive resolution levels",
@@ -166,6 +170,8 @@ def _parser():
     t.add_argument("--out", required=True, help="output directory (stick.json, branch.csv, stick.png); refused "
                    "before any work if it cannot be written")
     _si_args(t, "kappa, Cr, Lr, R/h0 (U optional: whether it sticks at U); stick.json gets si.U_s [m/s]")
+    _limit_args(t)
+    _progress_args(t)
 
     u = _sub(sub, "scales", "a physical case (CASE.toml, SI) as the dimensionless state and the units of the "
              "results", "fem-slip scales microgel.toml")
@@ -301,6 +307,37 @@ def _scales(args) -> int:
     if case.U is None:
         print(f"speed    λ = 1 is U = {case.U_of(1.0):.6g} m/s (U = λ · G_p h0²/(6ηR))")
     return EXIT_OK
+
+
+def _limit_args(p, time=True):
+    """--max-memory (and, for the workflows, --max-time): limits.configure."""
+    p.add_argument("--max-memory", type=float, default=None, metavar="GB",
+                   help="memory limit [GB] (> 0; default: the memory available at start minus 10 %% or 0.5 GB): "
+                        "a refined level or dense pore-flow map projected (from its node count) to exceed it is "
+                        "not built — the run ends with status memory_limit (exit 3), its last converged level "
+                        "in DIR/last_converged/; a preset whose map cannot fit is refused before any work")
+    if time:
+        p.add_argument("--max-time", type=float, default=None,
+                       help="time budget of the whole run [s] (> 0; default: none): past it the run ends with "
+                            "status time_limit (exit 3)")
+
+
+def _progress_args(p):
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr (DIR/progress.jsonl, one "
+                   "JSON object per stage with stage and elapsed_s, is still written with --out)")
+
+
+def _configure_run(args):
+    """Limits and progress of solve / stick-point / critical, before any work."""
+    from . import limits, progress
+    mem = getattr(args, "max_memory", None)
+    if mem is not None and not (mem > 0 and mem < 1e5):
+        _refuse("--max-memory", f"{mem!r} is out of range; valid range: 0 < GB < 1e5")
+    budget = getattr(args, "max_time", None) if args.command != "solve" else None
+    if budget is not None and not budget > 0:
+        _refuse("--max-time", f"{budget!r} is out of range; valid range: > 0 s")
+    limits.configure(mem if mem is not None else limits.default_limit_gb(), budget)
+    progress.activate(getattr(args, "out", None), quiet=args.quiet)
 
 
 def _solver_args(p):
@@ -480,6 +517,7 @@ def _solve(args) -> int:
         for note in _notes(args, state, grid):
             print(f"note     {note}", file=sys.stderr)
     res = driver.solve(state, grid, solver, pore, accuracy=args.accuracy)
+    _end_progress()
     print(_summary(res))
     if args._case is not None and res.converged:
         res.si = args._case.si_observables(res.H_min, res.F_D, res.F_L, res.Q)
@@ -538,6 +576,7 @@ _STATUS_HINTS = {
     "diverged": " (picard: lower --picard-omega)",
     "stagnated": " (picard: the iteration oscillates; lower --picard-omega)",
     "time_limit": " (the --max-time budget ran out; raise it, or use a coarser --preset)",
+    "memory_limit": " (the next refinement level would exceed --max-memory; raise it, or ask a coarser --accuracy)",
     "linear_solver_failed": " (a linear solve inside Newton failed)",
 }
 
@@ -753,7 +792,7 @@ _OPTIONS = {"lam": "--lam", "kappa": "--kappa", "Cr": "--Cr", "Lr": "--Lr", "R_o
             "out": "--out", "bem-file": "--bem-file", "lam_max": "--lam-max", "lam-max": "--lam-max",
             "lam_min": "--lam-min", "lam-min": "--lam-min", "lam_start": "--lam-start",
             "lam-start": "--lam-start", "levels": "--levels", "bisections": "--bisections",
-            "batch": "--batch", "si": "--si"}
+            "batch": "--batch", "si": "--si", "max_memory": "--max-memory"}
 
 
 def _option(name: str) -> str:
@@ -779,7 +818,13 @@ def _os_error(e: OSError) -> str:
     return str(e)
 
 
+def _end_progress():
+    from . import progress
+    progress.deactivate()
+
+
 def main(argv=None) -> int:
+    from .limits import TimeLimit
     args = _parser().parse_args(argv)
     args._given = _given_dests(argv)
     commands = {"solve": _solve, "compare-bem": _compare, "sweep": _sweep, "critical": _critical,
@@ -789,16 +834,32 @@ def main(argv=None) -> int:
         cache_dir()                                  # a FEM_SLIP_CACHE that cannot be used: before any work
         if args.command in SI_COMMANDS:
             _apply_si(args)
+        if hasattr(args, "max_memory"):
+            _configure_run(args)
         return commands[args.command](args)
     except RuntimeError as e:                        # a workflow that found no answer
         print(f"fem-slip: {e}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    except MemoryError as e:                         # projected over --max-memory, or an allocation failed
+        from .limits import MemoryLimit
+        what = str(e) if isinstance(e, MemoryLimit) else "ran out of memory" + (f" ({e})" if str(e) else "")
+        _end_progress()
+        print(f"fem-slip: memory_limit: {what}; raise --max-memory or ask for less (a coarser --accuracy, "
+              "--preset or fewer --levels)", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    except TimeLimit as e:                           # a workflow's --max-time
+        _end_progress()
+        print(f"fem-slip: {e}; raise --max-time", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     except OSError as e:
         print(f"fem-slip: error: {_os_error(e)}", file=sys.stderr)
         return EXIT_INPUT
     except (ValueError, KeyError) as e:             # ParameterError is a ValueError
+        _end_progress()
         print(f"fem-slip: error: {_cli_terms(str(e))}", file=sys.stderr)
         return EXIT_INPUT
+    finally:
+        _end_progress()
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from . import limits
 from .io.result import Result
 from .model import repulsion
 from .model.coupled import CoupledProblem
@@ -145,6 +146,10 @@ def resolve_grid(grid, state: State) -> FilmGrid:
     if state.lam > grid.lam_max:
         raise ParameterError(f"lam={state.lam:g} is out of range for the film grid {grid.name!r}; "
                              f"valid range: lam <= {grid.lam_max:g} (use a larger domain, e.g. preset default)")
+    if state.permeable and limits.limit_gb() is not None and limits.dense_map_gb(grid.size) > limits.limit_gb():
+        raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) with kappa > 0: its dense pore-flow map "
+                             f"would need {limits.dense_map_gb(grid.size):.2f} GB (projected), over the memory "
+                             f"limit max_memory={limits.limit_gb():.2f} GB; valid: a coarser preset or accuracy=")
     if state.permeable and grid.size > PERMEABLE_MAX_NODES:
         raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) is for impermeable particles only: its "
                              f"dense pore-flow map would need {8e-9 * grid.size**2:.1f} GB; valid for kappa > 0: "
@@ -408,7 +413,21 @@ def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
     run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
                          deadline=deadline)
     wall = time.perf_counter() - t0
+    if run.stopped is not None:
+        # the next level would not fit: the last converged level, with its
+        # estimate, is the last_converged state of a non-converged result
+        lc_report = replace(run.report, converged=True, status="converged")
+        res = _result(run.problem, state, run.z, run.report, wall, run.problem.darcy)
+        res.last_converged = _result(run.problem, state, run.z, lc_report, wall, run.problem.darcy)
+        for r in (res, res.last_converged):
+            _accuracy_fields(r, run, accuracy)
+        return res
     res = _result(run.problem, state, run.z, run.report, wall, run.problem.darcy)
+    _accuracy_fields(res, run, accuracy)
+    return res
+
+
+def _accuracy_fields(res, run, accuracy):
     res.error_estimate = {k: float(v) for k, v in run.error_estimate.items()}
     res.accuracy = {"requested": accuracy, "reached": run.accuracy_reached,
                     "levels": [{"tau": L.tau, "nodes": L.grid.size, "h_min": L.grid.h,

@@ -228,3 +228,78 @@ def test_stick_point_si_gives_the_sticking_speed(tmp_path):
     U_s = doc["lambda_s"] * 1e5 * 22e-9**2 / (6 * 1e-3 * 220e-9)
     assert doc["si"]["U_s"] == pytest.approx(U_s, rel=1e-12)
     assert "U_s = " in p.stdout and "m/s" in p.stdout and "lambda_s = " in p.stdout
+
+
+# -- limits and progress ----------------------------------------------------------------------
+def test_a_memory_limit_stops_a_refined_run_cleanly_with_its_last_level_and_progress(tmp_path):
+    """λ = 0.1 to 0.003 refines through 2145, 3035, 5124, … nodes: a limit
+    between the projections of 3035 and 5124 nodes stops it before the third
+    level — status memory_limit, exit 3, one line, the second level in
+    last_converged/ with its estimate; progress.jsonl holds every stage."""
+    from fem_slip import limits
+    limit = 0.5 * (limits.level_gb(3035) + limits.level_gb(5124))
+    out = tmp_path / "d"
+    p = _cli("solve", "--lam", "0.1", "--accuracy", "0.003", "--max-memory", f"{limit:.6f}", "--out", str(out))
+    assert p.returncode == 3, p.stdout + p.stderr
+    err = [ln for ln in p.stderr.splitlines() if not ln.startswith("progress ")]
+    assert len(err) == 1 and "memory_limit" in err[0] and "5124 nodes" in err[0] and "GB" in err[0], p.stderr
+    assert "Traceback" not in p.stderr and not (out / "result.json").exists()
+    lc = json.loads((out / "last_converged" / "result.json").read_text())
+    assert lc["converged"] and [lev["nodes"] for lev in lc["accuracy"]["levels"]] == [2145, 3035]
+    assert lc["error_estimate"]["H_min"] > 0
+    recs = [json.loads(ln) for ln in (out / "progress.jsonl").read_text().splitlines()]
+    assert recs and all({"stage", "elapsed_s"} <= set(r) for r in recs)
+    assert [r["elapsed_s"] for r in recs] == sorted(r["elapsed_s"] for r in recs)
+    assert any("5124 nodes" in r["stage"] for r in recs)
+    assert any(ln.startswith("progress accuracy level") for ln in p.stderr.splitlines()), "the stderr line"
+
+
+def test_quiet_silences_the_progress_line_but_keeps_the_file(tmp_path):
+    out = tmp_path / "d"
+    p = _cli("solve", "--lam", "0.1", "--accuracy", "0.05", "--quiet", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert "progress" not in p.stderr
+    recs = [json.loads(ln) for ln in (out / "progress.jsonl").read_text().splitlines()]
+    assert any(r["stage"].startswith("accuracy level") and "eta_s" in r for r in recs)
+
+
+def test_progress_reporter_line_and_file(tmp_path):
+    import io
+    from fem_slip import progress
+    s = io.StringIO()
+    rep = progress.Progress(tmp_path, stream=s)
+    rep.report("task a", done=1, total=4)
+    rep.report("task b", done=2, total=4, estimate=float("inf"))
+    lines = s.getvalue().splitlines()
+    assert lines[0].startswith("progress task a [1/4]: 0:00 elapsed, ETA") and len(lines) == 2
+    recs = [json.loads(ln) for ln in (tmp_path / "progress.jsonl").read_text().splitlines()]
+    assert recs[1]["stage"] == "task b" and recs[1]["estimate"] is None and recs[1]["total"] == 4
+
+
+def test_memory_error_anywhere_is_a_clean_ending(tmp_path):
+    code = ("import sys, fem_slip.driver as d\n"
+            "def boom(*a, **k): raise MemoryError('Unable to allocate 5.2 GiB')\n"
+            "d.solve = boom\n"
+            "from fem_slip.cli import main\n"
+            "sys.exit(main(['solve', '--lam', '0.1', '--preset', 'coarse']))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 3 and "Traceback" not in p.stderr, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "memory_limit" in lines[0] and "5.2 GiB" in lines[0]
+
+
+def test_a_dense_map_that_cannot_fit_is_refused_before_any_work():
+    from fem_slip import FilmGrid, limits
+    need = limits.dense_map_gb(FilmGrid.preset("default").size)
+    p = _cli("solve", "--lam", "0.1", "--kappa", "1e-3", "--preset", "default", "--max-memory", f"{0.9 * need:.4f}")
+    line = _one_line_refusal(p, "dense pore-flow map", f"{need:.2f} GB", "--max-memory")
+    assert "state    " not in p.stdout, line
+    _one_line_refusal(_cli("solve", "--lam", "0.1", "--max-memory", "0"), "--max-memory", "0 < GB")
+
+
+def test_max_time_bounds_stick_point(tmp_path):
+    p = _cli("stick-point", "--kappa", "2.07e-3", "--levels", "coarse", "--max-time", "0.01", "--quiet",
+             "--out", str(tmp_path / "o"))
+    assert p.returncode == 3, p.stdout + p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "time_limit" in lines[0] and "--max-time" in lines[0], p.stderr

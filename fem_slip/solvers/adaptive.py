@@ -48,6 +48,7 @@ from ..model.coupled import CoupledProblem
 from ..model.porous.halfspace_map import DarcyHalfSpace
 from ..model.grid import FilmGrid
 from ..model.quadtree import QuadGrid, refinement_indicator
+from .. import limits, progress
 from ..params import State
 from .newton import newton
 from .precond import TwoLevel
@@ -105,6 +106,7 @@ class AdaptiveRun:
     error_estimate: dict = field(default_factory=dict)
     accuracy_reached: bool = False
     path_steps: int = 0
+    stopped: str | None = None     # memory_limit: problem/z hold the last converged level
 
     @property
     def grid(self):
@@ -156,7 +158,9 @@ class LevelSolver:
 
     def problem(self, grid):
         """(CoupledProblem on `grid` — with the half-space pore-flow map for
-        κ̄ > 0 — and its preconditioner)."""
+        κ̄ > 0 — and its preconditioner); a level whose projected memory
+        exceeds the configured limit is not built (limits.MemoryLimit)."""
+        limits.check_level(grid.size, self.permeable)
         pb = CoupledProblem(grid)
         if self.permeable:
             pb.set_darcy(DarcyHalfSpace(grid, film=pb.film, elastic=pb.elastic))
@@ -230,6 +234,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     t0 = time.monotonic()
     hist = {k: [] for k in OBSERVABLES}
     tau = TAU0
+    stopped = None            # memory_limit: the last converged level is the (non-converged) answer
     for k in range(MAX_LEVELS):
         if k > 0:
             # a level must be a real refinement (≥ GROWTH × the nodes): where
@@ -249,9 +254,18 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
                 break
             t0 = time.monotonic()
-            pn, pcn = sv.problem(gn)
-            pn.set_state(state)
-            zn, rn = sv.newton(pn, pcn, pn.pack(P, H), rep)
+            last = run.levels[-1]
+            progress.report(f"accuracy level {k}: {gn.size} nodes", done=k, eta_s=last.time_s * gn.size
+                            / max(last.grid.size, 1), nodes=gn.size, error_estimate=dict(run.error_estimate))
+            try:
+                pn, pcn = sv.problem(gn)
+                pn.set_state(state)
+                zn, rn = sv.newton(pn, pcn, pn.pack(P, H), rep)
+            except MemoryError as e:    # projected over the limit, or an allocation failed: the last level stays
+                stopped = "memory_limit"
+                rep.message = (f"level {k} ({gn.size} nodes) not built: {e}" if isinstance(e, limits.MemoryLimit)
+                               else f"level {k} ({gn.size} nodes) ran out of memory")
+                break
             if not rn.converged:        # keep the last converged level as the result
                 rep.message = f"level {k} ({gn.size} nodes) did not converge: {rn.status}"
                 break
@@ -287,6 +301,9 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     run.problem, run.z = pb, z
     rep.converged, rep.residual = r.converged, r.residual
     rep.status = "converged" if r.converged else r.status
+    if stopped is not None and r.converged:
+        run.stopped = stopped
+        rep.converged, rep.status = False, stopped
     return run
 
 
@@ -335,6 +352,7 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
         pb.set_state(s_next)
         zt, r = sv.newton(pb, pc, pb.pack(P2, H), rep)
         rep.continuation_steps += 1
+        progress.report(f"accuracy path λ = {nxt_lam:.4g} on {pb.grid.size} nodes ({state.lam:.4g} wanted)")
         LOG.debug("path λ %.4g → %.4g on %d nodes: %s in %d iterations", cur, nxt_lam, pb.grid.size,
                   r.status, r.iterations)
         run.path_steps += 1

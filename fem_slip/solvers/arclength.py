@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from .. import limits, progress
 from ..fem import backend as fx
 
 FD_EPS = 1e-6           # relative step of the central differences (F_p, second derivatives)
@@ -187,7 +188,9 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
                                                   f"p={p0:.8g}")
     pts, folds = [BranchPoint(z0.copy(), float(p0), t)], []
     after = None
-    for _ in range(max_steps):
+    for n_step in range(max_steps):
+        limits.check_time()
+        progress.report(f"branch step {n_step + 1}, p = {pts[-1].p:.5g}", p=pts[-1].p)
         last = pts[-1]
         out = correct(prob, last.z, last.p, last.tangent, ds, tol, admissible=admissible)
         if out is None:

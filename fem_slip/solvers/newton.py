@@ -22,6 +22,7 @@ import time
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from .. import limits
 from ..fem import backend as fx
 from .precond import Preconditioner, ReducedLU
 from .report import SolverReport, residual_norm
@@ -51,6 +52,7 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
         report.history.append(rn)
         if rn <= tol:
             break
+        limits.check_time()                 # a workflow's --max-time (not caught as a solver failure)
         if deadline is not None and time.monotonic() > deadline:
             report.status = "time_limit"
             break

@@ -1,0 +1,145 @@
+"""Memory and time limits of a run, and the memory model that projects a
+refined level or a dense pore-flow map before it is built.
+
+Layer 0. The command line ``configure``\\ s a limit (``--max-memory``,
+default: the memory available at start minus a margin; ``--max-time`` on
+the workflows); the builders call ``check_level`` / ``check_dense_map`` before
+they allocate, which raise ``MemoryLimit`` (a MemoryError) when the
+projection exceeds the limit, and the long loops call ``check_time``, which
+raises ``TimeLimit``. Unconfigured (the Python API's default), nothing is
+checked.
+
+The model (benchmarks in docs/performance.md, "Memory"): the peak resident
+memory of a process solving a refined (quadtree) level of N film nodes is
+LEVEL_BASE_GB + N · LEVEL_GB_PER_NODE (+ PERMEABLE_GB_PER_NODE · N for
+κ̄ > 0: the half-space map's operators), fitted to the peak RSS of
+``solve --accuracy`` runs; a dense pore-flow map of N film nodes holds
+DENSE_COPIES float64 N × N arrays while it is built (the map, its
+factorisation or the BEM influence matrix, and a work copy).
+"""
+from __future__ import annotations
+
+import os
+import resource
+import time
+
+GB = 1e9
+# fitted to measured peak RSS of solve --accuracy (docs/performance.md, "Memory")
+LEVEL_BASE_GB = 0.25
+LEVEL_GB_PER_NODE = 5.0e-6
+PERMEABLE_GB_PER_NODE = 5.0e-6
+DENSE_COPIES = 3
+MARGIN_GB, MARGIN_FRACTION = 0.5, 0.1     # the default limit leaves this much free
+
+_LIMIT_GB: float | None = None
+_DEADLINE: float | None = None
+_BUDGET_S: float | None = None
+
+
+class MemoryLimit(MemoryError):
+    """A level or map whose projected memory exceeds the limit; not built."""
+
+    def __init__(self, what: str, projected_gb: float, limit_gb: float):
+        self.what, self.projected_gb, self.limit_gb = what, projected_gb, limit_gb
+        super().__init__(f"{what} would need {projected_gb:.2f} GB (projected), over the memory limit "
+                         f"{limit_gb:.2f} GB")
+
+
+class TimeLimit(Exception):
+    """The time budget of a workflow ran out (not a RuntimeError: the solvers
+    catch those as linear-algebra failures)."""
+
+
+def rss_gb() -> float:
+    """The process's resident memory now [GB]."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / GB
+    except (OSError, ValueError):
+        return peak_rss_gb()
+
+
+def peak_rss_gb() -> float:
+    """The process's peak resident memory so far [GB] (Linux: ru_maxrss in kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1e3 / GB
+
+
+def available_gb() -> float:
+    """Memory this process may still take [GB]: the least of MemAvailable,
+    the cgroup's memory.max less its use, and the address-space limit less
+    the process's virtual size."""
+    out = []
+    try:
+        with open("/proc/meminfo") as f:
+            info = dict(ln.split(":", 1) for ln in f)
+        out.append(int(info["MemAvailable"].split()[0]) * 1e3 / GB)
+    except (OSError, KeyError, ValueError):
+        pass
+    try:
+        with open("/sys/fs/cgroup/memory.max") as f:
+            cap = f.read().strip()
+        if cap != "max":
+            with open("/sys/fs/cgroup/memory.current") as f:
+                out.append((int(cap) - int(f.read())) / GB)
+    except (OSError, ValueError):
+        pass
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft != resource.RLIM_INFINITY:
+        try:
+            with open("/proc/self/statm") as f:
+                vsize = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+            out.append((soft - vsize) / GB)
+        except (OSError, ValueError):
+            pass
+    return max(min(out), 0.0) if out else float("inf")
+
+
+def default_limit_gb() -> float:
+    """The default --max-memory: what the process holds plus what is
+    available, less a margin (MARGIN_GB or MARGIN_FRACTION, the larger)."""
+    avail = available_gb()
+    return rss_gb() + max(avail - max(MARGIN_GB, MARGIN_FRACTION * avail), 0.0)
+
+
+def configure(max_memory_gb: float | None = None, max_time_s: float | None = None):
+    """Set (None: clear) the memory limit [GB] and the time budget [s] from now."""
+    global _LIMIT_GB, _DEADLINE, _BUDGET_S
+    _LIMIT_GB = max_memory_gb
+    _BUDGET_S = max_time_s
+    _DEADLINE = None if max_time_s is None else time.monotonic() + max_time_s
+
+
+def limit_gb() -> float | None:
+    return _LIMIT_GB
+
+
+def level_gb(nodes: int, permeable: bool = False) -> float:
+    """Projected peak resident memory [GB] of a process solving a refined
+    level of `nodes` film nodes (the model above)."""
+    return LEVEL_BASE_GB + nodes * (LEVEL_GB_PER_NODE + (PERMEABLE_GB_PER_NODE if permeable else 0.0))
+
+
+def dense_map_gb(nodes: int) -> float:
+    """Projected memory [GB] of building a dense pore-flow map on `nodes` film nodes."""
+    return LEVEL_BASE_GB + DENSE_COPIES * 8.0 * nodes**2 / GB
+
+
+def check_level(nodes: int, permeable: bool = False):
+    """Refuse (MemoryLimit) a refined level whose projection exceeds the limit."""
+    if _LIMIT_GB is not None:
+        need = level_gb(nodes, permeable)
+        if need > _LIMIT_GB:
+            raise MemoryLimit(f"a refined level of {nodes} nodes", need, _LIMIT_GB)
+
+
+def check_dense_map(nodes: int, what: str = "the dense pore-flow map"):
+    if _LIMIT_GB is not None:
+        need = dense_map_gb(nodes)
+        if need > _LIMIT_GB:
+            raise MemoryLimit(f"{what} ({nodes} film nodes)", need, _LIMIT_GB)
+
+
+def check_time():
+    """Raise TimeLimit once the configured budget has run out."""
+    if _DEADLINE is not None and time.monotonic() > _DEADLINE:
+        raise TimeLimit(f"time_limit: the --max-time budget of {_BUDGET_S:g} s ran out")
