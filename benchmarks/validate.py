@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 import fem_slip
+from fem_slip import progress
 from fem_slip.model.coupled import CoupledProblem
 from fem_slip.model.grid import FilmGrid
 from fem_slip.params import State
@@ -71,7 +72,11 @@ def cached(name, fn):
         TASK_TIMES[name] = doc.get("_time_s", 0.0)
         return doc
     t0 = time.perf_counter()
+    # the task and, inside it, the solvers' own stages (levels, branch steps) on one line
+    progress.report(f"validate task {name}", done=len(TASK_TIMES), task=name)
+    progress.set_context(f"task {name}")
     doc = fn()
+    progress.set_context()
     doc["_time_s"] = time.perf_counter() - t0
     TASK_TIMES[name] = doc["_time_s"]
     f.parent.mkdir(parents=True, exist_ok=True)
@@ -287,10 +292,14 @@ def write_csv(name, header, rows):
 
 # -- the claims --------------------------------------------------------------------------------
 def main():
-    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quiet", action="store_true", help="no progress line on stderr (validation_runs/"
+                    "progress.jsonl is still written)")
+    quiet = ap.parse_args().quiet
     logging.getLogger().setLevel(logging.WARNING)
     t_start = time.perf_counter()
     RUNS.mkdir(parents=True, exist_ok=True)
+    progress.activate(RUNS, quiet=quiet)
     claims, out = [], {}
 
     # sweeps: κ̄ ∈ {0, 2.07e-4} × C_r ∈ CR_SET; published critical strengths; C_r = 0, 10 at the other κ̄

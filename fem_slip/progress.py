@@ -31,10 +31,12 @@ class Progress:
         if self.path is not None:
             self.path.unlink(missing_ok=True)
         self._shown = False
+        self.context = ""          # prefixed to every stage (e.g. the task of a batch)
 
     def report(self, stage: str, done: int | None = None, total: int | None = None,
                eta_s: float | None = None, **fields):
         elapsed = time.monotonic() - self.t0
+        stage = f"{self.context}: {stage}" if self.context else stage
         if eta_s is None and done and total and total > done:
             eta_s = elapsed / done * (total - done)        # stages of similar cost
         rec = {"stage": stage, "elapsed_s": round(elapsed, 3)}
@@ -103,6 +105,12 @@ def report(stage: str, done=None, total=None, eta_s=None, **fields):
     """Report a stage to the active reporter (nothing without one)."""
     if _ACTIVE is not None:
         _ACTIVE.report(stage, done, total, eta_s, **fields)
+
+
+def set_context(text: str = ""):
+    """Prefix every following stage with `text` (a batch's task); "" clears."""
+    if _ACTIVE is not None:
+        _ACTIVE.context = text
 
 
 def newline():

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import progress
 from ..storage import atomic_write
 from .sticking import StickSpec, stick_point, trace_level
 from .sweep import SweepSpec, converged_rows, run_sweep
@@ -198,7 +199,8 @@ def _bracket(slips, estimate, bisections):
         if slips(hi):
             break
         hi *= 2.0
-    for _ in range(bisections):
+    for i in range(bisections):
+        progress.report(f"critical bracket [{lo:.4g}, {hi:.4g}], bisection {i + 1}", done=i, total=bisections)
         mid = float(np.sqrt(lo * hi))
         if slips(mid):
             hi = mid
