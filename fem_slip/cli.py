@@ -233,6 +233,13 @@ def _apply_si(args):
             setattr(args, name, groups[name])
     if args.command == "sweep" and args.Cr is None:
         args.Cr = 0.0
+    if case.U is not None and args.command == "sweep":
+        print(f"case     U = {case.U:g} m/s is lam = {groups['lam']:.6g} (the sweep covers "
+              f"{args.lam_max:g} … {args.lam_min:g}, U = {case.U_of(args.lam_max):.4g} … "
+              f"{case.U_of(args.lam_min):.4g} m/s)")
+    elif case.U is not None and args.command == "critical":
+        print(f"note     U of {path} does not enter C_r* (the repulsion that keeps every speed slipping)",
+              file=sys.stderr)
     args._case = case
 
 
