@@ -216,8 +216,9 @@ def _apply_si(args):
     optional, sets = SI_COMMANDS[args.command]
     if path is None:
         args._case = None
-        for name in ("lam", "kappa"):
-            if getattr(args, name, 0.0) is None and name in sets:
+        # the options _si_args made optional (sweep's --kappa/--Cr have their own rule: or --batch)
+        for name in {"solve": ("lam",), "stick-point": ("kappa",), "critical": ("kappa",)}.get(args.command, ()):
+            if getattr(args, name) is None:
                 _refuse(_option(name), "is required; valid: " + ("0 < lam <= 100" if name == "lam" else
                         "0 <= kappa <= 1") + ", or --si CASE.toml")
         return

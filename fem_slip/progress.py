@@ -28,8 +28,8 @@ class Progress:
         self.t0 = time.monotonic()
         self.quiet, self.stream = quiet, stream or sys.stderr
         self.path = None if out_dir is None else Path(out_dir) / FILE
-        if self.path is not None:
-            self.path.unlink(missing_ok=True)
+        if self.path is not None and self.path.parent.is_dir():
+            self.path.unlink(missing_ok=True)      # (an --out that is no directory: refused by the command)
         self._shown = False
         self.context = ""          # prefixed to every stage (e.g. the task of a batch)
 
