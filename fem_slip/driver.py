@@ -146,15 +146,21 @@ def resolve_grid(grid, state: State) -> FilmGrid:
     if state.lam > grid.lam_max:
         raise ParameterError(f"lam={state.lam:g} is out of range for the film grid {grid.name!r}; "
                              f"valid range: lam <= {grid.lam_max:g} (use a larger domain, e.g. preset default)")
-    if state.permeable and limits.limit_gb() is not None and limits.dense_map_gb(grid.size) > limits.limit_gb():
-        raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) with kappa > 0: its dense pore-flow map "
-                             f"would need {limits.dense_map_gb(grid.size):.2f} GB (projected), over the memory "
-                             f"limit max_memory={limits.limit_gb():.2f} GB; valid: a coarser preset or accuracy=")
     if state.permeable and grid.size > PERMEABLE_MAX_NODES:
         raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) is for impermeable particles only: its "
                              f"dense pore-flow map would need {8e-9 * grid.size**2:.1f} GB; valid for kappa > 0: "
                              f"grids of <= {PERMEABLE_MAX_NODES} nodes (coarse, default, fine) or accuracy=")
     return grid
+
+
+def check_map_fits(grid: FilmGrid, engine: str):
+    """Refuse (ParameterError, before any work) a dense pore-flow map whose
+    projected memory (``limits.dense_map_gb``) exceeds the configured limit."""
+    limit, need = limits.limit_gb(), limits.dense_map_gb(grid.size, engine)
+    if limit is not None and need > limit:
+        raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) with kappa > 0 and engine={engine}: its "
+                             f"dense pore-flow map would need {need:.2f} GB (projected), over the memory limit "
+                             f"max_memory={limit:.2f} GB; valid: a coarser preset, engine=fem, or accuracy=")
 
 
 def coarser_grid(grid: FilmGrid) -> FilmGrid | None:
@@ -351,6 +357,8 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
         return _solve_accurate(state, grid, solver, accuracy, start)
     grid = resolve_grid("default" if grid is None else grid, state)
     needs_map = state.permeable or (start is not None and start.state.permeable)
+    if needs_map:
+        check_map_fits(grid, pore.engine)
     # the finest level set up first: its forms, map and dense K before the timer
     level = _Level(grid, state, pore, needs_map, cache)
     t0 = time.perf_counter()

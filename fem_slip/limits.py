@@ -3,19 +3,23 @@ refined level or a dense pore-flow map before it is built.
 
 Layer 0. The command line ``configure``\\ s a limit (``--max-memory``,
 default: the memory available at start minus a margin; ``--max-time`` on
-the workflows); the builders call ``check_level`` / ``check_dense_map`` before
-they allocate, which raise ``MemoryLimit`` (a MemoryError) when the
-projection exceeds the limit, and the long loops call ``check_time``, which
-raises ``TimeLimit``. Unconfigured (the Python API's default), nothing is
+the workflows). Before they allocate, the quadtree levels call
+``check_level`` (``MemoryLimit``, a MemoryError, when the projection exceeds
+the limit) and the driver projects a preset's dense map (``dense_map_gb``:
+refused before any work); the long loops call ``check_time``, which raises
+``TimeLimit``. Unconfigured (the Python API's default), nothing is
 checked.
 
-The model (benchmarks in docs/performance.md, "Memory"): the peak resident
-memory of a process solving a refined (quadtree) level of N film nodes is
-LEVEL_BASE_GB + N · LEVEL_GB_PER_NODE (+ PERMEABLE_GB_PER_NODE · N for
-κ̄ > 0: the half-space map's operators), fitted to the peak RSS of
-``solve --accuracy`` runs; a dense pore-flow map of N film nodes holds
-DENSE_COPIES float64 N × N arrays while it is built (the map, its
-factorisation or the BEM influence matrix, and a work copy).
+The model (measurements in docs/performance.md, "Memory"), an upper
+envelope of the peak resident memory of ``solve`` runs: a refined
+(quadtree) level of N film nodes takes LEVEL_BASE_GB (+ COUPLED_BASE_GB with
+repulsion or pore flow: the root level's dense operators) + N ·
+LEVEL_GB_PER_NODE, the slope of the weakest flow measured (λ = 1e-4, whose
+nested deflection boxes cost most per node); a dense pore-flow map on N film
+nodes, built and used on a uniform preset, DENSE_BASE_GB[engine] +
+DENSE_GB_PER_N2[engine] · N² (BEM: ~20 float64 N × N arrays while its
+influence matrices are assembled; FEM: the map and a copy, plus the cap's
+factorisation in the base).
 """
 from __future__ import annotations
 
@@ -24,11 +28,12 @@ import resource
 import time
 
 GB = 1e9
-# fitted to measured peak RSS of solve --accuracy (docs/performance.md, "Memory")
+# upper envelopes of measured peak RSS (docs/performance.md, "Memory")
 LEVEL_BASE_GB = 0.25
-LEVEL_GB_PER_NODE = 5.0e-6
-PERMEABLE_GB_PER_NODE = 5.0e-6
-DENSE_COPIES = 3
+COUPLED_BASE_GB = 0.25
+LEVEL_GB_PER_NODE = 2.2e-5
+DENSE_BASE_GB = {"bem": 0.25, "fem": 0.55}
+DENSE_GB_PER_N2 = {"bem": 1.6e-7, "fem": 1.6e-8}
 MARGIN_GB, MARGIN_FRACTION = 0.5, 0.1     # the default limit leaves this much free
 
 _LIMIT_GB: float | None = None
@@ -113,30 +118,24 @@ def limit_gb() -> float | None:
     return _LIMIT_GB
 
 
-def level_gb(nodes: int, permeable: bool = False) -> float:
+def level_gb(nodes: int, coupled: bool = False) -> float:
     """Projected peak resident memory [GB] of a process solving a refined
-    level of `nodes` film nodes (the model above)."""
-    return LEVEL_BASE_GB + nodes * (LEVEL_GB_PER_NODE + (PERMEABLE_GB_PER_NODE if permeable else 0.0))
+    level of `nodes` film nodes; `coupled`: with repulsion or pore flow."""
+    return LEVEL_BASE_GB + (COUPLED_BASE_GB if coupled else 0.0) + nodes * LEVEL_GB_PER_NODE
 
 
-def dense_map_gb(nodes: int) -> float:
-    """Projected memory [GB] of building a dense pore-flow map on `nodes` film nodes."""
-    return LEVEL_BASE_GB + DENSE_COPIES * 8.0 * nodes**2 / GB
+def dense_map_gb(nodes: int, engine: str = "bem") -> float:
+    """Projected peak resident memory [GB] of a solve with a dense pore-flow
+    map (engine "fem" or "bem") on `nodes` film nodes."""
+    return DENSE_BASE_GB[engine] + DENSE_GB_PER_N2[engine] * nodes**2
 
 
-def check_level(nodes: int, permeable: bool = False):
+def check_level(nodes: int, coupled: bool = False):
     """Refuse (MemoryLimit) a refined level whose projection exceeds the limit."""
     if _LIMIT_GB is not None:
-        need = level_gb(nodes, permeable)
+        need = level_gb(nodes, coupled)
         if need > _LIMIT_GB:
             raise MemoryLimit(f"a refined level of {nodes} nodes", need, _LIMIT_GB)
-
-
-def check_dense_map(nodes: int, what: str = "the dense pore-flow map"):
-    if _LIMIT_GB is not None:
-        need = dense_map_gb(nodes)
-        if need > _LIMIT_GB:
-            raise MemoryLimit(f"{what} ({nodes} film nodes)", need, _LIMIT_GB)
 
 
 def check_time():

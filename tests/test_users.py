@@ -290,9 +290,11 @@ def test_memory_error_anywhere_is_a_clean_ending(tmp_path):
 
 def test_a_dense_map_that_cannot_fit_is_refused_before_any_work():
     from fem_slip import FilmGrid, limits
-    need = limits.dense_map_gb(FilmGrid.preset("default").size)
-    p = _cli("solve", "--lam", "0.1", "--kappa", "1e-3", "--preset", "default", "--max-memory", f"{0.9 * need:.4f}")
-    line = _one_line_refusal(p, "dense pore-flow map", f"{need:.2f} GB", "--max-memory")
+    need = limits.dense_map_gb(FilmGrid.preset("default").size, "bem")
+    assert need > limits.dense_map_gb(FilmGrid.preset("default").size, "fem")
+    p = _cli("solve", "--lam", "0.1", "--kappa", "1e-3", "--preset", "default", "--darcy", "bem",
+             "--max-memory", f"{0.9 * need:.4f}")
+    line = _one_line_refusal(p, "dense pore-flow map", f"{need:.2f} GB", "--max-memory", "bem")
     assert "state    " not in p.stdout, line
     _one_line_refusal(_cli("solve", "--lam", "0.1", "--max-memory", "0"), "--max-memory", "0 < GB")
 

@@ -148,8 +148,10 @@ class LevelSolver:
     """Newton on a quadtree grid, preconditioned on the root grid (also used by
     ``workflows.sticking_adaptive``, which traces branches on its grids)."""
 
-    def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False, full_smoother=False):
+    def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False, full_smoother=False,
+                 repulsive=None):
         self.root, self.full_smoother = root, full_smoother
+        self.repulsive = full_smoother if repulsive is None else repulsive   # for the memory projection
         self.coarse = CoupledProblem(root)
         self.permeable = permeable
         if permeable:
@@ -160,7 +162,7 @@ class LevelSolver:
         """(CoupledProblem on `grid` — with the half-space pore-flow map for
         κ̄ > 0 — and its preconditioner); a level whose projected memory
         exceeds the configured limit is not built (limits.MemoryLimit)."""
-        limits.check_level(grid.size, self.permeable)
+        limits.check_level(grid.size, coupled=self.permeable or self.repulsive)
         pb = CoupledProblem(grid)
         if self.permeable:
             pb.set_darcy(DarcyHalfSpace(grid, film=pb.film, elastic=pb.elastic))
@@ -213,7 +215,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     accuracy_reached whether the estimate met the request)."""
     run = AdaptiveRun()
     rep = run.report
-    sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable)
+    sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable,
+                     repulsive=state.repulsive)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
     pb, pc = sv.problem(g)
     pb.set_state(state)
