@@ -31,7 +31,7 @@ GB = 1e9
 # upper envelopes of measured peak RSS (docs/performance.md, "Memory")
 LEVEL_BASE_GB = 0.25
 COUPLED_BASE_GB = 0.25
-LEVEL_GB_PER_NODE = 2.2e-5
+LEVEL_GB_PER_NODE = 2.4e-5
 DENSE_BASE_GB = {"bem": 0.25, "fem": 0.55}
 DENSE_GB_PER_N2 = {"bem": 1.6e-7, "fem": 1.6e-8}
 MARGIN_GB, MARGIN_FRACTION = 0.5, 0.1     # the default limit leaves this much free
