@@ -221,13 +221,13 @@ def test_every_cli_option_explains_itself():
     from fem_slip.cli import _parser
     p = _parser()
     subs = p._subparsers._group_actions[0].choices
-    assert set(subs) == {"solve", "compare-bem", "sweep", "critical", "cache", "stick-point"}
+    assert set(subs) == {"solve", "compare-bem", "sweep", "critical", "cache", "stick-point", "scales"}
     for name, sp in subs.items():
         for a in sp._actions:
             if a.dest != "help":
                 assert a.help and len(a.help) > 15, f"{name} {a.option_strings}: no help"
         assert sp.epilog.startswith("example:\n  fem-slip " + name), name
-        if name != "cache":                 # its one positional has no default
+        if name not in ("cache", "scales"):  # their one positional has no default
             assert "(default:" in sp.format_help(), name
 
 
