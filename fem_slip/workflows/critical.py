@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import progress
+from .. import progress as stages      # (`progress` is critical_repulsion's sweep flag)
 from ..storage import atomic_write
 from .sticking import StickSpec, stick_point, trace_level
 from .sweep import SweepSpec, converged_rows, run_sweep
@@ -86,7 +86,8 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
 
     # 1a. impermeable plateaus
     plateaus = []
-    for Cr in ladder:
+    for i, Cr in enumerate(ladder):
+        stages.report(f"critical plateau sweep C_r = {Cr:g}", done=i, total=len(ladder))
         doc = run_sweep(replace(base, kappa=0.0, Cr=Cr, lam_max=0.1, n=6), out / f"plateau_Cr={Cr:g}", progress)
         fit = doc["fits"].get("plateau")
         if doc["status"] == "complete" and fit is not None:
@@ -98,6 +99,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     beta, alpha = np.polyfit(np.log(C), Hr, 1)
 
     # 1b. closest gap before sticking at a neutral wall
+    stages.report("critical neutral-wall sweep")
     neutral = run_sweep(base, out / "neutral_Cr=0", progress)
     rows = [r for r in converged_rows(neutral) if r["lam"] in set(base.lams())]
     if neutral["status"] == "complete" or not rows:
@@ -200,7 +202,7 @@ def _bracket(slips, estimate, bisections):
             break
         hi *= 2.0
     for i in range(bisections):
-        progress.report(f"critical bracket [{lo:.4g}, {hi:.4g}], bisection {i + 1}", done=i, total=bisections)
+        stages.report(f"critical bracket [{lo:.4g}, {hi:.4g}], bisection {i + 1}", done=i, total=bisections)
         mid = float(np.sqrt(lo * hi))
         if slips(mid):
             hi = mid
