@@ -29,6 +29,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from . import limits
 from .io.result import Result
 from .model import repulsion
 from .model.coupled import CoupledProblem
@@ -156,6 +157,16 @@ def check_permeable_grid(grid: FilmGrid):
         raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) is for impermeable particles only: its "
                              f"dense pore-flow map would need {8e-9 * grid.size**2:.1f} GB; valid for kappa > 0: "
                              f"grids of <= {PERMEABLE_MAX_NODES} nodes (coarse, default, fine)")
+
+
+def check_map_fits(grid: FilmGrid, engine: str):
+    """Refuse (ParameterError, before any work) a dense pore-flow map whose
+    projected memory (``limits.dense_map_gb``) exceeds the configured limit."""
+    limit, need = limits.limit_gb(), limits.dense_map_gb(grid.size, engine)
+    if limit is not None and need > limit:
+        raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) with kappa > 0 and engine={engine}: its "
+                             f"dense pore-flow map would need {need:.2f} GB (projected), over the memory limit "
+                             f"max_memory={limit:.2f} GB; valid: a coarser preset, engine=fem, or accuracy=")
 
 
 def coarser_grid(grid: FilmGrid) -> FilmGrid | None:
@@ -352,6 +363,8 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
         return _solve_accurate(state, grid, solver, accuracy, start)
     grid = resolve_grid("default" if grid is None else grid, state)
     needs_map = state.permeable or (start is not None and start.state.permeable)
+    if needs_map:
+        check_map_fits(grid, pore.engine)
     # the finest level set up first: its forms, map and dense K before the timer
     level = _Level(grid, state, pore, needs_map, cache)
     t0 = time.perf_counter()
@@ -414,7 +427,21 @@ def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
     run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
                          deadline=deadline)
     wall = time.perf_counter() - t0
+    if run.stopped is not None:
+        # the next level would not fit: the last converged level, with its
+        # estimate, is the last_converged state of a non-converged result
+        lc_report = replace(run.report, converged=True, status="converged")
+        res = _result(run.problem, state, run.z, run.report, wall, run.problem.darcy)
+        res.last_converged = _result(run.problem, state, run.z, lc_report, wall, run.problem.darcy)
+        for r in (res, res.last_converged):
+            _accuracy_fields(r, run, accuracy)
+        return res
     res = _result(run.problem, state, run.z, run.report, wall, run.problem.darcy)
+    _accuracy_fields(res, run, accuracy)
+    return res
+
+
+def _accuracy_fields(res, run, accuracy):
     res.error_estimate = {k: float(v) for k, v in run.error_estimate.items()}
     res.accuracy = {"requested": accuracy, "reached": run.accuracy_reached,
                     "levels": [{"tau": L.tau, "nodes": L.grid.size, "h_min": L.grid.h,
