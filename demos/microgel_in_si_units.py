@@ -40,10 +40,14 @@ from pathlib import Path
 
 from fem_slip.cli import main as fem_slip
 
-parser = argparse.ArgumentParser(description="a microgel in SI units: sticking speed and critical repulsion")
-parser.add_argument("--levels", default="coarse,default", help="stick-point resolution levels")
-parser.add_argument("--preset", default="coarse", help="film grid preset of critical's branch ends")
-parser.add_argument("--out", default="out/microgel")
+parser = argparse.ArgumentParser(
+    description="A microgel in SI units: at which speed does it stick to a neutral wall, and how strong must "
+                "the wall repulsion be to keep it slipping (stick-point and critical with --si).",
+    formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+parser.add_argument("--levels", default="coarse,default",
+                    help="stick-point resolution levels: film presets, coarsest first (comma list)")
+parser.add_argument("--preset", default="coarse", help="film grid preset of critical's branch ends (coarse, default, fine)")
+parser.add_argument("--out", default="out/microgel", help="output directory (the cases, stick/, critical/)")
 args = parser.parse_args()
 out = Path(args.out)
 out.mkdir(parents=True, exist_ok=True)

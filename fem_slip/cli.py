@@ -549,8 +549,8 @@ def _solve(args) -> int:
 
     logging.getLogger().setLevel(logging.WARNING)   # ffcx's compiler chatter
     state = _state(args)
+    _check_solve_options(args)                      # the CLI's own words first, then the options' checks
     solver, pore = _solver_options(args), _pore_options(args, args.darcy)
-    _check_solve_options(args)
     if args.accuracy is not None:
         grid = None
         driver.check_accurate_request(state, grid, solver, args.accuracy)
