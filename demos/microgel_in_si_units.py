@@ -47,7 +47,7 @@ parser = argparse.ArgumentParser(
 parser.add_argument("--levels", default="coarse,default",
                     help="stick-point resolution levels: film presets, coarsest first (comma list)")
 parser.add_argument("--preset", default="coarse", help="film grid preset of critical's branch ends (coarse, default, fine)")
-parser.add_argument("--out", default="out/microgel", help="output directory (the cases, stick/, critical/)")
+parser.add_argument("--out", default="out/microgel", help="output directory (the two CASE.toml files, stick/, critical/, answer.json)")
 args = parser.parse_args()
 out = Path(args.out)
 out.mkdir(parents=True, exist_ok=True)
