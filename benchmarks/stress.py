@@ -32,6 +32,7 @@ import os
 import re
 import subprocess
 import sys
+import tempfile
 import time
 import traceback
 from pathlib import Path
@@ -169,7 +170,8 @@ def main():
     ap.add_argument("--max-memory", type=float, default=None,
                     help="refined: --max-memory of each state [GB] (default: solve's, the available memory)")
     ap.add_argument("--states", default=None, help="refined: a slice START:STOP of the grid (κ̄, C_r, λ order)")
-    ap.add_argument("--work", default="/tmp/fem_slip_stress_refined", help="refined: the states' output folders")
+    ap.add_argument("--work", default=str(Path(tempfile.gettempdir()) / "fem_slip_stress_refined"),
+                    help="refined: the states' output folders")
     args = ap.parse_args()
     if args.accuracy is not None:
         return refined_grid(args)
