@@ -481,10 +481,14 @@ def _refuse(option, why):
     raise ValueError(f"{option} {why}")
 
 
+def _refuse_lr_at_neutral_wall(given, Cr):
+    if "Lr" in given and Cr == 0:
+        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
+
+
 def _check_state_options(args, given):
     """Options of the state that would not act, refused by name."""
-    if "Lr" in given and args.Cr == 0:
-        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
+    _refuse_lr_at_neutral_wall(given, args.Cr)
     if args.kappa == 0:
         for name in PORE_OPTIONS:
             if name in given:
@@ -725,8 +729,8 @@ def _sweep(args) -> int:
         raise ValueError("--darcy needs --kappa > 0: an impermeable particle has no pore flow")
     kappa = 0.0 if args.kappa is None else args.kappa
     Cr = 0.0 if args.Cr is None else args.Cr
-    if "Lr" in _given(args) and args.batch is None and Cr == 0:
-        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
+    if args.batch is None:
+        _refuse_lr_at_neutral_wall(_given(args), Cr)
     spec = sw.SweepSpec(kappa=kappa, Cr=Cr, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
                         lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy or "fem",
                         tol=args.tol)
@@ -926,8 +930,7 @@ def _stick_point(args) -> int:
     adaptive = args.accuracy is not None and args.levels is None
     levels = tuple(x for x in (args.levels or "coarse,default").split(",") if x)
     _stick_point_refusals(args, adaptive, levels)
-    if "Lr" in _given(args) and args.Cr == 0:
-        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
+    _refuse_lr_at_neutral_wall(_given(args), args.Cr)
     _nonempty_out(args.out)
     spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
                      lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy or "fem",
