@@ -182,7 +182,8 @@ def test_under_resolved_sweep_exits_3_with_the_hint_and_undetermined_fits(tmp_pa
 
 def test_batch_rows_stay_below_lam_max_and_undetermined_fits_say_so(tmp_path):
     """A sticking particle whose first λ already fails: the continuation's last
-    converged state above --lam-max (λ = 0.16 for --lam-max 0.1) is no row;
+    converged state above --lam-max (λ = 0.16 for --lam-max 0.1) is no row, and
+    that pair has no answer (exit 3);
     batch.csv writes "undetermined" where it wrote exactly determined fits;
     --kappa/--Cr beside --batch are refused (they were ignored)."""
     batch = tmp_path / "pairs.txt"
@@ -190,7 +191,8 @@ def test_batch_rows_stay_below_lam_max_and_undetermined_fits_say_so(tmp_path):
     args = ["sweep", "--batch", str(batch), "--lam-max", "0.1", "--lam-min", "0.01", "--n", "3",
             "--preset", "coarse", "--darcy", "bem", "--no-progress", "--out", str(tmp_path / "b")]
     p = _cli(*args)
-    assert p.returncode == 0, p.stderr
+    # the sticking pair has no converged state at or below --lam-max: no answer for it, exit 3, named
+    assert p.returncode == 3 and "kappa=0.00207 Cr=0: sweep has no answer" in p.stderr, p.stderr
     for d in ("kappa=0_Cr=1", "kappa=0.00207_Cr=0"):
         assert all(float(r["lam"]) <= 0.1 for r in _rows(tmp_path / "b" / d / "sweep.csv")), d
     with open(tmp_path / "b" / "batch.csv") as f:
