@@ -45,6 +45,13 @@ RANGES = (
 )
 
 
+def check_lam(name: str, value) -> float:
+    """A flow strength given under another name (lam_max, lam_start, …): λ's
+    range, the message naming `name`."""
+    ok, valid = next((ok, valid) for n, ok, valid in RANGES if n == "lam")
+    return _check(name, value, ok, valid.replace("lam", name, 1))
+
+
 @dataclass(frozen=True)
 class State:
     """Dimensionless steady state (λ, κ̄, C_r, L_r, R/h0); immutable and validated."""

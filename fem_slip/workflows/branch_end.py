@@ -14,7 +14,7 @@ import numpy as np
 from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions
-from ..params import RANGES, ParameterError, State
+from ..params import ParameterError, State, check_lam
 from ..solvers.arclength import classify, trace
 
 STATUSES = ("fold", "contact", "slips", "solver_failed")
@@ -45,12 +45,8 @@ class StickSpec:
     #                                 adaptive (quadtrees refined on the approach, half-space map; needs accuracy)
 
     def __post_init__(self):
-        lam_ok, lam_valid = next((ok, valid) for name, ok, valid in RANGES if name == "lam")
         for name in ("lam_start", "lam_min"):        # named as given, not as a State's lam
-            v = getattr(self, name)
-            if not (np.isfinite(v) and lam_ok(v)):
-                raise ParameterError(f"{name}={v!r} is out of range; valid range: "
-                                     + lam_valid.replace("lam", name, 1))
+            check_lam(name, getattr(self, name))
         State(lam=self.lam_start, kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
         if not self.lam_min < self.lam_start:
             raise ParameterError(f"lam_min={self.lam_min!r} is out of range; valid range: lam_min < lam_start "

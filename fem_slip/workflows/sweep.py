@@ -47,7 +47,7 @@ import numpy as np
 from .. import driver
 from ..model.grid import FilmGrid, load_presets
 from ..options import PoreFlowOptions, SolverOptions
-from ..params import RANGES, State
+from ..params import State, check_lam
 from ..solvers.arclength import CoupledBranch
 from ..storage import atomic_write
 from . import fits
@@ -75,12 +75,8 @@ class SweepSpec:
     cap: str | None = None            # fem pore flow: cap preset (None: the film preset's)
 
     def __post_init__(self):
-        lam_ok, lam_valid = next((ok, valid) for name, ok, valid in RANGES if name == "lam")
         for name in ("lam_max", "lam_min"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and lam_ok(v)):
-                raise ValueError(f"{name.replace('_', '-')}={v!r} is out of range; valid range: "
-                                 + lam_valid.replace("lam", name.replace("_", "-"), 1))
+            check_lam(name.replace("_", "-"), getattr(self, name))
         if not self.lam_min < self.lam_max:
             raise ValueError(f"lam-min={self.lam_min!r} must be below lam-max={self.lam_max!r} "
                              "(sweeps walk from strong to weak flow)")
