@@ -41,12 +41,12 @@ from .model.transfer import prolong_field
 from .options import CAP_PRESETS, PoreFlowOptions, SolverOptions
 from .params import ParameterError, State
 from .solvers.adaptive import solve_adaptive
-from .solvers.arclength import CoupledBranch, classify, trace
+from .solvers.arclength import CoupledBranch, EndRules, trace_to_end
 from .solvers.continuation import Start, solve_state
 from .solvers.newton import LINALG_ERRORS
 from .solvers.picard import picard
 from .solvers.precond import ReducedLU, TwoLevel
-from .solvers.report import residual_norm
+from .solvers.report import PATH_STATUS_OF_END, residual_norm
 
 DENSE_MAX = 3000        # grid nodes above which Newton never uses the dense reduced LU
 TWO_LEVEL_MIN = 1500    # grid nodes from which C_r = 0 uses the two-level preconditioner
@@ -453,45 +453,35 @@ def _accuracy_fields(res, run, accuracy):
 
 
 TRANSITION_STEPS = 80     # arclength steps allowed to classify where a stopped λ path ends
-H_CONTACT = 1e-4          # H_min [h0] below which a branch has reached contact
 
 
 def _locate_transition(level, z, target: State, report, deadline):
     """A λ path stopped (`stick`/`fold` by the natural continuation's fit):
-    trace the branch on from its last converged state by pseudo-arclength and
-    let the branch say how it ends (``solvers.arclength.classify``) —
-    contact → `stick` at the contact λ, a located fold → `fold` at λ_f; the
-    fit's status stays (with a note in report.message) when the trace cannot
-    tell. The problem is left at the last converged state."""
+    trace the branch on from its last converged state by pseudo-arclength
+    (``solvers.arclength.trace_to_end``) and let the branch say how it ends —
+    contact → `stick` at the contact λ, a located fold → `fold` at λ_f
+    (``report.PATH_STATUS_OF_END``); the fit's status stays (with a note in
+    report.message) when the trace cannot tell. The problem is left at the
+    last converged state."""
     problem = level.problem
     last = problem.state
     if (last.Cr, last.kappa) != (target.Cr, target.kappa) or not last.lam > target.lam:
         return                                   # the path stopped in C_r or κ̄, not in λ
-    branch_problem = CoupledBranch(problem, last, _branch_precond(level))
-
-    def gap(z_, p_):
-        return float(branch_problem.gap(z_, p_).min())
-    stop = (lambda q: gap(q.z, q.p) < H_CONTACT or (deadline is not None and time.monotonic() > deadline))
+    rules = EndRules(ds=0.02, p_stop=float(np.log(target.lam)), max_steps=TRANSITION_STEPS, steps_after_fold=3,
+                     deadline=deadline)
     try:
-        branch = trace(branch_problem, z, float(np.log(last.lam)), ds=0.02, direction=-1.0,
-                       p_stop=float(np.log(target.lam)), max_steps=TRANSITION_STEPS,
-                       admissible=lambda z_, p_: gap(z_, p_) > 0.0, stop=stop, steps_after_fold=3)
-        gaps = np.array([gap(q.z, q.p) for q in branch.points])
-        status, lam_s, _, beyond = classify(branch, gaps, H_CONTACT)
+        end = trace_to_end(CoupledBranch(problem, last, _branch_precond(level)), z, float(np.log(last.lam)), rules)
     except LINALG_ERRORS as e:
-        status, lam_s, beyond = "solver_failed", None, {}
+        end = None
         report.message = f"branch trace failed ({type(e).__name__}: {e})"
     finally:
         problem.set_state(last)
-    if status == "contact":
-        report.status, report.lam_critical = "stick", lam_s
-        report.message = f"the branch reaches contact (H_min -> 0) at lam={lam_s:.6g} without turning"
-    elif status == "fold":
-        report.status, report.lam_critical = "fold", lam_s
-        report.message = (f"the branch turns at a fold lam={lam_s:.6g}" +
-                          (f"; beyond it contact at lam={beyond['contact_beyond']:.6g}"
-                           if beyond.get("contact_beyond") else ""))
-    elif status == "slips":
+    if end is not None and end.status in PATH_STATUS_OF_END:
+        report.status, report.lam_critical = PATH_STATUS_OF_END[end.status], end.lambda_s
+        report.message = (f"the branch reaches contact (H_min -> 0) at lam={end.lambda_s:.6g} without turning"
+                          if end.status == "contact" else f"the branch turns at a fold lam={end.lambda_s:.6g}" +
+                          (f"; beyond it contact at lam={end.contact_beyond:.6g}" if end.contact_beyond else ""))
+    elif end is not None and end.status == "slips":
         report.message = "pseudo-arclength continues the branch below the target lam: solve again from there"
     elif not report.message:
         report.message = "the branch trace could not classify the end; status from the path fit"

@@ -130,3 +130,43 @@ def test_the_checker_sees_a_cycle_and_an_upward_import(tmp_path):
     (tmp_path / "m.py").write_text(src)
     internal, _ = _imports("model.coupled", tmp_path / "m.py", False, MODULES)
     assert ("driver", 2) in internal and ("model.film", 3) in internal
+
+
+def _set_statuses(tree):
+    """(status, line) of every literal status the code sets: `x.status = "s"`,
+    `status="s"` in a call, `Branch(points, folds, "s")`, `return "s"` or a
+    returned tuple led by one in a function whose name says it decides a status."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Constant):
+            if any(isinstance(t, ast.Attribute) and t.attr == "status" for t in node.targets):
+                out.append((node.value.value, node.lineno))
+        elif isinstance(node, ast.Call):
+            out += [(k.value.value, node.lineno) for k in node.keywords
+                    if k.arg == "status" and isinstance(k.value, ast.Constant)]
+            if getattr(node.func, "id", None) == "Branch" and len(node.args) > 2:
+                arg = node.args[2]
+                consts = [arg] if isinstance(arg, ast.Constant) else [v for v in ast.walk(arg) if isinstance(v, ast.Constant)]
+                out += [(c.value, node.lineno) for c in consts if isinstance(c.value, str)]
+        elif isinstance(node, ast.FunctionDef) and node.name in ("classify", "_status"):
+            for r in ast.walk(node):
+                if isinstance(r, ast.Return) and r.value is not None:
+                    lead = r.value.elts[0] if isinstance(r.value, ast.Tuple) else r.value
+                    consts = [lead] if isinstance(lead, ast.Constant) else [
+                        v for v in ast.walk(lead) if isinstance(v, ast.Constant)]
+                    out += [(c.value, r.lineno) for c in consts if isinstance(c.value, str)]
+    return out
+
+
+def test_every_status_the_code_sets_is_in_the_one_vocabulary():
+    """solvers/report.py documents every status; a new one must be added there."""
+    from fem_slip.solvers import report
+    vocabulary = set(report.REPORT_STATUSES + report.TRACE_STATUSES + report.BRANCH_ENDS) | {"complete", "undetermined"}
+    found = []
+    for name, (path, _) in MODULES.items():
+        found += [(s, name, line) for s, line in _set_statuses(ast.parse(path.read_text()))]
+    assert len(found) > 20, f"the scan found only {len(found)} status assignments: it no longer sees the code"
+    unknown = [f"{name}:{line} sets {s!r}" for s, name, line in found if s not in vocabulary]
+    assert not unknown, "statuses missing from solvers/report.py: " + "; ".join(unknown)
+    assert set(report.PATH_STATUS_OF_END) <= set(report.BRANCH_ENDS)
+    assert set(report.PATH_STATUS_OF_END.values()) <= set(report.PATH_STATUSES)

@@ -27,19 +27,19 @@ def test_classify_contact_extrapolates_the_gap_linearly_to_zero():
     gap = 2.0 * (lam - 0.17)                   # closes linearly at λ = 0.17; the last point below h_contact
     gap[-1] = 5e-5
     lam[-1] = 0.17 + 5e-5 / 2.0
-    status, lam_s, h_s, _ = classify(_branch(lam, "stopped"), gap, 1e-4, np.log(1e-3))
+    status, lam_s, h_s, _ = classify(_branch(lam, "stopped"), gap, 1e-4)
     assert status == "contact" and lam_s == pytest.approx(0.17, rel=1e-12) and h_s == 0.0
 
 
 def test_classify_fold_slips_and_failure():
     fold = Fold(p=float(np.log(0.2)), z=np.zeros(1), phi=np.ones(1), residual=1e-12, converged=True, iterations=3)
     b = _branch([0.3, 0.21, 0.205], "past-fold", [fold], dps=[-1.0, -0.5, 0.4])
-    status, lam_s, _, beyond = classify(b, np.array([0.1, 0.03, 0.02]), 1e-4, np.log(1e-3))
+    status, lam_s, _, beyond = classify(b, np.array([0.1, 0.03, 0.02]), 1e-4)
     assert status == "fold" and lam_s == pytest.approx(0.2) and beyond["contact_beyond"] is None
-    assert classify(_branch([0.3, 1e-3], "reached"), np.array([0.1, 0.05]), 1e-4, np.log(1e-3))[0] == "slips"
-    assert classify(_branch([0.3, 0.2], "corrector_failed"), np.array([0.1, 0.05]), 1e-4, 0.0)[0] == "solver_failed"
+    assert classify(_branch([0.3, 1e-3], "reached"), np.array([0.1, 0.05]), 1e-4)[0] == "slips"
+    assert classify(_branch([0.3, 0.2], "corrector_failed"), np.array([0.1, 0.05]), 1e-4)[0] == "solver_failed"
     bad = Fold(p=float(np.log(0.2)), z=np.zeros(1), phi=np.ones(1), residual=1e-2, converged=False, iterations=9)
-    assert classify(_branch([0.3, 0.2], "past-fold", [bad]), np.array([0.1, 0.05]), 1e-4, 0.0)[0] == "solver_failed"
+    assert classify(_branch([0.3, 0.2], "past-fold", [bad]), np.array([0.1, 0.05]), 1e-4)[0] == "solver_failed"
 
 
 @pytest.mark.parametrize("beta", [0.5, 1.0])

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model.observables import OBSERVABLES
 from .reference import Reference
 
-OBSERVABLES = ("H_min", "F_D", "F_L", "Q")
 
 
 def differences(mine: dict, ref: Reference) -> list[tuple]:

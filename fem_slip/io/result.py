@@ -18,9 +18,8 @@ from ..params import State
 from ..solvers.report import SolverReport
 from ..storage import atomic_write
 from .files import write_film_xdmf
-from .vtk import write_film_vtu, write_quadtree_vtu
+from .vtk import FILM_FIELDS as FIELDS, write_film_vtu, write_quadtree_vtu
 
-FIELDS = ("P", "H", "U_Z", "P_r", "V")
 # λ / λ_res(h) above which a neutral-wall H_min is within ~10–20 % of the
 # grid-converged value (benchmarks/bench_weak_flow.py and bench_presets.py:
 # 17 % at λ = 7 λ_res on `default`, 3 % at 70 λ_res, 50 % at 2 λ_res)

@@ -20,6 +20,9 @@ from ..fem import backend as fx
 from .film import FilmProblem
 
 
+OBSERVABLES = ("H_min", "F_D", "F_L", "Q")     # the integral observables an error is estimated for
+
+
 @dataclass(frozen=True)
 class Observables:
     H_min: float

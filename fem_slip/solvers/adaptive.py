@@ -47,9 +47,11 @@ import numpy as np
 from ..model.coupled import CoupledProblem
 from ..model.porous.halfspace_map import DarcyHalfSpace
 from ..model.grid import FilmGrid
+from ..model.observables import OBSERVABLES
 from ..model.quadtree import QuadGrid, refinement_indicator
 from .. import limits, progress
 from ..params import State
+from .continuation import MIN_STEP
 from .newton import newton
 from .precond import TwoLevel
 from .precond.multilevel import quadtree_transfer
@@ -73,8 +75,6 @@ MAX_NODES = 400_000
 OUTER_BAND = 0.75
 PATH_STEP = np.log(4.0)  # first continuation step in log λ (×1.5 after easy steps; ×2 instead: λ = 1e-3 3.5 s slower)
 PATH_ADAPT = 1         # re-refinements after each continuation step
-MIN_STEP = 1e-3        # smallest continuation step in log λ
-OBSERVABLES = ("H_min", "F_D", "F_L", "Q")
 # Newton tolerance of the path steps and the levels, relative to the requested
 # accuracy (the last level is polished to the solver's tolerance): a residual
 # this small moves the observables by far less than the request (measured in

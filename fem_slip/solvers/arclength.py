@@ -33,6 +33,7 @@ tolerance rather than a fit.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,9 +75,9 @@ class Fold:
 class Branch:
     points: list
     folds: list
-    status: str                    # reached (p passed p_stop) | past-fold (steps_after_fold taken
-    #                                beyond the last fold) | fold-limit (the same after max_folds) |
-    #                                stopped (the callback said so) | corrector_failed | max_steps
+    status: str                    # report.TRACE_STATUSES: reached (p passed p_stop) | past-fold
+    #                                (steps_after_fold taken beyond the last fold) | fold-limit (the same
+    #                                after max_folds) | stopped (the callback said so) | corrector_failed | max_steps
     message: str = ""
 
     @property
@@ -432,9 +433,10 @@ class CoupledBranch:
         return self.problem.fields(z)[1]
 
 
-def classify(branch, gap_min, h_contact, p_stop=None):
+def classify(branch, gap_min, h_contact):
     """How a traced branch of the coupled system ends: (status, λ_s, H_s,
-    beyond) with gap_min[i] the H_min of branch point i and p = ln λ.
+    beyond) with gap_min[i] the H_min of branch point i and p = ln λ; the
+    statuses are the branch ends of ``solvers.report``.
 
     fold          the first located fold (λ_s = λ_f; H_s left to the caller);
                   beyond: λ of a second fold, and the contact λ on the branch
@@ -456,3 +458,60 @@ def classify(branch, gap_min, h_contact, p_stop=None):
     if branch.status == "reached":
         return "slips", None, None, {}
     return "solver_failed", None, None, {}
+
+
+# -- the one branch tracer of the coupled system ------------------------------------
+H_CONTACT = 1e-4        # H_min [h0] below which a traced branch has reached contact
+
+
+@dataclass(frozen=True)
+class EndRules:
+    """How ``trace_to_end`` follows a branch of the coupled system down in
+    p = ln λ and where it stops. The gap rules are fixed: an iterate with
+    H_min ≤ 0 is not admissible (the step shortens), H_min < h_contact ends
+    the trace at contact."""
+    ds: float                       # first arclength step
+    ds_max: float = 0.5             # largest arclength step
+    p_stop: float | None = None     # ln λ where the branch has slipped far enough (None: no floor)
+    max_steps: int = 200
+    steps_after_fold: int = 5       # steps beyond each fold, to show the branch there
+    h_contact: float = H_CONTACT    # [h0]
+    stop_at_turn: bool = False      # also end at the first point moving up in λ
+    deadline: float | None = None   # time.monotonic() after which the trace ends
+
+
+@dataclass
+class BranchEnd:
+    """A traced branch and how it ends (``classify``): status is a branch end
+    of ``solvers.report`` (fold | contact | slips | solver_failed), lambda_s
+    the fold or contact λ, H_s the gap there [h0] (0 at contact), gaps[i]
+    the H_min of branch.points[i]; lambda_fold2 and contact_beyond: what lies
+    beyond a fold (None where nothing)."""
+    status: str
+    lambda_s: float | None
+    H_s: float | None
+    branch: Branch
+    gaps: np.ndarray
+    lambda_fold2: float | None = None
+    contact_beyond: float | None = None
+
+
+def trace_to_end(prob, z0, p0, rules: EndRules) -> BranchEnd:
+    """Trace the branch of `prob` (a ``CoupledBranch``) down from the solution
+    (z0, p0 = ln λ0) by ``trace`` under `rules`, and classify its end."""
+    def gap_min(z, p):
+        return float(prob.gap(z, p).min())
+
+    def stop(q):
+        return (gap_min(q.z, q.p) < rules.h_contact or (rules.stop_at_turn and q.tangent[-1] > 0)
+                or (rules.deadline is not None and time.monotonic() > rules.deadline))
+    branch = trace(prob, z0, p0, ds=rules.ds, direction=-1.0, p_stop=rules.p_stop, max_steps=rules.max_steps,
+                   steps_after_fold=rules.steps_after_fold, ds_max=rules.ds_max,
+                   admissible=lambda z, p: gap_min(z, p) > 0.0, stop=stop)
+    gaps = np.array([gap_min(q.z, q.p) for q in branch.points])
+    if not branch.points:
+        return BranchEnd("solver_failed", None, None, branch, gaps)
+    status, lam_s, h_s, beyond = classify(branch, gaps, rules.h_contact)
+    if status == "fold":
+        h_s = gap_min(branch.folds[0].z, branch.folds[0].p)
+    return BranchEnd(status, lam_s, h_s, branch, gaps, **beyond)

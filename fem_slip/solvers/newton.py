@@ -100,8 +100,8 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
     # forcing term: superlinear convergence, floored above the noise of the
     # single-precision preconditioner (GMRES cannot go below ~1e-7 with it);
     # and no tighter than the step needs: near the end the linear residual
-    # only has to fall below a tenth of tol (the last step at ‖r‖ = 1e-7
-    # took 18 GMRES iterations at the floor 1e-5 instead of ~4)
+    # only has to fall below a tenth of tol (λ = 1e-3, accuracy 0.01: the last
+    # step at ‖r‖ = 2.5e-7 takes 13 GMRES iterations at η = 4e-3, 22 at the floor)
     eta = min(1e-2, max(0.1 * rn, ETA_FLOOR, 0.1 * tol / rn))
     dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
     report.linear_iterations += nit

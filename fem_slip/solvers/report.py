@@ -1,15 +1,39 @@
-"""How a solve ended: status, residual, iteration counts (every solver fills one)."""
+"""How a solve ended — status, residual, iteration counts (every solver fills
+a ``SolverReport``) — and the one vocabulary of statuses used in fem_slip.
+
+==================  ===========================================  ======================
+who says it         statuses                                     where it is written
+==================  ===========================================  ======================
+Newton, Picard      converged, max_iterations,                   result.json "status"
+                    line_search_failed, linear_solver_failed,
+                    time_limit; diverged, stagnated (Picard)
+a λ path stopped    stick, fold (the path's fit, then the        result.json, sweep.json
+(continuation)      branch end), under_resolved                  "status"
+a refined solve     memory_limit (the next level would not fit)  result.json "status"
+arclength trace     reached, past-fold, fold-limit, stopped,     "trace_status"
+(``Branch``)        corrector_failed, max_steps
+a branch end        fold, contact, slips, solver_failed          stick.json, sweep.json
+(``classify``)                                                   "branch_end", critical
+==================  ===========================================  ======================
+
+A branch end becomes a path status by ``PATH_STATUS_OF_END`` (contact →
+stick, fold → fold); slips and solver_failed leave the path's status as it
+was. A sweep's status is ``complete`` (every λ converged) or the status of
+the state it stopped at.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-# Statuses: converged | max_iterations | line_search_failed |
-# linear_solver_failed | time_limit (Newton) | stick | fold | under_resolved
-# (continuation: why a path stopped) | diverged | stagnated (Picard)
-STATUSES = ("converged", "max_iterations", "line_search_failed", "linear_solver_failed", "time_limit",
-            "stick", "fold", "under_resolved", "diverged", "stagnated")
+SOLVER_STATUSES = ("converged", "max_iterations", "line_search_failed", "linear_solver_failed", "time_limit",
+                   "diverged", "stagnated")
+PATH_STATUSES = ("stick", "fold", "under_resolved")
+REPORT_STATUSES = SOLVER_STATUSES + PATH_STATUSES + ("memory_limit",)     # SolverReport.status
+TRACE_STATUSES = ("reached", "past-fold", "fold-limit", "stopped", "corrector_failed", "max_steps")
+BRANCH_ENDS = ("fold", "contact", "slips", "solver_failed")
+PATH_STATUS_OF_END = {"contact": "stick", "fold": "fold"}
 
 
 @dataclass
@@ -18,7 +42,7 @@ class SolverReport:
     converged: bool = False
     residual: float = np.inf
     iterations: int = 0        # Newton iterations summed over all continuation steps
-    status: str = "max_iterations"
+    status: str = "max_iterations"    # one of REPORT_STATUSES
     continuation_steps: int = 0
     factorizations: int = 0
     linear_iterations: int = 0         # GMRES iterations (Newton)

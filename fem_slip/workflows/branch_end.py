@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -15,9 +15,8 @@ from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions
 from ..params import ParameterError, State, check_lam
-from ..solvers.arclength import classify, trace
+from ..solvers.arclength import CoupledBranch, EndRules, trace_to_end
 
-STATUSES = ("fold", "contact", "slips", "solver_failed")
 MESHES = ("presets", "adaptive")
 
 
@@ -111,20 +110,20 @@ BETA_WINDOW = 0.1        # β is fitted on the stable branch within this fractio
 BETA_POINTS = 10         # branch points the window is resampled with
 
 
-def _window(prob, stable_points, lam_s, h_contact, gap_min):
+def _window(prob, stable_points, lam_s, h_contact):
     """Extra stable-branch points inside (λ_s, (1 + BETA_WINDOW) λ_s]: the
     branch re-traced from the last point above the window with arclength steps
-    of a tenth of the window, stopping at a turn or at contact. (λ, H_min)."""
+    of a tenth of the window, stopping at a turn, at contact or at λ_s. (λ, H_min)."""
     above = [q for q in stable_points if np.exp(q.p) > (1 + BETA_WINDOW) * lam_s]
     if not above:
         return np.array([]), np.array([])
     q0 = above[-1]
     step = np.log(1 + BETA_WINDOW) / BETA_POINTS
-    b = trace(prob, q0.z, q0.p, ds=step, direction=-1.0, max_steps=4 * BETA_POINTS, ds_max=step,
-              admissible=lambda z, p: gap_min(z, p) > 0.0,
-              stop=lambda q: q.tangent[-1] > 0 or gap_min(q.z, q.p) < h_contact or np.exp(q.p) <= lam_s)
-    pts = [q for q in b.points[1:] if q.tangent[-1] < 0 and np.exp(q.p) > lam_s]
-    return np.exp([q.p for q in pts]), np.array([gap_min(q.z, q.p) for q in pts])
+    end = trace_to_end(prob, q0.z, q0.p, EndRules(ds=step, ds_max=step, p_stop=float(np.log(lam_s)),
+                                                  max_steps=4 * BETA_POINTS, h_contact=h_contact,
+                                                  stop_at_turn=True))
+    keep = [i for i, q in enumerate(end.branch.points) if i > 0 and q.tangent[-1] < 0 and np.exp(q.p) > lam_s]
+    return np.exp(end.branch.p[keep]), end.gaps[keep]
 
 
 def stable_part(points) -> list:
@@ -144,40 +143,62 @@ def level_line(lev) -> str:
             f"h_min={lev['h']:.3g} ({len(lev['branch'])} branch points, {lev['time_s']:.1f} s)")
 
 
-def branch_record(prob, z0, p0, spec: StickSpec, ds, ds_max, window=True) -> dict:
-    """Trace the branch of `prob` (a CoupledBranch in ln λ) down from the
-    solution (z0, p0) and say how it ends: status, λ_s, H_min there, what
-    lies beyond a fold, β on the stable branch (resampled inside the β window
-    when `window`), the located folds and the branch points."""
-    def gap_min(z, p):
-        return float(prob.gap(z, p).min())
+@dataclass
+class BranchRecord:
+    """How one traced branch ends, as stick.json's levels and sweep.json's
+    branch_end record it (``to_json``): status (a branch end of
+    ``solvers.report``), λ_s and H_min there [h0], what lies beyond a fold
+    (only when there are folds), β ± its error from `beta_points` stable
+    points, the located folds, the trace's own status and message, and the
+    branch rows {lam, H_min, dp_ds}. `points` (the BranchPoints, to continue
+    from) is not written."""
+    status: str
+    lambda_s: float | None
+    H_at_lambda_s: float | None
+    lambda_fold2: float | None = None
+    contact_beyond: float | None = None
+    beta: float | None = None
+    beta_error: float | None = None
+    beta_points: int = 0
+    folds: list = field(default_factory=list)
+    trace_status: str = ""
+    message: str = ""
+    branch: list = field(default_factory=list)
+    points: list = field(default_factory=list, repr=False)
 
-    branch = trace(prob, z0, p0, ds=ds, direction=-1.0, p_stop=np.log(spec.lam_min),
-                   max_steps=spec.max_steps, admissible=lambda z, p: gap_min(z, p) > 0.0,
-                   stop=lambda q: gap_min(q.z, q.p) < spec.h_contact, steps_after_fold=8, ds_max=ds_max)
-    gaps = np.array([gap_min(q.z, q.p) for q in branch.points])
+    def to_json(self) -> dict:
+        beyond = ("lambda_fold2", "contact_beyond")
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if f.name != "points" and (self.folds or f.name not in beyond)}
+
+
+def branch_record(problem, precond, state: State, z0, spec: StickSpec, ds=0.1, ds_max=0.3,
+                  window=True) -> BranchRecord:
+    """Trace the branch of `problem` (a CoupledProblem, with preconditioner
+    `precond`) down in ln λ from its solution z0 at `state` to
+    spec.lam_min (``solvers.arclength.trace_to_end``: first step ds, at most
+    ds_max; the defaults are those of a start state at λ ~ 1) and record how
+    it ends; β on the stable branch is resampled inside the β window when
+    `window`."""
+    prob = CoupledBranch(problem, state, precond)
+    end = trace_to_end(prob, z0, float(np.log(state.lam)),
+                       EndRules(ds=ds, ds_max=ds_max, p_stop=float(np.log(spec.lam_min)), max_steps=spec.max_steps,
+                                steps_after_fold=8, h_contact=spec.h_contact))
+    branch = end.branch
+    rec = BranchRecord(end.status, end.lambda_s, end.H_s, end.lambda_fold2, end.contact_beyond,
+                       trace_status=branch.status, message=branch.message, points=branch.points)
     if not branch.points:
-        return {"status": "solver_failed", "lambda_s": None, "H_at_lambda_s": None, "beta": None,
-                "beta_error": None, "beta_points": 0, "folds": [], "trace_status": branch.status,
-                "message": branch.message, "branch": [], "_points": []}
-    status, lam_s, h_s, beyond = classify(branch, gaps, spec.h_contact, np.log(spec.lam_min))
-    if status == "fold":
-        f = branch.folds[0]
-        h_s = gap_min(f.z, f.p)
+        return rec
     lam = np.exp(branch.p)
     stable = len(stable_part(branch.points))
-    beta = beta_err = None
-    n_beta = 0
-    if lam_s is not None:
-        lam_w, gap_w = (_window(prob, branch.points[:stable], lam_s, spec.h_contact, gap_min) if window
+    if end.lambda_s is not None:
+        lam_w, gap_w = (_window(prob, branch.points[:stable], end.lambda_s, spec.h_contact) if window
                         else (np.array([]), np.array([])))
-        beta, beta_err, n_beta = approach_exponent(np.concatenate([lam[:stable], lam_w]),
-                                                   np.concatenate([gaps[:stable], gap_w]), lam_s, h_s or 0.0)
-    return {"status": status, "lambda_s": lam_s, "H_at_lambda_s": h_s, **beyond,
-            "beta": beta, "beta_error": beta_err, "beta_points": n_beta,
-            "folds": [{"lambda": float(np.exp(f.p)), "converged": bool(f.converged), "method": f.method,
-                       "residual": float(f.residual), "iterations": int(f.iterations)} for f in branch.folds],
-            "trace_status": branch.status, "message": branch.message,
-            "branch": [{"lam": float(a), "H_min": float(b), "dp_ds": float(q.tangent[-1])}
-                       for a, b, q in zip(lam, gaps, branch.points)],
-            "_points": branch.points}           # for the caller to continue from (not JSON: pop it)
+        rec.beta, rec.beta_error, rec.beta_points = approach_exponent(
+            np.concatenate([lam[:stable], lam_w]), np.concatenate([end.gaps[:stable], gap_w]), end.lambda_s,
+            end.H_s or 0.0)
+    rec.folds = [{"lambda": float(np.exp(f.p)), "converged": bool(f.converged), "method": f.method,
+                  "residual": float(f.residual), "iterations": int(f.iterations)} for f in branch.folds]
+    rec.branch = [{"lam": float(a), "H_min": float(b), "dp_ds": float(q.tangent[-1])}
+                  for a, b, q in zip(lam, end.gaps, branch.points)]
+    return rec

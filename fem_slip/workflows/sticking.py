@@ -36,9 +36,8 @@ import numpy as np
 from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions, SolverOptions
-from ..solvers.arclength import CoupledBranch
 from ..storage import atomic_write
-from .branch_end import (MESHES, STATUSES, StickSpec, approach_exponent, branch_record,  # noqa: F401 (re-exported)
+from .branch_end import (MESHES, StickSpec, approach_exponent, branch_record,  # noqa: F401 (re-exported)
                          level_line, same_spec)
 from .sticking_adaptive import adaptive_levels
 
@@ -57,11 +56,8 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
                 "message": f"the start state lam={s0.lam:g} did not converge ({res.report.status})",
                 "branch": [], "time_s": time.perf_counter() - t0}
     problem, precond = driver.branch_setup(grid, s0, pore, cache)
-    prob = CoupledBranch(problem, s0, precond)
-    z0 = problem.pack(res.P.ravel(), res.H.ravel())
-    rec = branch_record(prob, z0, np.log(s0.lam), spec, ds=0.1, ds_max=0.3)
-    rec.pop("_points")
-    return {**out, **rec, "time_s": time.perf_counter() - t0}
+    rec = branch_record(problem, precond, s0, problem.pack(res.P.ravel(), res.H.ravel()), spec)
+    return {**out, **rec.to_json(), "time_s": time.perf_counter() - t0}
 
 
 def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=False) -> dict:

@@ -45,14 +45,12 @@ import numpy as np
 from ..model.grid import FilmGrid
 from ..model.quadtree import QuadGrid
 from ..solvers import adaptive
-from ..solvers.arclength import CoupledBranch
 from ..solvers.report import SolverReport
 from .branch_end import StickSpec, branch_record, level_line, stable_part
 
 ANCHOR_MARGIN = 0.1      # first refined level's anchor: 10 % above the root level's λ_s
 ANCHOR_MIN = 0.02
 PASSES = 3               # refinement passes at one threshold (each splits a marked leaf once)
-MAX_LEVELS = 7
 STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
 # [s] budget of the anchor solve, and of the refinement solves, of one level
 # (a failing one took 335 s near C_r*; the successful ones take < 60 s)
@@ -72,12 +70,11 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
     if not r.converged:
         return [_failed(pb, 0, t0, f"the start state lam={s0.lam:g} did not converge ({r.status})")], False, None
-    prob = CoupledBranch(pb, s0, pc)
-    lev = _level(pb, 0, None, s0.lam, branch_record(prob, z, np.log(s0.lam), spec, ds=0.1, ds_max=0.3), t0)
-    levels, points = [lev], lev.pop("_points")
-    log(level_line(lev))
+    rec = branch_record(pb, pc, s0, z, spec)
+    levels, points = [_level(pb, 0, None, s0.lam, rec.to_json(), t0)], rec.points
+    log(level_line(levels[0]))
     tau, reached, err = adaptive.TAU_PATH, False, None
-    for k in range(1, MAX_LEVELS):
+    for k in range(1, adaptive.MAX_LEVELS):
         prev = levels[-1]
         if prev["status"] == "solver_failed":
             break
@@ -108,11 +105,9 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
         pb, pc, z, tau = out
         if pb.grid.size > adaptive.MAX_NODES:
             break
-        prob = CoupledBranch(pb, state, pc)
         ds = np.log(1 + m) / STEPS_TO_STICK
-        lev = _level(pb, k, tau, state.lam, branch_record(prob, z, np.log(state.lam), spec, ds=ds,
-                                                          ds_max=2 * ds, window=False), t0)
-        points = lev.pop("_points")
+        rec = branch_record(pb, pc, state, z, spec, ds=ds, ds_max=2 * ds, window=False)
+        lev, points = _level(pb, k, tau, state.lam, rec.to_json(), t0), rec.points
         levels.append(lev)
         tau /= 2
         err = _error(levels)

@@ -48,7 +48,6 @@ from .. import driver
 from ..model.grid import FilmGrid, load_presets
 from ..options import PoreFlowOptions, SolverOptions
 from ..params import State, check_lam
-from ..solvers.arclength import CoupledBranch
 from ..storage import atomic_write
 from . import fits
 from .branch_end import StickSpec, approach_exponent, branch_record, stable_part
@@ -200,21 +199,18 @@ def sweep_branch_end(spec: SweepSpec, doc: dict, start, grid, pore) -> dict:
     st = StickSpec(kappa=spec.kappa, Cr=spec.Cr, Lr=spec.Lr, R_over_h0=spec.R_over_h0, lam_start=lam0,
                    lam_min=spec.lam_min, darcy=spec.darcy, degree=spec.degree)
     problem, precond = driver.branch_setup(grid, start.state, pore)
-    prob = CoupledBranch(problem, start.state, precond)
     z0 = problem.pack(np.asarray(start.P).ravel(), np.asarray(start.H).ravel())
-    rec = branch_record(prob, z0, np.log(lam0), st, ds=0.02, ds_max=0.1, window=False)
-    points = rec.pop("_points")
-    branch = rec.pop("branch")
-    out = {k: rec.get(k) for k in ("status", "lambda_s", "H_at_lambda_s", "lambda_fold2", "contact_beyond",
-                                   "trace_status", "message")}
+    rec = branch_record(problem, precond, start.state, z0, st, ds=0.02, ds_max=0.1, window=False)
+    out = {k: getattr(rec, k) for k in ("status", "lambda_s", "H_at_lambda_s", "lambda_fold2", "contact_beyond",
+                                        "trace_status", "message")}
     beta = beta_err = None
     n_beta = 0
-    if rec["lambda_s"] is not None:
-        stable = branch[1:len(stable_part(points))]         # [0] is the start: the last converged row
+    if rec.lambda_s is not None:
+        stable = rec.branch[1:len(stable_part(rec.points))]   # [0] is the start: the last converged row
         lam = [r["lam"] for r in converged_rows(doc)] + [b["lam"] for b in stable]
         gap = [r["H_min"] for r in converged_rows(doc)] + [b["H_min"] for b in stable]
-        beta, beta_err, n_beta = approach_exponent(lam, gap, rec["lambda_s"], rec["H_at_lambda_s"] or 0.0)
-    out.update(beta=beta, beta_error=beta_err, beta_points=n_beta, branch_points=len(branch),
+        beta, beta_err, n_beta = approach_exponent(lam, gap, rec.lambda_s, rec.H_at_lambda_s or 0.0)
+    out.update(beta=beta, beta_error=beta_err, beta_points=n_beta, branch_points=len(rec.branch),
                traced_from=lam0, method="pseudo-arclength from the last converged state (as stick-point)")
     return out
 
