@@ -1,13 +1,18 @@
 """`make validate`: the published BEM study's claims, one by one, checked with
 fem_slip's own commands — every number with its discretisation error.
 
-    .venv/bin/python benchmarks/validate.py        (or: make validate)
+    .venv/bin/python benchmarks/validate.py [--claims 1a,3b]     (or: make validate)
 
-Computation is split into cached tasks (benchmarks/results/validation_runs/,
-gitignored; each a JSON named by its arguments, sweeps resumable in their own
-directories), so a rerun only computes what is missing. The outputs:
-benchmarks/results/validation.json (the keys of issue 13), docs/validation.md
-(generated), and a PNG + CSV per figure in benchmarks/results/validation/.
+Each claim is an entry of CLAIMS: what it computes, the rule that gives its
+verdict, and the prose that reports it. The computation is split into cached
+tasks: each task's result is an entry of the project's on-disk store
+(``fem_slip.storage.DiskStore``, ``task-<hash>.npz`` keyed by the task's name)
+in benchmarks/results/validation_runs/ (gitignored), the sweeps, stick-points
+and critical runs resumable in their own directories there, so a rerun only
+computes what is missing. The outputs: benchmarks/results/validation.json,
+docs/validation.md (generated), and a PNG + CSV per figure in
+benchmarks/results/validation/; ``--claims`` computes and prints only the
+claims named, writing none of them.
 
 Resolution levels and errors (docs/validation.md, "How the errors are made"):
 * curves H_min(λ), F_D(λ): sweeps on the `coarse` and `default` presets
@@ -21,21 +26,25 @@ Resolution levels and errors (docs/validation.md, "How the errors are made"):
   error estimate;
 * C_r*: the branch-end bracket's half-width and the level change.
 """
-from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 import argparse
 import csv
 import json
 import logging
 import time
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 import fem_slip
 from fem_slip import progress
+from fem_slip.io.stamp import stamp
 from fem_slip.model.coupled import CoupledProblem
 from fem_slip.model.grid import FilmGrid
 from fem_slip.params import State
+from fem_slip.storage import DiskStore, atomic_write
 from fem_slip.workflows import fits
 from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
 from fem_slip.workflows.sticking import StickSpec, stick_point, trace_level
@@ -46,6 +55,7 @@ RUNS = HERE / "results" / "validation_runs"
 FIGS = HERE / "results" / "validation"
 OUT_JSON = HERE / "results" / "validation.json"
 OUT_MD = HERE.parent / "docs" / "validation.md"
+CRITICAL_RUNS = HERE / "results" / "critical_runs"     # shared with bench_critical_branches.py
 
 KAPPAS = (2.07e-4, 1.03e-3, 2.07e-3)
 CR_SET = (0.0, 1.0, 2.0, 10.0)
@@ -66,9 +76,12 @@ TASK_TIMES = {}          # task → its compute time [s] when it was computed (t
 
 
 def cached(name, fn):
-    f = RUNS / f"{name}.json"
-    if f.exists():
-        doc = json.loads(f.read_text())
+    """Task `name`'s result (a JSON-able dict with its compute time `_time_s` [s]): the
+    store's entry in RUNS, or `fn()` computed now and stored."""
+    store = DiskStore(RUNS, prefix="task")
+    hit = store.get(name)
+    if hit is not None:
+        doc = json.loads(hit["json"].tobytes())
         TASK_TIMES[name] = doc.get("_time_s", 0.0)
         return doc
     t0 = time.perf_counter()
@@ -79,8 +92,7 @@ def cached(name, fn):
     progress.set_context()
     doc["_time_s"] = time.perf_counter() - t0
     TASK_TIMES[name] = doc["_time_s"]
-    f.parent.mkdir(parents=True, exist_ok=True)
-    f.write_text(json.dumps(doc, indent=1, default=float))
+    store.put(name, json=np.frombuffer(json.dumps(doc, indent=1, default=float).encode(), dtype=np.uint8))
     print(f"  task {name}: {doc['_time_s']:.0f} s", flush=True)
     return doc
 
@@ -205,12 +217,13 @@ def _last_points_fit(lev):
 
 
 def critical_refined(kappa):
-    """C_r* with branch ends on refined films (``critical --accuracy``; shared with
-    bench_critical_branches.py, resumable in results/critical_runs/)."""
-    from bench_critical_branches import refined_critical
-
+    """C_r* with branch ends on refined films (``critical --accuracy``): the spec and
+    directory of bench_critical_branches.py's refined rows, so either script resumes
+    the branch ends the other computed (in CRITICAL_RUNS)."""
     def run():
-        d = refined_critical(kappa, CRITICAL_ACCURACY)
+        spec = CriticalSpec.of(kappa, bisections=4, check_sweeps=False, preset="coarse", darcy="bem",
+                               lam_min=1e-3, n=16, accuracy=CRITICAL_ACCURACY)
+        d = critical_repulsion(spec, CRITICAL_RUNS / f"k{kappa:g}_acc{CRITICAL_ACCURACY:g}", log=lambda *a: None)
         return {"published_route": d["estimate"]["Cr_star"], "Cr_star": d["branches"]["Cr_star"],
                 "Cr_star_error": d["branches"]["Cr_star_error"], "Cr_star_lambda0": d["branches"]["Cr_star_lambda0"],
                 "bracket": [d["branches"]["Cr_stick"], d["branches"]["Cr_slip"]], "curve": d["branches"]["curve"]}
@@ -220,7 +233,7 @@ def critical_refined(kappa):
 def _stored_branch_times():
     """Level times of the stick-point runs the refined tasks resumed (computed by a benchmark)."""
     t = 0.0
-    for f in list((HERE / "results" / "critical_runs").glob("*/branch_Cr=*/stick.json")) + \
+    for f in list(CRITICAL_RUNS.glob("*/branch_Cr=*/stick.json")) + \
             list(RUNS.glob("stick_k*/stick.json")):
         t += sum(lev["time_s"] for lev in json.loads(f.read_text())["levels"])
     return t
@@ -290,165 +303,113 @@ def write_csv(name, header, rows):
         w.writerows(rows)
 
 
-# -- the claims --------------------------------------------------------------------------------
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quiet", action="store_true", help="no progress line on stderr (validation_runs/"
-                    "progress.jsonl is still written)")
-    quiet = ap.parse_args().quiet
-    logging.getLogger().setLevel(logging.WARNING)
-    t_start = time.perf_counter()
-    RUNS.mkdir(parents=True, exist_ok=True)
-    progress.activate(RUNS, quiet=quiet)
-    claims, out = [], {}
+# -- the quantities the claims share -------------------------------------------------------------
+# the sweeps (κ̄, C_r): κ̄ ∈ {0, 2.07e-4} × C_r ∈ CR_SET; the published critical strengths; C_r = 0, 10 at
+# the other κ̄ — each on every level of LEVELS
+SWEEP_PAIRS = ([(k, c) for k in (0.0, 2.07e-4) for c in CR_SET] + [(k, PUBLISHED_CRITICAL[k][0]) for k in KAPPAS]
+               + [(k, c) for k in KAPPAS[1:] for c in (0.0, 10.0)])
 
-    # sweeps: κ̄ ∈ {0, 2.07e-4} × C_r ∈ CR_SET; published critical strengths; C_r = 0, 10 at the other κ̄
-    pairs = [(k, c) for k in (0.0, 2.07e-4) for c in CR_SET]
-    pairs += [(k, PUBLISHED_CRITICAL[k][0]) for k in KAPPAS]
-    pairs += [(k, c) for k in KAPPAS[1:] for c in (0.0, 10.0)]
-    S = {}
-    for k, c in pairs:
+
+def confirmed(ok) -> str:
+    return "confirmed" if ok else "differs"
+
+
+class Study:
+    """The numbers several claims share, each computed (from cached tasks) on first use,
+    so a subset of the claims runs only the tasks it needs. The properties named in
+    SECTIONS are validation.json's sections."""
+
+    def __init__(self):
+        self.sweeps, self._stick = {}, {}
+
+    def sweep(self, kappa, Cr, preset):
+        if (kappa, Cr, preset) not in self.sweeps:
+            self.sweeps[kappa, Cr, preset] = cached(f"sweep_k{kappa:g}_Cr{Cr:g}_{preset}",
+                                                    lambda: sweep(kappa, Cr, preset))
+        return self.sweeps[kappa, Cr, preset]
+
+    @cached_property
+    def exponent(self):
+        """H_min ∝ λ^a of the impermeable particle at a neutral wall, per level, and the local slope."""
+        a_lv = []
         for p in LEVELS:
-            S[k, c, p] = cached(f"sweep_k{k:g}_Cr{c:g}_{p}", lambda: sweep(k, c, p))
+            f = fits.strong_flow_exponent(self.sweep(0.0, 0.0, p)["lam"], self.sweep(0.0, 0.0, p)["H_min"])
+            a_lv.append((f.params["a"], f.errors["a"]))
+        sd = self.sweep(0.0, 0.0, "default")
+        lam_d, h_d = np.array(sd["lam"]), np.array(sd["H_min"])
+        slope = np.diff(np.log(h_d)) / np.diff(np.log(lam_d))
+        return {"value": a_lv[-1][0], "error": float(np.hypot(a_lv[-1][1], a_lv[-1][0] - a_lv[0][0])),
+                "lam_range": [0.25, 2.0], "levels": a_lv,
+                "local": {"lam": np.sqrt(lam_d[:-1] * lam_d[1:]).tolist(), "slope": slope.tolist()}}
 
-    # 1. impermeable, neutral wall ------------------------------------------------------------
-    a_lv = []
-    for p in LEVELS:
-        f = fits.strong_flow_exponent(S[0.0, 0.0, p]["lam"], S[0.0, 0.0, p]["H_min"])
-        a_lv.append((f.params["a"], f.errors["a"]))
-    a, a_err = a_lv[-1][0], float(np.hypot(a_lv[-1][1], a_lv[-1][0] - a_lv[0][0]))
-    weak = accurate_state(0.0, 0.0, 1e-4, 0.02)
-    weak3 = accurate_state(0.0, 0.0, 1e-3, 0.01)
-    # a neutral-wall sweep ends `under_resolved` where the grid cannot resolve the
-    # outlet (docs/formulation.md); it must never end `stick` or `fold`
-    ends = {p: S[0.0, 0.0, p]["status"] for p in LEVELS}
-    slips = all(e in ("complete", "under_resolved") for e in ends.values()) and weak["converged"] and weak3["converged"]
-    out["exponent"] = {"value": a, "error": a_err, "lam_range": [0.25, 2.0], "levels": a_lv}
-    sd = S[0.0, 0.0, "default"]
-    lam_d, h_d = np.array(sd["lam"]), np.array(sd["H_min"])
-    slope = np.diff(np.log(h_d)) / np.diff(np.log(lam_d))
-    mid = np.sqrt(lam_d[:-1] * lam_d[1:])
-    strong = mid >= 0.2
-    out["exponent"]["local"] = {"lam": mid.tolist(), "slope": slope.tolist()}
-    claims.append({"claim": "1a: impermeable, neutral wall: H_min ∝ λ^0.5 at strong flow",
-                   "verdict": "confirmed" if abs(a - 0.5) <= max(2 * a_err, 0.03) else "differs",
-                   "evidence": f"fitted exponent {a:.3f} ± {a_err:.3f} over λ ∈ [0.25, 2] (levels "
-                               f"{', '.join(f'{x:.3f}' for x, _ in a_lv)}); local slope d ln H_min / d ln λ "
-                               f"{slope[strong].min():.3f}–{slope[strong].max():.3f} for λ ∈ [0.2, 2] (default), "
-                               f"rising below; rule: |a − 0.5| ≤ max(2σ, 0.03)",
-                   "use": f"H_min ≈ {a_lv[-1][0]:.2f}-power of λ over λ ∈ [0.25, 2] (a local power law: the slope "
-                          f"never falls below {slope[strong].min():.2f} in the studied range).",
-                   "cause": "a square root read off a log-log plot over a decade is within 0.05–0.08 of these slopes; "
-                            "the slope is not constant (it grows as λ falls, towards weak deformation)."})
-    claims.append({"claim": "1b: impermeable, neutral wall: slips at every λ",
-                   "verdict": "confirmed" if slips else "differs",
-                   "evidence": f"sweeps from λ = 2 end {', '.join(f'{e} ({p})' for p, e in ends.items())}, never "
-                               f"stick or fold; refined λ = 1e-3 and 1e-4 converged, the latter with "
-                               f"H_min = {weak.get('H_min', float('nan')):.4g} (estimated error "
-                               f"{weak.get('error', {}).get('H_min', float('nan')):.1%})"})
+    @cached_property
+    def weak(self):
+        """The refined neutral-wall states below the presets' reach: λ = 1e-4 and 1e-3."""
+        return accurate_state(0.0, 0.0, 1e-4, 0.02), accurate_state(0.0, 0.0, 1e-3, 0.01)
 
-    # 2. plateaus -------------------------------------------------------------------------------
-    plat = []
-    for c in LADDER:
-        v = []
-        for p in LEVELS:
-            s = cached(f"sweep_k0_Cr{c:g}_{p}_short", lambda: sweep(0.0, c, p, lam_max=0.1, n=6))
-            v.append(plateau_value(s))
-        if None in v:
-            continue
-        H, e_fit = v[-1]
-        plat.append((c, H, float(np.hypot(e_fit, v[-1][0] - v[0][0]))))
-    Cr_p, Hr_p, Er_p = map(list, zip(*plat))
-    law = fit_exp_law(Cr_p, Hr_p, Er_p)
-    out["plateau"] = {"Cr": Cr_p, "H_r": Hr_p, "H_r_error": Er_p, "fit": law}
-    rising = all(b > a_ for a_, b in zip(Hr_p, Hr_p[1:]))
-    claims.append({"claim": "2a: repulsive wall: H_min tends to a plateau H_r(C_r) rising with C_r",
-                   "verdict": "confirmed" if rising else "differs",
-                   "evidence": "H_r = " + ", ".join(f"{h:.4f}±{e:.1g} (C_r={c:g})" for c, h, e in plat) +
-                               f"; C_r = a e^(b H_r) + c with a = {law['a']:.3g} ± {law['errors']['a']:.2g}, "
-                               f"b = {law['b']:.3g} ± {law['errors']['b']:.2g}, c = {law['c']:.3g} ± "
-                               f"{law['errors']['c']:.2g}"})
-    dk = []
-    for c in CR_SET[1:]:
-        p0, p1 = plateau_value(S[0.0, c, "default"]), plateau_value(S[2.07e-4, c, "default"])
-        c0, c1 = plateau_value(S[0.0, c, "coarse"]), plateau_value(S[2.07e-4, c, "coarse"])
-        if None in (p0, p1, c0, c1):
-            continue
-        err = float(np.sqrt(p0[1] ** 2 + p1[1] ** 2 + (p0[0] - c0[0]) ** 2 + (p1[0] - c1[0]) ** 2))
-        dk.append((c, p0[0], p1[0], err))
-    same = all(abs(b - a_) <= max(2 * e, 0.005 * a_) for _, a_, b, e in dk)
-    claims.append({"claim": "2b: the plateau values do not depend on κ̄",
-                   "verdict": ("confirmed" if same else "differs") if dk else "cannot tell",
-                   "evidence": "; ".join(f"C_r={c:g}: H_r {a_:.4f} (κ̄=0) vs {b:.4f} (κ̄=2.07e-4), "
-                                         f"difference {b - a_:+.4f} ± {e:.1g}" for c, a_, b, e in dk)})
+    @cached_property
+    def plateau(self):
+        """H_r(C_r) of short impermeable sweeps over LADDER, and the law C_r = a e^(b H_r) + c."""
+        plat = []
+        for c in LADDER:
+            v = [plateau_value(cached(f"sweep_k0_Cr{c:g}_{p}_short", lambda: sweep(0.0, c, p, lam_max=0.1, n=6)))
+                 for p in LEVELS]
+            if None in v:
+                continue
+            H, e_fit = v[-1]
+            plat.append((c, H, float(np.hypot(e_fit, v[-1][0] - v[0][0]))))
+        Cr_p, Hr_p, Er_p = map(list, zip(*plat))
+        return {"Cr": Cr_p, "H_r": Hr_p, "H_r_error": Er_p, "fit": fit_exp_law(Cr_p, Hr_p, Er_p)}
 
-    # 3. drag and lift ---------------------------------------------------------------------------
-    lam_hi, lam_lo = 2.0, 1e-3
-    # weak flow: the neutral wall from the refined state (the presets cannot resolve it at 1e-3)
-    FD_hi = {c: leveled(at(S[0.0, c, "coarse"], lam_hi, "F_D"), at(S[0.0, c, "default"], lam_hi, "F_D")) for c in CR_SET}
-    FD_lo = {c: leveled(at(S[0.0, c, "coarse"], lam_lo, "F_D"), at(S[0.0, c, "default"], lam_lo, "F_D"))
-             for c in CR_SET[1:]}
-    FL_lo = {c: leveled(at(S[0.0, c, "coarse"], lam_lo, "F_L"), at(S[0.0, c, "default"], lam_lo, "F_L"))
-             for c in CR_SET[1:]}
-    FD_lo[0.0] = (weak3["F_D"], weak3["error"]["F_D"] * abs(weak3["F_D"]))
-    FL_lo[0.0] = (weak3["F_L"], weak3["error"]["F_L"] * abs(weak3["F_L"]))
-    vals = [v for v, _ in FD_hi.values()]
-    spread = (max(vals) - min(vals)) / np.mean(vals)
-    lo_vals = [FD_lo[c][0] for c in CR_SET]
-    claims.append({"claim": "3a: F_D independent of C_r at strong flow",
-                   "verdict": "confirmed" if spread < 0.02 else "differs",
-                   "evidence": f"F_D(λ=2) = " + ", ".join(f"{FD_hi[c][0]:.4f}±{FD_hi[c][1]:.1g} (C_r={c:g})"
-                                                           for c in CR_SET) + f": spread {spread:.2%} (rule < 2 %)"})
-    claims.append({"claim": "3b: F_D lower for stronger repulsion at weak flow",
-                   "verdict": "confirmed" if all(b < a_ for a_, b in zip(lo_vals, lo_vals[1:])) else "differs",
-                   "evidence": f"F_D(λ=1e-3) = " + ", ".join(f"{FD_lo[c][0]:.4g}±{FD_lo[c][1]:.1g} (C_r={c:g})"
-                                                              for c in CR_SET)})
-    ratio = {c: FL_lo[c][0] / FD_lo[c][0] for c in CR_SET}
-    claims.append({"claim": "3c: at a repulsive wall the pressure is nearly symmetric at weak flow (lift ≈ 0)",
-                   "verdict": "confirmed" if max(abs(ratio[c]) for c in CR_SET[1:]) < 0.1 * abs(ratio[0.0]) else "differs",
-                   "evidence": "F_L/F_D at λ = 1e-3: " + ", ".join(f"{ratio[c]:.3g} (C_r={c:g})" for c in CR_SET) +
-                               "; rule: every C_r > 0 below a tenth of the neutral wall's"})
+    @cached_property
+    def forces(self):
+        """F_D at λ = 2 and F_D, F_L at λ = 1e-3 per C_r, each (value, error); the neutral wall's
+        weak-flow values from the refined state (the presets cannot resolve it at 1e-3)."""
+        def lv(c, lam, key):
+            return leveled(at(self.sweep(0.0, c, "coarse"), lam, key), at(self.sweep(0.0, c, "default"), lam, key))
+        weak3 = self.weak[1]
+        return {"FD_hi": {c: lv(c, 2.0, "F_D") for c in CR_SET},
+                "FD_lo": {0.0: (weak3["F_D"], weak3["error"]["F_D"] * abs(weak3["F_D"])),
+                          **{c: lv(c, 1e-3, "F_D") for c in CR_SET[1:]}},
+                "FL_lo": {0.0: (weak3["F_L"], weak3["error"]["F_L"] * abs(weak3["F_L"])),
+                          **{c: lv(c, 1e-3, "F_L") for c in CR_SET[1:]}}}
 
-    # 4. sticking -----------------------------------------------------------------------------------
-    ST = {k: sticking(k) for k in KAPPAS}
-    # H_close: the published quantity — H_min at the last converged λ of a sweep before it sticks
-    # (default preset, BEM); H_at_lambda_s: the gap at the branch end (0 at contact)
-    out["sticking"] = [{"kappa": k, "lambda_s": ST[k]["lambda_s"], "lambda_s_error": ST[k]["lambda_s_error"],
-                        "beta": ST[k]["beta"], "beta_error": ST[k]["beta_error"], "status": ST[k]["status"],
-                        "H_at_lambda_s": ST[k]["H_at_lambda_s"], "H_close": S[k, 0.0, "default"]["H_min"][-1],
-                        "H_close_lambda": S[k, 0.0, "default"]["lam"][-1],
-                        "presets": ST[k]["presets"], "levels": ST[k]["levels"]} for k in KAPPAS]
-    stuck = all(ST[k]["status"] in ("contact", "fold") for k in KAPPAS)
-    claims.append({"claim": "4a: permeable particle, neutral wall: it sticks at a finite λ_s",
-                   "verdict": "confirmed" if stuck else "differs",
-                   "evidence": "; ".join(f"κ̄={k:g}: {ST[k]['status']} at λ_s = {ST[k]['lambda_s']:.5g} ± "
-                                         f"{ST[k]['lambda_s_error']:.1g}" for k in KAPPAS)})
-    betas = [(ST[k]["beta"], ST[k]["beta_error"]) for k in KAPPAS]
-    half = all(abs(b - 0.5) <= 2 * e for b, e in betas)
-    pub = "; ".join(f"κ̄={k:g}: {ST[k]['presets']['coarse BEM']['last4_fit']['beta']:.2f}"
-                    for k in KAPPAS if ST[k]["presets"]["coarse BEM"].get("last4_fit"))
-    claims.append({"claim": "4b: H_min ∝ (λ − λ_s)^0.5 on approach",
-                   "verdict": "confirmed" if half else "differs",
-                   "evidence": "β = " + ", ".join(f"{b:.3f} ± {e:.3f}" for b, e in betas) +
-                               " on the finest refined level (≥ 6 states within 10 % of λ_s): the gap closes "
-                               "linearly, at contact, not at a fold. A free-exponent fit through the last 4 "
-                               f"branch points of the coarse BEM preset (the published procedure) gives: {pub}"})
-    lam_s = np.array([ST[k]["lambda_s"] for k in KAPPAS])
-    err_s = np.array([ST[k]["lambda_s_error"] for k in KAPPAS])
-    g, g_err = power_fit(np.array(KAPPAS), lam_s, err_s)
-    out["sticking_exponent"] = {"value": g, "error": g_err}
-    claims.append({"claim": "4c: λ_s ∝ κ̄^0.65",
-                   "verdict": "confirmed" if abs(g - PUBLISHED_EXPONENT) <= 2 * g_err else "differs",
-                   "evidence": f"λ_s ∝ κ̄^{g:.3f} ± {g_err:.3f} (three κ̄, weighted log-log fit); "
-                               f"difference from 0.65: {g - PUBLISHED_EXPONENT:+.3f}"})
+    def stick_of(self, kappa):
+        """The sticking task at κ̄ (C_r = 0: refined branch ends and the presets' beside them)."""
+        if kappa not in self._stick:
+            self._stick[kappa] = sticking(kappa)
+        return self._stick[kappa]
 
-    # 5. pore inflow near a repulsive wall ---------------------------------------------------------
-    lam_q = Q_OFFSET * ST[2.07e-4]["lambda_s"]
-    QS = {c: accurate_state(2.07e-4, c, round(lam_q, 6)) for c in CR_SET}
-    ok = all(QS[c]["converged"] for c in CR_SET)
-    if ok:
-        Qv = [QS[c]["Q"] for c in CR_SET]
-        Qe = [QS[c]["error"]["Q"] * abs(QS[c]["Q"]) for c in CR_SET]
+    @property
+    def stick(self):
+        return {k: self.stick_of(k) for k in KAPPAS}
+
+    @cached_property
+    def sticking(self):
+        # H_close: the published quantity — H_min at the last converged λ of a sweep before it sticks
+        # (default preset, BEM); H_at_lambda_s: the gap at the branch end (0 at contact)
+        ST = self.stick
+        return [{"kappa": k, "lambda_s": ST[k]["lambda_s"], "lambda_s_error": ST[k]["lambda_s_error"],
+                 "beta": ST[k]["beta"], "beta_error": ST[k]["beta_error"], "status": ST[k]["status"],
+                 "H_at_lambda_s": ST[k]["H_at_lambda_s"], "H_close": self.sweep(k, 0.0, "default")["H_min"][-1],
+                 "H_close_lambda": self.sweep(k, 0.0, "default")["lam"][-1],
+                 "presets": ST[k]["presets"], "levels": ST[k]["levels"]} for k in KAPPAS]
+
+    @cached_property
+    def sticking_exponent(self):
+        lam_s = np.array([self.stick[k]["lambda_s"] for k in KAPPAS])
+        err_s = np.array([self.stick[k]["lambda_s_error"] for k in KAPPAS])
+        g, g_err = power_fit(np.array(KAPPAS), lam_s, err_s)
+        return {"value": g, "error": g_err}
+
+    @cached_property
+    def inflow(self):
+        """Claim 5's accurate states at λ = Q_OFFSET λ_s(κ̄ = 2.07e-4) per C_r (None: one did not converge)."""
+        lam_q = Q_OFFSET * self.stick_of(2.07e-4)["lambda_s"]
+        QS = {c: accurate_state(2.07e-4, c, round(lam_q, 6)) for c in CR_SET}
+        if not all(QS[c]["converged"] for c in CR_SET):
+            return None
+
         def side(c, sgn, fn):
             X, V = np.array(QS[c]["X"]), np.array(QS[c]["V_Y0"])
             m = sgn * X > 0
@@ -456,197 +417,375 @@ def main():
             return float(V[m][i]), float(X[m][i])
         lag, Xl = map(list, zip(*[side(c, -1, "min") for c in CR_SET]))      # lagging side X < 0
         lead, Xr = map(list, zip(*[side(c, +1, "max") for c in CR_SET]))     # leading side X > 0
-        claims.append({"claim": "5a: near a repulsive wall Q > 0 and decreasing with C_r",
-                       "verdict": "confirmed" if all(q > 0 for q in Qv) and all(b < a_ for a_, b in zip(Qv, Qv[1:]))
-                       else "differs",
-                       "evidence": f"λ = {lam_q:.5g} (1.05 λ_s): Q = " +
-                                   ", ".join(f"{q:.4g}±{e:.1g} (C_r={c:g})" for q, e, c in zip(Qv, Qe, CR_SET))})
-        claims.append({"claim": "5b: V < 0 at the lagging edge, > 0 at the leading edge, both weakening with C_r",
-                       "verdict": "confirmed" if (all(v < 0 for v in lag) and all(v > 0 for v in lead) and
-                                                  all(abs(b) < abs(a_) for a_, b in zip(lag, lag[1:])) and
-                                                  all(b < a_ for a_, b in zip(lead, lead[1:]))) else "differs",
-                       "evidence": "along Y = 0: min V on X < 0 " + ", ".join(f"{v:.3g} at X={x:.2f}" for v, x in zip(lag, Xl)) +
-                                   "; max V on X > 0 " + ", ".join(f"{v:.3g} at X={x:.2f}" for v, x in zip(lead, Xr)) +
-                                   f" (C_r = {', '.join(f'{c:g}' for c in CR_SET)})"})
-        write_csv("Q_of_Cr", ["Cr", "Q", "Q_error"], zip(CR_SET, Qv, Qe))
-        write_csv("V_Y0", ["X"] + [f"V_Cr{c:g}" for c in CR_SET],
-                  zip(QS[0.0]["X"], *[np.interp(QS[0.0]["X"], QS[c]["X"], QS[c]["V_Y0"]) for c in CR_SET]))
+        return {"lam": lam_q, "states": QS, "Q": [QS[c]["Q"] for c in CR_SET],
+                "Q_error": [QS[c]["error"]["Q"] * abs(QS[c]["Q"]) for c in CR_SET],
+                "lag": lag, "X_lag": Xl, "lead": lead, "X_lead": Xr}
 
-    # 6. critical repulsion --------------------------------------------------------------------------
-    CR = {(k, p): critical(k, p) for k in KAPPAS for p in LEVELS}
-    crit = []
-    for k in KAPPAS:
-        a_, b = CR[k, "coarse"], CR[k, "default"]
-        r = critical_refined(k)
-        crit.append({"kappa": k, "Cr_star": r["Cr_star"], "Cr_star_error": r["Cr_star_error"],
-                     "Cr_star_published_route": r["published_route"], "published_value": PUBLISHED_CRITICAL[k][0],
-                     "bracket": r["bracket"], "curve": r["curve"], "Cr_star_lambda0": r["Cr_star_lambda0"],
-                     "presets": {"coarse BEM": a_["Cr_star"], "default BEM": b["Cr_star"]},
-                     "published_route_levels": [a_["published_route"], b["published_route"]]})
-    out["critical"] = crit
-    grows = all(y["Cr_star"] - x["Cr_star"] > x["Cr_star_error"] + y["Cr_star_error"] for x, y in zip(crit, crit[1:]))
-    exists = all(any(x["status"] in ("contact", "fold") for x in c["curve"]) and
-                 any(x["status"] == "slips" for x in c["curve"]) for c in crit)
-    claims.append({"claim": "6a: a critical repulsion C_r*(κ̄) exists (slip above, stick below)",
-                   "verdict": "confirmed" if exists else "differs", "evidence": "; ".join(
-                       f"κ̄={c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (refined branch ends, "
-                       f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g} at lam_min = 1e-3, contact curve "
-                       f"extrapolated to λ = 0: {'–' if c['Cr_star_lambda0'] is None else format(c['Cr_star_lambda0'], '.3g')}; "
-                       f"presets coarse/default BEM "
-                       f"{c['presets']['coarse BEM']:.3g}/{c['presets']['default BEM']:.3g})" for c in crit)})
-    claims.append({"claim": "6b: C_r* grows with κ̄",
-                   "verdict": "confirmed" if grows else "differs",
-                   "evidence": "branch-end C_r* " + ", ".join(f"{c['Cr_star']:.3g}" for c in crit) +
-                               "; the published route (plateau H_r = closest gap) gives " +
-                               ", ".join(f"{c['Cr_star_published_route']:.3g}" for c in crit) +
-                               (" (growing)" if all(y["Cr_star_published_route"] > x["Cr_star_published_route"]
-                                                    for x, y in zip(crit, crit[1:])) else " (not monotone)") +
-                               "; rule: each step larger than the two errors"})
-    agree = all(abs(c["published_value"] - c["Cr_star"]) <= 2 * c["Cr_star_error"] for c in crit)
-    claims.append({"claim": "6c: the published critical values C_r = 0.5, 2, 3",
-                   "verdict": "confirmed" if agree else "differs", "evidence": "; ".join(
-                       f"κ̄={c['kappa']:g}: published {c['published_value']:g}, fem_slip {c['Cr_star']:.3g} ± "
-                       f"{c['Cr_star_error']:.2g} (published route {c['Cr_star_published_route']:.3g})" for c in crit)})
+    @cached_property
+    def critical(self):
+        CR = {(k, p): critical(k, p) for k in KAPPAS for p in LEVELS}
+        crit = []
+        for k in KAPPAS:
+            a_, b = CR[k, "coarse"], CR[k, "default"]
+            r = critical_refined(k)
+            crit.append({"kappa": k, "Cr_star": r["Cr_star"], "Cr_star_error": r["Cr_star_error"],
+                         "Cr_star_published_route": r["published_route"], "published_value": PUBLISHED_CRITICAL[k][0],
+                         "bracket": r["bracket"], "curve": r["curve"], "Cr_star_lambda0": r["Cr_star_lambda0"],
+                         "presets": {"coarse BEM": a_["Cr_star"], "default BEM": b["Cr_star"]},
+                         "published_route_levels": [a_["published_route"], b["published_route"]]})
+        return crit
 
-    # 7. at the published critical strengths ----------------------------------------------------------
-    t4 = []
-    for k in KAPPAS:
-        c, lam = PUBLISHED_CRITICAL[k]
-        st = accurate_state(k, c, lam)
-        reached = min(S[k, c, "default"]["lam"]) if S[k, c, "default"]["lam"] else None
-        t4.append({"kappa": k, "Cr": c, "lam": lam, "H_min": st.get("H_min"),
-                   "H_min_error": None if not st["converged"] else st["error"]["H_min"] * st["H_min"],
-                   "lam_min_reached": reached, "sweep_status": S[k, c, "default"]["status"]})
-    out["table4"] = t4
+    @cached_property
+    def table4(self):
+        """The published critical strengths: the accurate state at the lowest published λ, and how far
+        the default sweep gets."""
+        t4 = []
+        for k in KAPPAS:
+            c, lam = PUBLISHED_CRITICAL[k]
+            st, s = accurate_state(k, c, lam), self.sweep(k, c, "default")
+            t4.append({"kappa": k, "Cr": c, "lam": lam, "H_min": st.get("H_min"),
+                       "H_min_error": None if not st["converged"] else st["error"]["H_min"] * st["H_min"],
+                       "lam_min_reached": min(s["lam"]) if s["lam"] else None, "sweep_status": s["status"]})
+        return t4
+
+    @cached_property
+    def splits(self):
+        """Claim 9: the deflection split per κ̄ at its published critical state."""
+        return {k: deflection_split(k, *PUBLISHED_CRITICAL[k]) for k in KAPPAS}
+
+    @cached_property
+    def sensitivity(self):
+        return [sensitivity(*x) for x in SENS_STATES]
+
+
+SECTIONS = ("exponent", "plateau", "sticking", "sticking_exponent", "critical", "table4", "sensitivity")
+
+
+# -- the claims --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Claim:
+    """One published statement: `compute(study)` gathers its numbers (None: they cannot be had,
+    and the claim is left out), `rule(v)` gives the verdict, `evidence(v)` the numbers behind
+    it; `use` and `cause` (a text, or a function of v) advise where the claim can differ."""
+    id: str
+    title: str
+    compute: Callable
+    rule: Callable
+    evidence: Callable
+    use: Callable | str | None = None
+    cause: Callable | str | None = None
+
+    def check(self, study) -> dict | None:
+        v = self.compute(study)
+        if v is None:
+            return None
+        doc = {"claim": f"{self.id}: {self.title}", "verdict": self.rule(v), "evidence": self.evidence(v)}
+        for key, text in (("use", self.use), ("cause", self.cause)):
+            if text is not None:
+                doc[key] = text(v) if callable(text) else text
+        return doc
+
+
+def _exponent(s):
+    e = s.exponent
+    mid, slope = np.array(e["local"]["lam"]), np.array(e["local"]["slope"])
+    strong = slope[mid >= 0.2]
+    return {**e, "slope_min": strong.min(), "slope_max": strong.max()}
+
+
+def _plateaus_vs_kappa(s):
+    dk = []
+    for c in CR_SET[1:]:
+        p0, p1 = plateau_value(s.sweep(0.0, c, "default")), plateau_value(s.sweep(2.07e-4, c, "default"))
+        c0, c1 = plateau_value(s.sweep(0.0, c, "coarse")), plateau_value(s.sweep(2.07e-4, c, "coarse"))
+        if None in (p0, p1, c0, c1):
+            continue
+        err = float(np.sqrt(p0[1] ** 2 + p1[1] ** 2 + (p0[0] - c0[0]) ** 2 + (p1[0] - c1[0]) ** 2))
+        dk.append((c, p0[0], p1[0], err))
+    return dk
+
+
+def _drag_spread(s):
+    vals = [v for v, _ in s.forces["FD_hi"].values()]
+    return {"FD": s.forces["FD_hi"], "spread": (max(vals) - min(vals)) / np.mean(vals)}
+
+
+def _fold_cause(s):
+    """4b's cause: the presets' folds, and the free-exponent fits on `coarse`."""
+    st = {x["kappa"]: x for x in s.sticking}
+    folds = [(k, lab, p) for k in KAPPAS for lab, p in st[k]["presets"].items() if p["status"] == "fold"]
+    fit4 = [st[k]["presets"]["coarse BEM"].get("last4_fit") for k in KAPPAS]
+    return ("a square root is the signature of a fold (a saddle-node), and unresolved pore flow "
+            "makes folds: " + ("; ".join(f"{lab} at κ̄={k:g} turns at λ = {p['lambda_s']:.4g}, "
+                                         f"H_min = {p['H_at_lambda_s']:.3g}, approached with β = "
+                                         f"{p['beta']:.2f}" for k, lab, p in folds) or "none here") +
+            ". The coarseness of the film grid alone does not give it: with the BEM map the "
+            "free-exponent fit through the last 4 branch points on `coarse` gives β = " +
+            ", ".join("–" if f is None else f"{f['beta']:.2f}" for f in fit4) + ".")
+
+
+def _exponent_cause(s):
+    """4c's cause: the exponent from the uniform presets' λ_s, biased by the grid."""
+    st = {x["kappa"]: x for x in s.sticking}
+    pre = "; ".join(f"κ̄={k:g}: coarse FEM P1 {st[k]['presets']['coarse FEM P1']['lambda_s']:.4g}, default FEM P1 "
+                    f"{st[k]['presets']['default FEM P1']['lambda_s']:.4g}, coarse BEM "
+                    f"{st[k]['presets']['coarse BEM']['lambda_s']:.4g} vs refined {st[k]['lambda_s']:.4g}"
+                    for k in KAPPAS)
+    gp = {}
+    for lab in ("coarse FEM P1", "default FEM P1", "coarse BEM", "default BEM"):
+        v = [st[k]["presets"][lab]["lambda_s"] for k in KAPPAS]
+        if None not in v:
+            gp[lab] = float(np.polyfit(np.log(KAPPAS), np.log(v), 1)[0])
+    return ("the exponent depends on how well λ_s is resolved — from the uniform presets' λ_s it is " +
+            ", ".join(f"{g:.3f} ({lab})" for lab, g in gp.items()) +
+            "; a λ_s biased by the grid (" + pre + ") biases the power law.")
+
+
+def _critical_exponents(s):
+    """The strong-flow exponent over [λ_lowest published, 2] at the published critical strengths."""
     ex = []
     for k in KAPPAS:
         c = PUBLISHED_CRITICAL[k][0]
-        v = []
-        for p in LEVELS:
-            s = S[k, c, p]
-            f = fits.strong_flow_exponent(s["lam"], s["H_min"], lam_from=PUBLISHED_CRITICAL[k][1])
-            v.append(f.params["a"])
+        v = [fits.strong_flow_exponent(s.sweep(k, c, p)["lam"], s.sweep(k, c, p)["H_min"],
+                                       lam_from=PUBLISHED_CRITICAL[k][1]).params["a"] for p in LEVELS]
         ex.append((k, v[-1], abs(v[-1] - v[0])))
-    claims.append({"claim": "7a: at the published critical strengths H_min ∝ λ^0.5 like an impermeable particle",
-                   "verdict": "confirmed" if all(abs(a_ - a) <= 0.05 + 2 * e for _, a_, e in ex) else "differs",
-                   "evidence": "exponent over [λ_lowest published, 2]: " +
-                               ", ".join(f"{a_:.3f}±{e:.2g} (κ̄={k:g})" for k, a_, e in ex) +
-                               f"; impermeable neutral wall {a:.3f}"})
-    claims.append({"claim": "7b: the lowest λ reached at the critical strengths (published 0.0668, 0.241, 0.327)",
-                   "verdict": "differs" if all(r["lam_min_reached"] and r["lam_min_reached"] < 0.5 * r["lam"] for r in t4)
-                   else "cannot tell",
-                   "evidence": "; ".join(f"κ̄={r['kappa']:g}, C_r={r['Cr']:g}: H_min(λ={r['lam']:g}) = "
-                                         f"{r['H_min']:.4g} ± {r['H_min_error']:.1g}, sweep reaches λ = "
-                                         f"{r['lam_min_reached']:.3g} ({r['sweep_status']})" for r in t4)})
+    return {"ex": ex, "a": s.exponent["value"]}
 
-    # 8. two paths -------------------------------------------------------------------------------------
-    strong = all(S[k, 10.0, "default"]["status"] == "complete" for k in (2.07e-4,) + KAPPAS[1:])
-    weak_s = all(ST[k]["status"] in ("contact", "fold") for k in KAPPAS)
-    claims.append({"claim": "8: two paths in λ: strong repulsion slips to a plateau, weak repulsion sticks",
-                   "verdict": "confirmed" if strong and weak_s else "differs",
-                   "evidence": "C_r = 10: " + ", ".join(
-                       f"κ̄={k:g} {S[k, 10.0, 'default']['status']}, H_r = "
-                       f"{(plateau_value(S[k, 10.0, 'default']) or (float('nan'),))[0]:.4f}"
-                       for k in (2.07e-4,) + KAPPAS[1:]) + "; C_r = 0: every κ̄ reaches contact (claim 4a)"})
 
-    # 9. deflection split --------------------------------------------------------------------------------
-    sp_ev, sp_ok = [], []
-    for k in KAPPAS:
+def _split(s):
+    """Claim 9's comparison at the smallest gap on each side (None per κ̄: not converged)."""
+    ev, ok = [], []
+    for k, d in s.splits.items():
         c, lam = PUBLISHED_CRITICAL[k]
-        d = deflection_split(k, c, lam)
         if not d["converged"]:
-            sp_ev.append(f"κ̄={k:g}: {d['status']}")
-            sp_ok.append(None)
+            ev.append(f"κ̄={k:g}: {d['status']}")
+            ok.append(None)
             continue
         X = np.array(d["X"])
         Uh, Ur = np.array(d["U_hyd"]), np.array(d["U_rep"])
         i_lag = int(np.argmin(np.where(X < 0, d["H"], np.inf)))
         i_lead = int(np.argmin(np.where(X > 0, d["H"], np.inf)))
-        sp_ok.append(abs(Ur[i_lag]) > abs(Uh[i_lag]) and abs(Uh[i_lead]) > abs(Ur[i_lead]))
-        sp_ev.append(f"κ̄={k:g}, C_r={c:g}, λ={lam:g}: lagging X={X[i_lag]:.2f} U_rep {Ur[i_lag]:.3g} / U_hyd "
-                     f"{Uh[i_lag]:.3g}; leading X={X[i_lead]:.2f} U_rep {Ur[i_lead]:.3g} / U_hyd {Uh[i_lead]:.3g}")
-        write_csv(f"deflection_split_k{k:g}", ["X", "U_hyd", "U_rep", "P", "H"],
-                  zip(X, Uh, Ur, d["P"], d["H"]))
-    claims.append({"claim": "9: at the critical strength the repulsive deflection dominates at the lagging side, "
-                            "the hydrodynamic at the leading side",
-                   "verdict": ("confirmed" if all(sp_ok) else "differs") if None not in sp_ok else "cannot tell",
-                   "evidence": "; ".join(sp_ev) + " (Y = 0, at the smallest gap on each side, default preset)"})
+        ok.append(abs(Ur[i_lag]) > abs(Uh[i_lag]) and abs(Uh[i_lead]) > abs(Ur[i_lead]))
+        ev.append(f"κ̄={k:g}, C_r={c:g}, λ={lam:g}: lagging X={X[i_lag]:.2f} U_rep {Ur[i_lag]:.3g} / U_hyd "
+                  f"{Uh[i_lag]:.3g}; leading X={X[i_lead]:.2f} U_rep {Ur[i_lead]:.3g} / U_hyd {Uh[i_lead]:.3g}")
+    return {"evidence": ev, "ok": ok}
 
-    out["sensitivity"] = [sensitivity(*x) for x in SENS_STATES]
-    advise(claims, out, ST)
+
+def _critical_use(v):
+    return ("C_r* = " + ", ".join(f"{c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (κ̄={c['kappa']:g})" for c in v) +
+            " from the refined branch ends.")
+
+
+def _critical_cause(v):
+    return ("the published route equates the impermeable plateau H_r(C_r*) with the closest gap "
+            "before sticking at C_r = 0, but the permeable film at C_r* is not the impermeable one: "
+            "that route gives " + ", ".join(f"{c['Cr_star_published_route']:.3g}" for c in v) +
+            " here too, above the branch ends — a reproduction of the published trend by the "
+            "published procedure.")
+
+
+def _ascending(x):
+    return all(b > a for a, b in zip(x, x[1:]))
+
+
+def _descending(x):
+    return all(b < a for a, b in zip(x, x[1:]))
+
+
+CLAIMS = [
+    Claim("1a", "impermeable, neutral wall: H_min ∝ λ^0.5 at strong flow", _exponent,
+          lambda v: confirmed(abs(v["value"] - 0.5) <= max(2 * v["error"], 0.03)),
+          lambda v: f"fitted exponent {v['value']:.3f} ± {v['error']:.3f} over λ ∈ [0.25, 2] (levels "
+                    f"{', '.join(f'{x:.3f}' for x, _ in v['levels'])}); local slope d ln H_min / d ln λ "
+                    f"{v['slope_min']:.3f}–{v['slope_max']:.3f} for λ ∈ [0.2, 2] (default), "
+                    f"rising below; rule: |a − 0.5| ≤ max(2σ, 0.03)",
+          use=lambda v: f"H_min ≈ {v['levels'][-1][0]:.2f}-power of λ over λ ∈ [0.25, 2] (a local power law: the "
+                        f"slope never falls below {v['slope_min']:.2f} in the studied range).",
+          cause="a square root read off a log-log plot over a decade is within 0.05–0.08 of these slopes; "
+                "the slope is not constant (it grows as λ falls, towards weak deformation)."),
+    # a neutral-wall sweep ends `under_resolved` where the grid cannot resolve the
+    # outlet (docs/formulation.md); it must never end `stick` or `fold`
+    Claim("1b", "impermeable, neutral wall: slips at every λ",
+          lambda s: {"ends": {p: s.sweep(0.0, 0.0, p)["status"] for p in LEVELS}, "weak": s.weak},
+          lambda v: confirmed(all(e in ("complete", "under_resolved") for e in v["ends"].values()) and
+                              all(w["converged"] for w in v["weak"])),
+          lambda v: f"sweeps from λ = 2 end {', '.join(f'{e} ({p})' for p, e in v['ends'].items())}, never "
+                    f"stick or fold; refined λ = 1e-3 and 1e-4 converged, the latter with "
+                    f"H_min = {v['weak'][0].get('H_min', float('nan')):.4g} (estimated error "
+                    f"{v['weak'][0].get('error', {}).get('H_min', float('nan')):.1%})"),
+    Claim("2a", "repulsive wall: H_min tends to a plateau H_r(C_r) rising with C_r", lambda s: s.plateau,
+          lambda v: confirmed(_ascending(v["H_r"])),
+          lambda v: "H_r = " + ", ".join(f"{h:.4f}±{e:.1g} (C_r={c:g})"
+                                         for c, h, e in zip(v["Cr"], v["H_r"], v["H_r_error"])) +
+                    f"; C_r = a e^(b H_r) + c with a = {v['fit']['a']:.3g} ± {v['fit']['errors']['a']:.2g}, "
+                    f"b = {v['fit']['b']:.3g} ± {v['fit']['errors']['b']:.2g}, c = {v['fit']['c']:.3g} ± "
+                    f"{v['fit']['errors']['c']:.2g}"),
+    Claim("2b", "the plateau values do not depend on κ̄", _plateaus_vs_kappa,
+          lambda dk: confirmed(all(abs(b - a) <= max(2 * e, 0.005 * a) for _, a, b, e in dk)) if dk
+          else "cannot tell",
+          lambda dk: "; ".join(f"C_r={c:g}: H_r {a:.4f} (κ̄=0) vs {b:.4f} (κ̄=2.07e-4), "
+                               f"difference {b - a:+.4f} ± {e:.1g}" for c, a, b, e in dk)),
+    Claim("3a", "F_D independent of C_r at strong flow", _drag_spread,
+          lambda v: confirmed(v["spread"] < 0.02),
+          lambda v: "F_D(λ=2) = " + ", ".join(f"{v['FD'][c][0]:.4f}±{v['FD'][c][1]:.1g} (C_r={c:g})"
+                                              for c in CR_SET) + f": spread {v['spread']:.2%} (rule < 2 %)"),
+    Claim("3b", "F_D lower for stronger repulsion at weak flow", lambda s: s.forces["FD_lo"],
+          lambda FD: confirmed(_descending([FD[c][0] for c in CR_SET])),
+          lambda FD: "F_D(λ=1e-3) = " + ", ".join(f"{FD[c][0]:.4g}±{FD[c][1]:.1g} (C_r={c:g})" for c in CR_SET)),
+    Claim("3c", "at a repulsive wall the pressure is nearly symmetric at weak flow (lift ≈ 0)",
+          lambda s: {c: s.forces["FL_lo"][c][0] / s.forces["FD_lo"][c][0] for c in CR_SET},
+          lambda r: confirmed(max(abs(r[c]) for c in CR_SET[1:]) < 0.1 * abs(r[0.0])),
+          lambda r: "F_L/F_D at λ = 1e-3: " + ", ".join(f"{r[c]:.3g} (C_r={c:g})" for c in CR_SET) +
+                    "; rule: every C_r > 0 below a tenth of the neutral wall's"),
+    Claim("4a", "permeable particle, neutral wall: it sticks at a finite λ_s", lambda s: s.stick,
+          lambda ST: confirmed(all(ST[k]["status"] in ("contact", "fold") for k in KAPPAS)),
+          lambda ST: "; ".join(f"κ̄={k:g}: {ST[k]['status']} at λ_s = {ST[k]['lambda_s']:.5g} ± "
+                               f"{ST[k]['lambda_s_error']:.1g}" for k in KAPPAS)),
+    Claim("4b", "H_min ∝ (λ − λ_s)^0.5 on approach",
+          lambda s: {"betas": [(s.stick[k]["beta"], s.stick[k]["beta_error"]) for k in KAPPAS],
+                     "last4": {k: s.stick[k]["presets"]["coarse BEM"].get("last4_fit") for k in KAPPAS},
+                     "cause": _fold_cause(s)},
+          lambda v: confirmed(all(abs(b - 0.5) <= 2 * e for b, e in v["betas"])),
+          lambda v: "β = " + ", ".join(f"{b:.3f} ± {e:.3f}" for b, e in v["betas"]) +
+                    " on the finest refined level (≥ 6 states within 10 % of λ_s): the gap closes "
+                    "linearly, at contact, not at a fold. A free-exponent fit through the last 4 "
+                    "branch points of the coarse BEM preset (the published procedure) gives: " +
+                    "; ".join(f"κ̄={k:g}: {f['beta']:.2f}" for k, f in v["last4"].items() if f),
+          use="H_min ≈ A (λ − λ_s) near sticking (β = 1): the gap closes at contact, there is no "
+              "turning point and no hysteresis at C_r = 0.",
+          cause=lambda v: v["cause"]),
+    Claim("4c", "λ_s ∝ κ̄^0.65", lambda s: {**s.sticking_exponent, "cause": _exponent_cause(s)},
+          lambda e: confirmed(abs(e["value"] - PUBLISHED_EXPONENT) <= 2 * e["error"]),
+          lambda e: f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f} (three κ̄, weighted log-log fit); "
+                    f"difference from 0.65: {e['value'] - PUBLISHED_EXPONENT:+.3f}",
+          use=lambda e: f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f} (C_r = 0, L_r = 0.1, R/h0 = 10).",
+          cause=lambda e: e["cause"]),
+    Claim("5a", "near a repulsive wall Q > 0 and decreasing with C_r", lambda s: s.inflow,
+          lambda v: confirmed(all(q > 0 for q in v["Q"]) and _descending(v["Q"])),
+          lambda v: f"λ = {v['lam']:.5g} (1.05 λ_s): Q = " +
+                    ", ".join(f"{q:.4g}±{e:.1g} (C_r={c:g})" for q, e, c in zip(v["Q"], v["Q_error"], CR_SET))),
+    Claim("5b", "V < 0 at the lagging edge, > 0 at the leading edge, both weakening with C_r", lambda s: s.inflow,
+          lambda v: confirmed(all(x < 0 for x in v["lag"]) and all(x > 0 for x in v["lead"]) and
+                              all(abs(b) < abs(a) for a, b in zip(v["lag"], v["lag"][1:])) and
+                              _descending(v["lead"])),
+          lambda v: "along Y = 0: min V on X < 0 " + ", ".join(f"{x:.3g} at X={X:.2f}" for x, X in zip(v["lag"], v["X_lag"])) +
+                    "; max V on X > 0 " + ", ".join(f"{x:.3g} at X={X:.2f}" for x, X in zip(v["lead"], v["X_lead"])) +
+                    f" (C_r = {', '.join(f'{c:g}' for c in CR_SET)})"),
+    Claim("6a", "a critical repulsion C_r*(κ̄) exists (slip above, stick below)", lambda s: s.critical,
+          lambda crit: confirmed(all(any(x["status"] in ("contact", "fold") for x in c["curve"]) and
+                                     any(x["status"] == "slips" for x in c["curve"]) for c in crit)),
+          lambda crit: "; ".join(
+              f"κ̄={c['kappa']:g}: C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (refined branch ends, "
+              f"bracket {c['bracket'][0]:.3g}–{c['bracket'][1]:.3g} at lam_min = 1e-3, contact curve "
+              f"extrapolated to λ = 0: {'–' if c['Cr_star_lambda0'] is None else format(c['Cr_star_lambda0'], '.3g')}; "
+              f"presets coarse/default BEM "
+              f"{c['presets']['coarse BEM']:.3g}/{c['presets']['default BEM']:.3g})" for c in crit)),
+    Claim("6b", "C_r* grows with κ̄", lambda s: s.critical,
+          lambda crit: confirmed(all(y["Cr_star"] - x["Cr_star"] > x["Cr_star_error"] + y["Cr_star_error"]
+                                     for x, y in zip(crit, crit[1:]))),
+          lambda crit: "branch-end C_r* " + ", ".join(f"{c['Cr_star']:.3g}" for c in crit) +
+                       "; the published route (plateau H_r = closest gap) gives " +
+                       ", ".join(f"{c['Cr_star_published_route']:.3g}" for c in crit) +
+                       (" (growing)" if _ascending([c["Cr_star_published_route"] for c in crit]) else " (not monotone)") +
+                       "; rule: each step larger than the two errors",
+          use=_critical_use, cause=_critical_cause),
+    Claim("6c", "the published critical values C_r = 0.5, 2, 3", lambda s: s.critical,
+          lambda crit: confirmed(all(abs(c["published_value"] - c["Cr_star"]) <= 2 * c["Cr_star_error"] for c in crit)),
+          lambda crit: "; ".join(f"κ̄={c['kappa']:g}: published {c['published_value']:g}, fem_slip {c['Cr_star']:.3g} ± "
+                                 f"{c['Cr_star_error']:.2g} (published route {c['Cr_star_published_route']:.3g})"
+                                 for c in crit),
+          use=_critical_use, cause=_critical_cause),
+    Claim("7a", "at the published critical strengths H_min ∝ λ^0.5 like an impermeable particle", _critical_exponents,
+          lambda v: confirmed(all(abs(a - v["a"]) <= 0.05 + 2 * e for _, a, e in v["ex"])),
+          lambda v: "exponent over [λ_lowest published, 2]: " +
+                    ", ".join(f"{a:.3f}±{e:.2g} (κ̄={k:g})" for k, a, e in v["ex"]) +
+                    f"; impermeable neutral wall {v['a']:.3f}"),
+    Claim("7b", "the lowest λ reached at the critical strengths (published 0.0668, 0.241, 0.327)", lambda s: s.table4,
+          lambda t4: "differs" if all(r["lam_min_reached"] and r["lam_min_reached"] < 0.5 * r["lam"] for r in t4)
+          else "cannot tell",
+          lambda t4: "; ".join(f"κ̄={r['kappa']:g}, C_r={r['Cr']:g}: H_min(λ={r['lam']:g}) = "
+                               f"{r['H_min']:.4g} ± {r['H_min_error']:.1g}, sweep reaches λ = "
+                               f"{r['lam_min_reached']:.3g} ({r['sweep_status']})" for r in t4),
+          use=lambda t4: ("at those strengths fem_slip's states converge to λ = " +
+                          ", ".join(f"{r['lam_min_reached']:.3g}" for r in t4) +
+                          " (the end of its sweeps): the published lowest λ are where its fixed point stopped, "
+                          "not a property of the model."),
+          cause="the under-relaxed fixed point slows down as λ falls (docs/solver.md, Picard baseline)."),
+    Claim("8", "two paths in λ: strong repulsion slips to a plateau, weak repulsion sticks",
+          lambda s: {"strong": {k: s.sweep(k, 10.0, "default") for k in KAPPAS}, "stick": s.stick},
+          lambda v: confirmed(all(x["status"] == "complete" for x in v["strong"].values()) and
+                              all(v["stick"][k]["status"] in ("contact", "fold") for k in KAPPAS)),
+          lambda v: "C_r = 10: " + ", ".join(f"κ̄={k:g} {x['status']}, H_r = "
+                                             f"{(plateau_value(x) or (float('nan'),))[0]:.4f}"
+                                             for k, x in v["strong"].items()) +
+                    "; C_r = 0: every κ̄ reaches contact (claim 4a)"),
+    Claim("9", "at the critical strength the repulsive deflection dominates at the lagging side, "
+               "the hydrodynamic at the leading side", _split,
+          lambda v: confirmed(all(v["ok"])) if None not in v["ok"] else "cannot tell",
+          lambda v: "; ".join(v["evidence"]) + " (Y = 0, at the smallest gap on each side, default preset)"),
+]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quiet", action="store_true", help="no progress line on stderr (validation_runs/"
+                    "progress.jsonl is still written)")
+    ap.add_argument("--claims", metavar="ID,ID", help="compute and print only these claims (ids: "
+                    f"{', '.join(c.id for c in CLAIMS)}); no output file is written")
+    args = ap.parse_args()
+    only = None if args.claims is None else args.claims.split(",")
+    if only and not set(only) <= {c.id for c in CLAIMS}:
+        ap.error(f"--claims {args.claims}: unknown {', '.join(sorted(set(only) - {c.id for c in CLAIMS}))}; "
+                 f"the ids are {', '.join(c.id for c in CLAIMS)}")
+    logging.getLogger().setLevel(logging.WARNING)
+    t_start = time.perf_counter()
+    RUNS.mkdir(parents=True, exist_ok=True)
+    progress.activate(RUNS, quiet=args.quiet)
+    study = Study()
+    if only is None:              # every sweep first, in a fixed order (the from-scratch sum counts them all)
+        for k, c in SWEEP_PAIRS:
+            for p in LEVELS:
+                study.sweep(k, c, p)
+    claims = [d for d in (c.check(study) for c in CLAIMS if only is None or c.id in only) if d is not None]
+    if only is not None:
+        for c in claims:
+            print(f"{c['claim']}\n  {c['verdict']}: {c['evidence']}")
+        print(f"validate: {len(claims)} claims computed in {time.perf_counter() - t_start:.0f} s")
+        return
+    out = {name: getattr(study, name) for name in SECTIONS}
     out["claims"] = claims
     out["run_time_s"] = time.perf_counter() - t_start
     # from scratch: every task's own compute time (the refined C_r* and sticking tasks resume
     # branch ends computed by the benchmarks: their stored level times are added)
     out["from_scratch_s"] = float(sum(TASK_TIMES.values()) + _stored_branch_times())
     out["stamp"] = stamp("validate.py")
-    figures(S, ST, out)
-    OUT_JSON.write_text(json.dumps(out, indent=1, default=float))
+    figures(study, out)
+    atomic_write(OUT_JSON, json.dumps(out, indent=1, default=float))
     write_markdown(out)
     print(f"validate: {len(claims)} claims, {sum(c['verdict'] == 'confirmed' for c in claims)} confirmed; "
           f"{out['run_time_s']:.0f} s")
 
 
-def advise(claims, out, ST):
-    """`use` (the number to use instead) and `cause` (the most likely reason,
-    with the demonstration where there is one) for the claims that can differ."""
-    by = {c["claim"].split(":")[0]: c for c in claims}
-    st = {s["kappa"]: s for s in out["sticking"]}
-    pre = "; ".join(f"κ̄={k:g}: coarse FEM P1 {st[k]['presets']['coarse FEM P1']['lambda_s']:.4g}, default FEM P1 "
-                    f"{st[k]['presets']['default FEM P1']['lambda_s']:.4g}, coarse BEM "
-                    f"{st[k]['presets']['coarse BEM']['lambda_s']:.4g} vs refined {st[k]['lambda_s']:.4g}"
-                    for k in KAPPAS)
-    if "4b" in by:
-        fit4 = [st[k]["presets"]["coarse BEM"].get("last4_fit") for k in KAPPAS]
-        by["4b"]["use"] = ("H_min ≈ A (λ − λ_s) near sticking (β = 1): the gap closes at contact, there is no "
-                           "turning point and no hysteresis at C_r = 0.")
-        folds = [(k, lab, p) for k in KAPPAS for lab, p in st[k]["presets"].items() if p["status"] == "fold"]
-        by["4b"]["cause"] = ("a square root is the signature of a fold (a saddle-node), and unresolved pore flow "
-                             "makes folds: " + ("; ".join(f"{lab} at κ̄={k:g} turns at λ = {p['lambda_s']:.4g}, "
-                                                          f"H_min = {p['H_at_lambda_s']:.3g}, approached with β = "
-                                                          f"{p['beta']:.2f}" for k, lab, p in folds) or "none here") +
-                             ". The coarseness of the film grid alone does not give it: with the BEM map the "
-                             "free-exponent fit through the last 4 branch points on `coarse` gives β = " +
-                             ", ".join("–" if f is None else f"{f['beta']:.2f}" for f in fit4) + ".")
-    if "4c" in by:
-        e = out["sticking_exponent"]
-        by["4c"]["use"] = f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f} (C_r = 0, L_r = 0.1, R/h0 = 10)."
-        gp = {}
-        for lab in ("coarse FEM P1", "default FEM P1", "coarse BEM", "default BEM"):
-            v = [st[k]["presets"][lab]["lambda_s"] for k in KAPPAS]
-            if None not in v:
-                gp[lab] = float(np.polyfit(np.log(KAPPAS), np.log(v), 1)[0])
-        by["4c"]["cause"] = ("the exponent depends on how well λ_s is resolved — from the uniform presets' λ_s it is " +
-                             ", ".join(f"{g:.3f} ({lab})" for lab, g in gp.items()) +
-                             "; a λ_s biased by the grid (" + pre + ") biases the power law.")
-    for key in ("6b", "6c"):
-        if key in by:
-            by[key]["use"] = ("C_r* = " + ", ".join(f"{c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g} (κ̄={c['kappa']:g})"
-                                                   for c in out["critical"]) + " from the refined branch ends.")
-            by[key]["cause"] = ("the published route equates the impermeable plateau H_r(C_r*) with the closest gap "
-                                "before sticking at C_r = 0, but the permeable film at C_r* is not the impermeable one: "
-                                "that route gives " + ", ".join(f"{c['Cr_star_published_route']:.3g}"
-                                                                for c in out["critical"]) +
-                                " here too, above the branch ends — a reproduction of the published trend by the "
-                                "published procedure.")
-    if "7b" in by:
-        by["7b"]["use"] = ("at those strengths fem_slip's states converge to λ = " +
-                           ", ".join(f"{r['lam_min_reached']:.3g}" for r in out["table4"]) +
-                           " (the end of its sweeps): the published lowest λ are where its fixed point stopped, "
-                           "not a property of the model.")
-        by["7b"]["cause"] = "the under-relaxed fixed point slows down as λ falls (docs/solver.md, Picard baseline)."
-
-
-def figures(S, ST, out):
+def figures(study, out):
+    """The PNGs and CSVs of benchmarks/results/validation/ (FIGS)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     FIGS.mkdir(parents=True, exist_ok=True)
+    if study.inflow is not None:
+        QS = study.inflow["states"]
+        write_csv("Q_of_Cr", ["Cr", "Q", "Q_error"], zip(CR_SET, study.inflow["Q"], study.inflow["Q_error"]))
+        write_csv("V_Y0", ["X"] + [f"V_Cr{c:g}" for c in CR_SET],
+                  zip(QS[0.0]["X"], *[np.interp(QS[0.0]["X"], QS[c]["X"], QS[c]["V_Y0"]) for c in CR_SET]))
+    for k, d in study.splits.items():
+        if d["converged"]:
+            write_csv(f"deflection_split_k{k:g}", ["X", "U_hyd", "U_rep", "P", "H"],
+                      zip(np.array(d["X"]), np.array(d["U_hyd"]), np.array(d["U_rep"]), d["P"], d["H"]))
     # κ̄ = 0: H_min and F_D
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     rows = []
     for c in CR_SET:
-        s = S[0.0, c, "default"]
+        s = study.sweep(0.0, c, "default")
         lam_s, h_s, f_s = s["lam"], s["H_min"], s["F_D"]
         if c == 0.0:
             # the neutral wall: the preset where it resolves the outlet (λ ≥ 0.01), refined states below
@@ -659,7 +798,7 @@ def figures(S, ST, out):
         ax[1].loglog(lam_s, f_s, ".-", label=f"C_r={c:g}")
         rows += [(c, l, h, f) for l, h, f in zip(lam_s, h_s, f_s)]
     lam = np.geomspace(1e-3, 2, 20)
-    s0 = S[0.0, 0.0, "default"]
+    s0 = study.sweep(0.0, 0.0, "default")
     ax[0].loglog(lam, s0["H_min"][0] * (lam / s0["lam"][0]) ** 0.5, "k:", label="∝ λ^0.5")
     for a_, t in zip(ax, ("H_min [h0]", "F_D")):
         a_.set_xlabel("λ"), a_.set_ylabel(t), a_.grid(alpha=0.3, which="both"), a_.legend(fontsize=8)
@@ -670,7 +809,7 @@ def figures(S, ST, out):
     fig, ax = plt.subplots(figsize=(6, 4.2))
     rows = []
     for c in CR_SET:
-        s = S[2.07e-4, c, "default"]
+        s = study.sweep(2.07e-4, c, "default")
         ax.loglog(s["lam"], s["H_min"], ".-", label=f"C_r={c:g} ({s['status']})")
         rows += [(c, l, h) for l, h in zip(s["lam"], s["H_min"])]
     ax.set_xlabel("λ"), ax.set_ylabel("H_min [h0]"), ax.grid(alpha=0.3, which="both"), ax.legend(fontsize=8)
@@ -681,11 +820,11 @@ def figures(S, ST, out):
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
     rows = []
     for a_, k in zip(ax, KAPPAS):
-        b = ST[k]["branch"]
+        b = study.stick[k]["branch"]
         a_.loglog([x["lam"] for x in b], np.maximum([x["H_min"] for x in b], 1e-5), ".-",
-                  label=f"C_r=0 refined ({ST[k]['status']})")
-        ls, be = ST[k]["lambda_s"], ST[k]["beta"]
-        s0 = S[k, 0.0, "default"]
+                  label=f"C_r=0 refined ({study.stick[k]['status']})")
+        ls, be = study.stick[k]["lambda_s"], study.stick[k]["beta"]
+        s0 = study.sweep(k, 0.0, "default")
         a_.loglog(s0["lam"], s0["H_min"], "-", lw=0.8, label="C_r=0 default preset")
         x = ls * (1 + np.geomspace(1e-3, 0.5, 30))
         hb = [q["H_min"] for q in b if q["lam"] > ls]
@@ -694,11 +833,11 @@ def figures(S, ST, out):
             A = hb[0] / (lb[0] - ls) ** be
             a_.loglog(x, A * (x - ls) ** be, "k--", lw=0.8, label=f"(λ−λ_s)^{be:.2f}")
         for c in (PUBLISHED_CRITICAL[k][0], 10.0):
-            s = S[k, c, "default"]
+            s = study.sweep(k, c, "default")
             a_.loglog(s["lam"], s["H_min"], ".-", label=f"C_r={c:g}")
             rows += [(k, c, l, h) for l, h in zip(s["lam"], s["H_min"])]
         # the neutral wall: the preset where it resolves the outlet (λ ≥ 0.01), refined states below
-        s_imp = S[0.0, 0.0, "default"]
+        s_imp = study.sweep(0.0, 0.0, "default")
         keep = [i for i, l in enumerate(s_imp["lam"]) if l >= 0.01]
         ref = [accurate_state(0.0, 0.0, 1e-3, 0.01), accurate_state(0.0, 0.0, 1e-4, 0.02)]
         a_.loglog([s_imp["lam"][i] for i in keep] + [1e-3, 1e-4], [s_imp["H_min"][i] for i in keep] +
@@ -755,7 +894,6 @@ def figures(S, ST, out):
 
 def users_section(out) -> list[str]:
     """The verdicts as advice, every number from `out`."""
-    by = {c["claim"].split(":")[0]: c for c in out["claims"]}
     ok = [c for c in out["claims"] if c["verdict"] == "confirmed"]
     bad = [c for c in out["claims"] if c["verdict"] == "differs"]
     unk = [c for c in out["claims"] if c["verdict"] == "cannot tell"]
@@ -869,7 +1007,7 @@ def write_markdown(out):
                     "deflection_split": "deflection_split_k*.csv"}.get(name, f"{name}.csv")
             L += [f"![{cap}](../benchmarks/results/validation/{name}.png)", "", f"*{cap}* (data: "
                   f"benchmarks/results/validation/{data})", ""]
-    OUT_MD.write_text("\n".join(L) + "\n")
+    atomic_write(OUT_MD, "\n".join(L) + "\n")
 
 
 if __name__ == "__main__":
