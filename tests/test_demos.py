@@ -1,5 +1,7 @@
 """Every demo runs end to end on a small preset (as dolfinx's demo/test.py
-does), so none can rot: exit code 0 and the files it promises."""
+does), so none can rot: exit code 0, the files it promises, and a number it
+prints equal to its pinned value (as scikit-fem's tests/test_examples.py
+does), so a demo that computes the wrong thing fails."""
 import re
 import subprocess
 import sys
@@ -20,9 +22,26 @@ CASES = {
                                                          "critical/critical.json", "microgel_1mM.toml"]),
 }
 
+# What each demo prints, pinned to its value on the arguments above: (what, pattern of the printed
+# line, pinned value, tolerance relative to it). Each tolerance is a few times the rounding of the
+# printed digits (≤ 4e-5 relative for 5-6 digits, 4e-4 for c_r*'s 4), far below any change of the
+# model or the solver. The same states elsewhere: tests/test_pins.py (F_D 10.598956913 on coarse),
+# docs/validation.md and docs/workflows.md (λ_s 0.12879 κ̄ = 1.03e-3 coarse FEM P1, 0.16033 κ̄ =
+# 2.07e-3 coarse BEM), tests/test_sweep.py (0.160328).
+PINS = {
+    "impermeable_repulsive_wall.py": [("F_D of the neutral state", r"^neutral +C_r=0 +converged:.* F_D=(\S+)",
+                                       10.5990, 1e-4)],
+    "cross_validate_bem.py": [("H_min of the BEM state", r"^BEM: converged,.* H_min=(\S+)", 0.157659, 1e-4)],
+    "permeable_neutral_wall.py": [("λ_s of the sweep's branch end", r"^sticking point λ_s = (\S+) \(contact",
+                                   0.12879, 2e-4)],
+    "slip_stick_map.py": [("λ_s of the C_r = 0 branch", r"^C_r=0 +branch: contact at λ_s=(\S+)$", 0.16033, 2e-4)],
+    "microgel_in_si_units.py": [("λ_s at the neutral wall", r"^stick +contact: lambda_s = (\S+),", 0.127744, 1e-4),
+                                ("c_r* [Pa]", r"^si +c_r\* = (\S+) ±", 1.218e4, 2e-3)],
+}
+
 
 def test_every_demo_is_tested():
-    assert sorted(p.name for p in DEMOS.glob("*.py")) == sorted(CASES)
+    assert sorted(p.name for p in DEMOS.glob("*.py")) == sorted(CASES) == sorted(PINS)
 
 
 @pytest.mark.parametrize("demo", sorted(CASES))
@@ -55,6 +74,12 @@ def test_demo_runs(demo, tmp_path):
     assert not re.search(r"± \d\.\de-1\d", p.stdout), "an error bar of round-off: an exactly determined fit"
     for f in files:
         assert (tmp_path / f).stat().st_size > 0, f"{demo} did not write {f}"
+    for what, pattern, pinned, rel in PINS[demo]:
+        m = re.search(pattern, p.stdout, re.M)
+        assert m, f"{demo} printed no line matching {pattern!r} ({what}):\n{p.stdout[-2000:]}"
+        got = float(m.group(1))
+        assert got == pytest.approx(pinned, rel=rel), (
+            f"{demo}: {what} = {got:g}, pinned {pinned:g}; tolerance {rel:g} relative to the pinned value")
 
 
 @pytest.mark.parametrize("demo, args, word", [
