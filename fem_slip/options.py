@@ -8,6 +8,8 @@ Every invalid value raises ``ParameterError`` naming the option and its range.
 """
 from __future__ import annotations
 
+__all__ = ["SolverOptions", "PoreFlowOptions"]
+
 from dataclasses import dataclass, replace
 
 from .params import ParameterError, _check
@@ -36,21 +38,27 @@ def _integer(name, value, low):
 class SolverOptions:
     """Nonlinear solver and stopping rule.
 
-    solver          newton (Newton–GMRES, continuation when a direct solve fails)
-                    | picard (the published under-relaxed fixed point, baseline)
-    tol             full-system residual (max norm of the scaled residual) at
-                    which a state counts as converged, 0 < tol < 1
-    max_iterations  Newton iterations per solve / continuation step, >= 1
-    picard_omega    under-relaxation of the deflection, 0 < omega <= 1
-    picard_rule     residual (tol, as Newton) | published (pressure change / forces)
-    picard_max_iterations  fixed-point iterations, >= 1
-    sequence        Newton starts from the solution on the grid of half the
-                    resolution (recursively: grid sequencing)
-    continuation    when the direct solve fails, continue from an easy state
-                    (natural-parameter continuation in C_r, κ̄, log λ)
-    max_time        wall-clock budget of one solve [s] (None: none); past it
-                    the solve stops with status time_limit and its last
-                    converged state (checked before every Newton iteration)
+    Parameters
+    ----------
+    solver : {"newton", "picard"}
+        Newton–GMRES, or the published under-relaxed fixed point (baseline)
+    tol : float
+        Max norm of the scaled full-system residual at which a state counts as converged, 0 < tol < 1
+    max_iterations : int
+        Newton iterations per solve or continuation step, >= 1
+    picard_omega : float
+        Under-relaxation of the deflection, 0 < omega <= 1 (picard only)
+    picard_rule : {"residual", "published"}
+        Stop on `tol` as Newton does, or on the pressure change and forces (picard only)
+    picard_max_iterations : int
+        Fixed-point iterations, >= 1 (picard only)
+    sequence : bool
+        Start Newton from the solution on the grid of half the resolution (recursively)
+    continuation : bool
+        When the direct solve fails, continue from an easy state (natural parameter: C_r, κ̄, ln λ)
+    max_time : float or None
+        Wall-clock budget of one solve [s] (None: none); past it, checked before every Newton
+        iteration, the solve stops with status ``time_limit`` and its last converged state
     """
     solver: str = "newton"
     tol: float = 1e-8
@@ -89,13 +97,19 @@ class PoreFlowOptions:
     """The pore-flow map of a permeable particle (κ̄ > 0 only; an impermeable
     state never builds one).
 
-    engine     fem (3D Lagrange FE on a gmsh cap) | bem (half-space BEM on the base plane)
-    geometry   halfspace (half ball of radius R_cap) | sphere (the particle itself) — fem
-    degree     Lagrange degree of the pore pressure, 1 | 2 — fem
-    far_bc     robin (monopole decay) | dirichlet (p = 0) on the far boundary — fem halfspace
-    cap        cap mesh: None (the preset of the same name as the film grid, else
-               `default`), a preset name (coarse, default, fine), or an explicit
-               ``fem_slip.model.porous.meshes.CapMeshSpec``
+    Parameters
+    ----------
+    engine : {"fem", "bem"}
+        3D Lagrange FE on a gmsh cap, or the half-space BEM on the base plane
+    geometry : {"halfspace", "sphere"}
+        fem: the cap, a half ball of radius R_cap or the particle itself
+    degree : {1, 2}
+        fem: Lagrange degree of the pore pressure
+    far_bc : {"robin", "dirichlet"}
+        fem halfspace: monopole decay or p = 0 on the far boundary
+    cap : None, str or CapMeshSpec
+        fem: the cap mesh; None (the preset of the film grid's name, else ``default``), a preset
+        name (coarse, default, fine), or a ``fem_slip.model.porous.meshes.CapMeshSpec``
     """
     engine: str = "fem"
     geometry: str = "halfspace"

@@ -6,6 +6,9 @@
 """
 from __future__ import annotations
 
+__all__ = ["StickSpec", "STATUSES", "MESHES", "branch_record", "approach_exponent", "stable_part",
+           "level_line", "same_spec"]
+
 import json
 from dataclasses import asdict, dataclass, fields
 
@@ -23,11 +26,27 @@ MESHES = ("presets", "adaptive")
 
 @dataclass(frozen=True)
 class StickSpec:
-    """A sticking-point computation: the particle (κ̄, C_r, L_r, R/h0), the
-    λ range (the branch starts at lam_start, converged directly, and is
-    followed down to lam_min), the pore-flow engine and degree, the
-    resolution levels (film presets, coarsest first; each uses the cap preset
-    of its name) and the contact threshold h_contact [h0]."""
+    """A sticking-point computation (``sticking.stick_point``).
+
+    Parameters
+    ----------
+    kappa, Cr, Lr, R_over_h0 : float
+        The particle and wall: κ̄, C_r, L_r [h0], R/h0 (ranges of ``State``)
+    lam_start, lam_min : float
+        The branch starts at lam_start (converged directly), is followed down to lam_min < lam_start
+    darcy, degree, geometry
+        The pore flow, as ``PoreFlowOptions`` engine, degree, geometry
+    levels : tuple of str
+        Resolution levels: film presets, coarsest first, each with the cap preset of its name
+    h_contact : float
+        H_min [h0] below which the branch is in contact, 0 < h_contact < 0.1
+    max_steps : int
+        Arclength steps per level
+    accuracy : float or None
+        Stop refining once successive levels agree to this (relative), 0 < accuracy < 1
+    mesh : {"presets", "adaptive"}
+        The film presets of `levels`, or quadtrees refined on the approach (half-space map; needs accuracy)
+    """
     kappa: float
     Cr: float = 0.0
     Lr: float = 0.1

@@ -24,6 +24,8 @@ whole workflow is resumable and every sweep behind the numbers is on disk.
 """
 from __future__ import annotations
 
+__all__ = ["CriticalSpec", "critical_repulsion", "extrapolated_critical"]
+
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -40,12 +42,22 @@ LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
 
 @dataclass(frozen=True)
 class CriticalSpec:
-    """What ``critical_repulsion`` computes: `sweep` is the permeable
-    particle's λ sweep at a neutral wall (κ̄ > 0, C_r = 0; its λ range, n,
-    film preset and pore-flow engine are used by every sweep of the
-    workflow); the impermeable plateaus use the C_r values of `ladder`; the
-    bracket of C_r* is bisected `bisections` times (in ln C_r). Build it with
-    ``CriticalSpec.of(kappa, ...)`` for the workflow's defaults."""
+    """What ``critical_repulsion`` computes; ``CriticalSpec.of(kappa, ...)``
+    builds it with the workflow's defaults.
+
+    Parameters
+    ----------
+    sweep : SweepSpec
+        The permeable particle's λ sweep at a neutral wall (κ̄ > 0, C_r = 0): λ range, n, grid, engine of all sweeps
+    ladder : tuple of float
+        C_r values (>= 2, each > 0) of the impermeable plateau sweeps
+    bisections : int
+        Bisections (in ln C_r) of each bracket of C_r*, >= 0
+    check_sweeps : bool
+        Also bracket C_r* by full sweeps (the slow check)
+    accuracy : float or None
+        Branch ends on refined films to this relative λ_s accuracy, 0 < accuracy < 1 (None: the preset)
+    """
     sweep: SweepSpec
     ladder: tuple = LADDER
     bisections: int = 3
@@ -73,13 +85,32 @@ class CriticalSpec:
 
 
 def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -> dict:
-    """C_r*(κ̄) by the published route (estimate) and by bracketing sweeps
-    (check); see the module docstring. Every sweep is resumable in its own
-    directory under `out_dir`; the result is also written to
-    `out_dir`/critical.json. Returns {kappa, preset, Lr, R_over_h0,
-    estimate {Cr_star, H_close, alpha, beta, plateaus}, sweeps {Cr_stick,
-    Cr_slip, Cr_star, runs}}. Raises RuntimeError when there is no critical
-    repulsion to find (too few plateaus, or no sticking at C_r = 0 in range)."""
+    """C_r*(κ̄) by the published route, the branch ends and bracketing sweeps (module docstring).
+
+    Parameters
+    ----------
+    spec : CriticalSpec
+        What to compute
+    out_dir : str or Path
+        Every sweep and branch goes to its own (resumable) directory here, the result to critical.json
+    progress : bool
+        Progress bars of the sweeps
+    log : callable
+        Receives one line per plateau, branch and check
+
+    Returns
+    -------
+    dict
+        The critical.json content: kappa, preset, Lr, R_over_h0, branch_mesh;
+        ``estimate`` {Cr_star, H_close, alpha, beta, plateaus}; ``branches``
+        {Cr_stick, Cr_slip, Cr_star, Cr_star_error, curve, Cr_star_lambda0};
+        ``sweeps`` {Cr_stick, Cr_slip, Cr_star, runs} (None without check_sweeps).
+
+    Raises
+    ------
+    RuntimeError
+        No critical repulsion to find: fewer than two plateaus, or no sticking at C_r = 0 in the λ range
+    """
     out = Path(out_dir)
     base, ladder, bisections = spec.sweep, spec.ladder, spec.bisections
     kappa = base.kappa

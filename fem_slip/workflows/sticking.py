@@ -26,6 +26,8 @@ without a computation.
 """
 from __future__ import annotations
 
+__all__ = ["StickSpec", "stick_point", "trace_level", "approach_exponent", "MESHES", "STATUSES"]
+
 import json
 import time
 from dataclasses import asdict
@@ -67,11 +69,31 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
 def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=False) -> dict:
     """λ_s on the levels of spec.levels (coarsest first), with the error
     estimate from the last two; with spec.accuracy the levels stop as soon as
-    two successive ones agree to it (relative; ``accuracy_reached`` says
-    whether they did before the finest level); mesh="adaptive": refined
-    levels (``sticking_adaptive``). Writes stick.json, branch.csv and
-    stick.png into out_dir; `resume`: return out_dir's stick.json instead
-    when it was written for the same spec."""
+    two successive ones agree to it; mesh="adaptive": refined levels
+    (``sticking_adaptive``).
+
+    Parameters
+    ----------
+    spec : StickSpec
+        What to compute
+    out_dir : str, Path or None
+        Where stick.json, branch.csv and stick.png go (None: nowhere)
+    log : callable
+        Receives one line per level
+    cache : driver.Cache or None
+        Problems and maps (None: the driver's)
+    resume : bool
+        Return out_dir's stick.json instead when it was written for the same spec
+
+    Returns
+    -------
+    dict
+        The stick.json content: ``status`` (fold | contact | slips |
+        solver_failed), ``lambda_s``, ``lambda_s_error``, ``beta``,
+        ``beta_error``, ``H_at_lambda_s`` [h0], ``levels`` (one record each),
+        ``accuracy_requested``, ``accuracy_reached`` (whether two levels
+        agreed before the finest), ``message``, ``spec``, ``note``.
+    """
     if resume and out_dir is not None and (Path(out_dir) / "stick.json").exists():
         doc = json.loads((Path(out_dir) / "stick.json").read_text())
         if same_spec(doc.get("spec", {}), spec) and doc["status"] != "solver_failed":

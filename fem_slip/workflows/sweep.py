@@ -35,6 +35,9 @@ rank solves serially on MPI.COMM_SELF.
 """
 from __future__ import annotations
 
+__all__ = ["SweepSpec", "run_sweep", "run_distributed", "run_batch", "read_pairs", "pair_dir",
+           "last_converged", "converged_rows", "COLUMNS"]
+
 import csv
 import io
 import json
@@ -60,6 +63,29 @@ COLUMNS = ("lam", "H_min", "F_D", "F_L", "Q", "status", "iterations", "residual"
 
 @dataclass(frozen=True)
 class SweepSpec:
+    """One λ sweep (``run_sweep``): λ_k = geomspace(lam_max, lam_min, n) on one film grid.
+
+    Parameters
+    ----------
+    kappa, Cr, Lr, R_over_h0 : float
+        The particle and wall: κ̄, C_r, L_r [h0], R/h0 (ranges of ``State``)
+    lam_max, lam_min : float
+        Strongest and weakest flow, 0 < lam_min < lam_max <= the preset's λ limit
+    n : int
+        λ values, >= 2
+    preset : str
+        Film grid preset, or ``auto`` (the grid that resolves lam_min)
+    darcy : {"fem", "bem"}
+        Pore-flow engine (κ̄ > 0)
+    tol : float
+        Residual of a converged state (``SolverOptions.tol``)
+    segment : (int, int) or None
+        Only λ_k for i0 <= k < i1 (a rank's part of a distributed sweep)
+    degree : {1, 2}
+        fem: Lagrange degree of the pore pressure
+    cap : str or None
+        fem: cap preset (None: the film preset's)
+    """
     kappa: float
     Cr: float
     Lr: float = 0.1
@@ -119,11 +145,29 @@ class SweepSpec:
 
 
 def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False, trace_end: bool = True) -> dict:
-    """Run (or resume) one sweep into `out_dir`; returns the sweep.json content.
-    `vtk`: also write every converged state as vtk/film-<k>-lam=<λ>.vtu and
-    the collection sweep.pvd (timestep = the state's index, λ in the file
-    name). `trace_end`: a sweep that sticks traces its branch to its end
-    (``branch_end`` in sweep.json; ``critical`` traces its own)."""
+    """Run (or resume) one sweep into `out_dir` (module docstring: files, resume).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        What to sweep
+    out_dir : str or Path
+        Its directory: sweep.csv, sweep.json, the resume point state-<k>.npz
+    progress : bool
+        Print a progress bar
+    vtk : bool
+        Also write each converged state as vtk/film-<k>-lam=<λ>.vtu, and sweep.pvd (timestep = k)
+    trace_end : bool
+        A sweep that sticks traces its branch to its end (``critical`` traces its own)
+
+    Returns
+    -------
+    dict
+        The sweep.json content: ``args``, ``rows`` (the COLUMNS per state),
+        ``status`` (``complete`` or the status that stopped it), ``fits``,
+        ``lam_last_converged``, ``lam_critical`` and, after sticking,
+        ``branch_end`` (status, lambda_s, …).
+    """
     out = Path(out_dir)
     grid, solver, pore = spec.grid(), spec.solver(), spec.pore()
 
