@@ -81,8 +81,8 @@ def test_readme_python_example_runs_as_written(tmp_path, monkeypatch):
     """README.md's `>>>` example (its output rounded so it is stable) and the
     package docstring's; files it writes go to a temporary directory."""
     monkeypatch.chdir(tmp_path)
-    readme = doctest.testfile(str(ROOT / "README.md"), module_relative=False, optionflags=doctest.ELLIPSIS)
+    readme = doctest.testfile(str(ROOT / "README.md"), module_relative=False, encoding="utf-8")
     package = doctest.testmod(fem_slip)
     assert readme.attempted >= 10 and package.attempted >= 2, (readme, package)
     assert readme.failed == 0 and package.failed == 0, "the README's or fem_slip's example printed otherwise (above)"
-    assert re.search(r"```python\n>>> ", (ROOT / "README.md").read_text()), "the example is a >>> session"
+    assert re.search(r"```python\n>>> ", (ROOT / "README.md").read_text("utf-8")), "the example is a >>> session"
