@@ -6,7 +6,7 @@
 """
 from __future__ import annotations
 
-__all__ = ["StickSpec", "STATUSES", "MESHES", "branch_record", "approach_exponent", "stable_part",
+__all__ = ["StickSpec", "BranchRecord", "MESHES", "branch_record", "approach_exponent", "stable_part",
            "level_line", "same_spec"]
 
 import json

@@ -26,7 +26,7 @@ without a computation.
 """
 from __future__ import annotations
 
-__all__ = ["StickSpec", "stick_point", "trace_level", "approach_exponent", "MESHES", "STATUSES"]
+__all__ = ["StickSpec", "stick_point", "trace_level", "approach_exponent", "MESHES"]
 
 import json
 import time
