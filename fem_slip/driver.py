@@ -395,15 +395,9 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
 
 
 def check_accuracy(accuracy) -> float:
-    """A valid relative accuracy request, or ParameterError."""
-    try:
-        a = float(accuracy)
-    except (TypeError, ValueError):
-        a = float("nan")
-    if not (np.isfinite(a) and 0.0 < a < 1.0):
-        raise ParameterError(f"accuracy={accuracy!r} is out of range; valid range: 0 < accuracy < 1 "
-                             "(a relative error, e.g. 0.01)")
-    return a
+    """A valid relative accuracy request, or ParameterError (``params.check_accuracy``)."""
+    from .params import check_accuracy
+    return check_accuracy(accuracy)
 
 
 def check_accurate_request(state, grid, solver, accuracy, start=None) -> float:

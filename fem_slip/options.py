@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from .params import ParameterError, _check
+from .params import ParameterError, _check, check_integer
 
 SOLVERS = ("newton", "picard")
 PICARD_RULES = ("residual", "published")
@@ -24,12 +24,6 @@ def _choice(name, value, valid):
     if value not in valid:
         raise ParameterError(f"{name}={value!r} is unknown; valid: {', '.join(valid)}")
     return value
-
-
-def _integer(name, value, low):
-    if isinstance(value, bool) or int(value) != value or value < low:
-        raise ParameterError(f"{name}={value!r} is out of range; valid range: integer >= {low}")
-    return int(value)
 
 
 @dataclass(frozen=True)
@@ -68,9 +62,9 @@ class SolverOptions:
         object.__setattr__(self, "tol", _check("tol", self.tol, lambda v: 0 < v < 1, "0 < tol < 1"))
         object.__setattr__(self, "picard_omega", _check("picard_omega", self.picard_omega,
                                                         lambda v: 0 < v <= 1, "0 < omega <= 1"))
-        object.__setattr__(self, "max_iterations", _integer("max_iterations", self.max_iterations, 1))
+        object.__setattr__(self, "max_iterations", check_integer("max_iterations", self.max_iterations, 1))
         object.__setattr__(self, "picard_max_iterations",
-                           _integer("picard_max_iterations", self.picard_max_iterations, 1))
+                           check_integer("picard_max_iterations", self.picard_max_iterations, 1))
         if self.max_time is not None:
             object.__setattr__(self, "max_time", _check("max_time", self.max_time, lambda v: v > 0,
                                                         "max_time > 0 seconds (or None)"))

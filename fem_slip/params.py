@@ -52,6 +52,22 @@ def check_lam(name: str, value) -> float:
     return _check(name, value, ok, valid.replace("lam", name, 1))
 
 
+def check_integer(name: str, value, low: int) -> int:
+    """An integer >= `low` (not a bool), or ParameterError naming `name`."""
+    try:
+        ok = not isinstance(value, bool) and int(value) == value and value >= low
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ParameterError(f"{name}={value!r} is out of range; valid range: integer >= {low}")
+    return int(value)
+
+
+def check_accuracy(accuracy) -> float:
+    """A relative accuracy request, 0 < accuracy < 1, or ParameterError."""
+    return _check("accuracy", accuracy, lambda v: 0 < v < 1, "0 < accuracy < 1 (a relative error, e.g. 0.01)")
+
+
 @dataclass(frozen=True)
 class State:
     """Dimensionless steady state (λ, κ̄, C_r, L_r, R/h0); immutable and validated."""
@@ -78,6 +94,31 @@ class State:
     @property
     def permeable(self) -> bool:
         return self.kappa > 0.0
+
+
+@dataclass(frozen=True)
+class ParticleSpec:
+    """The particle a workflow follows over λ (κ̄, C_r, L_r, R/h0: a State's
+    fields and ranges): the base of the workflow specs (sweep, stick-point),
+    which add their λ range and how to solve."""
+    kappa: float
+    Cr: float = 0.0
+    Lr: float = 0.1
+    R_over_h0: float = 10.0
+
+    def state(self, lam) -> State:
+        """The particle's State at flow strength `lam`."""
+        return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
+
+    def check_lams(self, top: str):
+        """The λ range from the field `top` (the strongest flow) down to the
+        field lam_min, each in λ's range under its own name, and the particle
+        (a State's ranges): ParameterError naming the field."""
+        hi, lo = check_lam(top, getattr(self, top)), check_lam("lam_min", self.lam_min)
+        if not lo < hi:
+            raise ParameterError(f"lam_min={self.lam_min!r} is out of range; valid range: lam_min < {top} "
+                                 f"= {getattr(self, top)!r} (from strong to weak flow)")
+        self.state(hi)
 
 
 @dataclass(frozen=True)

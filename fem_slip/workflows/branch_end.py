@@ -14,7 +14,7 @@ import numpy as np
 from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions
-from ..params import ParameterError, State, check_lam
+from ..params import ParameterError, ParticleSpec, check_accuracy
 from ..solvers.arclength import classify, trace
 
 STATUSES = ("fold", "contact", "slips", "solver_failed")
@@ -22,16 +22,12 @@ MESHES = ("presets", "adaptive")
 
 
 @dataclass(frozen=True)
-class StickSpec:
+class StickSpec(ParticleSpec):
     """A sticking-point computation: the particle (κ̄, C_r, L_r, R/h0), the
     λ range (the branch starts at lam_start, converged directly, and is
     followed down to lam_min), the pore-flow engine and degree, the
     resolution levels (film presets, coarsest first; each uses the cap preset
     of its name) and the contact threshold h_contact [h0]."""
-    kappa: float
-    Cr: float = 0.0
-    Lr: float = 0.1
-    R_over_h0: float = 10.0
     lam_start: float = 1.0
     lam_min: float = 1e-3
     darcy: str = "fem"
@@ -45,12 +41,7 @@ class StickSpec:
     #                                 adaptive (quadtrees refined on the approach, half-space map; needs accuracy)
 
     def __post_init__(self):
-        for name in ("lam_start", "lam_min"):        # named as given, not as a State's lam
-            check_lam(name, getattr(self, name))
-        State(lam=self.lam_start, kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
-        if not self.lam_min < self.lam_start:
-            raise ParameterError(f"lam_min={self.lam_min!r} is out of range; valid range: lam_min < lam_start "
-                                 f"= {self.lam_start!r}")
+        self.check_lams("lam_start")
         if not self.levels:
             raise ParameterError("levels=() is out of range; valid: one or more film presets")
         for name in self.levels:
@@ -63,8 +54,8 @@ class StickSpec:
         if not (np.isfinite(self.h_contact) and 0 < self.h_contact < 0.1):
             raise ParameterError(f"h_contact={self.h_contact!r} is out of range; valid range: 0 < h_contact < 0.1")
         PoreFlowOptions(engine=self.darcy, degree=self.degree, geometry=self.geometry)
-        if self.accuracy is not None and not (np.isfinite(self.accuracy) and 0 < self.accuracy < 1):
-            raise ParameterError(f"accuracy={self.accuracy!r} is out of range; valid range: 0 < accuracy < 1")
+        if self.accuracy is not None:
+            check_accuracy(self.accuracy)
         if self.mesh not in MESHES:
             raise ParameterError(f"mesh={self.mesh!r} is unknown; valid: {', '.join(MESHES)}")
         if self.mesh == "presets" and self.accuracy is not None and len(self.levels) < 2:
@@ -73,9 +64,6 @@ class StickSpec:
         if self.mesh == "adaptive" and self.accuracy is None:
             raise ParameterError("mesh='adaptive' needs accuracy= (0 < accuracy < 1): it refines until λ_s "
                                  "is estimated to that relative error")
-
-    def state(self, lam) -> State:
-        return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
 
 
 def same_spec(stored: dict, spec: StickSpec) -> bool:

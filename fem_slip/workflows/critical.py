@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import progress as stages      # (`progress` is critical_repulsion's sweep flag)
+from ..params import ParameterError, check_accuracy, check_integer
 from ..storage import atomic_write
 from .sticking import StickSpec, stick_point, trace_level
 from .sweep import SweepSpec, converged_rows, run_sweep
@@ -54,15 +55,16 @@ class CriticalSpec:
 
     def __post_init__(self):
         if not self.sweep.kappa > 0:
-            raise ValueError(f"kappa={self.sweep.kappa!r} is out of range; valid range for critical: kappa > 0")
+            raise ParameterError(f"kappa={self.sweep.kappa!r} is out of range; valid range for critical: "
+                                 "0 < kappa <= 1")
         if self.sweep.Cr != 0.0:
-            raise ValueError(f"Cr={self.sweep.Cr!r}: the sweep of critical is the neutral wall, Cr = 0")
-        if int(self.bisections) != self.bisections or self.bisections < 0:
-            raise ValueError(f"bisections={self.bisections!r} is out of range; valid range: integer >= 0")
+            raise ParameterError(f"Cr={self.sweep.Cr!r} is out of range; valid for critical: Cr = 0 (its sweep "
+                                 "is the neutral wall)")
+        check_integer("bisections", self.bisections, 0)
         if len(self.ladder) < 2 or min(self.ladder) <= 0:
-            raise ValueError(f"ladder={self.ladder!r} needs at least two C_r values > 0")
-        if self.accuracy is not None and not (np.isfinite(self.accuracy) and 0 < self.accuracy < 1):
-            raise ValueError(f"accuracy={self.accuracy!r} is out of range; valid range: 0 < accuracy < 1")
+            raise ParameterError(f"ladder={self.ladder!r} is out of range; valid: two or more C_r values > 0")
+        if self.accuracy is not None:
+            check_accuracy(self.accuracy)
 
     @classmethod
     def of(cls, kappa, ladder=LADDER, bisections=3, check_sweeps=True, accuracy=None, **sweep) -> "CriticalSpec":

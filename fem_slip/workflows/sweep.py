@@ -39,7 +39,7 @@ import csv
 import io
 import json
 import sys
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +47,7 @@ import numpy as np
 from .. import driver
 from ..model.grid import FilmGrid, load_presets
 from ..options import PoreFlowOptions, SolverOptions
-from ..params import State, check_lam
+from ..params import ParameterError, ParticleSpec, State, check_integer
 from ..solvers.arclength import CoupledBranch
 from ..storage import atomic_write
 from . import fits
@@ -59,11 +59,8 @@ COLUMNS = ("lam", "H_min", "F_D", "F_L", "Q", "status", "iterations", "residual"
 
 
 @dataclass(frozen=True)
-class SweepSpec:
-    kappa: float
-    Cr: float
-    Lr: float = 0.1
-    R_over_h0: float = 10.0
+class SweepSpec(ParticleSpec):
+    Cr: float = field()               # required here (the base gives it a default)
     lam_max: float = 2.0
     lam_min: float = 1e-4
     n: int = 20
@@ -75,23 +72,17 @@ class SweepSpec:
     cap: str | None = None            # fem pore flow: cap preset (None: the film preset's)
 
     def __post_init__(self):
-        for name in ("lam_max", "lam_min"):
-            check_lam(name.replace("_", "-"), getattr(self, name))
-        if not self.lam_min < self.lam_max:
-            raise ValueError(f"lam-min={self.lam_min!r} must be below lam-max={self.lam_max!r} "
-                             "(sweeps walk from strong to weak flow)")
-        if int(self.n) != self.n or self.n < 2:
-            raise ValueError(f"n={self.n!r} is out of range; valid range: integer >= 2")
-        self.state(self.lam_max)                     # κ̄, C_r, L_r, R/h0 validated by State
+        self.check_lams("lam_max")
+        check_integer("n", self.n, 2)
         if self.preset != "auto" and self.preset not in load_presets():
-            raise ValueError(f"preset={self.preset!r} is unknown; valid presets: "
-                             f"{', '.join([*load_presets(), 'auto'])}")
+            raise ParameterError(f"preset={self.preset!r} is unknown; valid presets: "
+                                 f"{', '.join([*load_presets(), 'auto'])}")
         grid = self.grid()
         if self.kappa > 0:
             driver.check_permeable_grid(grid)          # before the first state
         if self.lam_max > grid.lam_max:
-            raise ValueError(f"lam-max={self.lam_max!r} is out of range for preset {self.preset!r}; "
-                             f"valid range: <= {grid.lam_max:g}")
+            raise ParameterError(f"lam_max={self.lam_max!r} is out of range for preset {self.preset!r}; "
+                                 f"valid range: lam_max <= {grid.lam_max:g}")
         self.solver()
         self.pore()
 
@@ -106,9 +97,6 @@ class SweepSpec:
 
     def pore(self) -> PoreFlowOptions:
         return PoreFlowOptions(engine=self.darcy, degree=self.degree, cap=self.cap)
-
-    def state(self, lam) -> State:
-        return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
 
     def lams(self) -> np.ndarray:
         lam = np.geomspace(self.lam_max, self.lam_min, int(self.n))
@@ -276,8 +264,8 @@ def _load(out: Path, spec: SweepSpec) -> dict:
     if path.exists():
         doc = json.loads(path.read_text())
         if doc.get("args") != spec.signature():
-            raise ValueError(f"out={str(out)!r} holds a sweep with other arguments; "
-                             "use a new --out directory (or the same arguments to resume)")
+            raise ParameterError(f"out={str(out)!r} holds a sweep with other arguments; "
+                                 "use a new --out directory (or the same arguments to resume)")
         return doc
     return {"args": spec.signature(), "rows": [], "next": 0, "finished": False, "status": None,
             "lam_critical": None, "fits": {}, "start": None}
@@ -457,7 +445,7 @@ def read_pairs(path) -> list[tuple[float, float]]:
     try:
         text = Path(path).read_text()
     except OSError as e:
-        raise ValueError(f"batch file {path} cannot be read ({e.strerror or e})") from None
+        raise ParameterError(f"batch file {path} cannot be read ({e.strerror or e})") from None
     for lineno, line in enumerate(text.splitlines(), 1):
         line = line.split("#")[0].replace(",", " ").split()
         if not line or line[0].lower() == "kappa":
@@ -469,8 +457,8 @@ def read_pairs(path) -> list[tuple[float, float]]:
             State(lam=1.0, kappa=kappa, Cr=Cr)   # validated like any state
         except (ValueError, IndexError) as e:
             why = f": {e}" if str(e) else f" (got {' '.join(line)!r})"
-            raise ValueError(f"batch file {path}, line {lineno}: expected 'kappa, Cr'{why}") from None
+            raise ParameterError(f"batch file {path}, line {lineno}: expected 'kappa, Cr'{why}") from None
         pairs.append((kappa, Cr))
     if not pairs:
-        raise ValueError(f"batch file {path} lists no (kappa, Cr) pairs")
+        raise ParameterError(f"batch file {path} lists no (kappa, Cr) pairs")
     return pairs
