@@ -5,10 +5,13 @@ looks like a result is written), 2 invalid input (one-line message)."""
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import sys
 from pathlib import Path
+
+from .params import ParameterError
 
 EXIT_OK, EXIT_INPUT, EXIT_NOT_CONVERGED = 0, 2, 3
 
@@ -35,27 +38,110 @@ def _sub(sub, name, help, example):
                           epilog=f"example:\n  {example}")
 
 
-def _state_args(p, lam=True, kappa_required=False):
+# -- option groups: each option declared once, here, and added to the commands it acts in --
+
+def _state_args(p, lam=False, kappa=0.0, Cr=0.0, kappa_range="0 <= kappa <= 1", note=""):
+    """The state: --lam (with `lam`), --kappa, --Cr (unless `Cr` is False),
+    --Lr, --R-over-h0, each with its range. `kappa`, `Cr`: defaults ("required":
+    a required option); `note` ends --kappa's and --Cr's help."""
     if lam:
         p.add_argument("--lam", type=float, required=True,
                        help="flow strength λ = 6ηUR/(G_p h0²); range 0 < lam <= 100 (study range 1e-4 … 2)")
-    p.add_argument("--kappa", type=float, required=kappa_required, default=None if kappa_required else 0.0,
-                   help="permeability κ̄ = κ/h0²; range " + ("0 < kappa <= 1" if kappa_required else
-                                                            "0 <= kappa <= 1 (0: impermeable, no pore-flow work)"))
-    p.add_argument("--Cr", type=float, default=0.0,
-                   help="repulsion strength C_r = c_r R^1/2/(G_p h0^1/2); range 0 <= Cr <= 1e4 (0: neutral wall)")
-    p.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r = l_r/h0; range 1e-3 <= Lr <= 10 "
-                   "(acts with --Cr > 0 only)")
+    p.add_argument("--kappa", type=float, required=kappa == "required", default=None if kappa == "required" else kappa,
+                   help=f"permeability κ̄ = κ/h0²; range {kappa_range}{note}")
+    if Cr is not False:
+        p.add_argument("--Cr", type=float, default=Cr, help="repulsion strength C_r = c_r R^1/2/(G_p h0^1/2); "
+                       f"range 0 <= Cr <= 1e4 (0: neutral wall){note}")
+    p.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r = l_r/h0; range 1e-3 <= Lr <= 10"
+                   + (" (acts with --Cr > 0 only)" if Cr is not False else ""))
     p.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; range 1 < R/h0 <= 1e6")
 
 
-def _grid_args(p, default="default"):
+def _lam_range_args(p, of, lam_min, top="lam-max", top_default=2.0, n=None):
+    """The λ range a workflow walks: --lam-max (or --lam-start) down to --lam-min, and --n values."""
+    p.add_argument(f"--{top}", type=float, default=top_default, help=f"strongest λ, where {of} starts; > lam-min")
+    p.add_argument("--lam-min", type=float, default=lam_min, help=f"weakest λ, where {of} ends; > 0")
+    if n is not None:
+        p.add_argument("--n", type=int, default=n, help=f"number of λ values of {of}, log-spaced (>= 2)")
+
+
+def _grid_args(p, default="default", tol=True):
     p.add_argument("--preset", default=default,
                    help="film grid: coarse, default, fine, xfine, weak (meshes/film_presets.toml; xfine and weak: "
                         "kappa = 0 only) or auto (the preset default, refined for a neutral-wall weak flow it "
                         "cannot resolve)")
-    p.add_argument("--tol", type=float, default=1e-8,
-                   help="convergence: max norm of the scaled full-system residual; range 0 < tol < 1")
+    if tol:
+        p.add_argument("--tol", type=float, default=1e-8,
+                       help="convergence: max norm of the scaled full-system residual; range 0 < tol < 1")
+
+
+# the pore flow of a permeable particle (kappa > 0): each command takes the options it uses
+PORE_ARGS = {
+    "--darcy": dict(choices=["fem", "bem"], default="fem",
+                    help="pore-flow engine (kappa > 0): 3D FEM on a gmsh cap, or half-space BEM"),
+    "--geometry": dict(choices=["halfspace", "sphere"], default="halfspace",
+                       help="fem: the cap is a half ball of the half-space, or the particle itself"),
+    "--degree": dict(type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure"),
+    "--far-bc": dict(choices=["robin", "dirichlet"], default="robin",
+                     help="fem, halfspace: far-boundary condition (robin: monopole decay; dirichlet: p = 0)"),
+}
+
+
+def _pore_args(p, *flags):
+    for flag in flags or PORE_ARGS:
+        p.add_argument(flag, **PORE_ARGS[flag])
+
+
+def _accuracy_args(p, of, how):
+    """--accuracy REL: one meaning in every command, the relative error asked of its answer."""
+    p.add_argument("--accuracy", type=float, default=None, metavar="REL",
+                   help=f"the relative error asked of {of}, 0 < REL < 1: {how}")
+
+
+def _solver_args(p, picard=True):
+    p.add_argument("--max-iterations", type=int, default=40, help="Newton iterations of each solve: each "
+                   "grid-sequencing level and each continuation step gets this many, and the report counts them "
+                   "all (>= 1)" + (f"; with --solver picard the fixed-point iterations (there {PICARD_ITERATIONS} "
+                                   "unless given)" if picard else ""))
+    if not picard:
+        return
+    p.add_argument("--solver", choices=["newton", "picard"], default="newton",
+                   help="newton (Newton-GMRES + continuation) or picard (the published fixed-point baseline)")
+    p.add_argument("--picard-omega", type=float, default=0.1,
+                   help="--solver picard only: under-relaxation factor of U_Z, 0 < omega <= 1")
+    p.add_argument("--picard-rule", choices=["residual", "published"], default="residual",
+                   help="--solver picard only: stopping rule, full-system residual <= --tol, or the published "
+                        "pressure-change/forces rule (no --tol)")
+
+
+def _out_args(p, writes, required=True, vtk=None, exit3=None):
+    """--out DIR (refused before any work if it cannot be written; what another
+    run left there moves to DIR/previous/) and, with `vtk`, --vtk."""
+    p.add_argument("--out", required=required, default=None, metavar="DIR",
+                   help=f"output directory ({writes}); refused before any work if it cannot be written; "
+                        + ("rerun with the same options to resume; another command's files there"
+                           if required else "an earlier run's files there") + " move to DIR/previous/"
+                        + (f"; exit 3 when {exit3}" if exit3 else ""))
+    if vtk:
+        p.add_argument("--vtk", action="store_true", help=f"also write {vtk}")
+
+
+def _limit_args(p, max_time=None):
+    """--max-memory and --max-time: limits.configure (solve: SolverOptions.max_time)."""
+    p.add_argument("--max-memory", type=float, default=None, metavar="GB",
+                   help="memory limit [GB] (> 0; default: the memory available at start minus 10 %% or 0.5 GB): "
+                        "a refined level or dense pore-flow map projected (from its node count) to exceed it is "
+                        "not built — the run ends with status memory_limit (exit 3), its last converged level "
+                        "in DIR/last_converged/; a preset whose map cannot fit is refused before any work")
+    p.add_argument("--max-time", type=float, default=max_time,
+                   help=f"time budget of the run [s] (> 0{'; default: none' if max_time is None else ''}): past it "
+                        "the run ends with status time_limit (exit 3)"
+                        + (" and its last converged state" if max_time else ""))
+
+
+def _progress_args(p):
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr (DIR/progress.jsonl, one "
+                   "JSON object per stage with stage and elapsed_s, is still written with --out)")
 
 
 def _parser():
@@ -68,90 +154,64 @@ def _parser():
 
     s = _sub(sub, "solve", "one steady state (λ, κ̄, C_r): fields, observables, solver report",
              "fem-slip solve --lam 0.01 --kappa 2.07e-4 --Cr 1 --preset default --out out/x --vtk --png")
-    _state_args(s)
+    _state_args(s, lam=True, kappa_range="0 <= kappa <= 1 (0: impermeable, no pore-flow work)")
     _grid_args(s, default="auto")
-    s.add_argument("--accuracy", type=float, default=None,
-                   help="refine the film grid locally (quadtree over the default preset) until the estimated "
-                        "relative error of H_min, F_D, F_L, Q is <= REL; range 0 < REL < 1; not with --preset, "
-                        "--solver picard or the pore-flow options (kappa > 0: pore flow by the half-space DtN map)")
-    s.add_argument("--max-iterations", type=int, default=40, help="Newton iterations of each solve: each "
-                   "grid-sequencing level and each continuation step gets this many, and the report counts them "
-                   f"all (>= 1); with --solver picard the fixed-point iterations (there {PICARD_ITERATIONS} "
-                   "unless given)")
-    s.add_argument("--max-time", type=float, default=600.0,
-                   help="time budget of the solve [s] (> 0): past it the solve stops with status time_limit "
-                        "and its last converged state")
+    _accuracy_args(s, "H_min, F_D, F_L and Q", "the film grid is refined locally (quadtree over the default "
+                   "preset) until their estimated error is <= REL; not with --preset, --solver picard or the "
+                   "pore-flow options (kappa > 0: pore flow by the half-space DtN map)")
     _solver_args(s)
-    _darcy_args(s)
-    s.add_argument("--out", default=None, help="output directory (result.json, fields.npz); refused before "
-                   "solving if it cannot be written; an earlier run's files there move to DIR/previous/")
-    s.add_argument("--vtk", action="store_true", help="also write film.vtu (and pore.vtu for the FEM pore flow); "
-                   "needs --out")
+    _pore_args(s)
+    _out_args(s, "result.json, fields.npz", required=False,
+              vtk="film.vtu (and pore.vtu for the FEM pore flow); needs --out")
     s.add_argument("--xdmf", action="store_true", help="also write film.xdmf (+ .h5) through dolfinx; needs --out")
     s.add_argument("--png", action="store_true", help="also render film_fields.png, surface.png (and pore.png) "
                    "off-screen with pyvista; needs --out")
     _si_args(s, "lam, kappa, Cr, Lr, R/h0 from eta, U, R, h0, E/nu or G_p, kappa, c_r, l_r; result.json gets si")
-    _limit_args(s, time=False)
+    _limit_args(s, max_time=600.0)
     _progress_args(s)
 
     c = _sub(sub, "compare-bem", "the same state with the FEM and BEM pore-flow engines, or FEM against a file",
              "fem-slip compare-bem --lam 0.1 --kappa 2.07e-4 --preset coarse --bem-file ref.vtu")
-    _state_args(c, kappa_required=True)
+    _state_args(c, lam=True, kappa="required", kappa_range="0 < kappa <= 1")
     _grid_args(c)
-    c.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per step (>= 1)")
+    _solver_args(c, picard=False)
     c.add_argument("--bem-file", default=None,
                    help="compare against this reference instead of the built-in BEM: fields.npz, any meshio "
                         "format (VTU/VTK/XDMF, point data P and/or V at points with Z = 0) or CSV with header "
                         "X,Y,P[,V]; X, Y in r0, P in P_c, V in V_c; it must cover the film domain")
-    _darcy_args(c, engine=False)
-    c.add_argument("--out", default=None,
-                   help="output directory: fem/ and (built-in BEM) bem/ (result.json, fields.npz of each "
-                        "engine) and comparison.json; an earlier run's files there move to DIR/previous/")
+    _pore_args(c, "--geometry", "--degree", "--far-bc")
+    _out_args(c, "fem/ and (built-in BEM) bem/: result.json, fields.npz of each engine; comparison.json",
+              required=False)
 
     w = _sub(sub, "sweep", "walk λ from strong to weak flow (continuation), stop at sticking, fit",
              "fem-slip sweep --kappa 2.07e-3 --Cr 0 --lam-max 2 --lam-min 1e-2 --n 12 --preset coarse --out out/sw")
-    w.add_argument("--kappa", type=float, default=None, help="permeability κ̄, 0 <= kappa <= 1 (required, "
-                   "unless --batch: not with it)")
-    w.add_argument("--Cr", type=float, default=None, help="repulsion strength C_r, 0 <= Cr <= 1e4 (required, "
-                   "unless --batch: not with it)")
+    _state_args(w, kappa=None, Cr=None, note=" (required, unless --batch: not with it)")
     w.add_argument("--batch", default=None,
                    help="file of 'kappa, Cr' lines: one sweep per pair (under MPI the pairs go over the ranks)")
-    w.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r; 1e-3 <= Lr <= 10")
-    w.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; 1 < R/h0 <= 1e6")
-    w.add_argument("--lam-max", type=float, default=2.0, help="first (strongest) λ of the sweep, > lam-min")
-    w.add_argument("--lam-min", type=float, default=1e-4, help="last (weakest) λ of the sweep, > 0")
-    w.add_argument("--n", type=int, default=20, help="number of λ values, log-spaced (>= 2)")
+    _lam_range_args(w, "the sweep", lam_min=1e-4, n=20)
     _grid_args(w)
-    w.add_argument("--darcy", choices=["fem", "bem"], default=None,
-                   help="pore-flow engine (default: fem); only for kappa > 0")
-    w.add_argument("--out", required=True, help="output directory (sweep.csv, sweep.json, state-<k>.npz; "
-                   "resumable); exit 3 when the sweep stops short of lam-min without sticking")
+    _pore_args(w, "--darcy")
+    _out_args(w, "sweep.csv, sweep.json, state-<k>.npz", exit3="the sweep stops short of lam-min without sticking",
+              vtk="vtk/film-<k>-lam=<λ>.vtu for every converged state and sweep.pvd (ParaView time "
+              "series); serial or with --batch")
     w.add_argument("--figures", action="store_true", help="also write H_min(λ), F_D(λ) figures (PNG + CSV; "
                    "all pairs in one with --batch)")
-    w.add_argument("--vtk", action="store_true",
-                   help="also write vtk/film-<k>-lam=<λ>.vtu for every converged state and sweep.pvd (ParaView "
-                        "time series); serial or with --batch")
     w.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     _si_args(w, "kappa, Cr, Lr, R/h0 (U optional: its λ is printed); not with --batch")
 
     k = _sub(sub, "critical", "critical repulsion C_r*(κ̄): estimate by the published route, check by sweeps",
              "fem-slip critical --kappa 2.07e-3 --preset coarse --darcy bem --out out/crit")
-    k.add_argument("--kappa", type=float, required=True, help="permeability κ̄, 0 < kappa <= 1")
-    k.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r; 1e-3 <= Lr <= 10")
-    k.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; 1 < R/h0 <= 1e6")
-    k.add_argument("--lam-max", type=float, default=2.0, help="first λ of every sweep, > lam-min")
-    k.add_argument("--lam-min", type=float, default=1e-3, help="last λ of every sweep, > 0")
-    k.add_argument("--n", type=int, default=16, help="λ values per sweep (>= 2)")
-    k.add_argument("--preset", default="coarse", help="film grid preset of every sweep")
-    k.add_argument("--darcy", choices=["fem", "bem"], default="fem", help="pore-flow engine")
+    _state_args(k, kappa="required", Cr=False, kappa_range="0 < kappa <= 1")
+    _lam_range_args(k, "every sweep", lam_min=1e-3, n=16)
+    _grid_args(k, default="coarse", tol=False)
+    _pore_args(k, "--darcy")
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
-    k.add_argument("--accuracy", type=float, default=None,
-                   help="0 < REL < 1: branch ends on refined films (stick-point --accuracy REL, half-space map) "
-                        "instead of the preset; slow: about bisections + 4 branch ends of ~2 min × "
-                        "sqrt(0.02/REL) each (11–16 min at 0.02), the estimate printed before the run")
+    _accuracy_args(k, "each branch end's λ_s", "the branch ends on refined films (stick-point --accuracy REL, "
+                   "half-space map) instead of the preset; slow: about bisections + 4 branch ends of ~2 min × "
+                   "sqrt(0.02/REL) each (11–16 min at 0.02), the estimate printed before the run")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
-    k.add_argument("--out", required=True, help="output directory (critical.json and every sweep; resumable)")
+    _out_args(k, "critical.json and every sweep")
     _si_args(k, "kappa, Lr, R/h0 (c_r optional: whether it keeps the particle slipping; U not needed); "
              "critical.json gets si.c_r_star [Pa]")
     _limit_args(k)
@@ -160,28 +220,18 @@ def _parser():
     t = _sub(sub, "stick-point", "the sticking point λ_s as the end of the solution branch (pseudo-arclength: "
              "fold, contact or slips), on successive resolution levels",
              "fem-slip stick-point --kappa 2.07e-3 --accuracy 0.005 --out out/stick")
-    t.add_argument("--kappa", type=float, required=True, help="permeability κ̄, 0 <= kappa <= 1 (0: slips, "
-                   "nothing computed)")
-    t.add_argument("--Cr", type=float, default=0.0, help="repulsion strength C_r, 0 <= Cr <= 1e4")
-    t.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r; 1e-3 <= Lr <= 10")
-    t.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; 1 < R/h0 <= 1e6")
-    t.add_argument("--lam-start", type=float, default=1.0, help="strong-flow start of the branch, > lam-min")
-    t.add_argument("--lam-min", type=float, default=1e-3, help="the branch is followed down to this λ (> 0)")
+    _state_args(t, kappa="required", kappa_range="0 <= kappa <= 1 (0: slips, nothing computed)")
+    _lam_range_args(t, "the branch", lam_min=1e-3, top="lam-start", top_default=1.0)
     t.add_argument("--levels", default=None,
                    help="resolution levels, coarsest first (film presets, each with its cap preset); the "
                         "error estimate of λ_s is the difference of the last two (default: coarse,default); "
                         "with --accuracy (then at least two levels): stop once two successive levels agree to it")
-    t.add_argument("--accuracy", type=float, default=None,
-                   help="0 < REL < 1: without --levels, quadtree films refined on the approach to sticking "
-                        "(pore flow by the half-space map) until the estimated error of λ_s is <= REL·λ_s; "
-                        "stick.json says whether it was reached")
-    t.add_argument("--darcy", choices=["fem", "bem"], default=None,
-                   help="pore-flow engine on the preset levels (default: fem); not with --accuracy alone")
-    t.add_argument("--degree", type=int, choices=[1, 2], default=None,
-                   help="fem: Lagrange degree of the pore pressure (default: 1); not with --darcy bem")
-    t.add_argument("--out", required=True, help="output directory (stick.json, branch.csv, stick.png); refused "
-                   "before any work if it cannot be written; exit 3 when the branch cannot be traced or "
-                   "--accuracy is not reached")
+    _accuracy_args(t, "λ_s", "the films are refined until its estimated error is <= REL·λ_s — quadtrees "
+                   "refined on the approach to sticking (pore flow by the half-space map), or with --levels the "
+                   "presets given, until two successive levels agree to REL; stick.json says whether it was reached")
+    _pore_args(t, "--darcy", "--degree")
+    _out_args(t, "stick.json, branch.csv, stick.png",
+              exit3="the branch cannot be traced or --accuracy is not reached")
     _si_args(t, "kappa, Cr, Lr, R/h0 (U optional: whether it sticks at U); stick.json gets si.U_s [m/s]")
     _limit_args(t)
     _progress_args(t)
@@ -330,24 +380,6 @@ def _scales(args) -> int:
     return EXIT_OK
 
 
-def _limit_args(p, time=True):
-    """--max-memory (and, for the workflows, --max-time): limits.configure."""
-    p.add_argument("--max-memory", type=float, default=None, metavar="GB",
-                   help="memory limit [GB] (> 0; default: the memory available at start minus 10 %% or 0.5 GB): "
-                        "a refined level or dense pore-flow map projected (from its node count) to exceed it is "
-                        "not built — the run ends with status memory_limit (exit 3), its last converged level "
-                        "in DIR/last_converged/; a preset whose map cannot fit is refused before any work")
-    if time:
-        p.add_argument("--max-time", type=float, default=None,
-                       help="time budget of the whole run [s] (> 0; default: none): past it the run ends with "
-                            "status time_limit (exit 3)")
-
-
-def _progress_args(p):
-    p.add_argument("--quiet", action="store_true", help="no progress line on stderr (DIR/progress.jsonl, one "
-                   "JSON object per stage with stage and elapsed_s, is still written with --out)")
-
-
 def _configure_run(args):
     """Limits and progress of solve / stick-point / critical, before any work."""
     from . import limits, progress
@@ -359,16 +391,6 @@ def _configure_run(args):
         _refuse("--max-time", f"{budget!r} is out of range; valid range: > 0 s")
     limits.configure(mem if mem is not None else limits.default_limit_gb(), budget)
     progress.activate(getattr(args, "out", None), quiet=args.quiet)
-
-
-def _solver_args(p):
-    p.add_argument("--solver", choices=["newton", "picard"], default="newton",
-                   help="newton (Newton-GMRES + continuation) or picard (the published fixed-point baseline)")
-    p.add_argument("--picard-omega", type=float, default=0.1,
-                   help="--solver picard only: under-relaxation factor of U_Z, 0 < omega <= 1")
-    p.add_argument("--picard-rule", choices=["residual", "published"], default="residual",
-                   help="--solver picard only: stopping rule, full-system residual <= --tol, or the published "
-                        "pressure-change/forces rule (no --tol)")
 
 
 PICARD_ITERATIONS = 20000      # the fixed point's iteration limit unless --max-iterations is given
@@ -389,33 +411,22 @@ def _solver_options(args, picard=True):
                          max_time=getattr(args, "max_time", None), **extra)
 
 
-def _darcy_args(p, engine=True):
-    if engine:
-        p.add_argument("--darcy", choices=["fem", "bem"], default="fem",
-                       help="pore-flow engine (κ̄ > 0): 3D FEM on a gmsh cap, or half-space BEM")
-    p.add_argument("--geometry", choices=["halfspace", "sphere"], default="halfspace",
-                   help="fem: the cap is a half ball of the half-space, or the particle itself")
-    p.add_argument("--degree", type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure")
-    p.add_argument("--far-bc", choices=["robin", "dirichlet"], default="robin",
-                   help="fem, halfspace: far-boundary condition (robin: monopole decay; dirichlet: p = 0)")
-
-
 def _writable(out):
     """Refuse an output directory that cannot be written, before any work."""
     if out is None:
         return
     if not str(out).strip():
-        raise ValueError(f"--out {out!r} is empty; give a directory (created if missing)")
+        _refuse("--out", f"{out!r} is empty; give a directory (created if missing)")
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {str(out)!r} is a file, not a directory; give a directory (created if missing)")
+        _refuse("--out", f"{str(out)!r} is a file, not a directory; give a directory (created if missing)")
     try:
         out.mkdir(parents=True, exist_ok=True)
         import tempfile
         with tempfile.NamedTemporaryFile(dir=out):
             pass
     except OSError as e:
-        raise ValueError(f"--out {str(out)!r} cannot be written ({e.strerror or e})") from None
+        _refuse("--out", f"{str(out)!r} cannot be written ({e.strerror or e})")
 
 
 def _summary(res) -> str:
@@ -478,7 +489,7 @@ def _set_aside(out, names):
 
 
 def _refuse(option, why):
-    raise ValueError(f"{option} {why}")
+    raise ParameterError(f"{option} {why}")
 
 
 def _refuse_lr_at_neutral_wall(given, Cr):
@@ -551,7 +562,6 @@ def _notes(args, state, grid) -> list[str]:
 def _solve(args) -> int:
     from . import driver
 
-    logging.getLogger().setLevel(logging.WARNING)   # ffcx's compiler chatter
     state = _state(args)
     _check_solve_options(args)                      # the CLI's own words first, then the options' checks
     solver, pore = _solver_options(args), _pore_options(args, args.darcy)
@@ -653,10 +663,9 @@ def _compare(args) -> int:
     from .io.reference import Reference
     from .storage import atomic_write
 
-    logging.getLogger().setLevel(logging.WARNING)
     state = _state(args)
     if not state.permeable:
-        raise ValueError(f"kappa={args.kappa!r} is out of range; valid range for compare-bem: 0 < kappa <= 1")
+        _refuse("--kappa", f"{args.kappa!r} is out of range; valid range for compare-bem: 0 < kappa <= 1")
     _check_state_options(args, _given(args))
     grid = driver.resolve_grid(args.preset, state)
     solver = _solver_options(args, picard=False)
@@ -664,8 +673,8 @@ def _compare(args) -> int:
     if args.bem_file:                               # a bad or partial file: exit 2 before solving
         if args.out and any(Path(args.bem_file).resolve().is_relative_to(Path(args.out).resolve() / f)
                             for f in COMPARE_FILES):
-            raise ValueError(f"--bem-file {args.bem_file!r} lies in what --out {args.out!r} replaces "
-                             f"({', '.join(COMPARE_FILES)}): copy it elsewhere or use another --out")
+            _refuse("--bem-file", f"{args.bem_file!r} lies in what --out {args.out!r} replaces "
+                    f"({', '.join(COMPARE_FILES)}): copy it elsewhere or use another --out")
         ref_file = Reference.read(args.bem_file)
         ref_file.check_covers(*_film_nodes(grid))
     _writable(args.out)
@@ -714,33 +723,32 @@ def _compare(args) -> int:
 
 def _sweep(args) -> int:
     from .workflows import sweep as sw
-    logging.getLogger().setLevel(logging.WARNING)
     if args.batch is not None and (args.kappa is not None or args.Cr is not None):
         given = " and ".join(o for o, v in (("--kappa", args.kappa), ("--Cr", args.Cr)) if v is not None)
-        raise ValueError(f"{given} cannot be combined with --batch: the (kappa, Cr) pairs come from the batch file")
+        _refuse(given, "cannot be combined with --batch: the (kappa, Cr) pairs come from the batch file")
     if args.batch is None and (args.kappa is None or args.Cr is None):
-        raise ValueError("sweep needs --kappa and --Cr (or --batch FILE)")
+        raise ParameterError("sweep needs --kappa and --Cr (or --batch FILE)")
     _nonempty_out(args.out)
     comm = sw._comm()
     if args.vtk and args.batch is None and comm is not None and comm.size > 1:
-        raise ValueError("--vtk writes the states of one sweep in order, on one rank: not under mpirun with "
-                         f"{comm.size} ranks (run it serially, or with --batch)")
-    if args.darcy is not None and args.kappa == 0:
-        raise ValueError("--darcy needs --kappa > 0: an impermeable particle has no pore flow")
+        _refuse("--vtk", "writes the states of one sweep in order, on one rank: not under mpirun with "
+                f"{comm.size} ranks (run it serially, or with --batch)")
+    if "darcy" in _given(args) and args.kappa == 0:
+        _refuse("--darcy", "needs --kappa > 0: an impermeable particle has no pore flow")
     kappa = 0.0 if args.kappa is None else args.kappa
     Cr = 0.0 if args.Cr is None else args.Cr
     if args.batch is None:
         _refuse_lr_at_neutral_wall(_given(args), Cr)
     spec = sw.SweepSpec(kappa=kappa, Cr=Cr, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
-                        lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy or "fem",
+                        lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy,
                         tol=args.tol)
     pairs = sw.read_pairs(args.batch) if args.batch else None
     _writable(args.out)
     out = Path(args.out)
     done = json.loads((out / "sweep.json").read_text()) if (out / "sweep.json").exists() else {}
     if args.vtk and done.get("finished") and not done.get("vtk"):
-        raise ValueError(f"--vtk: the sweep in --out {str(out)!r} is finished and keeps only its last state; "
-                         "write the VTK series into a new --out directory")
+        _refuse("--vtk:", f"the sweep in --out {str(out)!r} is finished and keeps only its last state; "
+                "write the VTK series into a new --out directory")
     if comm is None or comm.rank == 0:
         _set_aside(args.out, _outputs_of_others("sweep"))
     if pairs is not None:
@@ -879,12 +887,11 @@ def _pm(v, e) -> str:
 
 def _nonempty_out(out):
     if out is not None and not str(out).strip():
-        raise ValueError("--out '' is empty; valid: a directory path")
+        _refuse("--out", "'' is empty; valid: a directory path")
 
 
 def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
-    logging.getLogger().setLevel(logging.WARNING)
     _nonempty_out(args.out)
     spec = CriticalSpec.of(args.kappa, bisections=args.bisections, check_sweeps=not args.no_check_sweeps,
                            accuracy=args.accuracy, Lr=args.Lr, R_over_h0=args.R_over_h0,
@@ -926,15 +933,14 @@ def _critical_cost(accuracy, bisections) -> str:
 
 def _stick_point(args) -> int:
     from .workflows.sticking import StickSpec, stick_point
-    logging.getLogger().setLevel(logging.WARNING)
     adaptive = args.accuracy is not None and args.levels is None
     levels = tuple(x for x in (args.levels or "coarse,default").split(",") if x)
     _stick_point_refusals(args, adaptive, levels)
     _refuse_lr_at_neutral_wall(_given(args), args.Cr)
     _nonempty_out(args.out)
     spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
-                     lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy or "fem",
-                     degree=args.degree or 1, levels=levels, accuracy=args.accuracy,
+                     lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy,
+                     degree=args.degree, levels=levels, accuracy=args.accuracy,
                      mesh="adaptive" if adaptive else "presets")
     _writable(args.out)
     _set_aside(args.out, _outputs_of_others("stick-point"))
@@ -965,27 +971,25 @@ def _stick_point(args) -> int:
 def _stick_point_refusals(args, adaptive, levels):
     """Options stick-point would not use: refused before any work."""
     from .model.grid import load_presets
-    if args.kappa == 0:
-        typed = [o for o, v in (("--levels", args.levels), ("--accuracy", args.accuracy), ("--darcy", args.darcy),
-                                ("--degree", args.degree)) if v is not None]
-        if typed:
-            raise ValueError(f"{', '.join(typed)}: nothing is computed at --kappa 0 (an impermeable particle "
-                             "slips); valid: --kappa > 0 with them, or --kappa 0 without")
+    given = _given(args)
+    typed = [_option(name) for name in ("levels", "accuracy", "darcy", "degree") if name in given]
+    if args.kappa == 0 and typed:
+        _refuse(", ".join(typed) + ":", "nothing is computed at --kappa 0 (an impermeable particle slips); "
+                "valid: --kappa > 0 with them, or --kappa 0 without")
     presets = load_presets()
     unknown = [x for x in levels if x not in presets]
     if unknown:
-        raise ValueError(f"--levels {args.levels}: {', '.join(unknown)} is not a film preset; valid levels: "
-                         f"{', '.join(presets)} (comma-separated, coarsest first)")
+        _refuse("--levels", f"{args.levels}: {', '.join(unknown)} is not a film preset; valid levels: "
+                f"{', '.join(presets)} (comma-separated, coarsest first)")
     if args.accuracy is not None and not adaptive and len(levels) < 2:
-        raise ValueError(f"--accuracy needs two or more --levels (it stops once two successive levels agree "
-                         f"to REL); got --levels {args.levels}")
-    if adaptive:
-        for opt, v in (("--darcy", args.darcy), ("--degree", args.degree)):
-            if v is not None:
-                raise ValueError(f"{opt} cannot be combined with --accuracy without --levels: the refined films "
-                                 "use the half-space pore-flow map")
-    if args.degree is not None and args.darcy == "bem":
-        raise ValueError("--degree is the FEM pore pressure's degree: not with --darcy bem")
+        _refuse("--accuracy", f"needs two or more --levels (it stops once two successive levels agree to REL); "
+                f"got --levels {args.levels}")
+    for opt in ("--darcy", "--degree"):
+        if adaptive and opt in typed:
+            _refuse(opt, "cannot be combined with --accuracy without --levels: the refined films use the "
+                    "half-space pore-flow map")
+    if "degree" in given and args.darcy == "bem":
+        _refuse("--degree", "is the FEM pore pressure's degree: not with --darcy bem")
 
 
 def _stick_line(doc) -> str:
@@ -1044,21 +1048,20 @@ def _given(args) -> set:
     return getattr(args, "_given", set())
 
 
-# Python names in library messages → the options as typed on the command line
-# (library messages keep the Python names; the CLI translates them, here only).
-_OPTIONS = {"lam": "--lam", "kappa": "--kappa", "Cr": "--Cr", "Lr": "--Lr", "R_over_h0": "--R-over-h0",
-            "tol": "--tol", "max_iterations": "--max-iterations", "max_time": "--max-time",
-            "solver": "--solver", "picard_omega": "--picard-omega", "picard_rule": "--picard-rule",
-            "accuracy": "--accuracy", "engine": "--darcy", "darcy": "--darcy", "geometry": "--geometry",
-            "degree": "--degree", "far_bc": "--far-bc", "preset": "--preset", "grid": "--preset",
-            "out": "--out", "bem-file": "--bem-file", "lam_max": "--lam-max", "lam-max": "--lam-max",
-            "lam_min": "--lam-min", "lam-min": "--lam-min", "lam_start": "--lam-start",
-            "lam-start": "--lam-start", "levels": "--levels", "bisections": "--bisections",
-            "batch": "--batch", "si": "--si", "max_memory": "--max-memory"}
+@functools.cache
+def _options() -> dict:
+    """Python names in library messages → the options as typed on the command
+    line (library messages keep the Python names; the CLI translates them, here
+    only): every option's dest, and the library's names of two options. A
+    sweep's `n` is left out (``grid auto(n=40)`` is no option)."""
+    p = _parser()
+    names = {a.dest: a.option_strings[0] for sp in [p, *p._subparsers._group_actions[0].choices.values()]
+             for a in sp._actions if a.option_strings and a.dest not in ("help", "version", "n")}
+    return {**names, "engine": "--darcy", "grid": "--preset", "bem-file": "--bem-file"}
 
 
 def _option(name: str) -> str:
-    return _OPTIONS.get(name, "--" + name.replace("_", "-"))
+    return _options().get(name, "--" + name.replace("_", "-"))
 
 
 def _cli_terms(message: str) -> str:
@@ -1066,10 +1069,11 @@ def _cli_terms(message: str) -> str:
     value`, identifiers with underscores (R_over_h0, max_time, …) → their
     options, Python's None dropped."""
     import re
-    names = "|".join(sorted(map(re.escape, _OPTIONS), key=len, reverse=True))
-    message = re.sub(rf"(^|(?<=[\s(]))({names})=\s*", lambda m: _OPTIONS[m.group(2)] + " ", message)
-    message = re.sub(r"(?<![\w-])(" + "|".join(k for k in _OPTIONS if "_" in k) + r")\b",
-                     lambda m: _OPTIONS[m.group(1)], message)
+    options = _options()
+    names = "|".join(sorted(map(re.escape, options), key=len, reverse=True))
+    message = re.sub(rf"(^|(?<=[\s(]))({names})=\s*", lambda m: options[m.group(2)] + " ", message)
+    message = re.sub(r"(?<![\w-])(" + "|".join(k for k in options if "_" in k) + r")\b",
+                     lambda m: options[m.group(1)], message)
     message = re.sub(r"^n=\s*", "--n ", message)   # a sweep's n leads its message ("grid auto(n=40)" is no option)
     return message.replace(" (or None)", "").strip()
 
@@ -1087,9 +1091,10 @@ def _end_progress():
 
 
 def main(argv=None) -> int:
-    from .limits import TimeLimit
+    from .limits import MemoryLimit, TimeLimit
     args = _parser().parse_args(argv)
     args._given = _given_dests(argv)
+    logging.getLogger().setLevel(logging.WARNING)    # ffcx's compiler chatter
     commands = {"solve": _solve, "compare-bem": _compare, "sweep": _sweep, "critical": _critical,
                 "cache": _cache, "stick-point": _stick_point, "scales": _scales}
     try:
@@ -1101,29 +1106,22 @@ def main(argv=None) -> int:
         if hasattr(args, "max_memory"):
             _configure_run(args)
         return commands[args.command](args)
+    except ParameterError as e:                      # bad input, said in the command line's terms
+        code, why = EXIT_INPUT, f"error: {_cli_terms(str(e))}"
+    except OSError as e:                             # a file that cannot be read or written
+        code, why = EXIT_INPUT, f"error: {_os_error(e)}"
     except RuntimeError as e:                        # a workflow that found no answer
-        print(f"fem-slip: {e}", file=sys.stderr)
-        return EXIT_NOT_CONVERGED
+        code, why = EXIT_NOT_CONVERGED, str(e)
     except MemoryError as e:                         # projected over --max-memory, or an allocation failed
-        from .limits import MemoryLimit
         what = str(e) if isinstance(e, MemoryLimit) else "ran out of memory" + (f" ({e})" if str(e) else "")
-        _end_progress()
-        print(f"fem-slip: memory_limit: {what}; raise --max-memory or ask for less (a coarser --accuracy, "
-              "--preset or fewer --levels)", file=sys.stderr)
-        return EXIT_NOT_CONVERGED
+        code, why = EXIT_NOT_CONVERGED, (f"memory_limit: {what}; raise --max-memory or ask for less (a coarser "
+                                         "--accuracy, --preset or fewer --levels)")
     except TimeLimit as e:                           # a workflow's --max-time
-        _end_progress()
-        print(f"fem-slip: {e}; raise --max-time", file=sys.stderr)
-        return EXIT_NOT_CONVERGED
-    except OSError as e:
-        print(f"fem-slip: error: {_os_error(e)}", file=sys.stderr)
-        return EXIT_INPUT
-    except (ValueError, KeyError) as e:             # ParameterError is a ValueError
-        _end_progress()
-        print(f"fem-slip: error: {_cli_terms(str(e))}", file=sys.stderr)
-        return EXIT_INPUT
+        code, why = EXIT_NOT_CONVERGED, f"{e}; raise --max-time"
     finally:
         _end_progress()
+    print(f"fem-slip: {why}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

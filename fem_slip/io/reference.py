@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..params import ParameterError
 from .files import load_fields
 
 FIELDS = ("P", "V")
@@ -38,20 +39,20 @@ class Reference:
         self.source = source
         self._rect = rectilinear            # {"X": …, "Y": …, name: (nx, ny)} for an .npz grid
         if not self.fields:
-            raise ValueError(f"{source}: has none of the fields {', '.join(FIELDS)} (point data P and/or V)")
+            raise ParameterError(f"{source}: has none of the fields {', '.join(FIELDS)} (point data P and/or V)")
 
     @classmethod
     def read(cls, path) -> "Reference":
         path = Path(path)
         if not path.exists():
-            raise ValueError(f"bem-file={str(path)!r} does not exist")
+            raise ParameterError(f"bem-file={str(path)!r} does not exist")
         suffix = path.suffix.lower()
         if suffix == ".npz":
             try:
                 return cls.from_fields(load_fields(path), str(path))
             except (OSError, ValueError, KeyError) as e:
                 msg = str(e) if str(path) in str(e) else f"{path}: not a fields.npz file ({e})"
-                raise ValueError(msg.splitlines()[0]) from None
+                raise ParameterError(msg.splitlines()[0]) from None
         if suffix == ".csv":
             return cls._read_csv(path)
         return cls._read_mesh(path)
@@ -72,10 +73,10 @@ class Reference:
         except ValueError as e:          # numpy's message spans lines: its first one says where
             lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
             first = next((ln for ln in lines if ln.startswith("Line #")), lines[0] if lines else "")
-            raise ValueError(f"{path}: not a CSV table with a header X,Y,P[,V] ({first})") from None
+            raise ParameterError(f"{path}: not a CSV table with a header X,Y,P[,V] ({first})") from None
         names = data.dtype.names or ()
         if "X" not in names or "Y" not in names:
-            raise ValueError(f"{path}: the CSV header must name columns X and Y (found: {', '.join(names)})")
+            raise ParameterError(f"{path}: the CSV header must name columns X and Y (found: {', '.join(names)})")
         data = np.atleast_1d(data)
         return cls(data["X"], data["Y"], {k: data[k] for k in FIELDS if k in names}, {}, str(path))
 
@@ -90,29 +91,30 @@ class Reference:
                 m = meshio.read(path)          # (its own complaints would come before ours)
         except (Exception, SystemExit) as e:   # meshio raises several types, and its VTU reader sys.exit(1)s
             why = f"{type(e).__name__}: {e}" if not isinstance(e, SystemExit) else "not a readable mesh file"
-            raise ValueError(f"{path}: meshio cannot read it ({why})") from None
+            raise ParameterError(f"{path}: meshio cannot read it ({why})") from None
         pts = np.asarray(m.points, float)
         z = pts[:, 2] if pts.shape[1] > 2 else np.zeros(len(pts))
         scale = max(1.0, np.abs(pts[:, :2]).max())
         if np.abs(z).max() > 1e-8 * scale:
-            raise ValueError(f"{path}: points must lie in the film plane Z = 0 (max |Z| = {np.abs(z).max():.3g})")
+            raise ParameterError(f"{path}: points must lie in the film plane Z = 0 "
+                                 f"(max |Z| = {np.abs(z).max():.3g})")
         fields = {k: np.asarray(m.point_data[k], float).ravel() for k in FIELDS if k in m.point_data}
         if not fields:
-            raise ValueError(f"{path}: has none of the point data {', '.join(FIELDS)} "
-                             f"(found: {', '.join(m.point_data) or 'none'})")
+            raise ParameterError(f"{path}: has none of the point data {', '.join(FIELDS)} "
+                                 f"(found: {', '.join(m.point_data) or 'none'})")
         return cls(pts[:, 0], pts[:, 1], fields, {}, str(path))
 
     # -- interpolation onto the film nodes ---------------------------------------------
     def check_domain(self, L: float):
-        """Raise ValueError if reference points lie outside Ω₂ = [−L, L]²."""
+        """Raise ParameterError if reference points lie outside Ω₂ = [−L, L]²."""
         tol = 1e-9 * L
         out = (np.abs(self.x) > L + tol) | (np.abs(self.y) > L + tol)
         if out.any():
-            raise ValueError(f"{self.source}: {out.sum()} of {out.size} reference points lie outside the "
-                             f"film domain [-{L:g}, {L:g}]^2 (e.g. X={self.x[out][0]:g}, Y={self.y[out][0]:g})")
+            raise ParameterError(f"{self.source}: {out.sum()} of {out.size} reference points lie outside the "
+                                 f"film domain [-{L:g}, {L:g}]^2 (e.g. X={self.x[out][0]:g}, Y={self.y[out][0]:g})")
 
     def check_covers(self, X, Y):
-        """Raise ValueError (one line) unless every field can be interpolated
+        """Raise ParameterError (one line) unless every field can be interpolated
         onto the film nodes X × Y — checked before a solve, from the grid alone."""
         self.check_domain(max(abs(X[0]), abs(X[-1])))
         for name in self.fields:
@@ -121,7 +123,7 @@ class Reference:
     def on(self, name: str, X, Y) -> np.ndarray:
         """Field `name` at the film nodes X × Y (1D node coordinates), (nx, ny)."""
         if name not in self.fields:
-            raise ValueError(f"{self.source}: has no field {name!r}")
+            raise ParameterError(f"{self.source}: has no field {name!r}")
         XX, YY = np.meshgrid(X, Y, indexing="ij")
         if self._rect is not None:
             from scipy.interpolate import RegularGridInterpolator
@@ -138,9 +140,9 @@ class Reference:
         try:
             out = LinearNDInterpolator(pts, v)(q)
         except QhullError as e:          # too few or collinear points: Qhull's multi-line report, in one line
-            raise ValueError(f"{self.source}: its {len(self.x)} point(s) cannot be triangulated (Qhull: "
-                             f"{str(e).strip().splitlines()[0]}); the reference must cover the film "
-                             "domain with points spread in X and Y") from None
+            raise ParameterError(f"{self.source}: its {len(self.x)} point(s) cannot be triangulated "
+                                 f"(Qhull: {str(e).strip().splitlines()[0]}); the reference must cover the "
+                                 "film domain with points spread in X and Y") from None
         miss = ~np.isfinite(out)
         if miss.any():                     # nodes on the hull up to round-off: the coincident point
             dist, idx = cKDTree(pts).query(q[miss])
@@ -149,7 +151,7 @@ class Reference:
             vals[ok] = v[idx[ok]]
             out[miss] = vals
             if not ok.all():
-                raise ValueError(f"{self.source}: {int((~ok).sum())} film nodes lie outside the reference's "
-                                 f"point set (e.g. X={q[miss][~ok][0, 0]:g}, Y={q[miss][~ok][0, 1]:g}); "
-                                 "the reference must cover the film domain")
+                raise ParameterError(f"{self.source}: {int((~ok).sum())} film nodes lie outside the "
+                                     f"reference's point set (e.g. X={q[miss][~ok][0, 0]:g}, "
+                                     f"Y={q[miss][~ok][0, 1]:g}); the reference must cover the film domain")
         return out.reshape(XX.shape)
