@@ -312,14 +312,19 @@ def _si_line(si: dict) -> str:
             f"Q={si['Q']:.4g} m³/s")
 
 
-def _si_stick(args, doc):
-    """stick-point --si: the sticking speed U_s [m/s] into stick.json and the summary."""
-    case = getattr(args, "_case", None)
-    if case is None:
+def _add_si(args, doc, name, si_of):
+    """--si: the answer in SI (``si_of(case, doc)``: the si block and its
+    summary line) into DIR/`name` and the summary."""
+    if args._case is None:
         return
-    import json
-
     from .storage import atomic_write
+    doc["si"], line = si_of(args._case, doc)
+    atomic_write(Path(args.out) / name, json.dumps(doc, indent=1))
+    print(f"si       {line}")
+
+
+def _si_stick(case, doc):
+    """stick-point --si: the sticking speed U_s [m/s]."""
     lam, err = doc["lambda_s"], doc["lambda_s_error"]
     si = {"U_s": None if lam is None else case.U_of(lam), "U_s_error": None if err is None else case.U_of(err),
           "inputs": case.as_dict()}
@@ -329,19 +334,11 @@ def _si_stick(args, doc):
     if case.U is not None and lam is not None:
         si["sticks_at_U"] = bool(case.U < si["U_s"])
         line += f"; at U = {case.U:.4g} m/s it {'sticks' if si['sticks_at_U'] else 'slips'}"
-    doc["si"] = si
-    atomic_write(Path(args.out) / "stick.json", json.dumps(doc, indent=1))
-    print(f"si       {line}")
+    return si, line
 
 
-def _si_critical(args, r):
-    """critical --si: the critical repulsion c_r* [Pa] into critical.json and the summary."""
-    case = getattr(args, "_case", None)
-    if case is None:
-        return
-    import json
-
-    from .storage import atomic_write
+def _si_critical(case, r):
+    """critical --si: the critical repulsion c_r* [Pa]."""
     b = r["branches"]
     si = {"c_r_star": case.c_r_of(b["Cr_star"]), "c_r_star_error": case.c_r_of(b["Cr_star_error"]),
           "inputs": case.as_dict()}
@@ -350,9 +347,7 @@ def _si_critical(args, r):
     if case.c_r is not None:
         si["keeps_slipping"] = bool(case.c_r > si["c_r_star"])
         line += f"; c_r = {case.c_r:.4g} Pa {'keeps it slipping' if si['keeps_slipping'] else 'does not'}"
-    r["si"] = si
-    atomic_write(Path(args.out) / "critical.json", json.dumps(r, indent=1))
-    print(f"si       {line}")
+    return si, line
 
 
 def _scales(args) -> int:
@@ -411,12 +406,17 @@ def _solver_options(args, picard=True):
                          max_time=getattr(args, "max_time", None), **extra)
 
 
+def _nonempty_out(out):
+    if out is not None and not str(out).strip():
+        _refuse("--out", f"{out!r} is empty; give a directory (created if missing)")
+
+
 def _writable(out):
-    """Refuse an output directory that cannot be written, before any work."""
+    """Refuse an output directory that cannot be written, before any work
+    (creating it: after every other check)."""
+    _nonempty_out(out)
     if out is None:
         return
-    if not str(out).strip():
-        _refuse("--out", f"{out!r} is empty; give a directory (created if missing)")
     out = Path(out)
     if out.exists() and not out.is_dir():
         _refuse("--out", f"{str(out)!r} is a file, not a directory; give a directory (created if missing)")
@@ -492,23 +492,16 @@ def _refuse(option, why):
     raise ParameterError(f"{option} {why}")
 
 
-def _refuse_lr_at_neutral_wall(given, Cr):
-    if "Lr" in given and Cr == 0:
-        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
-
-
 def _check_state_options(args, given):
-    """Options of the state that would not act, refused by name."""
-    _refuse_lr_at_neutral_wall(given, args.Cr)
-    if args.kappa == 0:
-        for name in PORE_OPTIONS:
-            if name in given:
-                _refuse(_option(name), "sets the pore flow of a permeable particle; valid: with --kappa > 0")
-    if getattr(args, "darcy", "fem") == "bem":
-        for name in ("geometry", "degree", "far_bc"):
-            if name in given:
-                _refuse(_option(name), "sets the 3D FEM pore flow; valid: with --darcy fem (not bem)")
-    if args.geometry == "sphere" and "far_bc" in given and args.far_bc != "dirichlet":
+    """Options of the state and its pore flow that would not act, refused by name."""
+    if "Lr" in given and getattr(args, "Cr", None) == 0:
+        _refuse("--Lr", "sets the repulsion length and has no effect at a neutral wall; valid: with --Cr > 0")
+    for name in PORE_OPTIONS:
+        if name in given and args.kappa == 0:
+            _refuse(_option(name), "sets the pore flow of a permeable particle; valid: with --kappa > 0")
+        if name in given and name != "darcy" and getattr(args, "darcy", "fem") == "bem":
+            _refuse(_option(name), "sets the 3D FEM pore flow; valid: with --darcy fem, not --darcy bem")
+    if getattr(args, "geometry", None) == "sphere" and "far_bc" in given and args.far_bc != "dirichlet":
         _refuse("--far-bc", f"{args.far_bc} conflicts with --geometry sphere, whose far boundary (the upper "
                 "hemisphere, facing the bulk fluid) is p = 0; valid: --far-bc dirichlet or --geometry halfspace")
 
@@ -733,12 +726,9 @@ def _sweep(args) -> int:
     if args.vtk and args.batch is None and comm is not None and comm.size > 1:
         _refuse("--vtk", "writes the states of one sweep in order, on one rank: not under mpirun with "
                 f"{comm.size} ranks (run it serially, or with --batch)")
-    if "darcy" in _given(args) and args.kappa == 0:
-        _refuse("--darcy", "needs --kappa > 0: an impermeable particle has no pore flow")
+    _check_state_options(args, _given(args))
     kappa = 0.0 if args.kappa is None else args.kappa
     Cr = 0.0 if args.Cr is None else args.Cr
-    if args.batch is None:
-        _refuse_lr_at_neutral_wall(_given(args), Cr)
     spec = sw.SweepSpec(kappa=kappa, Cr=Cr, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
                         lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy,
                         tol=args.tol)
@@ -751,39 +741,29 @@ def _sweep(args) -> int:
                 "write the VTK series into a new --out directory")
     if comm is None or comm.rank == 0:
         _set_aside(args.out, _outputs_of_others("sweep"))
+    progress = not args.no_progress
     if pairs is not None:
-        docs = sw.run_batch(pairs, spec, out, progress=not args.no_progress, vtk=args.vtk)
-        if docs is None:                # an MPI rank other than 0
-            return EXIT_OK
+        docs = sw.run_batch(pairs, spec, out, progress=progress, vtk=args.vtk)
         dirs = [out / sw.pair_dir(k, c) for k, c in pairs]
-        for d, doc in zip(dirs, docs):
-            print(_sweep_summary(doc, d))
-        written = [out / "batch.csv"] + [f for d, doc in zip(dirs, docs) for f in _sweep_files(d, doc)]
-        if args.figures:
-            from .workflows.figures import sweep_figures
-            written += sweep_figures(docs, out)
-        print(f"batch    {len(docs)} sweeps → {out / 'batch.csv'}")
-        print("wrote    " + ", ".join(str(w) for w in written))
-        failed = [(pair, doc) for pair, doc in zip(pairs, docs) if not _sweep_answered(doc)]
-        if failed:
-            print("fem-slip: " + "; ".join(f"kappa={k:g} Cr={c:g}: {_sweep_failure(doc)}" for (k, c), doc in failed),
-                  file=sys.stderr)
-            return EXIT_NOT_CONVERGED
-        return EXIT_OK
-    if args.vtk:
-        doc = sw.run_sweep(spec, out, progress=not args.no_progress, vtk=True)
     else:
-        doc = sw.run_distributed(spec, out, progress=not args.no_progress)
-    if doc is None:                     # an MPI rank other than 0
+        doc = (sw.run_sweep(spec, out, progress=progress, vtk=True) if args.vtk else
+               sw.run_distributed(spec, out, progress=progress))
+        docs, dirs = (None if doc is None else [doc]), [out]
+    if docs is None:                    # an MPI rank other than 0
         return EXIT_OK
-    print(_sweep_summary(doc))
-    written = _sweep_files(out, doc)
+    for d, doc in zip(dirs, docs):
+        print(_sweep_summary(doc, d if pairs else None))
+    written = ([out / "batch.csv"] if pairs else []) + [f for d, doc in zip(dirs, docs) for f in _sweep_files(d, doc)]
     if args.figures:
         from .workflows.figures import sweep_figures
-        written += sweep_figures([doc], out)
+        written += sweep_figures(docs, out)
+    if pairs:
+        print(f"batch    {len(docs)} sweeps → {out / 'batch.csv'}")
     print("wrote    " + ", ".join(str(w) for w in written))
-    if not _sweep_answered(doc):
-        print(f"fem-slip: {_sweep_failure(doc)}", file=sys.stderr)
+    failed = [(pair, doc) for pair, doc in zip(pairs or [None], docs) if not _sweep_answered(doc)]
+    if failed:
+        print("fem-slip: " + "; ".join(("" if p is None else f"kappa={p[0]:g} Cr={p[1]:g}: ") + _sweep_failure(doc)
+                                       for p, doc in failed), file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK
 
@@ -885,11 +865,6 @@ def _pm(v, e) -> str:
     return f"{v:.{sig - 1}e} ± {e:.1e}"
 
 
-def _nonempty_out(out):
-    if out is not None and not str(out).strip():
-        _refuse("--out", "'' is empty; valid: a directory path")
-
-
 def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
     _nonempty_out(args.out)
@@ -907,7 +882,7 @@ def _critical(args) -> int:
     lam0 = "" if b.get("Cr_star_lambda0") is None else f", contact curve at λ → 0: {b['Cr_star_lambda0']:.4g}"
     print(f"critical C_r* = {_pm(b['Cr_star'], b['Cr_star_error'])} (branch ends{lam0}){sw}, "
           f"published route {r['estimate']['Cr_star']:.4g}")
-    _si_critical(args, r)
+    _add_si(args, r, "critical.json", _si_critical)
     out = Path(args.out)
     subdirs = sorted(p.name for p in out.iterdir() if p.is_dir() and p.name.split("_Cr=")[0] in
                      ("plateau", "neutral", "check", "branch"))
@@ -936,7 +911,7 @@ def _stick_point(args) -> int:
     adaptive = args.accuracy is not None and args.levels is None
     levels = tuple(x for x in (args.levels or "coarse,default").split(",") if x)
     _stick_point_refusals(args, adaptive, levels)
-    _refuse_lr_at_neutral_wall(_given(args), args.Cr)
+    _check_state_options(args, _given(args))
     _nonempty_out(args.out)
     spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
                      lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy,
@@ -950,7 +925,7 @@ def _stick_point(args) -> int:
     if doc.get("accuracy_requested") is not None:
         print(f"accuracy {doc['accuracy_requested']:g} {'NOT reached' if not_reached else 'reached'} "
               f"after {len(doc['levels'])} levels")
-    _si_stick(args, doc)
+    _add_si(args, doc, "stick.json", _si_stick)
     files = ("stick.json", "branch.csv") + (("stick.png",) if doc["levels"] else ())     # no figure without a branch
     if not doc["levels"]:
         _set_aside(args.out, ("stick.png",))      # an earlier run's figure is not this run's
@@ -988,8 +963,6 @@ def _stick_point_refusals(args, adaptive, levels):
         if adaptive and opt in typed:
             _refuse(opt, "cannot be combined with --accuracy without --levels: the refined films use the "
                     "half-space pore-flow map")
-    if "degree" in given and args.darcy == "bem":
-        _refuse("--degree", "is the FEM pore pressure's degree: not with --darcy bem")
 
 
 def _stick_line(doc) -> str:

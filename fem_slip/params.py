@@ -54,13 +54,8 @@ def check_lam(name: str, value) -> float:
 
 def check_integer(name: str, value, low: int) -> int:
     """An integer >= `low` (not a bool), or ParameterError naming `name`."""
-    try:
-        ok = not isinstance(value, bool) and int(value) == value and value >= low
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ParameterError(f"{name}={value!r} is out of range; valid range: integer >= {low}")
-    return int(value)
+    ok = (lambda v: v == int(v) and v >= low and not isinstance(value, bool))
+    return int(_check(name, value, ok, f"integer >= {low}"))
 
 
 def check_accuracy(accuracy) -> float:
