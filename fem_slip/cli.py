@@ -87,6 +87,9 @@ PORE_ARGS = {
 }
 
 
+PORE_OPTIONS = tuple(flag[2:].replace("-", "_") for flag in PORE_ARGS)       # their dests
+
+
 def _pore_args(p, *flags):
     for flag in flags or PORE_ARGS:
         p.add_argument(flag, **PORE_ARGS[flag])
@@ -463,7 +466,6 @@ def _state(args):
 SOLVE_FILES = ("result.json", "fields.npz", "film.vtu", "film.units.json", "film.xdmf", "film.h5",
                "pore.vtu", "pore.units.json", "pore.xdmf", "pore.h5", "film_fields.png", "surface.png",
                "pore.png", "last_converged")
-PORE_OPTIONS = ("darcy", "geometry", "degree", "far_bc")
 # What the other commands write at the top of their --out (their resumable runs included).
 OTHER_FILES = {
     "sweep": ("sweep.csv", "sweep.json", "state-*.npz", "segment*", "vtk", "sweep.pvd", "batch.csv",
