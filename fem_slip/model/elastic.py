@@ -373,7 +373,7 @@ class LatticeElastic:
         Ω₂ (see the class docstring): hats of the boundary nodes reaching
         `width` (default: the lattice spacing) beyond ∂Ω₂."""
         g = self.grid
-        hf, L, y0 = (g.h if width is None else width), g.L, g.y0
+        hf, L = (g.h if width is None else width), g.L
         vxy = g.vertex_xy
         tol = 1e-9 * L
         # (x0, x1, y0, y1) and vertex ids in (x0,y0),(x1,y0),(x0,y1),(x1,y1) order (−1: zero)

@@ -182,7 +182,6 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
     True ends it (stopped: e.g. the gap reached contact); admissible(z, p):
     False rejects a corrector iterate (e.g. H ≤ 0), which shortens the step.
     Every bracketed fold is located by ``locate_fold``."""
-    n = z0.size
     t = _robust_tangent(prob, z0, p0, None, direction)
     if t is None:
         return Branch([], [], "corrector_failed", f"tangent: the bordered system did not converge at the start "
