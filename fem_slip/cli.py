@@ -737,7 +737,7 @@ def _sweep(args) -> int:
     pairs = sw.read_pairs(args.batch) if args.batch else None
     _writable(args.out)
     out = Path(args.out)
-    done = json.loads((out / "sweep.json").read_text()) if (out / "sweep.json").exists() else {}
+    done = sw.stored(out)
     if args.vtk and done.get("finished") and not done.get("vtk"):
         _refuse("--vtk:", f"the sweep in --out {str(out)!r} is finished and keeps only its last state; "
                 "write the VTK series into a new --out directory")

@@ -1,6 +1,7 @@
 """Science workflows: fits on synthetic data, resumable and distributed sweeps,
 bad sweep arguments."""
 import csv
+import json
 import os
 import re
 import shutil
@@ -362,3 +363,22 @@ def test_figures_write_png_and_the_data_behind_them(serial_sweep, tmp_path):
     assert np.allclose(defl[:, 1], defl[:, 2] + defl[:, 3], atol=1e-10)
     reg = np.loadtxt(tmp_path / "regime_map.csv", delimiter=",", skiprows=1)
     assert set(reg[:, 2]) == {0.0, 1.0}, "a sticking sweep has slip and stick points"
+
+
+@pytest.mark.parametrize("broken", ["sweep.json", "state"])
+def test_an_unreadable_sweep_directory_is_refused_in_one_line(tmp_path, broken):
+    """A truncated sweep.json or resume state in --out: exit 2 naming the file, no traceback."""
+    out = tmp_path / "s"
+    args = ["sweep", "--kappa", "0", "--Cr", "0", "--lam-max", "0.1", "--lam-min", "0.05", "--n", "2",
+            "--preset", "coarse", "--no-progress", "--out", str(out)]
+    assert _cli(*args).returncode == 0
+    if broken == "sweep.json":
+        (out / "sweep.json").write_text('{"args": ')
+    else:
+        doc = json.loads((out / "sweep.json").read_text())
+        doc["finished"] = False                          # make it resume from its state file
+        (out / "sweep.json").write_text(json.dumps(doc))
+        (out / doc["start"]).write_bytes(b"PK\x03\x04 truncated")
+    p = _cli(*args)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "unreadable" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr

@@ -42,6 +42,7 @@ import csv
 import io
 import json
 import sys
+import zipfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -299,10 +300,19 @@ def sweep_fits(doc, spec: SweepSpec) -> dict:
 
 
 # -- files -----------------------------------------------------------------------
+def stored(out) -> dict:
+    """The sweep.json in directory `out` ({} when there is none); ParameterError when it is unreadable."""
+    path = Path(out) / "sweep.json"
+    try:
+        return json.loads(path.read_text()) if path.exists() else {}
+    except ValueError as e:
+        raise ParameterError(f"out={str(out)!r} holds an unreadable sweep.json ({e}); valid: a sweep's own "
+                             "output directory, or a new --out directory") from None
+
+
 def _load(out: Path, spec: SweepSpec) -> dict:
-    path = out / "sweep.json"
-    if path.exists():
-        doc = json.loads(path.read_text())
+    doc = stored(out)
+    if doc:
         if doc.get("args") != spec.signature():
             raise ParameterError(f"out={str(out)!r} holds a sweep with other arguments; "
                                  "use a new --out directory (or the same arguments to resume)")
@@ -352,15 +362,19 @@ def last_converged(out_dir):
     as ``solve(state, start=…)`` — e.g. to get the full Result right before
     sticking."""
     out = Path(out_dir)
-    doc = json.loads((out / "sweep.json").read_text())
+    doc = stored(out)
     args = {k: v for k, v in doc["args"].items()}
     args["segment"] = tuple(args["segment"]) if args.get("segment") else None
     return _load_start(out, SweepSpec(**args), doc)
 
 
 def _load_start(out: Path, spec: SweepSpec, doc):
-    with np.load(out / doc["start"]) as f:
-        return _Start(spec.state(float(f["lam"])), f["P"], f["H"])
+    try:
+        with np.load(out / doc["start"]) as f:
+            return _Start(spec.state(float(f["lam"])), f["P"], f["H"])
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as e:
+        raise ParameterError(f"out={str(out)!r}: its resume state {doc['start']} is unreadable ({e}); valid: a "
+                             "sweep's own output directory, or a new --out directory") from None
 
 
 _WIDTH = 24
