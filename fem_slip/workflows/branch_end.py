@@ -18,7 +18,7 @@ from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions
 from ..params import ParameterError, ParticleSpec, State, check_accuracy
-from ..solvers.arclength import CoupledBranch, EndRules, trace_to_end
+from ..solvers.arclength import H_CONTACT, CoupledBranch, EndRules, trace_to_end
 
 MESHES = ("presets", "adaptive")
 
@@ -52,7 +52,7 @@ class StickSpec(ParticleSpec):
     degree: int = 1
     geometry: str = "halfspace"     # fem: the cap's shape (halfspace | sphere)
     levels: tuple = ("coarse", "default")
-    h_contact: float = 1e-4
+    h_contact: float = H_CONTACT
     max_steps: int = 400
     accuracy: float | None = None   # stop refining once successive levels agree to this (relative)
     mesh: str = "presets"           # presets (the film presets of `levels`, each with its cap) |
