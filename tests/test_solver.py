@@ -169,11 +169,11 @@ def test_fold_fit_recovers_square_root_laws():
 def test_two_level_and_dense_preconditioners_give_the_same_state(state, monkeypatch):
     """The preconditioner changes the path, never the answer: forcing the
     two-level cycle (or the dense reduced LU) reproduces the other's solution."""
-    from fem_slip import driver
+    from fem_slip.solvers.precond import policy
     grid = FilmGrid(3.0, 24)
-    monkeypatch.setattr(driver, "uses_two_level", lambda s, g: True)
+    monkeypatch.setattr(policy, "uses_two_level", lambda *a, **k: True)
     a = fem_slip.solve(state, grid)
-    monkeypatch.setattr(driver, "uses_two_level", lambda s, g: False)
+    monkeypatch.setattr(policy, "uses_two_level", lambda *a, **k: False)
     b = fem_slip.solve(state, grid)
     assert a.converged and b.converged
     assert abs(a.H_min - b.H_min) < 1e-8 and np.abs(a.P - b.P).max() < 1e-6 * np.abs(b.P).max()

@@ -32,9 +32,9 @@ The loop (docs/refinement.md):
    benchmarks/bench_accuracy.py (a run at 4× tighter accuracy lands within
    it).
 
-Each grid gets a fresh ``CoupledProblem``; Newton is preconditioned by the
-two-level cycle on the root grid (``precond.TwoLevel`` with
-``quadtree_transfer``), O(N) memory.
+Each grid gets a fresh ``CoupledProblem``; Newton is preconditioned as
+``precond.policy`` chooses for a quadtree: the two-level cycle on the root
+grid, O(N) memory. The levels are a ``levels.Levels``.
 """
 from __future__ import annotations
 
@@ -50,9 +50,9 @@ from ..model.grid import FilmGrid
 from ..model.quadtree import QuadGrid, refinement_indicator
 from .. import limits, progress
 from ..params import State
+from .levels import Level, Levels
 from .newton import newton
-from .precond import TwoLevel
-from .precond.multilevel import quadtree_transfer
+from .precond import policy
 from .report import SolverReport, residual_norm
 
 LOG = logging.getLogger(__name__)
@@ -85,32 +85,15 @@ ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count esti
 
 
 @dataclass
-class Level:
-    """One refinement level at the target state."""
-    tau: float
-    grid: QuadGrid
-    observables: dict
-    newton_iterations: int
-    time_s: float
-    V: np.ndarray | None = None          # nodal pore inflow (κ̄ > 0)
-    V_change: float | None = None        # relative L2 change of V from the previous level
-
-
-
-@dataclass
 class AdaptiveRun:
     problem: CoupledProblem | None = None
     z: np.ndarray | None = None
     report: SolverReport = field(default_factory=SolverReport)
-    levels: list = field(default_factory=list)
+    levels: Levels = field(default_factory=Levels)
     error_estimate: dict = field(default_factory=dict)
     accuracy_reached: bool = False
     path_steps: int = 0
     stopped: str | None = None     # memory_limit: problem/z hold the last converged level
-
-    @property
-    def grid(self):
-        return None if self.problem is None else self.problem.grid
 
 
 def estimate(values: list[float], nodes: list[int] | None = None, order: float = 1.0) -> float:
@@ -166,8 +149,8 @@ class LevelSolver:
         pb = CoupledProblem(grid)
         if self.permeable:
             pb.set_darcy(DarcyHalfSpace(grid, film=pb.film, elastic=pb.elastic))
-        return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
-                            full_smoother=self.full_smoother)
+        return pb, (policy.two_level(grid, self.coarse, full_smoother=self.full_smoother)
+                    if policy.uses_two_level(grid, self.repulsive) else policy.dense())
 
     def newton(self, pb, pc, z0, report, tol=None):
         """Newton to `tol` (default: the solver's)."""
@@ -175,6 +158,24 @@ class LevelSolver:
                         deadline=self.deadline)
         report.merge(rep)
         return z, rep
+
+    def solve_refined(self, refined, state, report):
+        """(problem, preconditioner, z, Newton report) at `state` on the grid
+        of `refined` (``refined_grid``), Newton from its transferred P, H."""
+        gn, P, H = refined
+        pn, pcn = self.problem(gn)
+        pn.set_state(state)
+        return (pn, pcn, *self.newton(pn, pcn, pn.pack(P, H), report))
+
+
+def same_load(pb, z, state_from, state_to):
+    """Solution z of `pb` at state_from as a start at state_to (pb is left there):
+    the pressure rescaled by λ_from/λ_to keeps the elastic load λP, so the gap."""
+    pb.set_state(state_from)
+    P, H = pb.fields(z)                  # copies
+    P[pb.grid.free] *= state_from.lam / state_to.lam
+    pb.set_state(state_to)
+    return pb.pack(P, H)
 
 
 def _observables(pb, z, state):
@@ -252,7 +253,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             if nxt is None:
                 rep.message = "refinement stopped: the indicator marks no leaf"
                 break
-            gn, P, H = nxt
+            gn = nxt[0]
             if gn.size > max_nodes:
                 rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
                 break
@@ -261,9 +262,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             progress.report(f"accuracy level {k}: {gn.size} nodes", done=k, eta_s=last.time_s * gn.size
                             / max(last.grid.size, 1), nodes=gn.size, error_estimate=dict(run.error_estimate))
             try:
-                pn, pcn = sv.problem(gn)
-                pn.set_state(state)
-                zn, rn = sv.newton(pn, pcn, pn.pack(P, H), rep)
+                pn, pcn, zn, rn = sv.solve_refined(nxt, state, rep)
             except MemoryError as e:    # projected over the limit, or an allocation failed: the last level stays
                 stopped = "memory_limit"
                 rep.message = (f"level {k} ({gn.size} nodes) not built: {e}" if isinstance(e, limits.MemoryLimit)
@@ -274,7 +273,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 break
             pb, pc, z, r = pn, pcn, zn, rn
         obs, V = _observables(pb, z, state)
-        lev = Level(tau, pb.grid, obs, r.iterations, time.monotonic() - t0)
+        lev = Level(pb.grid, tau=tau, observables=obs, newton_iterations=r.iterations, time_s=time.monotonic() - t0,
+                    unknowns=pb.n_unknowns())
         if state.permeable:
             lev.V = V
             if run.levels:
@@ -287,6 +287,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         nodes = [L.grid.size for L in run.levels]
         run.error_estimate = {key: estimate(hist[key], nodes, ORDER.get(key, 1.0)) / max(abs(hist[key][-1]), 1e-300)
                               if hist[key][-1] != 0 else 0.0 for key in OBSERVABLES}
+        lev.estimate = max(run.error_estimate.values())
         if k >= MIN_LEVELS - 1 and all(e <= accuracy for e in run.error_estimate.values()):
             run.accuracy_reached = True
             break
@@ -335,10 +336,7 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
             nxt = refined_grid(pb, z, TAU_PATH, pb.state)
             if nxt is None:
                 break
-            gn, P, H = nxt
-            pn, pcn = sv.problem(gn)
-            pn.set_state(pb.state)
-            zn, r = sv.newton(pn, pcn, pn.pack(P, H), rep)
+            pn, pcn, zn, r = sv.solve_refined(nxt, pb.state, rep)
             if not r.converged:
                 break
             pb, pc, z = pn, pcn, zn
@@ -348,12 +346,7 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
         last = step >= abs(target - np.log(cur))
         # the last step lands on the target state itself, not on exp(log λ)
         nxt_lam = state.lam if last else float(np.exp(np.log(cur) + sgn * step))
-        P, H = pb.fields(z)
-        P2 = P.copy()
-        P2[pb.grid.free] *= cur / nxt_lam            # keep the elastic load λP
-        s_next = state.with_(lam=nxt_lam)
-        pb.set_state(s_next)
-        zt, r = sv.newton(pb, pc, pb.pack(P2, H), rep)
+        zt, r = sv.newton(pb, pc, same_load(pb, z, pb.state, state.with_(lam=nxt_lam)), rep)
         rep.continuation_steps += 1
         progress.report(f"accuracy path λ = {nxt_lam:.4g} on {pb.grid.size} nodes ({state.lam:.4g} wanted)")
         LOG.debug("path λ %.4g → %.4g on %d nodes: %s in %d iterations", cur, nxt_lam, pb.grid.size,

@@ -17,7 +17,7 @@ on that discretisation:
 * ``solver_failed`` — the continuation could not go on (its message says
                 where): a failure of the solver, not a physical answer.
 
-``stick_point`` repeats this on successive resolution levels (film preset
+``stick_point`` repeats this on successive resolutions (film preset
 and its cap mesh refined together) and estimates the error of λ_s and of the
 approach exponent β (H_min − H_s ≈ A (λ − λ_s)^β, fitted to the stable
 branch within 10 % of λ_s) from the last two levels. An impermeable particle

@@ -2,7 +2,7 @@
 
 On uniform presets the end of the branch moves by ~15 % per level (the outlet
 constriction that closes is a few grid steps wide; benchmarks/results/
-sticking.md). Here each resolution level is a quadtree over the `default`
+sticking.md). Here each level (``solvers.levels``) is a quadtree over the `default`
 preset, refined *at a state on the approach to sticking*, and the branch is
 traced on it by pseudo-arclength (``branch_end.branch_record``); pore flow by
 the half-space DtN map (``model.porous.halfspace_map``: the exact half-space,
@@ -46,6 +46,7 @@ from ..model.grid import FilmGrid
 from ..model.quadtree import QuadGrid
 from ..solvers import adaptive
 from ..solvers.arclength import CoupledBranch
+from ..solvers.levels import Level
 from ..solvers.report import SolverReport
 from .branch_end import StickSpec, branch_record, level_line, stable_part
 
@@ -143,16 +144,10 @@ def _anchor(sv, pb, pc, points, spec, lam_a, rep):
     above = [q for q in stable_part(points) if np.exp(q.p) >= lam_a]
     if not above:
         return None
-    q = above[-1]
+    q, state = above[-1], spec.state(lam_a)
     lam_q = float(np.exp(q.p))
-    pb.set_state(spec.state(lam_q))
-    P, H = pb.fields(q.z)
-    P = P.copy()
-    P[pb.grid.free] *= lam_q / lam_a
-    state = spec.state(lam_a)
-    pb.set_state(state)
     pc.invalidate()
-    z, r = sv.newton(pb, pc, pb.pack(P, H), rep)
+    z, r = sv.newton(pb, pc, adaptive.same_load(pb, q.z, spec.state(lam_q), state), rep)
     if r.converged:
         return state, z
     state = spec.state(lam_q)
@@ -171,13 +166,9 @@ def _refine(sv, pb, pc, z, state, tau, rep):
             nxt = adaptive.refined_grid(cur, cur_z, tau, state)
             if nxt is None:
                 break
-            gn, P, H = nxt
-            pn, pcn = sv.problem(gn)
-            pn.set_state(state)
-            zn, r = sv.newton(pn, pcn, pn.pack(P, H), rep)
+            cur, cur_pc, cur_z, r = sv.solve_refined(nxt, state, rep)
             if not r.converged:
                 return None
-            cur, cur_pc, cur_z = pn, pcn, zn
         if cur.grid.size >= adaptive.GROWTH * n0 or tau < adaptive.TAU_MIN:
             return cur, cur_pc, cur_z, tau
         pb, pc, z = cur, cur_pc, cur_z
@@ -185,10 +176,10 @@ def _refine(sv, pb, pc, z, state, tau, rep):
 
 
 def _level(pb, k, tau, lam_anchor, rec, t0) -> dict:
-    g = pb.grid
-    return {"preset": f"adaptive {k}", "nodes": g.size, "h": float(g.h), "h_max": float(g.h_max),
-            "cap_dofs": None, "tau": tau, "anchor_lambda": float(lam_anchor), **rec,
-            "time_s": time.perf_counter() - t0}
+    """Record of refined level k: its ``Level`` (grid, τ, time), anchor λ, branch record."""
+    L = Level(pb.grid, tau=tau, time_s=time.perf_counter() - t0)
+    return {"preset": f"adaptive {k}", "nodes": L.nodes, "h": float(L.grid.h), "h_max": float(L.grid.h_max),
+            "cap_dofs": None, "tau": L.tau, "anchor_lambda": float(lam_anchor), **rec, "time_s": L.time_s}
 
 
 def _failed(pb, k, t0, message) -> dict:

@@ -1,0 +1,217 @@
+"""The driver: ``solve(state, grid, solver, pore)``, one steady state from
+options to a ``Result`` (the numerics are in ``model``, ``solvers``). Here: the
+checks of a request (grid, accuracy), ``solve`` and the Result; in ``cache``
+the problems and pore-flow maps (a map is built once per grid and options, for
+κ̄ > 0 only), in ``sequence`` grid sequencing, in ``transition`` the end of a
+stopped λ path."""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from .. import limits
+from ..io.result import Result
+from ..model import repulsion
+from ..model.grid import FilmGrid, load_presets
+from ..options import PoreFlowOptions, SolverOptions
+from ..params import ParameterError, State
+from ..solvers.adaptive import solve_adaptive
+from ..solvers.picard import picard
+from ..solvers.levels import Level, Levels
+from ..solvers.report import residual_norm
+from .cache import CACHE, Cache, cap_spec, clear_cache
+from .sequence import _sequence, branch_setup, coarser_grid, hierarchy, set_up
+from .transition import _locate_transition
+
+__all__ = ["solve", "Cache", "CACHE", "clear_cache", "cap_spec", "resolve_grid", "check_permeable_grid",
+           "check_map_fits", "check_accuracy", "check_accurate_request", "coarser_grid", "hierarchy", "branch_setup"]
+
+# Film nodes above which a permeable state is refused: the pore-flow map is a dense
+# (nodes × nodes) matrix — `fine` 4753 nodes 0.18 GB, `weak` 8385 0.56 GB, `xfine`
+# 18 721 2.8 GB, each of its columns a 3D solve (FEM) — the README's "xfine and
+# weak rule out permeable particles".
+PERMEABLE_MAX_NODES = 5000
+
+
+def resolve_grid(grid, state: State) -> FilmGrid:
+    """A FilmGrid from a preset name, "auto" (``FilmGrid.auto``: `default`,
+    refined for a neutral-wall weak flow it cannot resolve) or a FilmGrid;
+    checks that λ is in the grid's range."""
+    if isinstance(grid, str):
+        if grid != "auto" and grid not in load_presets():
+            raise ParameterError(f"preset={grid!r} is unknown; valid presets: "
+                                 f"{', '.join([*load_presets(), 'auto'])}")
+        grid = FilmGrid.auto(state) if grid == "auto" else FilmGrid.preset(grid)
+    elif not isinstance(grid, FilmGrid):
+        raise TypeError("grid must be a preset name, 'auto' or a FilmGrid")
+    if state.lam > grid.lam_max:
+        raise ParameterError(f"lam={state.lam:g} is out of range for the film grid {grid.name!r}; "
+                             f"valid range: lam <= {grid.lam_max:g} (use a larger domain, e.g. preset default)")
+    if state.permeable:
+        check_permeable_grid(grid)
+    return grid
+
+
+def check_permeable_grid(grid: FilmGrid):
+    """ParameterError for a grid too large for a permeable particle's dense pore-flow map."""
+    if grid.size > PERMEABLE_MAX_NODES:
+        raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) is for impermeable particles only: its "
+                             f"dense pore-flow map would need {8e-9 * grid.size**2:.1f} GB; valid for kappa > 0: "
+                             f"grids of <= {PERMEABLE_MAX_NODES} nodes (coarse, default, fine)")
+
+
+def check_map_fits(grid: FilmGrid, engine: str):
+    """Refuse (ParameterError, before any work) a dense pore-flow map whose
+    projected memory (``limits.dense_map_gb``) exceeds the configured limit."""
+    limit, need = limits.limit_gb(), limits.dense_map_gb(grid.size, engine)
+    if limit is not None and need > limit:
+        raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) with kappa > 0 and engine={engine}: its "
+                             f"dense pore-flow map would need {need:.2f} GB (projected), over the memory limit "
+                             f"max_memory={limit:.2f} GB; valid: a coarser preset, engine=fem, or accuracy=")
+
+
+def solve(state: State, grid=None, solver: SolverOptions | None = None,
+          pore: PoreFlowOptions | None = None, *, start=None, cache: Cache | None = None,
+          accuracy: float | None = None) -> Result:
+    """Steady state of `state` (docs/formulation.md) on a film grid.
+
+    Parameters
+    ----------
+    state : State
+        The particle and its flow (λ, C_r, L_r, κ̄, R/h0).
+    grid : str or FilmGrid, optional
+        A preset name (``meshes/film_presets.toml``: coarse, default, fine,
+        xfine, weak), "auto" (`default`, refined when a neutral-wall weak flow
+        needs it) or a ``FilmGrid``; None: `default`.
+    solver : SolverOptions, optional
+        Newton by default (grid sequencing, continuation when the direct
+        solve fails); Picard as the published baseline.
+    pore : PoreFlowOptions, optional
+        Options of the pore-flow map (κ̄ > 0 only: an impermeable state does
+        no 3D work).
+    start : Result, optional
+        A converged state on the same grid to continue from (anything with
+        .state, .P, .H, .converged; sweeps use it).
+    cache : Cache, optional
+        Where problems and maps are kept (default: ``CACHE``).
+    accuracy : float, optional
+        Instead of a grid: refine locally (quadtree over `default`,
+        ``solvers.adaptive``) until the estimated relative error of H_min,
+        F_D, F_L and Q is ≤ accuracy (0 < accuracy < 1). κ̄ > 0: pore flow by
+        the half-space DtN map (``model.porous.halfspace_map``; `pore` unused).
+
+    Returns
+    -------
+    Result
+        Fields, observables and the solver report; with `accuracy` also
+        ``error_estimate``, ``accuracy`` and ``mesh``. A non-converged result
+        has ``converged == False`` and must not be used as a solution (the CLI
+        writes nothing then); its ``last_converged`` is the last converged
+        state of a continuation path, or of the refinement levels (else None).
+    """
+    if not isinstance(state, State):
+        raise TypeError("state must be a fem_slip.State")
+    solver = SolverOptions() if solver is None else solver
+    pore = PoreFlowOptions() if pore is None else pore
+    if not isinstance(solver, SolverOptions) or not isinstance(pore, PoreFlowOptions):
+        raise TypeError("solver must be SolverOptions and pore PoreFlowOptions")
+    cache = CACHE if cache is None else cache
+    if accuracy is not None:
+        return _solve_accurate(state, grid, solver, accuracy, start)
+    grid = resolve_grid("default" if grid is None else grid, state)
+    needs_map = state.permeable or (start is not None and start.state.permeable)
+    if needs_map:
+        check_map_fits(grid, pore.engine)
+    # the finest level set up first: its forms, map and dense K before the timer
+    level = set_up(grid, state, pore, needs_map, cache)
+    t0 = time.perf_counter()
+    deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
+    if solver.solver == "picard":
+        problem = level.problem
+        problem.set_state(state)
+        z0 = problem.initial_guess() if start is None else problem.pack(start.P.ravel(), start.H.ravel())
+        z, report = picard(problem, z0, solver.tol, omega=solver.picard_omega, rule=solver.picard_rule,
+                           max_iterations=solver.picard_max_iterations, deadline=deadline)
+        report.solver = "picard"
+    else:
+        levels = hierarchy(grid) if solver.sequence and start is None else Levels([Level(grid)])
+        level, z, report = _sequence(state, levels, solver, pore, needs_map, cache,
+                                     solver.continuation, start, deadline)
+        problem = level.problem
+        if report.status in ("stick", "fold"):
+            _locate_transition(level, z, state, report, deadline)
+    wall = time.perf_counter() - t0
+    last = None
+    if not report.converged and problem.state != state and report.lam_reached is not None:
+        # the path stopped early: problem sits at its last converged state
+        rn = residual_norm(problem.residual(z))
+        if rn <= solver.tol:
+            rep = replace(report, converged=True, status="converged", residual=rn, history=[])
+            last = _result(problem, problem.state, z, rep, wall, level.darcy)
+    return _result(problem, state, z, report, wall, level.darcy, last_converged=last)
+
+
+def check_accuracy(accuracy) -> float:
+    """A valid relative accuracy request, or ParameterError."""
+    try:
+        a = float(accuracy)
+    except (TypeError, ValueError):
+        a = float("nan")
+    if not (np.isfinite(a) and 0.0 < a < 1.0):
+        raise ParameterError(f"accuracy={accuracy!r} is out of range; valid range: 0 < accuracy < 1 "
+                             "(a relative error, e.g. 0.01)")
+    return a
+
+
+def check_accurate_request(state, grid, solver, accuracy, start=None) -> float:
+    """What ``solve(…, accuracy=…)`` refuses, checked before any work (the CLI
+    calls it too); returns the accuracy."""
+    accuracy = check_accuracy(accuracy)
+    if grid is not None:
+        raise ParameterError("accuracy= refines its own grids from the `default` preset; "
+                             "give either a grid (preset) or accuracy, not both")
+    if solver.solver != "newton" or start is not None:
+        raise ParameterError("accuracy= needs solver='newton' and no start= (it sequences its own grids)")
+    return accuracy
+
+
+def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
+    """``solve(…, accuracy=…)``: adaptive quadtree refinement (solvers.adaptive)."""
+    accuracy = check_accurate_request(state, grid, solver, accuracy, start)
+    root = FilmGrid.preset("default")
+    deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
+    t0 = time.perf_counter()
+    run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
+                         deadline=deadline)
+    wall = time.perf_counter() - t0
+
+    def result(report, **extra):       # with its own error_estimate and accuracy dicts
+        acc = {"requested": accuracy, "reached": run.accuracy_reached,
+               "levels": [{"tau": L.tau, "nodes": L.nodes, "h_min": L.grid.h, **L.observables, "time_s": L.time_s,
+                           **({} if L.V_change is None else {"V_change": L.V_change})} for L in run.levels],
+               "path_steps": run.path_steps}
+        return _result(run.problem, state, run.z, report, wall, run.problem.darcy, accuracy=acc,
+                       error_estimate={k: float(v) for k, v in run.error_estimate.items()}, **extra)
+    if run.stopped is None:
+        return result(run.report)
+    # the next level would not fit: the last converged level, with its
+    # estimate, is the last_converged state of a non-converged result
+    return result(run.report, last_converged=result(replace(run.report, converged=True, status="converged")))
+
+
+def _result(problem, state, z, report, wall, dmap, **extra) -> Result:
+    """The Result of z at problem's state, labelled `state`, with the fields `extra`."""
+    P, H = problem.fields(z)
+    s = problem.state
+    P_r = repulsion.pressure(H, s.Cr, s.Lr)
+    U_Z = problem.deflection(P, H)
+    V = problem.pore_inflow(P)
+    obs = problem.observables.evaluate(P, H, V, s.R_over_h0)
+    shape = problem.grid.shape
+    return Result(state=state, grid=problem.grid, report=report, observables=obs,
+                  P=P.reshape(shape), H=H.reshape(shape), U_Z=U_Z.reshape(shape),
+                  P_r=P_r.reshape(shape), V=V.reshape(shape),
+                  wall_time_s=wall, n_unknowns=problem.n_unknowns(),
+                  darcy=None if dmap is None else dmap.info, **extra)

@@ -1,0 +1,41 @@
+"""Multilevel computations as a list of levels (as pyamg's
+``MultilevelSolver.levels``): grid sequencing (the driver's uniform grids),
+adaptive refinement (quadtrees, ``solvers.adaptive``) and the refined
+stick-point levels (``workflows.sticking_adaptive``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(eq=False)
+class Level:
+    """One grid of a multilevel computation and what was done on it."""
+    grid: object                     # FilmGrid or QuadGrid
+    problem: object = None           # its CoupledProblem, while set up for solving (grid sequencing)
+    precond: object = None           # factory of its Newton preconditioner (None: the dense reduced LU)
+    darcy: object = None             # the pore-flow map set on problem (None: impermeable)
+    unknowns: int | None = None      # size of the Newton system solved on it
+    time_s: float | None = None      # [s] wall time of its solve
+    estimate: float | None = None    # estimated relative error after it (largest over the observables)
+    tau: float | None = None         # refinement threshold that made the grid (adaptive)
+    observables: dict = field(default_factory=dict)   # H_min, F_D, F_L, Q at the solved state
+    newton_iterations: int = 0
+    V: np.ndarray | None = None      # [V_c] nodal pore inflow (κ̄ > 0)
+    V_change: float | None = None    # relative L2 change of V from the previous level
+
+    @property
+    def nodes(self) -> int:
+        return int(self.grid.size)
+
+
+class Levels(list):
+    """The levels of one computation, coarsest first; printed as a table."""
+
+    def __repr__(self) -> str:
+        f = (lambda v, spec: "–" if v is None else format(v, spec))
+        rows = [f"{'level':>5} {'nodes':>8} {'unknowns':>9} {'time [s]':>9} {'estimate':>9}"]
+        rows += [f"{k:>5} {L.nodes:>8} {f(L.unknowns, 'd'):>9} {f(L.time_s, '.2f'):>9} {f(L.estimate, '.2e'):>9}"
+                 for k, L in enumerate(self)]
+        return "\n".join(rows)
