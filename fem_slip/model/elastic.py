@@ -22,7 +22,7 @@ import functools
 import os
 
 from scipy.fft import irfft2, next_fast_len, rfft2
-from .quadtree import MAX_LEVEL
+from .quadtree import MAX_DEPTH
 
 # FFT threads: the 2D transforms split their 1D transforms over threads with
 # the same arithmetic per transform (results do not depend on it)
@@ -245,10 +245,10 @@ def cell_vertex_integrals(xt, yt, x0, x1, y0, y1) -> np.ndarray:
 
 def _unit_cell_integrals(dx, dy) -> np.ndarray:
     """``cell_vertex_integrals`` of the unit cell [0, 1]² at the targets
-    (dx, dy) / 2^MAX_LEVEL (integer arrays), once per distinct target."""
-    off = np.int64(1) << 30                        # |dx|, |dy| < 2^30 (offsets ≤ 2^(2 MAX_LEVEL + 6))
+    (dx, dy) / 2^MAX_DEPTH (integer arrays), once per distinct target."""
+    off = np.int64(1) << 30                        # |dx|, |dy| < 2^30 (offsets ≤ 2^(2 MAX_DEPTH + 6))
     key, inv = np.unique((dx + off) * (off << 1) + (dy + off), return_inverse=True)
-    t = np.stack([key // (off << 1) - off, key % (off << 1) - off], axis=1) / float(2**MAX_LEVEL)
+    t = np.stack([key // (off << 1) - off, key % (off << 1) - off], axis=1) / float(2**MAX_DEPTH)
     z, o = np.zeros(len(key)), np.ones(len(key))
     return cell_vertex_integrals(t[:, 0], t[:, 1], z, o, z, o)[np.ravel(inv)]
 
@@ -427,14 +427,14 @@ class LatticeElastic:
         integrals at node `rows` over leaf `cells`, mirror image included.
 
         The integral over a cell of side s is s times the unit cell's at the
-        offset / s, and the offsets are exact integers (unit h0 / 2^MAX_LEVEL):
+        offset / s, and the offsets are exact integers (unit h0 / 2^MAX_DEPTH):
         it is evaluated once per distinct scaled offset (a few thousand for
         the ~10⁵ node–cell pairs of a near field: 4× faster at 24 k nodes)."""
         g = self.grid
         vi = g._vertices[0][g._constraints[2]][rows]           # node integer coordinates
         lev = g.levels[cells]
-        si = 2 ** (MAX_LEVEL - lev)
-        dx = (vi[:, 0] - g.ii[cells] * si) << lev               # offset / s, in units 2^−MAX_LEVEL
+        si = 2 ** (MAX_DEPTH - lev)
+        dx = (vi[:, 0] - g.ii[cells] * si) << lev               # offset / s, in units 2^−MAX_DEPTH
         dy = (vi[:, 1] - g.jj[cells] * si) << lev
         out = _unit_cell_integrals(dx, dy)
         if g.symmetric:

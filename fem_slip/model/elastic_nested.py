@@ -57,7 +57,7 @@ import numpy as np
 from scipy.fft import irfft2, next_fast_len, rfft2
 
 from .elastic import FFT_WORKERS, LatticeElastic, lattice_operator, unit_kernel
-from .quadtree import MAX_LEVEL, QuadGrid
+from .quadtree import MAX_DEPTH, QuadGrid
 
 MARGIN = 4          # target box beyond a level's sources, coarse cells
 NEAR = 8            # exactly convolved load beyond a level's targets, coarse cells
@@ -431,14 +431,14 @@ class NestedElastic(LatticeElastic):
     @staticmethod
     def _assign(v, n0, X, tiles=None):
         """Per level: (point ids, flat index into the level's target array),
-        each point (integer coordinates v, unit h0 / 2^MAX_LEVEL: nodes or
+        each point (integer coordinates v, unit h0 / 2^MAX_DEPTH: nodes or
         vertices) at the finest level whose target box holds it; with tiles,
         the finest level's entry is a list of those per tile."""
         D = len(X) - 1
         level = np.zeros(v.shape[0], int)
         owner = -np.ones(v.shape[0], int)
         for l in range(1, len(X)):
-            s = 2 ** (MAX_LEVEL - l)
+            s = 2 ** (MAX_DEPTH - l)
             on = (v[:, 0] % s == 0) & (v[:, 1] % s == 0)
             i, j = v[:, 0] // s, v[:, 1] // s
             tiled = bool(tiles) and l == D
@@ -450,7 +450,7 @@ class NestedElastic(LatticeElastic):
                 level[inside] = l
         out = []
         for l in range(len(X)):
-            s = 2 ** (MAX_LEVEL - l)
+            s = 2 ** (MAX_DEPTH - l)
             if tiles and l == D:
                 per = []
                 for k, t in enumerate(tiles):

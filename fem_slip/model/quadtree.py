@@ -31,7 +31,7 @@ import scipy.sparse as sp
 
 from .grid import FilmGrid, bilinear_transfer
 
-MAX_LEVEL = 12          # finest level the integer coordinates can hold
+MAX_DEPTH = 12          # deepest leaf (refinements of a root cell) the integer coordinates can hold
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,16 +91,16 @@ class QuadGrid:
         """Split the marked leaves into four, then split more until the tree is
         2:1 balanced (leaves sharing an edge or a corner differ by at most one
         level). Returns a new QuadGrid."""
-        mark = np.asarray(mark, bool) & (self.levels < MAX_LEVEL)
+        mark = np.asarray(mark, bool) & (self.levels < MAX_DEPTH)
         lev, i, j = _balance(*_split(self.levels, self.ii, self.jj, mark))
         return QuadGrid(self.L, self.n0, lev, i, j, self.symmetric, self.name, self.lam_max)
 
-    # -- integer geometry (unit: h0 / 2^MAX_LEVEL) --------------------------------
+    # -- integer geometry (unit: h0 / 2^MAX_DEPTH) --------------------------------
     @cached_property
     def _corners(self):
         """(n_cells, 4) integer (x, y) keys of the cell corners in dolfinx's
         quadrilateral order (x0,y0), (x1,y0), (x0,y1), (x1,y1)."""
-        s = 2 ** (MAX_LEVEL - self.levels)
+        s = 2 ** (MAX_DEPTH - self.levels)
         x0, y0 = self.ii * s, self.jj * s
         xs = np.stack([x0, x0 + s, x0, x0 + s], axis=1)
         ys = np.stack([y0, y0, y0 + s, y0 + s], axis=1)
@@ -146,7 +146,7 @@ class QuadGrid:
         vals = np.concatenate([np.ones(nodes.size), np.full(2 * hv.size, 0.5)])
         S = sp.csr_matrix((vals, (rows, cols)), shape=(nv, nv))
         M = S
-        for _ in range(MAX_LEVEL + 1):
+        for _ in range(MAX_DEPTH + 1):
             nz = M.tocoo()
             if not hanging[nz.col].any():
                 break
@@ -172,7 +172,7 @@ class QuadGrid:
     @cached_property
     def vertex_xy(self) -> np.ndarray:
         """(nv, 2) vertex coordinates (units r0)."""
-        u = self.h0 / 2**MAX_LEVEL
+        u = self.h0 / 2**MAX_DEPTH
         v = self._vertices[0]
         return np.stack([-self.L + u * v[:, 0], self.y0 + u * v[:, 1]], axis=1)
 
@@ -250,12 +250,12 @@ class QuadGrid:
     def locate(self, x, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(leaf index, local s, local t ∈ [0, 1]) of points (x, y) in the domain."""
         x = np.asarray(x, float); y = np.asarray(y, float)
-        u = self.h0 / 2**MAX_LEVEL
-        kx = np.clip(np.floor((x + self.L) / u).astype(np.int64), 0, 2 * self.n0 * 2**MAX_LEVEL - 1)
-        ky = np.clip(np.floor((y - self.y0) / u).astype(np.int64), 0, (self.root.ny - 1) * 2**MAX_LEVEL - 1)
+        u = self.h0 / 2**MAX_DEPTH
+        kx = np.clip(np.floor((x + self.L) / u).astype(np.int64), 0, 2 * self.n0 * 2**MAX_DEPTH - 1)
+        ky = np.clip(np.floor((y - self.y0) / u).astype(np.int64), 0, (self.root.ny - 1) * 2**MAX_DEPTH - 1)
         leaf = -np.ones(x.shape, int)
         for lev in np.unique(self.levels):
-            s = 2 ** (MAX_LEVEL - int(lev))
+            s = 2 ** (MAX_DEPTH - int(lev))
             sel = self.levels == lev
             keys = _key(self.ii[sel], self.jj[sel])
             order = np.argsort(keys)
@@ -291,7 +291,7 @@ class QuadGrid:
     def vertex_lattice_index(self) -> np.ndarray:
         """Flat index (i * ny_f + j) of every vertex on the finest lattice
         (exact: integer coordinates)."""
-        step = 2 ** (MAX_LEVEL - self.depth)
+        step = 2 ** (MAX_DEPTH - self.depth)
         v = self._vertices[0]
         return (v[:, 0] // step) * self.lattice.ny + v[:, 1] // step
 
