@@ -74,7 +74,10 @@ def test_auto_grid_in_the_library_and_in_sweeps():
     assert weak.n > default.n and weak.L == default.L
     spec = SweepSpec(kappa=0.0, Cr=0.0, lam_max=0.1, lam_min=1e-3, n=3, preset="auto")
     assert spec.grid() == weak, "a sweep's auto grid resolves its weakest flow"
-    assert [L.grid.n for L in hierarchy(default)] == [16, 32]
+    levels = hierarchy(default)
+    assert [L.grid.n for L in levels] == [16, 32]
+    rows = [r.split() for r in repr(levels).splitlines()]       # the table: level, nodes, unknowns, time, estimate
+    assert rows[0][:3] == ["level", "nodes", "unknowns"] and rows[2] == ["1", str(default.size), "–", "–", "–"]
 
 
 def test_grid_range_is_checked_before_any_work():

@@ -179,6 +179,16 @@ def test_two_level_and_dense_preconditioners_give_the_same_state(state, monkeypa
     assert abs(a.H_min - b.H_min) < 1e-8 and np.abs(a.P - b.P).max() < 1e-6 * np.abs(b.P).max()
 
 
+def test_one_policy_chooses_the_preconditioner_on_uniform_and_quadtree_grids():
+    from fem_slip.model.quadtree import QuadGrid
+    from fem_slip.solvers.precond import policy
+    coarse, default = FilmGrid.preset("coarse"), FilmGrid.preset("default")
+    assert not policy.uses_two_level(coarse) and policy.uses_two_level(coarse, repulsive=True)
+    assert policy.uses_two_level(default) and not policy.uses_two_level(default, bordered=True)
+    assert policy.uses_two_level(FilmGrid.preset("xfine"), bordered=True)
+    assert policy.uses_two_level(QuadGrid.uniform(3.0, 32, True), bordered=True)
+
+
 @pytest.mark.parametrize("state", [State(lam=0.1, Cr=1.0), State(lam=0.1), State(lam=0.01)],
                          ids=["Cr=1", "Cr=0", "Cr=0-lam=0.01"])
 def test_two_level_cycle_is_a_good_preconditioner(state):
