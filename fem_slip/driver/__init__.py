@@ -1,9 +1,7 @@
-"""The driver: ``solve(state, grid, solver, pore)``, one steady state from
-options to a ``Result`` (the numerics are in ``model``, ``solvers``). Here: the
-checks of a request (grid, accuracy), ``solve`` and the Result; in ``cache``
-the problems and pore-flow maps (a map is built once per grid and options, for
-κ̄ > 0 only), in ``sequence`` grid sequencing, in ``transition`` the end of a
-stopped λ path."""
+"""The driver: ``solve(state, grid, solver, pore)``, one steady state from options to a
+``Result`` (the numerics are in ``model``, ``solvers``). Here: the checks of a request, ``solve``
+and the Result; in ``cache`` the problems and pore-flow maps (a map built once per grid and
+options, for κ̄ > 0 only), in ``sequence`` grid sequencing, in ``transition`` a stopped λ path's end."""
 from __future__ import annotations
 
 import time
@@ -18,8 +16,8 @@ from ..model.grid import FilmGrid, load_presets
 from ..options import PoreFlowOptions, SolverOptions
 from ..params import ParameterError, State
 from ..solvers.adaptive import solve_adaptive
-from ..solvers.picard import picard
 from ..solvers.levels import Level, Levels
+from ..solvers.picard import picard
 from ..solvers.report import residual_norm
 from .cache import CACHE, Cache, cap_spec, clear_cache
 from .sequence import _sequence, branch_setup, coarser_grid, hierarchy, set_up
@@ -28,10 +26,9 @@ from .transition import _locate_transition
 __all__ = ["solve", "Cache", "CACHE", "clear_cache", "cap_spec", "resolve_grid", "check_permeable_grid",
            "check_map_fits", "check_accuracy", "check_accurate_request", "coarser_grid", "hierarchy", "branch_setup"]
 
-# Film nodes above which a permeable state is refused: the pore-flow map is a dense
-# (nodes × nodes) matrix — `fine` 4753 nodes 0.18 GB, `weak` 8385 0.56 GB, `xfine`
-# 18 721 2.8 GB, each of its columns a 3D solve (FEM) — the README's "xfine and
-# weak rule out permeable particles".
+# Film nodes above which a permeable state is refused: its pore-flow map is a dense (nodes × nodes)
+# matrix — `fine` 4753 nodes 0.18 GB, `weak` 8385 0.56 GB, `xfine` 18 721 2.8 GB, each of its
+# columns a 3D solve (FEM) — the README's "xfine and weak rule out permeable particles".
 PERMEABLE_MAX_NODES = 5000
 
 
@@ -80,36 +77,30 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
     Parameters
     ----------
     state : State
-        The particle and its flow (λ, C_r, L_r, κ̄, R/h0).
+        λ, C_r, L_r, κ̄ and R/h0 of the particle and its flow.
     grid : str or FilmGrid, optional
-        A preset name (``meshes/film_presets.toml``: coarse, default, fine,
-        xfine, weak), "auto" (`default`, refined when a neutral-wall weak flow
-        needs it) or a ``FilmGrid``; None: `default`.
+        A preset (coarse, default, fine, xfine, weak), "auto" or a FilmGrid
+        (``resolve_grid``); None: `default`.
     solver : SolverOptions, optional
-        Newton by default (grid sequencing, continuation when the direct
-        solve fails); Picard as the published baseline.
+        Newton with grid sequencing and continuation (default), or Picard.
     pore : PoreFlowOptions, optional
-        Options of the pore-flow map (κ̄ > 0 only: an impermeable state does
-        no 3D work).
+        The pore-flow map (κ̄ > 0 only: an impermeable state does no 3D work).
     start : Result, optional
-        A converged state on the same grid to continue from (anything with
-        .state, .P, .H, .converged; sweeps use it).
+        A converged state on the same grid to continue from (.state, .P, .H).
     cache : Cache, optional
         Where problems and maps are kept (default: ``CACHE``).
     accuracy : float, optional
-        Instead of a grid: refine locally (quadtree over `default`,
-        ``solvers.adaptive``) until the estimated relative error of H_min,
-        F_D, F_L and Q is ≤ accuracy (0 < accuracy < 1). κ̄ > 0: pore flow by
-        the half-space DtN map (``model.porous.halfspace_map``; `pore` unused).
+        Instead of a grid: refine quadtrees over `default` (``solvers.adaptive``)
+        until the estimated relative errors of H_min, F_D, F_L, Q are ≤ it
+        (0 < accuracy < 1); κ̄ > 0: the half-space pore-flow map, `pore` unused.
 
     Returns
     -------
     Result
-        Fields, observables and the solver report; with `accuracy` also
-        ``error_estimate``, ``accuracy`` and ``mesh``. A non-converged result
-        has ``converged == False`` and must not be used as a solution (the CLI
-        writes nothing then); its ``last_converged`` is the last converged
-        state of a continuation path, or of the refinement levels (else None).
+        Fields, observables, solver report; with `accuracy` also
+        ``error_estimate``, ``accuracy``, ``mesh``. Not converged: no solution
+        (the CLI writes nothing); ``last_converged`` is then the last
+        converged state of the path or the levels, else None.
     """
     if not isinstance(state, State):
         raise TypeError("state must be a fem_slip.State")

@@ -85,7 +85,7 @@ def _multilevel(grid, pore, needs_map, cache) -> TwoLevel:
     cpb = cache.problem(cg)
     if needs_map:
         cpb.set_darcy(cache.pore_map(cg, pore))
-    inner = _multilevel(cg, pore, needs_map, cache) if not policy.dense_fits(cg) and coarser_grid(cg) is not None else None
+    inner = _multilevel(cg, pore, needs_map, cache) if cg.size > policy.DENSE_MAX and coarser_grid(cg) is not None else None
     return policy.two_level(grid, cpb, inner)
 
 

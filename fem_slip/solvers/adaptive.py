@@ -14,27 +14,14 @@ The loop (docs/refinement.md):
    OUTER_BAND along ∂Ω₂ — transfers the solution to the new grid (exact Q1
    interpolation) and solves by Newton from it. The observables
    O_k = (H_min, F_D, F_L, Q) of successive levels give the error estimate
-   (``estimate``): the larger of
+   e_k (``estimate``: geometric remainder and node-count Richardson). At
+   least MIN_LEVELS levels (with two nearly equal meshes, C_r = 2, λ = 0.1,
+   the estimate was 139× too small); it stops when every e_k ≤ accuracy ·
+   |O_k|. benchmarks/bench_accuracy.py checks the estimate (a run at 4×
+   tighter accuracy lands within it).
 
-       e_k = max(|O_k − O_{k−1}|, r |O_{k−1} − O_{k−2}|) · r / (1 − r),
-
-   the remaining error of a geometric sequence with ratio r (from the last
-   difference and from the one before, projected one level on), r the
-   observed ratio of the last two differences clipped to [R_MIN, R_MAX]
-   (R_ASSUMED with only two levels), and the Richardson estimate of an error
-   ∝ 1/N, |O_k − O_{k−1}| / (N_k/N_{k−1} − 1). R_MIN = 1/2: trusting a ratio
-   of 1/4 made the estimate of F_D at λ = 0.1 14 % too small
-   (bench_accuracy); the node-count term: a level of only 1.35× the nodes
-   made F_D at λ = 1e-3 look converged to 0.37 % against 0.39 % found.
-   At least MIN_LEVELS levels: with two nearly equal meshes (C_r = 2,
-   λ = 0.1) the estimate was 139× too small. It stops when every
-   e_k ≤ accuracy · |O_k|; honesty of the estimate is checked by
-   benchmarks/bench_accuracy.py (a run at 4× tighter accuracy lands within
-   it).
-
-Each grid gets a fresh ``CoupledProblem``; Newton is preconditioned as
-``precond.policy`` chooses for a quadtree: the two-level cycle on the root
-grid, O(N) memory. The levels are a ``levels.Levels``.
+Each grid gets a fresh ``CoupledProblem``, its Newton the preconditioner ``precond.policy``
+chooses for a quadtree (the two-level cycle on the root grid, O(N) memory); ``levels.Levels``.
 """
 from __future__ import annotations
 
@@ -98,11 +85,14 @@ class AdaptiveRun:
 
 def estimate(values: list[float], nodes: list[int] | None = None, order: float = 1.0) -> float:
     """Absolute error estimate of the last of a sequence of level values:
-    the remaining error of a geometric sequence from the last difference,
-    and from the one before projected one level on — the larger, because a
-    nodal minimum on non-nested meshes does not converge monotonically
-    (H_min at C_r = 2, λ = 0.1: differences +4.4e-4 then −4.8e-5, while the
-    4× tighter run lay 2.5e-4 further on).
+    the remaining error max(|O_k − O_{k−1}|, r |O_{k−1} − O_{k−2}|) r/(1 − r)
+    of a geometric sequence from the last difference, and from the one before
+    projected one level on — the larger, because a nodal minimum on
+    non-nested meshes does not converge monotonically (H_min at C_r = 2,
+    λ = 0.1: differences +4.4e-4 then −4.8e-5, while the 4× tighter run lay
+    2.5e-4 further on). r: the observed ratio of the differences clipped to
+    [R_MIN, R_MAX] (R_ASSUMED from two values); R_MIN = 1/2, as trusting 1/4
+    made the estimate of F_D at λ = 0.1 14 % too small.
 
     With the levels' node counts N_k, also the Richardson estimate of an
     error ∝ N^−order: |O_k − O_{k−1}| / ((N_k/N_{k−1})^order − 1), and the
@@ -111,7 +101,7 @@ def estimate(values: list[float], nodes: list[int] | None = None, order: float =
     term alone trusted a level of only 1.35× the nodes, F_D at λ = 1e-3
     estimated 0.37 % against 0.39 % found by the 4× tighter run. order = 1/2
     for H_min (``ORDER``): the nodal minimum in the outlet constriction
-    converges at first order in h (uniform grids, issue 11), and with
+    converges at first order in h (uniform grids), and with
     order 1 the estimate at λ = 1e-4 was 1.11× too small."""
     if len(values) < 2:
         return np.inf
@@ -273,8 +263,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 break
             pb, pc, z, r = pn, pcn, zn, rn
         obs, V = _observables(pb, z, state)
-        lev = Level(pb.grid, tau=tau, observables=obs, newton_iterations=r.iterations, time_s=time.monotonic() - t0,
-                    unknowns=pb.n_unknowns())
+        lev = Level(pb.grid, tau=tau, observables=obs, time_s=time.monotonic() - t0, unknowns=pb.n_unknowns())
         if state.permeable:
             lev.V = V
             if run.levels:

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 
 @dataclass(eq=False)
 class Level:
@@ -21,8 +19,7 @@ class Level:
     estimate: float | None = None    # estimated relative error after it (largest over the observables)
     tau: float | None = None         # refinement threshold that made the grid (adaptive)
     observables: dict = field(default_factory=dict)   # H_min, F_D, F_L, Q at the solved state
-    newton_iterations: int = 0
-    V: np.ndarray | None = None      # [V_c] nodal pore inflow (κ̄ > 0)
+    V: object = None                 # [V_c] nodal pore inflow, an ndarray (κ̄ > 0)
     V_change: float | None = None    # relative L2 change of V from the previous level
 
     @property

@@ -12,24 +12,17 @@ DENSE_MAX = 3000        # grid nodes above which Newton never uses the dense red
 TWO_LEVEL_MIN = 1500    # grid nodes from which C_r = 0 uses the two-level preconditioner
 
 
-def dense_fits(grid) -> bool:
-    """The dense reduced LU is affordable on `grid` (≤ DENSE_MAX nodes)."""
-    return grid.size <= DENSE_MAX
-
-
 def uses_two_level(grid, repulsive: bool = False, bordered: bool = False) -> bool:
-    """Multilevel cycle rather than dense reduced LU, on a grid that has a
-    coarse level. A quadtree: always (its coarse level is the root grid;
-    O(N) memory). The bordered solves of pseudo-arclength (`bordered`): only
-    where the dense LU, in double precision, does not fit (the two-level cycle
-    failed them at 1e-9 with repulsion, measured). Newton: with repulsion
-    always (its m × m reduction costs m³ per refresh, the cycle a coarse LU
-    and sparse solves — 1.5–4× faster from `coarse` up), at C_r = 0 from
-    TWO_LEVEL_MIN nodes (`default`: 2–3× faster than the dense Schur LU; on
-    `coarse` the dense LU is 15–50 % faster)."""
+    """Multilevel cycle rather than dense reduced LU, on a grid that has a coarse level. A
+    quadtree: always (its coarse level is the root grid; O(N) memory). The bordered solves of
+    pseudo-arclength (`bordered`): only where the dense LU in double precision does not fit
+    (the two-level cycle failed them at 1e-9 with repulsion, measured). Newton: with repulsion
+    always (its m × m reduction costs m³ per refresh, the cycle a coarse LU and sparse solves:
+    1.5–4× faster from `coarse` up), at C_r = 0 from TWO_LEVEL_MIN nodes (`default`: 2–3×
+    faster than the dense Schur LU; on `coarse` the dense LU is 15–50 % faster)."""
     if isinstance(grid, QuadGrid):
         return True
-    return not dense_fits(grid) if bordered else repulsive or grid.size >= TWO_LEVEL_MIN
+    return grid.size > DENSE_MAX if bordered else repulsive or grid.size >= TWO_LEVEL_MIN
 
 
 def dense(bordered: bool = False) -> ReducedLU:
@@ -45,4 +38,4 @@ def two_level(grid, coarse_problem, inner=None, full_smoother: bool = False) -> 
     if isinstance(grid, QuadGrid):
         return TwoLevel(coarse_problem, transfer=quadtree_transfer(coarse_problem.grid, grid), cycle="near",
                         full_smoother=full_smoother)
-    return TwoLevel(coarse_problem, inner, fallback=dense() if dense_fits(grid) else None)
+    return TwoLevel(coarse_problem, inner, fallback=dense() if grid.size <= DENSE_MAX else None)
