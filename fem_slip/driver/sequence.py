@@ -15,7 +15,7 @@ from ..options import PoreFlowOptions, SolverOptions
 from ..params import State
 from ..solvers.continuation import Start, solve_state
 from ..solvers.levels import Level, Levels
-from ..solvers.precond import TwoLevel, policy
+from ..solvers.precond import ReducedLU, TwoLevel, policy
 from .cache import CACHE, Cache
 
 SEQUENCE_MIN_N = 10     # coarsest level of grid sequencing (h = L/10 = 0.3 on L = 3)
@@ -70,23 +70,23 @@ def branch_setup(grid: FilmGrid, state: State, pore: PoreFlowOptions | None = No
     return level.problem, _branch_precond(level)
 
 
-def _branch_precond(level) -> "ReducedLU | TwoLevel":
+def _branch_precond(level) -> ReducedLU | TwoLevel:
     """The preconditioner of the bordered solves of pseudo-arclength: the level's
     multilevel cycle where ``policy`` says so, else the dense LU (double)."""
     if level.precond is None or not policy.uses_two_level(level.grid, bordered=True):
-        return policy.dense(bordered=True)
+        return ReducedLU(dtype=np.float64)
     return level.precond()
 
 
 def _multilevel(grid, pore, needs_map, cache) -> TwoLevel:
-    """The policy's cycle on the coarser grid, nested (a V-cycle) while that
-    grid is too large for a dense LU."""
+    """TwoLevel on the coarser grid, nested (a V-cycle) while that grid is too
+    large for a dense LU; the dense LU as fallback on grids small enough."""
     cg = coarser_grid(grid)
     cpb = cache.problem(cg)
     if needs_map:
         cpb.set_darcy(cache.pore_map(cg, pore))
     inner = _multilevel(cg, pore, needs_map, cache) if cg.size > policy.DENSE_MAX and coarser_grid(cg) is not None else None
-    return policy.two_level(grid, cpb, inner)
+    return TwoLevel(cpb, inner, fallback=ReducedLU() if grid.size <= policy.DENSE_MAX else None)
 
 
 def _prolonged(problem, res_problem, z_coarse):

@@ -39,7 +39,8 @@ from .. import limits, progress
 from ..params import State
 from .levels import Level, Levels
 from .newton import newton
-from .precond import policy
+from .precond import ReducedLU, TwoLevel, policy
+from .precond.multilevel import quadtree_transfer
 from .report import SolverReport, residual_norm
 
 LOG = logging.getLogger(__name__)
@@ -139,8 +140,10 @@ class LevelSolver:
         pb = CoupledProblem(grid)
         if self.permeable:
             pb.set_darcy(DarcyHalfSpace(grid, film=pb.film, elastic=pb.elastic))
-        return pb, (policy.two_level(grid, self.coarse, full_smoother=self.full_smoother)
-                    if policy.uses_two_level(grid, self.repulsive) else policy.dense())
+        if not policy.uses_two_level(grid, self.repulsive):
+            return pb, ReducedLU()
+        return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
+                            full_smoother=self.full_smoother)
 
     def newton(self, pb, pc, z0, report, tol=None):
         """Newton to `tol` (default: the solver's)."""

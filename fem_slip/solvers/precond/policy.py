@@ -2,11 +2,7 @@
 quadtrees of ``solvers.adaptive`` alike (measured: docs/solver.md, performance.md)."""
 from __future__ import annotations
 
-import numpy as np
-
 from ...model.quadtree import QuadGrid
-from .dense import ReducedLU
-from .multilevel import TwoLevel, quadtree_transfer
 
 DENSE_MAX = 3000        # grid nodes above which Newton never uses the dense reduced LU
 TWO_LEVEL_MIN = 1500    # grid nodes from which C_r = 0 uses the two-level preconditioner
@@ -23,19 +19,3 @@ def uses_two_level(grid, repulsive: bool = False, bordered: bool = False) -> boo
     if isinstance(grid, QuadGrid):
         return True
     return grid.size > DENSE_MAX if bordered else repulsive or grid.size >= TWO_LEVEL_MIN
-
-
-def dense(bordered: bool = False) -> ReducedLU:
-    """The dense reduced LU (double precision for the bordered solves)."""
-    return ReducedLU(dtype=np.float64) if bordered else ReducedLU()
-
-
-def two_level(grid, coarse_problem, inner=None, full_smoother: bool = False) -> TwoLevel:
-    """The multilevel cycle of `grid` on `coarse_problem`: over a quadtree, the
-    near-field cycle (`full_smoother`: with repulsion too); over a nested
-    uniform grid, the exact cycle with `inner` (a TwoLevel, or None: the dense
-    LU) as coarse solver and the dense LU as fallback where it fits."""
-    if isinstance(grid, QuadGrid):
-        return TwoLevel(coarse_problem, transfer=quadtree_transfer(coarse_problem.grid, grid), cycle="near",
-                        full_smoother=full_smoother)
-    return TwoLevel(coarse_problem, inner, fallback=dense() if grid.size <= DENSE_MAX else None)
