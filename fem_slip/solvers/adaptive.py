@@ -229,7 +229,6 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         r = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(z)))
     # -- refinement levels at the state ------------------------------------------
     t0 = time.monotonic()
-    hist = {k: [] for k in OBSERVABLES}
     tau = TAU0
     stopped = None            # memory_limit: the last converged level is the (non-converged) answer
     for k in range(MAX_LEVELS):
@@ -274,9 +273,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         run.levels.append(lev)
         LOG.debug("level %d (τ = %g): %d nodes, h_min %.3g, H_min %.6e", k, tau, pb.grid.size, pb.grid.h,
                   obs["H_min"])
-        for key in OBSERVABLES:
-            hist[key].append(obs[key])
-        nodes = [L.grid.size for L in run.levels]
+        hist = {key: [L.observables[key] for L in run.levels] for key in OBSERVABLES}
+        nodes = [L.nodes for L in run.levels]
         run.error_estimate = {key: estimate(hist[key], nodes, ORDER.get(key, 1.0)) / max(abs(hist[key][-1]), 1e-300)
                               if hist[key][-1] != 0 else 0.0 for key in OBSERVABLES}
         lev.estimate = max(run.error_estimate.values())
