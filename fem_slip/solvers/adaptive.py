@@ -14,27 +14,14 @@ The loop (docs/refinement.md):
    OUTER_BAND along ∂Ω₂ — transfers the solution to the new grid (exact Q1
    interpolation) and solves by Newton from it. The observables
    O_k = (H_min, F_D, F_L, Q) of successive levels give the error estimate
-   (``estimate``): the larger of
+   e_k (``estimate``: geometric remainder and node-count Richardson). At
+   least MIN_LEVELS levels (with two nearly equal meshes, C_r = 2, λ = 0.1,
+   the estimate was 139× too small); it stops when every e_k ≤ accuracy ·
+   |O_k|. benchmarks/bench_accuracy.py checks the estimate (a run at 4×
+   tighter accuracy lands within it).
 
-       e_k = max(|O_k − O_{k−1}|, r |O_{k−1} − O_{k−2}|) · r / (1 − r),
-
-   the remaining error of a geometric sequence with ratio r (from the last
-   difference and from the one before, projected one level on), r the
-   observed ratio of the last two differences clipped to [R_MIN, R_MAX]
-   (R_ASSUMED with only two levels), and the Richardson estimate of an error
-   ∝ 1/N, |O_k − O_{k−1}| / (N_k/N_{k−1} − 1). R_MIN = 1/2: trusting a ratio
-   of 1/4 made the estimate of F_D at λ = 0.1 14 % too small
-   (bench_accuracy); the node-count term: a level of only 1.35× the nodes
-   made F_D at λ = 1e-3 look converged to 0.37 % against 0.39 % found.
-   At least MIN_LEVELS levels: with two nearly equal meshes (C_r = 2,
-   λ = 0.1) the estimate was 139× too small. It stops when every
-   e_k ≤ accuracy · |O_k|; honesty of the estimate is checked by
-   benchmarks/bench_accuracy.py (a run at 4× tighter accuracy lands within
-   it).
-
-Each grid gets a fresh ``CoupledProblem``; Newton is preconditioned by the
-two-level cycle on the root grid (``precond.TwoLevel`` with
-``quadtree_transfer``), O(N) memory.
+Each grid gets a fresh ``CoupledProblem``, its Newton the preconditioner ``precond.policy``
+chooses for a quadtree (the two-level cycle on the root grid, O(N) memory); ``levels.Levels``.
 """
 from __future__ import annotations
 
@@ -52,8 +39,9 @@ from ..model.quadtree import QuadGrid, refinement_indicator
 from .. import limits, progress
 from ..params import State
 from .continuation import MIN_STEP
+from .levels import Level, Levels
 from .newton import newton
-from .precond import TwoLevel
+from .precond import ReducedLU, TwoLevel, policy
 from .precond.multilevel import quadtree_transfer
 from .report import SolverReport, residual_norm
 
@@ -85,41 +73,27 @@ ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count esti
 
 
 @dataclass
-class Level:
-    """One refinement level at the target state."""
-    tau: float
-    grid: QuadGrid
-    observables: dict
-    newton_iterations: int
-    time_s: float
-    V: np.ndarray | None = None          # nodal pore inflow (κ̄ > 0)
-    V_change: float | None = None        # relative L2 change of V from the previous level
-
-
-
-@dataclass
 class AdaptiveRun:
     problem: CoupledProblem | None = None
     z: np.ndarray | None = None
     report: SolverReport = field(default_factory=SolverReport)
-    levels: list = field(default_factory=list)
+    levels: Levels = field(default_factory=Levels)
     error_estimate: dict = field(default_factory=dict)
     accuracy_reached: bool = False
     path_steps: int = 0
     stopped: str | None = None     # memory_limit: problem/z hold the last converged level
 
-    @property
-    def grid(self):
-        return None if self.problem is None else self.problem.grid
-
 
 def estimate(values: list[float], nodes: list[int] | None = None, order: float = 1.0) -> float:
     """Absolute error estimate of the last of a sequence of level values:
-    the remaining error of a geometric sequence from the last difference,
-    and from the one before projected one level on — the larger, because a
-    nodal minimum on non-nested meshes does not converge monotonically
-    (H_min at C_r = 2, λ = 0.1: differences +4.4e-4 then −4.8e-5, while the
-    4× tighter run lay 2.5e-4 further on).
+    the remaining error max(|O_k − O_{k−1}|, r |O_{k−1} − O_{k−2}|) r/(1 − r)
+    of a geometric sequence from the last difference, and from the one before
+    projected one level on — the larger, because a nodal minimum on
+    non-nested meshes does not converge monotonically (H_min at C_r = 2,
+    λ = 0.1: differences +4.4e-4 then −4.8e-5, while the 4× tighter run lay
+    2.5e-4 further on). r: the observed ratio of the differences clipped to
+    [R_MIN, R_MAX] (R_ASSUMED from two values); R_MIN = 1/2, as trusting 1/4
+    made the estimate of F_D at λ = 0.1 14 % too small.
 
     With the levels' node counts N_k, also the Richardson estimate of an
     error ∝ N^−order: |O_k − O_{k−1}| / ((N_k/N_{k−1})^order − 1), and the
@@ -128,7 +102,7 @@ def estimate(values: list[float], nodes: list[int] | None = None, order: float =
     term alone trusted a level of only 1.35× the nodes, F_D at λ = 1e-3
     estimated 0.37 % against 0.39 % found by the 4× tighter run. order = 1/2
     for H_min (``ORDER``): the nodal minimum in the outlet constriction
-    converges at first order in h (uniform grids, issue 11), and with
+    converges at first order in h (uniform grids), and with
     order 1 the estimate at λ = 1e-4 was 1.11× too small."""
     if len(values) < 2:
         return np.inf
@@ -166,6 +140,8 @@ class LevelSolver:
         pb = CoupledProblem(grid)
         if self.permeable:
             pb.set_darcy(DarcyHalfSpace(grid, film=pb.film, elastic=pb.elastic))
+        if not policy.uses_two_level(grid, self.repulsive):
+            return pb, ReducedLU()
         return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
                             full_smoother=self.full_smoother)
 
@@ -175,6 +151,24 @@ class LevelSolver:
                         deadline=self.deadline)
         report.merge(rep)
         return z, rep
+
+    def solve_refined(self, refined, state, report):
+        """(problem, preconditioner, z, Newton report) at `state` on the grid
+        of `refined` (``refined_grid``), Newton from its transferred P, H."""
+        gn, P, H = refined
+        pn, pcn = self.problem(gn)
+        pn.set_state(state)
+        return (pn, pcn, *self.newton(pn, pcn, pn.pack(P, H), report))
+
+
+def same_load(pb, z, state_from, state_to):
+    """Solution z of `pb` at state_from as a start at state_to (pb is left there):
+    the pressure rescaled by λ_from/λ_to keeps the elastic load λP, so the gap."""
+    pb.set_state(state_from)
+    P, H = pb.fields(z)                  # copies
+    P[pb.grid.free] *= state_from.lam / state_to.lam
+    pb.set_state(state_to)
+    return pb.pack(P, H)
 
 
 def _observables(pb, z, state):
@@ -235,7 +229,6 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         r = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(z)))
     # -- refinement levels at the state ------------------------------------------
     t0 = time.monotonic()
-    hist = {k: [] for k in OBSERVABLES}
     tau = TAU0
     stopped = None            # memory_limit: the last converged level is the (non-converged) answer
     for k in range(MAX_LEVELS):
@@ -252,7 +245,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             if nxt is None:
                 rep.message = "refinement stopped: the indicator marks no leaf"
                 break
-            gn, P, H = nxt
+            gn = nxt[0]
             if gn.size > max_nodes:
                 rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
                 break
@@ -261,9 +254,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             progress.report(f"accuracy level {k}: {gn.size} nodes", done=k, eta_s=last.time_s * gn.size
                             / max(last.grid.size, 1), nodes=gn.size, error_estimate=dict(run.error_estimate))
             try:
-                pn, pcn = sv.problem(gn)
-                pn.set_state(state)
-                zn, rn = sv.newton(pn, pcn, pn.pack(P, H), rep)
+                pn, pcn, zn, rn = sv.solve_refined(nxt, state, rep)
             except MemoryError as e:    # projected over the limit, or an allocation failed: the last level stays
                 stopped = "memory_limit"
                 rep.message = (f"level {k} ({gn.size} nodes) not built: {e}" if isinstance(e, limits.MemoryLimit)
@@ -274,7 +265,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 break
             pb, pc, z, r = pn, pcn, zn, rn
         obs, V = _observables(pb, z, state)
-        lev = Level(tau, pb.grid, obs, r.iterations, time.monotonic() - t0)
+        lev = Level(pb.grid, tau=tau, observables=obs, time_s=time.monotonic() - t0, unknowns=pb.n_unknowns())
         if state.permeable:
             lev.V = V
             if run.levels:
@@ -282,11 +273,11 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         run.levels.append(lev)
         LOG.debug("level %d (τ = %g): %d nodes, h_min %.3g, H_min %.6e", k, tau, pb.grid.size, pb.grid.h,
                   obs["H_min"])
-        for key in OBSERVABLES:
-            hist[key].append(obs[key])
-        nodes = [L.grid.size for L in run.levels]
+        hist = {key: [L.observables[key] for L in run.levels] for key in OBSERVABLES}
+        nodes = [L.nodes for L in run.levels]
         run.error_estimate = {key: estimate(hist[key], nodes, ORDER.get(key, 1.0)) / max(abs(hist[key][-1]), 1e-300)
                               if hist[key][-1] != 0 else 0.0 for key in OBSERVABLES}
+        lev.estimate = max(run.error_estimate.values())
         if k >= MIN_LEVELS - 1 and all(e <= accuracy for e in run.error_estimate.values()):
             run.accuracy_reached = True
             break
@@ -335,10 +326,7 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
             nxt = refined_grid(pb, z, TAU_PATH, pb.state)
             if nxt is None:
                 break
-            gn, P, H = nxt
-            pn, pcn = sv.problem(gn)
-            pn.set_state(pb.state)
-            zn, r = sv.newton(pn, pcn, pn.pack(P, H), rep)
+            pn, pcn, zn, r = sv.solve_refined(nxt, pb.state, rep)
             if not r.converged:
                 break
             pb, pc, z = pn, pcn, zn
@@ -348,12 +336,7 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
         last = step >= abs(target - np.log(cur))
         # the last step lands on the target state itself, not on exp(log λ)
         nxt_lam = state.lam if last else float(np.exp(np.log(cur) + sgn * step))
-        P, H = pb.fields(z)
-        P2 = P.copy()
-        P2[pb.grid.free] *= cur / nxt_lam            # keep the elastic load λP
-        s_next = state.with_(lam=nxt_lam)
-        pb.set_state(s_next)
-        zt, r = sv.newton(pb, pc, pb.pack(P2, H), rep)
+        zt, r = sv.newton(pb, pc, same_load(pb, z, pb.state, state.with_(lam=nxt_lam)), rep)
         rep.continuation_steps += 1
         progress.report(f"accuracy path λ = {nxt_lam:.4g} on {pb.grid.size} nodes ({state.lam:.4g} wanted)")
         LOG.debug("path λ %.4g → %.4g on %d nodes: %s in %d iterations", cur, nxt_lam, pb.grid.size,

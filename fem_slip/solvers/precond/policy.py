@@ -1,0 +1,21 @@
+"""Which preconditioner a solve uses, on the driver's uniform grids and the
+quadtrees of ``solvers.adaptive`` alike (measured: docs/solver.md, performance.md)."""
+from __future__ import annotations
+
+from ...model.quadtree import QuadGrid
+
+DENSE_MAX = 3000        # grid nodes above which Newton never uses the dense reduced LU
+TWO_LEVEL_MIN = 1500    # grid nodes from which C_r = 0 uses the two-level preconditioner
+
+
+def uses_two_level(grid, repulsive: bool = False, bordered: bool = False) -> bool:
+    """Multilevel cycle rather than dense reduced LU, on a grid that has a coarse level. A
+    quadtree: always (its coarse level is the root grid; O(N) memory). The bordered solves of
+    pseudo-arclength (`bordered`): only where the dense LU in double precision does not fit
+    (the two-level cycle failed them at 1e-9 with repulsion, measured). Newton: with repulsion
+    always (its m × m reduction costs m³ per refresh, the cycle a coarse LU and sparse solves:
+    1.5–4× faster from `coarse` up), at C_r = 0 from TWO_LEVEL_MIN nodes (`default`: 2–3×
+    faster than the dense Schur LU; on `coarse` the dense LU is 15–50 % faster)."""
+    if isinstance(grid, QuadGrid):
+        return True
+    return grid.size > DENSE_MAX if bordered else repulsive or grid.size >= TWO_LEVEL_MIN
