@@ -7,7 +7,6 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-
 from .. import limits
 from ..io.result import Result
 from ..model import repulsion
