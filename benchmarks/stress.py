@@ -92,12 +92,14 @@ def refined_state(lam, kappa, Cr, accuracy, max_time, max_memory, work):
     if doc is not None:
         row["H_min"] = doc["H_min"]
         est = doc.get("error_estimate") or {}
-        row["error_estimate"] = max(est.values()) if est else math.nan
+        # null (or, before result.json was standard JSON, Infinity): no estimate — one level only
+        vals = [math.inf if v is None else v for v in est.values()]
+        row["error_estimate"] = max(vals) if vals else math.nan
     rc = proc.returncode
     if rc == 0:
         reached = doc["accuracy"]["reached"]
         row["status"] = "converged" if reached else "accuracy_not_reached"
-        if not np.isfinite(row["H_min"]) or not np.isfinite(row["error_estimate"]):
+        if not np.isfinite(row["H_min"]) or (reached and not np.isfinite(row["error_estimate"])):
             fail = "NaN in a converged result"
         elif reached and row["error_estimate"] > accuracy:
             fail = f"converged with an estimate {row['error_estimate']:.3g} above the request"

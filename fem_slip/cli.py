@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import logging
 import sys
 from pathlib import Path
@@ -320,9 +319,9 @@ def _add_si(args, doc, name, si_of):
     summary line) into DIR/`name` and the summary."""
     if args._case is None:
         return
-    from .storage import atomic_write
+    from .storage import atomic_write, json_text
     doc["si"], line = si_of(args._case, doc)
-    atomic_write(Path(args.out) / name, json.dumps(doc, indent=1))
+    atomic_write(Path(args.out) / name, json_text(doc))
     print(f"si       {line}")
 
 
@@ -656,7 +655,7 @@ def _compare(args) -> int:
 
     from . import driver
     from .io.reference import Reference
-    from .storage import atomic_write
+    from .storage import atomic_write, json_text
 
     state = _state(args)
     if not state.permeable:
@@ -711,7 +710,7 @@ def _compare(args) -> int:
                              {"file": str(Path(args.bem_file).resolve())}),
                "rows": [{"quantity": k, "fem": a, "reference": b, "relative_difference": d}
                         for k, a, b, d in rows]}
-        written.append(atomic_write(out / "comparison.json", json.dumps(doc, indent=2)))
+        written.append(atomic_write(out / "comparison.json", json_text(doc, indent=2)))
         print("wrote    " + ", ".join(str(w) for w in written))
     return EXIT_OK
 

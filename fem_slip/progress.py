@@ -8,11 +8,11 @@ the command line ``activate``\\ s a reporter (the library stays silent).
 """
 from __future__ import annotations
 
-import json
-import math
 import sys
 import time
 from pathlib import Path
+
+from .storage import json_text
 
 FILE = "progress.jsonl"
 _ACTIVE: "Progress | None" = None
@@ -50,7 +50,7 @@ class Progress:
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             with open(self.path, "a") as f:
-                f.write(json.dumps(_finite(rec), default=float) + "\n")
+                f.write(json_text(rec, indent=None) + "\n")
         if not self.quiet:
             count = f" [{done}/{total}]" if done is not None and total else ""
             eta = f", ETA {_hms(eta_s)}" if eta_s is not None else ""
@@ -72,15 +72,6 @@ class Progress:
             self.stream.write("\r\033[K")
             self.stream.flush()
         self._shown = False
-
-
-def _finite(v):
-    """JSON proper: a non-finite number (an estimate not yet available) as null."""
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
 
 
 def _hms(s: float) -> str:

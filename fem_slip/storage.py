@@ -11,6 +11,7 @@ the installed package.
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import shutil
@@ -24,6 +25,21 @@ log = logging.getLogger(__name__)
 
 
 _UMASK_LOCK = threading.Lock()
+
+
+def json_text(doc, indent=1) -> str:
+    """`doc` as standard JSON (what jq, JavaScript or a spreadsheet reads): a
+    non-finite number — an estimate not available — is written as null, not
+    as the NaN/Infinity Python's json would write; numpy scalars as numbers."""
+    def finite(v):
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [finite(x) for x in v]
+        if isinstance(v, (float, np.floating)):
+            return float(v) if np.isfinite(v) else None
+        return v
+    return json.dumps(finite(doc), indent=indent, allow_nan=False, default=lambda o: o.item())
 
 
 def _umask() -> int:

@@ -25,6 +25,18 @@ def _one_line_refusal(p, *words):
 
 
 # -- readable outputs -----------------------------------------------------------------------
+def test_json_outputs_are_standard_json():
+    """A missing estimate (inf/NaN) is null: Python's json would write Infinity/NaN, which
+    jq, JavaScript or a spreadsheet cannot read; numpy scalars are plain numbers."""
+    from fem_slip.storage import json_text
+    doc = {"error_estimate": {"H_min": float("inf"), "Q": np.float64(0.02)}, "levels": [(float("nan"), 1)],
+           "n": np.int64(3)}
+    text = json_text(doc)
+    assert "Infinity" not in text and "NaN" not in text, text
+    assert json.loads(text) == {"error_estimate": {"H_min": None, "Q": 0.02}, "levels": [[None, 1]], "n": 3}
+    assert '"n": 3\n' in text, text
+
+
 @pytest.mark.parametrize("mask", [0o022, 0o027, 0o077])
 def test_atomic_write_gives_the_umask_mode(tmp_path, mask):
     from fem_slip.storage import atomic_write

@@ -6,7 +6,6 @@ units G_p h0^{1/2}/R^{1/2} (λ P is the film load in the same units); V in V_c;
 F_D, F_L in 6 η R U; Q in V_c r0²."""
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -16,7 +15,7 @@ from ..model.grid import FilmGrid, lam_res
 from ..model.observables import Observables
 from ..params import State
 from ..solvers.report import SolverReport
-from ..storage import atomic_write
+from ..storage import atomic_write, json_text
 from .files import write_film_xdmf
 from .vtk import FILM_FIELDS as FIELDS, write_film_vtu, write_quadtree_vtu
 
@@ -163,7 +162,7 @@ class Result:
         }
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2)
+        return json_text(self.to_dict(), indent=2)
 
     def save(self, out_dir) -> list[Path]:
         """Write result.json and fields.npz (atomically) for a converged result."""

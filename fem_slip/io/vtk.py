@@ -7,14 +7,13 @@ Units of the point data (docs/formulation.md §1) are written beside each
 file as ``<name>.units.json``; the geometry is in r0 (Z = 0 for the film)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import meshio
 import numpy as np
 
-from ..storage import atomic_write
+from ..storage import atomic_write, json_text
 
 FILM_FIELDS = ("P", "H", "U_Z", "P_r", "V")
 UNITS = {"P": "P_c", "H": "h0", "U_Z": "h0", "P_r": "G_p (h0/R)^1/2", "V": "V_c", "p": "P_c",
@@ -44,7 +43,7 @@ def _write(path: Path, mesh: meshio.Mesh, units: dict | None) -> Path:
 
 
 def write_units(path, units: dict) -> Path:
-    return atomic_write(Path(path), json.dumps(units, indent=1))
+    return atomic_write(Path(path), json_text(units))
 
 
 FILM_UNITS = {k: UNITS[k] for k in (*FILM_FIELDS, "X, Y, Z")}

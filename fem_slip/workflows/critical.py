@@ -26,7 +26,6 @@ from __future__ import annotations
 
 __all__ = ["CriticalSpec", "critical_repulsion", "extrapolated_critical"]
 
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -34,7 +33,7 @@ import numpy as np
 
 from .. import progress as stages      # (`progress` is critical_repulsion's sweep flag)
 from ..params import ParameterError, check_accuracy, check_integer
-from ..storage import atomic_write
+from ..storage import atomic_write, json_text
 from .sticking import StickSpec, stick_point, trace_level
 from .sweep import SweepSpec, converged_rows, run_sweep
 
@@ -201,7 +200,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     }
     if spec.check_sweeps:
         log(f"sweeps   C_r* in [{lo:.4g}, {hi:.4g}] → {np.sqrt(lo * hi):.4g} (estimate {estimate:.4g})")
-    atomic_write(out / "critical.json", json.dumps(result, indent=1))
+    atomic_write(out / "critical.json", json_text(result))
     return result
 
 

@@ -38,7 +38,7 @@ import numpy as np
 from .. import driver
 from ..model.grid import FilmGrid
 from ..options import PoreFlowOptions, SolverOptions
-from ..storage import atomic_write
+from ..storage import atomic_write, json_text
 from .branch_end import (MESHES, StickSpec, approach_exponent, branch_record,  # noqa: F401 (re-exported)
                          level_line, same_spec)
 from .sticking_adaptive import adaptive_levels
@@ -145,7 +145,7 @@ def _write(out_dir, doc, levels):
         return
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / "stick.json", json.dumps(doc, indent=1))
+    atomic_write(out / "stick.json", json_text(doc))
     rows = ["level,lam,H_min,dp_ds"] + [f"{lev['preset']},{b['lam']:.10g},{b['H_min']:.10g},{b['dp_ds']:.6g}"
                                         for lev in levels for b in lev["branch"]]
     atomic_write(out / "branch.csv", "\n".join(rows) + "\n")

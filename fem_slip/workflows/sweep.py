@@ -52,7 +52,7 @@ from .. import driver
 from ..model.grid import FilmGrid, load_presets
 from ..options import PoreFlowOptions, SolverOptions
 from ..params import ParameterError, ParticleSpec, State, check_integer
-from ..storage import atomic_write
+from ..storage import atomic_write, json_text
 from . import fits
 from .branch_end import StickSpec, approach_exponent, branch_record, stable_part
 
@@ -331,7 +331,7 @@ def _write(out: Path, doc: dict):
     conv = converged_rows(doc)
     doc["lam_last_converged"] = min((r["lam"] for r in conv), default=None)
     atomic_write(out / "sweep.csv", buf.getvalue())
-    atomic_write(out / "sweep.json", json.dumps(doc, indent=1))
+    atomic_write(out / "sweep.json", json_text(doc))
 
 
 def _save_start(out: Path, res, k: int) -> str:
