@@ -1,8 +1,8 @@
 """Accuracy against run time: `solve(state, accuracy=REL)` (adaptive quadtree
 refinement) beside the uniform presets (not a test).
 
-For every target state of issue 11 (κ̄ = 0 and the permeable state near
-sticking, κ̄ = 2.07e-4, λ = 0.06) it runs the adaptive solve at an accuracy
+For every target state (κ̄ = 0, and the permeable state near sticking,
+κ̄ = 2.07e-4, λ = 0.06) it runs the adaptive solve at an accuracy
 and at 4× tighter, each in a fresh process (cold = first solve, with form
 compilation; warm = the faster of two more solves in that process; peak = the
 process's maximum resident memory), and checks that the tighter run lands

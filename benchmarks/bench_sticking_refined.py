@@ -5,8 +5,8 @@ falling towards its sticking point, each solve in a fresh process (cached as
 JSON in results/sticking_refined_runs/, so a rerun resumes; --fresh
 recomputes). The square-root law H_min² = A² (λ − λ_s) and the free exponent
 H_min = A (λ − λ_s)^β are fitted through the states that reached the
-request (``workflows.fits``); natural continuation in λ with refinement, not
-yet the fold location of issue 12.
+request (``workflows.fits``); natural continuation in λ with refinement (the
+fold location is `stick-point --accuracy`'s).
 
     .venv/bin/python benchmarks/bench_sticking_refined.py [--fresh]
 """
