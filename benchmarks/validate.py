@@ -44,7 +44,7 @@ from fem_slip.io.stamp import stamp
 from fem_slip.model.coupled import CoupledProblem
 from fem_slip.model.grid import FilmGrid
 from fem_slip.params import State
-from fem_slip.storage import DiskStore, atomic_write
+from fem_slip.storage import DiskStore, atomic_write, json_text
 from fem_slip.workflows import fits
 from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
 from fem_slip.workflows.sticking import StickSpec, stick_point, trace_level
@@ -760,7 +760,7 @@ def main():
     out["from_scratch_s"] = float(sum(TASK_TIMES.values()) + _stored_branch_times())
     out["stamp"] = stamp("validate.py")
     figures(study, out)
-    atomic_write(OUT_JSON, json.dumps(out, indent=1, default=float))
+    atomic_write(OUT_JSON, json_text(out))
     write_markdown(out)
     print(f"validate: {len(claims)} claims, {sum(c['verdict'] == 'confirmed' for c in claims)} confirmed; "
           f"{out['run_time_s']:.0f} s")

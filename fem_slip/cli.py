@@ -64,11 +64,13 @@ def _lam_range_args(p, of, lam_min, top="lam-max", top_default=2.0, n=None):
         p.add_argument("--n", type=int, default=n, help=f"number of λ values of {of}, log-spaced (>= 2)")
 
 
-def _grid_args(p, default="default", tol=True):
+def _grid_args(p, default="default", tol=True, permeable=False):
+    """--preset (`permeable`: the command's particle has kappa > 0) and --tol."""
     p.add_argument("--preset", default=default,
-                   help="film grid: coarse, default, fine, xfine, weak (meshes/film_presets.toml; xfine and weak: "
-                        "kappa = 0 only) or auto (the preset default, refined for a neutral-wall weak flow it "
-                        "cannot resolve)")
+                   help=("film grid: coarse, default, fine (meshes/film_presets.toml)" if permeable else
+                         "film grid: coarse, default, fine, xfine, weak (meshes/film_presets.toml; xfine and weak: "
+                         "kappa = 0 only)") + " or auto (the preset default, refined for a neutral-wall weak flow "
+                        "it cannot resolve)")
     if tol:
         p.add_argument("--tol", type=float, default=1e-8,
                        help="convergence: max norm of the scaled full-system residual; range 0 < tol < 1")
@@ -116,13 +118,14 @@ def _solver_args(p, picard=True):
                         "pressure-change/forces rule (no --tol)")
 
 
-def _out_args(p, writes, required=True, vtk=None, exit3=None):
+def _out_args(p, writes, required=True, vtk=None, exit3=None, resumable=False):
     """--out DIR (refused before any work if it cannot be written; what another
-    run left there moves to DIR/previous/) and, with `vtk`, --vtk."""
+    run left there moves to DIR/previous/; `resumable`: a rerun resumes) and,
+    with `vtk`, --vtk."""
     p.add_argument("--out", required=required, default=None, metavar="DIR",
                    help=f"output directory ({writes}); refused before any work if it cannot be written; "
                         + ("rerun with the same options to resume; another command's files there"
-                           if required else "an earlier run's files there") + " move to DIR/previous/"
+                           if resumable else "an earlier run's files there") + " move to DIR/previous/"
                         + (f"; exit 3 when {exit3}" if exit3 else ""))
     if vtk:
         p.add_argument("--vtk", action="store_true", help=f"also write {vtk}")
@@ -193,7 +196,7 @@ def _parser():
     _lam_range_args(w, "the sweep", lam_min=1e-4, n=20)
     _grid_args(w)
     _pore_args(w, "--darcy")
-    _out_args(w, "sweep.csv, sweep.json, state-<k>.npz", exit3="the sweep stops short of lam-min without sticking",
+    _out_args(w, "sweep.csv, sweep.json, state-<k>.npz", resumable=True, exit3="the sweep stops short of lam-min without sticking",
               vtk="vtk/film-<k>-lam=<λ>.vtu for every converged state and sweep.pvd (ParaView time "
               "series); serial or with --batch")
     w.add_argument("--figures", action="store_true", help="also write H_min(λ), F_D(λ) figures (PNG + CSV; "
@@ -205,7 +208,7 @@ def _parser():
              "fem-slip critical --kappa 2.07e-3 --preset coarse --darcy bem --out out/crit")
     _state_args(k, kappa="required", Cr=False, kappa_range="0 < kappa <= 1")
     _lam_range_args(k, "every sweep", lam_min=1e-3, n=16)
-    _grid_args(k, default="coarse", tol=False)
+    _grid_args(k, default="coarse", tol=False, permeable=True)
     _pore_args(k, "--darcy")
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
     _accuracy_args(k, "each branch end's λ_s", "the branch ends on refined films (stick-point --accuracy REL, "
@@ -213,7 +216,7 @@ def _parser():
                    "sqrt(0.02/REL) each (11–16 min at 0.02), the estimate printed before the run")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
-    _out_args(k, "critical.json and every sweep")
+    _out_args(k, "critical.json and every sweep", resumable=True)
     _si_args(k, "kappa, Lr, R/h0 (c_r optional: whether it keeps the particle slipping; U not needed); "
              "critical.json gets si.c_r_star [Pa]")
     _limit_args(k)
@@ -476,7 +479,7 @@ OTHER_FILES = {
 
 def _outputs_of_others(command) -> tuple:
     """Every file another command writes into --out: never mixed with this one's.
-    (sweep, stick-point and critical keep their own files: they resume from them.)"""
+    (sweep and critical keep their own files and resume from them; stick-point rewrites its own.)"""
     own = {"solve": SOLVE_FILES, "compare-bem": COMPARE_FILES}
     return tuple(f for name, files in {**own, **OTHER_FILES}.items() if name != command for f in files)
 

@@ -317,7 +317,7 @@ def read_case(path, optional=(), name: str | None = None, repulsion: bool = Fals
     with open(path, "rb") as f:               # OSError (missing file): the caller's one line
         try:
             raw = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
             raise ParameterError(f"{src} is not valid TOML ({e})") from None
     keys = ", ".join(CASE_KEYS)
     unknown = [k for k in raw if k not in CASE_KEYS]

@@ -284,6 +284,17 @@ def test_batch_lines_with_extra_columns_are_refused(tmp_path):
                            "0.1", "--n", "3", "--out", str(tmp_path / "o")), "line 1", "kappa, Cr")
 
 
+@pytest.mark.parametrize("command", [
+    ["sweep", "--lam-max", "1", "--lam-min", "0.1", "--n", "3", "--batch"],
+    ["solve", "--lam", "0.1", "--si"],
+])
+def test_an_input_file_that_is_not_text_is_refused(tmp_path, command):
+    """Bytes that are not UTF-8 in a --batch or --si file: one line naming the file, exit 2."""
+    bad = tmp_path / "input.txt"
+    bad.write_bytes(b"\xff\xfe kappa = 1\n")
+    _one_line_refusal(_cli(*command, str(bad), "--out", str(tmp_path / "o")), str(bad))
+
+
 def test_a_sweep_without_a_converged_state_has_no_answer(tmp_path):
     p = _cli("sweep", "--kappa", "2.07e-3", "--Cr", "0", "--lam-max", "0.1", "--lam-min", "0.05", "--n", "3",
              "--preset", "coarse", "--darcy", "bem", "--no-progress", "--out", str(tmp_path / "o"))

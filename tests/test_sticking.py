@@ -221,3 +221,12 @@ def test_critical_refuses_a_bad_accuracy(tmp_path):
         p = subprocess.run([sys.executable, "-m", "fem_slip", "critical", "--kappa", "1e-3", "--accuracy", bad,
                             "--out", str(tmp_path / "c")], capture_output=True, text=True)
         assert p.returncode == 2 and "accuracy" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_resume_over_an_unreadable_stick_json_computes_anew(tmp_path):
+    """A truncated stick.json in the directory of a resumed stick-point (critical resumes its
+    branch ends) is no answer and no traceback: the point is computed again and rewritten."""
+    from fem_slip.workflows.sticking import StickSpec, stick_point
+    (tmp_path / "stick.json").write_text('{"status": "contact", "lambda_s": 0.1')
+    doc = stick_point(StickSpec(kappa=0.0), tmp_path, log=lambda *a: None, resume=True)
+    assert doc["status"] == "slips" and json.loads((tmp_path / "stick.json").read_text())["status"] == "slips"

@@ -14,12 +14,15 @@ arclength trace     reached, past-fold, fold-limit, stopped,     "trace_status"
 (``Branch``)        corrector_failed, max_steps
 a branch end        fold, contact, slips, solver_failed          stick.json, sweep.json
 (``classify``)                                                   "branch_end", critical
+a sweep             complete (every λ converged); its            sweep.json "status",
+                    branch_end undetermined (no converged        "branch_end"
+                    state to trace it from)
 ==================  ===========================================  ======================
 
 A branch end becomes a path status by ``PATH_STATUS_OF_END`` (contact →
 stick, fold → fold); slips and solver_failed leave the path's status as it
 was. A sweep's status is ``complete`` (every λ converged) or the status of
-the state it stopped at.
+the state it stopped at (``SWEEP_STATUSES`` are the sweep's own).
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ PATH_STATUSES = ("stick", "fold", "under_resolved")
 REPORT_STATUSES = SOLVER_STATUSES + PATH_STATUSES + ("memory_limit",)     # SolverReport.status
 TRACE_STATUSES = ("reached", "past-fold", "fold-limit", "stopped", "corrector_failed", "max_steps")
 BRANCH_ENDS = ("fold", "contact", "slips", "solver_failed")
+SWEEP_STATUSES = ("complete", "undetermined")
 PATH_STATUS_OF_END = {"contact": "stick", "fold": "fold"}
 
 

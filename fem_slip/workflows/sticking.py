@@ -91,8 +91,11 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
         agreed before the finest), ``message``, ``spec``, ``note``.
     """
     if resume and out_dir is not None and (Path(out_dir) / "stick.json").exists():
-        doc = json.loads((Path(out_dir) / "stick.json").read_text())
-        if same_spec(doc.get("spec", {}), spec) and doc["status"] != "solver_failed":
+        try:
+            doc = json.loads((Path(out_dir) / "stick.json").read_text())
+        except ValueError:
+            doc = {}                 # unreadable (a run killed while writing it was not: atomic): computed anew
+        if doc and same_spec(doc.get("spec", {}), spec) and doc.get("status", "solver_failed") != "solver_failed":
             return doc
     if spec.kappa == 0.0:
         doc = {"status": "slips", "lambda_s": None, "lambda_s_error": None, "beta": None, "beta_error": None,

@@ -52,6 +52,7 @@ from .branch_end import StickSpec, branch_record, level_line, stable_part
 ANCHOR_MARGIN = 0.1      # first refined level's anchor: 10 % above the root level's λ_s
 ANCHOR_MIN = 0.02
 PASSES = 3               # refinement passes at one threshold (each splits a marked leaf once)
+MAX_RESOLUTIONS = 7      # resolutions of one stick-point (each a refined grid and its branch)
 STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
 # [s] budget of the anchor solve, and of the refinement solves, of one level
 # (a failing one took 335 s near C_r*; the successful ones take < 60 s)
@@ -75,7 +76,7 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     levels, points = [_level(pb, 0, None, s0.lam, rec.to_json(), t0)], rec.points
     log(level_line(levels[0]))
     tau, reached, err = adaptive.TAU_PATH, False, None
-    for k in range(1, adaptive.MAX_LEVELS):
+    for k in range(1, MAX_RESOLUTIONS):
         prev = levels[-1]
         if prev["status"] == "solver_failed":
             break

@@ -326,8 +326,9 @@ def _write(out: Path, doc: dict):
     w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
     w.writeheader()
     for r in doc["rows"]:
-        w.writerow({k: ("" if r[k] is None else (f"{r[k]:.10g}" if isinstance(r[k], float) else r[k]))
-                    for k in COLUMNS})
+        # no value (None, or a non-finite residual: sweep.json stores it as null) is an empty cell
+        w.writerow({k: ("" if r[k] is None or (isinstance(r[k], float) and not np.isfinite(r[k])) else
+                        (f"{r[k]:.10g}" if isinstance(r[k], float) else r[k])) for k in COLUMNS})
     conv = converged_rows(doc)
     doc["lam_last_converged"] = min((r["lam"] for r in conv), default=None)
     atomic_write(out / "sweep.csv", buf.getvalue())
@@ -363,6 +364,9 @@ def last_converged(out_dir):
     sticking."""
     out = Path(out_dir)
     doc = stored(out)
+    if not doc.get("start"):
+        raise ParameterError(f"out={str(out)!r} holds no sweep with a converged state (sweep.json and its "
+                             "state-<k>.npz)")
     args = {k: v for k, v in doc["args"].items()}
     args["segment"] = tuple(args["segment"]) if args.get("segment") else None
     return _load_start(out, SweepSpec(**args), doc)
@@ -498,8 +502,8 @@ def read_pairs(path) -> list[tuple[float, float]]:
     pairs = []
     try:
         text = Path(path).read_text()
-    except OSError as e:
-        raise ParameterError(f"batch file {path} cannot be read ({e.strerror or e})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ParameterError(f"batch file {path} cannot be read ({getattr(e, 'strerror', None) or e})") from None
     for lineno, line in enumerate(text.splitlines(), 1):
         line = line.split("#")[0].replace(",", " ").split()
         if not line or line[0].lower() == "kappa":
