@@ -23,8 +23,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Defaults shown after every help string (not for required options); the
-    examples epilog kept as written."""
+    """Defaults after every help string (not for required options); the examples epilog as written."""
 
     def _get_help_string(self, action):
         if action.required or action.default is None:
@@ -119,9 +118,8 @@ def _solver_args(p, picard=True):
 
 
 def _out_args(p, writes, required=True, vtk=None, exit3=None, resumable=False):
-    """--out DIR (refused before any work if it cannot be written; what another
-    run left there moves to DIR/previous/; `resumable`: a rerun resumes) and,
-    with `vtk`, --vtk."""
+    """--out DIR (refused before any work if it cannot be written; what another run left there
+    moves to DIR/previous/; `resumable`: a rerun resumes) and, with `vtk`, --vtk."""
     p.add_argument("--out", required=required, default=None, metavar="DIR",
                    help=f"output directory ({writes}); refused before any work if it cannot be written; "
                         + ("rerun with the same options to resume; another command's files there"
@@ -262,8 +260,7 @@ SI_COMMANDS = {"solve": ((), ("lam", "kappa", "Cr", "Lr", "R_over_h0")),
 
 
 def _si_args(p, sets):
-    """--si CASE.toml; the options it replaces become optional (checked by
-    `_apply_si`: one of the two is needed)."""
+    """--si CASE.toml; the options it replaces become optional (`_apply_si`: one of the two is needed)."""
     p.add_argument("--si", metavar="CASE.toml", default=None,
                    help="the state in physical units: a TOML file, top-level keys in SI: eta [Pa s], U [m/s], "
                         "R [m], h0 [m], E [Pa] and nu (default 0.5) or G_p [Pa], kappa [m²], c_r [Pa], l_r [m] "
@@ -276,10 +273,9 @@ def _si_args(p, sets):
 
 
 def _apply_si(args):
-    """Read --si CASE.toml (refused before any work: missing/unknown key, a
-    value out of its range, a dimensionless option given beside it) and set
-    the dimensionless options from it; without --si, check that the options
-    _si_args made optional are there."""
+    """Set the dimensionless options from --si CASE.toml (refused before any work: missing/unknown
+    key, a value out of range, a dimensionless option beside it); without --si, check that the
+    options _si_args made optional are there."""
     path = getattr(args, "si", None)
     optional, sets = SI_COMMANDS[args.command]
     if path is None:
@@ -318,8 +314,7 @@ def _si_line(si: dict) -> str:
 
 
 def _add_si(args, doc, name, si_of):
-    """--si: the answer in SI (``si_of(case, doc)``: the si block and its
-    summary line) into DIR/`name` and the summary."""
+    """--si: the answer in SI (``si_of(case, doc)``: si block, summary line) into DIR/`name`."""
     if args._case is None:
         return
     from .storage import atomic_write, json_text
@@ -417,8 +412,7 @@ def _nonempty_out(out):
 
 
 def _writable(out):
-    """Refuse an output directory that cannot be written, before any work
-    (creating it: after every other check)."""
+    """Refuse an unwritable output directory before any work (creating it: after every other check)."""
     _nonempty_out(out)
     if out is None:
         return
@@ -478,8 +472,8 @@ OTHER_FILES = {
 
 
 def _outputs_of_others(command) -> tuple:
-    """Every file another command writes into --out: never mixed with this one's.
-    (sweep and critical keep their own files and resume from them; stick-point rewrites its own.)"""
+    """Every file another command writes into --out: never mixed with this one's (sweep and
+    critical resume from their own files; stick-point rewrites its own)."""
     own = {"solve": SOLVE_FILES, "compare-bem": COMPARE_FILES}
     return tuple(f for name, files in {**own, **OTHER_FILES}.items() if name != command for f in files)
 
@@ -537,8 +531,7 @@ def _check_solve_options(args):
 
 
 def _notes(args, state, grid) -> list[str]:
-    """What the run will do that the command line does not say: a changed
-    default, a grid known not to resolve the state."""
+    """What the run does that the command line does not say: a changed default, an unresolving grid."""
     from .model.grid import lam_res
     given, out = _given(args), []
     accuracy = getattr(args, "accuracy", None)
@@ -851,8 +844,8 @@ def _num(v, digits=6) -> str:
 
 
 def _pm(v, e) -> str:
-    """value ± error, the error to two significant digits and the value to the
-    same decimal place; six significant digits where there is no error."""
+    """value ± error: the error to two significant digits, the value to its decimal place (six
+    significant digits without an error)."""
     import math
     if v is None:
         return "n/a"
@@ -1010,9 +1003,8 @@ def _cache(args) -> int:
 
 
 def _given_dests(argv) -> set:
-    """The dests of the options typed on the command line, told apart from
-    argparse defaults by a second parse in which every default is suppressed
-    (so help texts keep showing the effective defaults)."""
+    """The dests of the options typed on the command line: a second parse with every default
+    suppressed (so help texts keep showing the effective defaults)."""
     p = _parser()
     parsers = [p, *p._subparsers._group_actions[0].choices.values()]
     for sp in parsers:
@@ -1027,10 +1019,9 @@ def _given(args) -> set:
 
 @functools.cache
 def _options() -> dict:
-    """Python names in library messages → the options as typed on the command
-    line (library messages keep the Python names; the CLI translates them, here
-    only): every option's dest, and the library's names of two options. A
-    sweep's `n` is left out (``grid auto(n=40)`` is no option)."""
+    """Python names in library messages → the options as typed (the CLI translates, here only):
+    every option's dest and the library's names of two options; a sweep's `n` is left out
+    (``grid auto(n=40)`` is no option)."""
     p = _parser()
     names = {a.dest: a.option_strings[0] for sp in [p, *p._subparsers._group_actions[0].choices.values()]
              for a in sp._actions if a.option_strings and a.dest not in ("help", "version", "n")}
@@ -1042,9 +1033,8 @@ def _option(name: str) -> str:
 
 
 def _cli_terms(message: str) -> str:
-    """A library message in the command line's terms: `name=value` → `--name
-    value`, identifiers with underscores (R_over_h0, max_time, …) → their
-    options, Python's None dropped."""
+    """A library message in the command line's terms: `name=value` → `--name value`, identifiers
+    with underscores (R_over_h0, max_time, …) → their options, Python's None dropped."""
     import re
     options = _options()
     names = "|".join(sorted(map(re.escape, options), key=len, reverse=True))

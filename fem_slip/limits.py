@@ -1,25 +1,22 @@
 """Memory and time limits of a run, and the memory model that projects a
 refined level or a dense pore-flow map before it is built.
 
-Layer 0. The command line ``configure``\\ s a limit (``--max-memory``,
-default: the memory available at start minus a margin; ``--max-time`` on
-the workflows). Before they allocate, the quadtree levels call
-``check_level`` (``MemoryLimit``, a MemoryError, when the projection exceeds
-the limit) and the driver projects a preset's dense map (``dense_map_gb``:
-refused before any work); the long loops call ``check_time``, which raises
-``TimeLimit``. Unconfigured (the Python API's default), nothing is
-checked.
+Layer 0. The command line ``configure``\\ s a limit (``--max-memory``, default:
+the memory available at start minus a margin; ``--max-time`` on the
+workflows). Before they allocate, the quadtree levels call ``check_level``
+(``MemoryLimit``, a MemoryError) and the driver projects a preset's dense map
+(``dense_map_gb``: refused before any work); the long loops call
+``check_time`` (``TimeLimit``). Unconfigured (the Python API's default),
+nothing is checked.
 
-The model (measurements in docs/performance.md, "Memory"), an upper
-envelope of the peak resident memory of ``solve`` runs: a refined
-(quadtree) level of N film nodes takes LEVEL_BASE_GB (+ COUPLED_BASE_GB with
-repulsion or pore flow: the root level's dense operators) + N ·
-LEVEL_GB_PER_NODE, the slope of the weakest flow measured (λ = 1e-4, whose
-nested deflection boxes cost most per node); a dense pore-flow map on N film
-nodes, built and used on a uniform preset, DENSE_BASE_GB[engine] +
-DENSE_GB_PER_N2[engine] · N² (BEM: ~20 float64 N × N arrays while its
-influence matrices are assembled; FEM: the map and a copy, plus the cap's
-factorisation in the base).
+The model, an upper envelope of the peak resident memory of ``solve`` runs
+(docs/performance.md, "Memory"): a quadtree level of N film nodes takes
+LEVEL_BASE_GB (+ COUPLED_BASE_GB with repulsion or pore flow: the root level's
+dense operators) + N · LEVEL_GB_PER_NODE (the slope at λ = 1e-4, whose nested
+deflection boxes cost most per node); a dense pore-flow map on a uniform
+preset of N nodes DENSE_BASE_GB[engine] + DENSE_GB_PER_N2[engine] · N² (BEM:
+~20 float64 N × N arrays during assembly; FEM: the map and a copy, plus the
+cap's factorisation in the base).
 """
 from __future__ import annotations
 
@@ -51,8 +48,7 @@ class MemoryLimit(MemoryError):
 
 
 class TimeLimit(Exception):
-    """The time budget of a workflow ran out (not a RuntimeError: the solvers
-    catch those as linear-algebra failures)."""
+    """The time budget ran out (not a RuntimeError: the solvers catch those as linear-algebra failures)."""
 
 
 def rss_gb() -> float:
@@ -70,9 +66,8 @@ def peak_rss_gb() -> float:
 
 
 def available_gb() -> float:
-    """Memory this process may still take [GB]: the least of MemAvailable,
-    the cgroup's memory.max less its use, and the address-space limit less
-    the process's virtual size."""
+    """Memory this process may still take [GB]: the least of MemAvailable, the cgroup's
+    memory.max less its use, and the address-space limit less the process's virtual size."""
     out = []
     try:
         with open("/proc/meminfo") as f:
@@ -100,8 +95,7 @@ def available_gb() -> float:
 
 
 def default_limit_gb() -> float:
-    """The default --max-memory: what the process holds plus what is
-    available, less a margin (MARGIN_GB or MARGIN_FRACTION, the larger)."""
+    """The default --max-memory: held plus available, less the larger of MARGIN_GB and MARGIN_FRACTION."""
     avail = available_gb()
     return rss_gb() + max(avail - max(MARGIN_GB, MARGIN_FRACTION * avail), 0.0)
 
@@ -119,14 +113,13 @@ def limit_gb() -> float | None:
 
 
 def level_gb(nodes: int, coupled: bool = False) -> float:
-    """Projected peak resident memory [GB] of a process solving a refined
-    level of `nodes` film nodes; `coupled`: with repulsion or pore flow."""
+    """Projected peak resident memory [GB] of a refined level of `nodes` film nodes;
+    `coupled`: with repulsion or pore flow."""
     return LEVEL_BASE_GB + (COUPLED_BASE_GB if coupled else 0.0) + nodes * LEVEL_GB_PER_NODE
 
 
 def dense_map_gb(nodes: int, engine: str = "bem") -> float:
-    """Projected peak resident memory [GB] of a solve with a dense pore-flow
-    map (engine "fem" or "bem") on `nodes` film nodes."""
+    """Projected peak resident memory [GB] of a solve with a dense "fem"/"bem" pore-flow map on `nodes` film nodes."""
     return DENSE_BASE_GB[engine] + DENSE_GB_PER_N2[engine] * nodes**2
 
 

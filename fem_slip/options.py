@@ -1,10 +1,10 @@
 """How to solve a state: small immutable option objects, validated once.
 
-``SolverOptions`` say which nonlinear solver runs and when it stops;
-``PoreFlowOptions`` say how the pore-flow map (P) of a permeable particle is
-built. Both are plain data (layer 0: no numerics imported); the driver
-(``fem_slip.driver.solve``) reads them, the CLI builds them from its flags.
-Every invalid value raises ``ParameterError`` naming the option and its range.
+``SolverOptions``: which nonlinear solver runs and when it stops;
+``PoreFlowOptions``: how a permeable particle's pore-flow map (P) is built.
+Plain data (layer 0: no numerics imported), read by ``driver.solve``, built by
+the CLI from its flags; an invalid value raises ``ParameterError`` naming the
+option and its range.
 """
 from __future__ import annotations
 

@@ -29,13 +29,12 @@ def _check(name, value, ok, valid):
     return v
 
 
-# The ranges the model is meant for (refused up front outside them, before any
-# work): the study's ranges with margins of orders of magnitude. Beyond them
-# the lubrication scalings fail (λ ≫ 1: the gap is no longer thin against the
-# facet — at λ = 10 on L = 3 the minimum gap already sits near the domain's
-# edge, at λ = 100 on it; κ̄ ~ 1: the pore flow empties the film) or the repulsion overflows
-# exp(−H/L_r) / dominates by > 1e4 (C_r, L_r); measured failures outside them
-# took minutes before a solver status (--kappa 10: 109 s, --Cr 1e10: 8 s).
+# The ranges the model is meant for, refused up front: the study's ranges with margins of
+# orders of magnitude. Beyond them the lubrication scalings fail (λ ≫ 1: the gap is not thin
+# against the facet — at λ = 10 on L = 3 the minimum gap sits near the domain's edge, at λ = 100
+# on it; κ̄ ~ 1: the pore flow empties the film) or the repulsion overflows exp(−H/L_r) /
+# dominates by > 1e4 (C_r, L_r); a solve outside them takes minutes to fail (--kappa 10: 109 s,
+# --Cr 1e10: 8 s).
 RANGES = (
     ("lam", lambda v: 0 < v <= 1e2, "0 < lam <= 100 (study range 1e-4 … 2)"),
     ("kappa", lambda v: 0 <= v <= 1.0, "0 <= kappa <= 1 (study range 0 … 2.07e-3)"),
@@ -46,8 +45,7 @@ RANGES = (
 
 
 def check_lam(name: str, value) -> float:
-    """A flow strength given under another name (lam_max, lam_start, …): λ's
-    range, the message naming `name`."""
+    """A flow strength under another name (lam_max, lam_start, …): λ's range, the message naming `name`."""
     ok, valid = next((ok, valid) for n, ok, valid in RANGES if n == "lam")
     return _check(name, value, ok, valid.replace("lam", name, 1))
 
@@ -93,9 +91,8 @@ class State:
 
 @dataclass(frozen=True)
 class ParticleSpec:
-    """The particle a workflow follows over λ (κ̄, C_r, L_r, R/h0: a State's
-    fields and ranges): the base of the workflow specs (sweep, stick-point),
-    which add their λ range and how to solve."""
+    """The particle a workflow follows over λ (κ̄, C_r, L_r, R/h0: a State's fields and ranges):
+    the base of the workflow specs, which add their λ range and how to solve."""
     kappa: float
     Cr: float = 0.0
     Lr: float = 0.1
@@ -106,9 +103,8 @@ class ParticleSpec:
         return State(lam=float(lam), kappa=self.kappa, Cr=self.Cr, Lr=self.Lr, R_over_h0=self.R_over_h0)
 
     def check_lams(self, top: str):
-        """The λ range from the field `top` (the strongest flow) down to the
-        field lam_min, each in λ's range under its own name, and the particle
-        (a State's ranges): ParameterError naming the field."""
+        """Check the λ range from the field `top` (strongest flow) down to lam_min, each in λ's
+        range under its own name, and the particle (a State's ranges): ParameterError naming the field."""
         hi, lo = check_lam(top, getattr(self, top)), check_lam("lam_min", self.lam_min)
         if not lo < hi:
             raise ParameterError(f"lam_min={self.lam_min!r} is out of range; valid range: lam_min < {top} "
@@ -159,8 +155,7 @@ class PhysicalInputs:
 
     @classmethod
     def from_state(cls, state: State, *, eta: float, G_p: float, h0: float) -> "PhysicalInputs":
-        """The reverse map: given η, G_p and h0 (which the dimensionless state
-        cannot fix), recover U, R, κ, c_r, l_r."""
+        """The reverse map: given η, G_p and h0 (the state cannot fix them), recover U, R, κ, c_r, l_r."""
         R = state.R_over_h0 * h0
         return cls(eta=eta, U=state.lam * G_p * h0**2 / (6 * eta * R), R=R, h0=h0, G_p=G_p,
                    kappa=state.kappa * h0**2, c_r=state.Cr * G_p * math.sqrt(h0 / R),
@@ -185,10 +180,9 @@ class Scales:
 
 
 # -- a physical case file (CASE.toml) ------------------------------------------------------
-# Every key of CASE.toml: its unit and the range accepted, wide enough for any
-# soft colloid (nm … mm, Pa … GPa) yet narrow enough to catch a value typed in
-# the wrong unit (R = 220 for 220 nm, E = 50 for 50 kPa in a gel is still
-# accepted: the derived dimensionless state is checked against RANGES too).
+# Every key of CASE.toml: its unit and accepted range, wide enough for any soft colloid
+# (nm … mm, Pa … GPa) yet narrow enough to catch a value typed in the wrong unit (R = 220 for
+# 220 nm; E = 50 for 50 kPa in a gel passes: the derived state is checked against RANGES too).
 CASE_KEYS = {
     "eta": ("Pa s", lambda v: 1e-6 <= v <= 1e6, "1e-6 <= eta <= 1e6 Pa s"),
     "U": ("m/s", lambda v: 0 < v <= 1e3, "0 < U <= 1e3 m/s"),
@@ -205,11 +199,9 @@ CASE_KEYS = {
 
 @dataclass(frozen=True)
 class Case:
-    """A physical case read from CASE.toml (``read_case``): the
-    ``PhysicalInputs`` fields in SI, with the sliding speed U [m/s] and the
-    repulsion amplitude c_r [Pa] absent (None) where the command computes
-    them (the sticking speed, the critical repulsion). l_r [m] is None only
-    when the repulsion is absent (c_r = 0)."""
+    """A physical case read from CASE.toml (``read_case``): the ``PhysicalInputs`` fields in SI,
+    the sliding speed U [m/s] and repulsion amplitude c_r [Pa] None where the command computes
+    them (sticking speed, critical repulsion); l_r [m] None only without repulsion (c_r = 0)."""
     eta: float
     R: float
     h0: float
@@ -247,8 +239,8 @@ class Case:
         return 0.1 if self.l_r is None else self.l_r / self.h0
 
     def groups(self) -> dict:
-        """The dimensionless numbers this case fixes (lam without U and Cr
-        without c_r are left out), each checked against RANGES."""
+        """The dimensionless numbers this case fixes (lam without U, Cr without c_r left out),
+        each checked against RANGES."""
         out = {"kappa": self.kappa / self.h0**2, "R_over_h0": self.R / self.h0}
         if self.U is not None:
             out["lam"] = self.lam_of(self.U)
@@ -277,9 +269,8 @@ class Case:
                               c_r=self.c_r or 0.0, l_r=self.l_r if self.l_r is not None else 0.1 * self.h0)
 
     def scales(self) -> dict:
-        """r0, h0 [m], the elastic pressure G_p (h0/R)^{1/2} [Pa] and, with U,
-        P_c [Pa], V_c [m/s], the force unit 6 η R U [N] and the flux unit
-        V_c r0² [m³/s] (docs/formulation.md §1)."""
+        """r0, h0 [m], the elastic pressure G_p (h0/R)^{1/2} [Pa] and, with U, P_c [Pa],
+        V_c [m/s], the force unit 6 η R U [N], the flux unit V_c r0² [m³/s] (docs/formulation.md §1)."""
         out = {"r0": math.sqrt(self.R * self.h0), "h0": self.h0, "elastic_pressure": self.elastic_pressure}
         if self.U is not None:
             s = Scales.of(self.inputs())
@@ -287,8 +278,7 @@ class Case:
         return out
 
     def si_observables(self, H_min, F_D, F_L, Q) -> dict:
-        """A state's observables in SI: H_min [m], F_D, F_L [N], Q [m³/s], the
-        scales and the inputs."""
+        """A state's observables in SI: H_min [m], F_D, F_L [N], Q [m³/s], the scales and inputs."""
         s = self.scales()
         return {"H_min": H_min * s["h0"], "F_D": F_D * s["F"], "F_L": F_L * s["F"], "Q": Q * s["Q"],
                 "scales": s, "inputs": self.as_dict()}
@@ -303,15 +293,12 @@ SCALE_UNITS = {"r0": "m", "h0": "m", "elastic_pressure": "Pa", "P_c": "Pa", "V_c
 
 
 def read_case(path, optional=(), name: str | None = None, repulsion: bool = False) -> Case:
-    """Read a physical case: a TOML file whose top-level keys are the
-    ``PhysicalInputs`` fields, all SI (``CASE_KEYS``): eta, U, R, h0, E and
-    nu (or G_p), kappa, c_r, l_r. Required: every key but those in
-    `optional` (of U, c_r) and nu (0.5 when absent: an incompressible gel);
-    l_r only when c_r > 0 or `repulsion` (the command computes the critical
-    repulsion, which depends on its length). A missing, unknown or
-    non-numeric key, a value outside its SI range (``CASE_KEYS``), or a
-    derived dimensionless group outside ``RANGES`` raises ParameterError
-    naming the file and the key. `name` labels the file in messages."""
+    """Read a physical case: a TOML file whose top-level keys are the ``PhysicalInputs``
+    fields in SI (``CASE_KEYS``): eta, U, R, h0, E and nu (or G_p), kappa, c_r, l_r. Required:
+    every key but those in `optional` (of U, c_r) and nu (0.5 when absent: an incompressible
+    gel); l_r only when c_r > 0 or `repulsion` (the critical repulsion depends on its length).
+    A missing, unknown or non-numeric key, a value outside its SI range, or a derived group
+    outside ``RANGES`` raises ParameterError naming the file and the key (`name` labels it)."""
     import tomllib
     src = name or str(path)
     with open(path, "rb") as f:               # OSError (missing file): the caller's one line

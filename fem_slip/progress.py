@@ -19,10 +19,8 @@ _ACTIVE: "Progress | None" = None
 
 
 class Progress:
-    """The reporter: `out_dir` (None: no file) gets progress.jsonl from the
-    first stage on (an earlier run's is removed at the start: it is a log,
-    not a result); `quiet` silences the stderr line (the file is still
-    written)."""
+    """The reporter: `out_dir` (None: no file) gets progress.jsonl from the first stage on (an
+    earlier run's is removed: a log, not a result); `quiet` silences the stderr line only."""
 
     def __init__(self, out_dir=None, quiet=False, stream=None):
         self.t0 = time.monotonic()

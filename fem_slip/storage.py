@@ -28,9 +28,8 @@ _UMASK_LOCK = threading.Lock()
 
 
 def json_text(doc, indent=1) -> str:
-    """`doc` as standard JSON (what jq, JavaScript or a spreadsheet reads): a
-    non-finite number — an estimate not available — is written as null, not
-    as the NaN/Infinity Python's json would write; numpy scalars as numbers."""
+    """`doc` as standard JSON (what jq, JavaScript or a spreadsheet reads): a non-finite number
+    (an estimate not available) as null, not Python's NaN/Infinity; numpy scalars as numbers."""
     def finite(v):
         if isinstance(v, dict):
             return {k: finite(x) for k, x in v.items()}
@@ -52,12 +51,11 @@ def _umask() -> int:
 
 
 def atomic_write(path: Path, data):
-    """Write `data` (str, bytes, or a function writing to a binary file) to
-    `path` through a temporary file in the same directory and a rename, so a
-    killed run leaves the old file or the new one, never half of one (and two
-    processes writing the same file both succeed: the last rename wins).
-    The file gets the mode any tool's new file gets, 0666 less the umask
-    (mkstemp's own 0600 would hide results from colleagues and web servers)."""
+    """Write `data` (str, bytes, or a function writing to a binary file) to `path` through a
+    temporary file in the same directory and a rename: a killed run leaves the old file or the
+    new one, never half of one (two processes writing the same file both succeed: the last
+    rename wins). Mode 0666 less the umask, as any tool's new file (mkstemp's own 0600 would
+    hide results from colleagues and web servers)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
@@ -78,11 +76,10 @@ PREVIOUS = "previous"      # where set_aside moves an earlier run's files
 
 
 def set_aside(out_dir, names) -> str | None:
-    """Make `out_dir` hold only what the coming run writes: the entries
-    (files or directories, glob patterns of top-level names) an earlier run
-    left there under `names` move to ``out_dir/previous/`` — replacing what
-    an even earlier run left there, so one earlier run is kept, never mixed
-    with this one. Returns a one-line note of what moved (None: nothing)."""
+    """Make `out_dir` hold only what the coming run writes: what an earlier run left there
+    under `names` (glob patterns of top-level files or directories) moves to
+    ``out_dir/previous/``, replacing an even earlier run's (one earlier run is kept, never
+    mixed with this one). Returns a one-line note of what moved (None: nothing)."""
     out = Path(out_dir)
     if not out.is_dir():
         return None
@@ -138,12 +135,10 @@ def cache_dir() -> Path:
 
 
 class DiskStore:
-    """Arrays keyed by a string, one ``<prefix>-<sha1>.npz`` per key in
-    ``directory`` (default: ``cache_dir()``). The full key is stored in the
-    file and compared on load, so a hash collision or a stale file is a miss;
-    an unreadable (truncated, corrupt) file is logged and treated as a miss,
-    then overwritten atomically. ``enabled=False`` makes every get a miss and
-    every put a no-op (an in-memory-only run)."""
+    """Arrays keyed by a string, one ``<prefix>-<sha1>.npz`` per key in ``directory`` (default
+    ``cache_dir()``). The full key is stored and compared on load (a hash collision or stale
+    file is a miss); an unreadable file is logged, a miss, then overwritten atomically.
+    ``enabled=False``: every get a miss, every put a no-op (an in-memory-only run)."""
 
     def __init__(self, directory: Path | None = None, prefix: str = "entry", enabled: bool = True):
         self._directory = None if directory is None else Path(directory)
@@ -190,8 +185,8 @@ class DiskStore:
 
 def preset_dir() -> Path:
     """The folder of the preset definitions (film_presets.toml, cap_presets.toml):
-    ``fem_slip/_meshes`` in an installed package (the wheel ships the
-    repository's ``meshes/`` there), else the checkout's top-level ``meshes/``."""
+    ``fem_slip/_meshes`` in an installed package (the wheel ships ``meshes/`` there), else the
+    checkout's top-level ``meshes/``."""
     here = Path(__file__).resolve().parent
     for d in (here / "_meshes", here.parent / "meshes"):
         if (d / "film_presets.toml").exists():

@@ -31,9 +31,8 @@ PERMEABLE_MAX_NODES = 5000
 
 
 def resolve_grid(grid, state: State) -> FilmGrid:
-    """A FilmGrid from a preset name, "auto" (``FilmGrid.auto``: `default`,
-    refined for a neutral-wall weak flow it cannot resolve) or a FilmGrid;
-    checks that λ is in the grid's range."""
+    """A FilmGrid from a preset name, "auto" (``FilmGrid.auto``) or a FilmGrid; checks that λ
+    is in the grid's range."""
     if isinstance(grid, str):
         if grid != "auto" and grid not in load_presets():
             raise ParameterError(f"preset={grid!r} is unknown; valid presets: "
@@ -58,8 +57,8 @@ def check_permeable_grid(grid: FilmGrid):
 
 
 def check_map_fits(grid: FilmGrid, engine: str):
-    """Refuse (ParameterError, before any work) a dense pore-flow map whose
-    projected memory (``limits.dense_map_gb``) exceeds the configured limit."""
+    """Refuse (ParameterError, before any work) a dense pore-flow map projected
+    (``limits.dense_map_gb``) to exceed the memory limit."""
     limit, need = limits.limit_gb(), limits.dense_map_gb(grid.size, engine)
     if limit is not None and need > limit:
         raise ParameterError(f"preset={grid.name!r} ({grid.size} nodes) with kappa > 0 and engine={engine}: its "

@@ -13,14 +13,11 @@ from ..params import ParameterError
 
 
 class Cache:
-    """Problems (compiled film forms, elastic operator and its dense matrix) per
-    film grid and pore-flow maps per (grid, engine, cap, degree, far condition),
-    each kept in least-recently-used order up to its size limit. A problem is
-    reused by every state on its grid, a map by every permeable state; neither
-    depends on λ, κ̄ or C_r. ``clear()`` empties both. `store`: where FEM maps
-    are kept between processes (a ``storage.DiskStore``; default
-    ``fem_map.MAP_STORE`` in the user cache directory; None: nowhere) — the
-    on-disk layer is pluggable and separate from this in-memory one."""
+    """Problems (compiled film forms, elastic operator and its dense matrix) per film grid and
+    pore-flow maps per (grid, engine, cap, degree, far condition), each least-recently-used up
+    to its size limit; neither depends on λ, κ̄ or C_r. ``clear()`` empties both. `store`:
+    where FEM maps are kept between processes (a ``storage.DiskStore``; default
+    ``fem_map.MAP_STORE`` in the user cache directory; None: nowhere)."""
 
     def __init__(self, max_problems: int = 12, max_maps: int = 8, store=MAP_STORE):
         for name, v in (("max_problems", max_problems), ("max_maps", max_maps)):

@@ -24,8 +24,8 @@ SEQUENCE_TOL = 1e-6     # residual of a sequencing level: only a starting guess,
 
 
 def coarser_grid(grid: FilmGrid) -> FilmGrid | None:
-    """The next level of grid sequencing: same domain, half the resolution (its
-    nodes are every other node of `grid`), or None below SEQUENCE_MIN_N."""
+    """The next level of grid sequencing: same domain, half the resolution (every other node of
+    `grid`), or None below SEQUENCE_MIN_N."""
     if grid.n % 2 or grid.n // 2 < SEQUENCE_MIN_N:
         return None
     return FilmGrid(grid.L, grid.n // 2, grid.symmetric, name=f"{grid.name}/2", lam_max=grid.lam_max)
@@ -40,14 +40,13 @@ def hierarchy(grid: FilmGrid) -> Levels:
 
 
 def coarse_pore(pore: PoreFlowOptions) -> PoreFlowOptions:
-    """Pore-flow options of a coarse level (sequencing or preconditioner): the
-    coarse cap, as it only serves a guess or a correction."""
+    """Pore-flow options of a coarse level: the coarse cap (it serves a guess or a correction only)."""
     return pore.with_(cap="coarse") if pore.engine == "fem" else pore
 
 
 def set_up(grid, state, pore, needs_map, cache) -> Level:
-    """The level of `grid` set up for `state`: its problem (with the pore-flow
-    map when needed) and the factory of the preconditioner ``policy`` chooses."""
+    """The level of `grid` set up for `state`: its problem (with the pore-flow map when needed)
+    and the factory of the preconditioner ``policy`` chooses."""
     problem, precond = cache.problem(grid), None
     dmap = cache.pore_map(grid, pore) if needs_map else None
     if dmap is not None:          # impermeable states never read the map: keep it
@@ -61,9 +60,8 @@ def set_up(grid, state, pore, needs_map, cache) -> Level:
 
 
 def branch_setup(grid: FilmGrid, state: State, pore: PoreFlowOptions | None = None, cache: Cache | None = None):
-    """(problem, preconditioner) for tracing the branch through `state` on
-    `grid` (``solvers.arclength``): the cached CoupledProblem with its
-    pore-flow map set, and a fresh preconditioner by ``_branch_precond``."""
+    """(problem, preconditioner) for tracing the branch through `state` on `grid`: the cached
+    CoupledProblem with its pore-flow map set, and a fresh ``_branch_precond``."""
     pore = PoreFlowOptions() if pore is None else pore
     level = set_up(grid, state, pore, state.permeable, CACHE if cache is None else cache)
     level.problem.set_state(state)
@@ -71,16 +69,16 @@ def branch_setup(grid: FilmGrid, state: State, pore: PoreFlowOptions | None = No
 
 
 def _branch_precond(level) -> ReducedLU | TwoLevel:
-    """The preconditioner of the bordered solves of pseudo-arclength: the level's
-    multilevel cycle where ``policy`` says so, else the dense LU (double)."""
+    """The preconditioner of pseudo-arclength's bordered solves: the level's multilevel cycle
+    where ``policy`` says so, else the dense LU (double)."""
     if level.precond is None or not policy.uses_two_level(level.grid, bordered=True):
         return ReducedLU(dtype=np.float64)
     return level.precond()
 
 
 def _multilevel(grid, pore, needs_map, cache) -> TwoLevel:
-    """TwoLevel on the coarser grid, nested (a V-cycle) while that grid is too
-    large for a dense LU; the dense LU as fallback on grids small enough."""
+    """TwoLevel on the coarser grid, nested (a V-cycle) while that grid is too large for a dense
+    LU; the dense LU as fallback on grids small enough."""
     cg = coarser_grid(grid)
     cpb = cache.problem(cg)
     if needs_map:
@@ -90,14 +88,13 @@ def _multilevel(grid, pore, needs_map, cache) -> TwoLevel:
 
 
 def _prolonged(problem, res_problem, z_coarse):
-    """The converged coarse state z_coarse of res_problem prolonged onto the
-    nested finer grid of `problem` (at its current state) as an unknown vector.
+    """The converged coarse state z_coarse of res_problem prolonged onto the nested finer grid
+    of `problem` (at its current state) as an unknown vector.
 
-    Cubic midpoint interpolation: the fine-grid residual of the guess is 5×
-    smaller than with bilinear interpolation (4.8 → 0.96 on `default`,
-    C_r = 2), which saves a fine Newton iteration with repulsion. A cubic gap
-    that undershoots (below half the coarse minimum near contact) falls back
-    to bilinear. The Dirichlet data (B) are exact."""
+    Cubic midpoint interpolation: the guess's fine-grid residual is 5× smaller than bilinear's
+    (0.96 against 4.8 on `default`, C_r = 2), a fine Newton iteration saved with repulsion. A
+    cubic gap that undershoots (below half the coarse minimum near contact) falls back to
+    bilinear. The Dirichlet data (B) are exact."""
     grid, sym = problem.grid, problem.grid.symmetric
     Pc, Hc = (a.reshape(res_problem.grid.shape) for a in res_problem.fields(z_coarse))
     P = prolong_field(Pc, sym, cubic=True)
@@ -111,11 +108,10 @@ def _prolonged(problem, res_problem, z_coarse):
 
 def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, continuation, start=None,
               deadline=None):
-    """Solve `state` on levels (coarsest first, each set up in its place),
-    each level started from the previous one's converged solution. Only the
-    last level may continue (`continuation`), and only it uses `start` and the
-    full tolerance. Returns (level, z, report) of the last level solved (the
-    finest unless the `deadline` passed)."""
+    """Solve `state` on levels (coarsest first, each set up in its place), each started from
+    the previous one's converged solution; only the last may continue (`continuation`), and
+    only it uses `start` and the full tolerance. Returns (level, z, report) of the last level
+    solved (the finest unless the `deadline` passed)."""
     prev = None                                   # (problem, z) of the last converged level
     coarse_iterations = 0
     tol_guess = max(solver.tol, SEQUENCE_TOL)     # the tolerance of every level but the last
@@ -129,8 +125,8 @@ def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, cont
             problem.set_state(state)
             begin.guess = _prolonged(problem, *prev)
         elif top and k > 0:
-            # the coarse levels failed: the first state of a continuation path
-            # (impermeable, neutral wall) is guessed from them instead
+            # the coarse levels failed: the first state of a continuation path (impermeable,
+            # neutral wall) is guessed from them instead
             begin.path_guess = _path_guess(problem, levels[:-1], solver.with_(tol=tol_guess), cache,
                                             deadline)
         if top and start is not None:

@@ -13,13 +13,11 @@ TRANSITION_STEPS = 80     # arclength steps allowed to classify where a stopped 
 
 
 def _locate_transition(level, z, target: State, report, deadline):
-    """A λ path stopped (`stick`/`fold` by the natural continuation's fit):
-    trace the branch on from its last converged state by pseudo-arclength
-    (``solvers.arclength.trace_to_end``) and let the branch say how it ends —
+    """A λ path stopped (`stick`/`fold` by the natural continuation's fit): trace the branch on
+    from its last converged state (``arclength.trace_to_end``) and let it say how it ends —
     contact → `stick` at the contact λ, a located fold → `fold` at λ_f
-    (``report.PATH_STATUS_OF_END``); the fit's status stays (with a note in
-    report.message) when the trace cannot tell. The problem is left at the
-    last converged state."""
+    (``report.PATH_STATUS_OF_END``); the fit's status stays, noted in report.message, when the
+    trace cannot tell. The problem is left at the last converged state."""
     problem = level.problem
     last = problem.state
     if (last.Cr, last.kappa) != (target.Cr, target.kappa) or not last.lam > target.lam:

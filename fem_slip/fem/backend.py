@@ -1,9 +1,8 @@
 """The dolfinx/PETSc calls of fem_slip, for dolfinx 0.5.2 (Debian 12) and 0.9
 (Debian 13), and every other call whose API differs between the two stacks.
 
-Every other module talks to dolfinx and PETSc only through these helpers; the
-import-layer test fails if any other module imports dolfinx, petsc4py or
-mpi4py's MPI for FE work. The differences are feature-detected once, at
+Every other module talks to dolfinx and PETSc only through these helpers (the
+import-layer test checks it). The differences are feature-detected once, at
 import, never by version number:
 
 | call | dolfinx 0.5.2 / ufl 2022.2 / scipy 1.10 | dolfinx 0.9 / ufl 2024.2 / scipy 1.15 |
@@ -17,12 +16,10 @@ import, never by version number:
 gmsh 4.8 and 4.13 and PETSc 3.18 and 3.22 need nothing here: every gmsh
 option and PETSc call fem_slip uses is spelled the same in both.
 
-Weak forms themselves are written in UFL in the module of their equation
-(film, observables, pore flow): the UFL calls used there (TestFunction,
-TrialFunction, grad, inner, derivative, dx/ds with metadata and
-subdomain_data) are the same from ufl 2022.2 to 2024.2 (dolfinx 0.9), so they
-are not version-specific. Everything is serial (MPI.COMM_SELF): fem_slip
-parallelises over states, not over meshes.
+Weak forms are written in UFL in the module of their equation (film,
+observables, pore flow): the UFL calls used there are the same from ufl 2022.2
+to 2024.2. Everything is serial (MPI.COMM_SELF): fem_slip parallelises over
+states, not over meshes.
 """
 from __future__ import annotations
 
@@ -35,7 +32,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 import dolfinx
-import dolfinx.fem.petsc          # a submodule 0.9 no longer imports with dolfinx.fem
+import dolfinx.fem.petsc          # a submodule dolfinx 0.9 does not import with dolfinx.fem
 from dolfinx import fem, mesh as dmesh
 
 COMM_SELF = MPI.COMM_SELF
@@ -73,10 +70,9 @@ def rectangle_quads(x0, x1, y0, y1, nx, ny, comm=COMM_SELF):
 
 
 def quad_mesh(x, cells, comm=COMM_SELF):
-    """Quadrilateral mesh from vertex coordinates (nv, 2) and cells (nc, 4) in
-    dolfinx's vertex order (x0,y0), (x1,y0), (x0,y1), (x1,y1). The cells need
-    not be conforming: a vertex inside a neighbour's edge is simply not a
-    vertex of that neighbour (the caller constrains such hanging vertices)."""
+    """Quadrilateral mesh from vertex coordinates (nv, 2) and cells (nc, 4) in dolfinx's vertex
+    order (x0,y0), (x1,y0), (x0,y1), (x1,y1); non-conforming cells allowed (the caller constrains
+    hanging vertices)."""
     import ufl
     domain = ufl.Mesh(_quad_coordinate_element())
     return dmesh.create_mesh(comm, np.asarray(cells, dtype=np.int64), np.asarray(x, dtype=float), domain)
@@ -119,9 +115,8 @@ def interpolate(dst, src):
 
 
 def p1_point_data(f):
-    """(points (n, 3), cells (n_cells, vertices per cell), values (n,)) of the
-    Function f interpolated to P1 on its mesh: a point cloud with its cells,
-    for writing VTK (for P1 the dofs are the vertices)."""
+    """(points (n, 3), cells (n_cells, vertices per cell), values (n,)) of Function f
+    interpolated to P1 on its mesh, for writing VTK (for P1 the dofs are the vertices)."""
     msh = f.function_space.mesh
     V1 = _functionspace(msh, ("Lagrange", 1))
     q = fem.Function(V1)
@@ -168,10 +163,8 @@ def assemble_scalar(form) -> float:
 
 
 class MatrixAssembler:
-    """A bilinear form assembled to scipy CSR, again and again. Its PETSc
-    matrix is created once and re-assembled in place (creating it costs as
-    much as assembling it on the film grid); the matrix belongs to this
-    object, so nothing outlives the form's owner."""
+    """A bilinear form assembled to scipy CSR, again and again: its PETSc matrix, owned by this
+    object, is created once and re-assembled in place (creating it costs as much as assembling)."""
 
     def __init__(self, form):
         self.form = form
@@ -195,9 +188,8 @@ def assemble_csr(form) -> sp.csr_matrix:
 
 # -- a sparse direct solver -------------------------------------------------------
 class CholeskySolver:
-    """MUMPS Cholesky factorisation of a symmetric positive definite CSR
-    matrix (done once, on construction), solving blocks of right-hand sides
-    in one multi-RHS call (4× faster than column by column)."""
+    """MUMPS Cholesky factorisation of an SPD CSR matrix (once, on construction), solving blocks
+    of right-hand sides in one multi-RHS call (4× faster than column by column)."""
 
     def __init__(self, A: sp.csr_matrix):
         A = sp.csr_matrix(A)
@@ -227,8 +219,8 @@ class CholeskySolver:
 
 # -- Krylov ------------------------------------------------------------------------
 def gmres(A, b, rtol, restart):
-    """One cycle of scipy's GMRES with `restart` inner iterations, relative
-    tolerance `rtol` and no absolute one: (x, info), info 0 when converged."""
+    """One cycle of scipy's GMRES with `restart` inner iterations, relative tolerance `rtol` and
+    no absolute one: (x, info), info 0 when converged."""
     return spla.gmres(A, b, atol=0.0, restart=restart, maxiter=1, **{_GMRES_RTOL: rtol})
 
 
@@ -242,10 +234,8 @@ def write_xdmf(path, msh, functions, comm=COMM_SELF):
 
 
 def read_gmsh(path, comm=COMM_SELF):
-    """(mesh, cell_tags, facet_tags) from a .msh file with physical groups.
-
-    (0.5.2's gmshio.read_from_msh has a NameError bug; open the file in gmsh
-    and convert the model instead.)"""
+    """(mesh, cell_tags, facet_tags) from a .msh file with physical groups (through a gmsh
+    model: 0.5.2's gmshio.read_from_msh has a NameError bug)."""
     import gmsh
     from dolfinx.io import gmshio
     gmsh.initialize(["-noenv"])

@@ -9,11 +9,10 @@
 * ``.csv`` with a header ``X,Y,P[,V]`` (any column order, extra columns
   ignored), one point per row.
 
-Units: X, Y in r0, P in P_c, V in V_c (docs/formulation.md §1). The points
-must lie inside the film domain Ω₂; a reference on the half Y ≥ 0 is
-mirrored (the problem is symmetric in Y). Values are interpolated
-piecewise-linearly (Delaunay) onto the film nodes — bilinearly for a
-rectilinear ``.npz`` — and every film node must be covered.
+Units: X, Y in r0, P in P_c, V in V_c (docs/formulation.md §1). The points lie
+inside Ω₂ (a reference on the half Y ≥ 0 is mirrored) and cover every film
+node; values are interpolated piecewise-linearly (Delaunay; bilinearly for a
+rectilinear ``.npz``) onto the film nodes.
 """
 from __future__ import annotations
 

@@ -3,12 +3,11 @@ coloured maps, the particle surface H (the gap, lifted off the wall plane)
 coloured by the film pressure, and the pore pressure in a clipped 3D cap with
 the base coloured by the pore inflow V.
 
-Rendering is headless (``off_screen``); on machines without a display VTK
-prints a harmless "bad X server connection" warning and renders with its
-EGL/Mesa context. It runs in a child process that imports pyvista and numpy
-only: in a process that has loaded dolfinx's C++ library, VTK 9.7's Mesa
-rendering aborts with std::bad_alloc (measured here; the libraries clash),
-so ``film_pictures`` and ``pore_picture`` hand their arrays to
+Rendering is headless (``off_screen``; without a display VTK warns "bad X
+server connection", harmless, and renders with EGL/Mesa) and runs in a child
+process importing pyvista and numpy only: in a process that has loaded
+dolfinx's C++ library VTK 9.7's Mesa rendering aborts with std::bad_alloc, so
+``film_pictures`` and ``pore_picture`` hand their arrays to
 ``python -c "…render._worker(job)"`` through a temporary .npz file.
 """
 from __future__ import annotations
@@ -90,11 +89,10 @@ def _film_grid(pv, fields, z=None):
 
 
 def film_maps(fields: dict, path, title: str = "") -> Path:
-    """P, H, U_Z, P_r, V on the whole Ω₂, one coloured map each (top view).
-    A field that is identically zero (P_r at a neutral wall, V of an
-    impermeable particle) gets no map: the last panel says so. Each map's
-    name and unit are a caption above it, and its colour bar has no title
-    (VTK draws a horizontal bar's title over its tick labels)."""
+    """P, H, U_Z, P_r, V on the whole Ω₂, one coloured map each (top view); an identically zero
+    field (P_r at a neutral wall, V of an impermeable particle) gets none, the last panel says
+    so. Name and unit are a caption above each map; its colour bar has no title (VTK draws a
+    horizontal bar's title over its tick labels)."""
     pv = _pv()
     grid = _film_grid(pv, fields)
     drawn = [k for k in FILM_FIELDS if np.any(grid.point_data[k] != 0.0)]
@@ -117,9 +115,8 @@ def film_maps(fields: dict, path, title: str = "") -> Path:
 
 
 def surface(fields: dict, path, extent: float = 1.6, exaggeration: float = 1.0, title: str = "") -> Path:
-    """The particle surface near the contact (|X|, |Y| ≤ `extent`), drawn at
-    Z = `exaggeration` · H above the wall plane (the gap stretched to be
-    visible) and coloured by the film pressure P."""
+    """The particle surface near the contact (|X|, |Y| ≤ `extent`) at Z = `exaggeration` · H
+    above the wall plane (the gap stretched to be visible), coloured by the film pressure P."""
     pv = _pv()
     X, Y = np.asarray(fields["X"]), np.asarray(fields["Y"])
     ix, iy = np.abs(X) <= extent + 1e-12, np.abs(Y) <= extent + 1e-12
@@ -165,9 +162,8 @@ def pore(points, cells, p_values, base_V: dict | None, path, extent: float = 4.0
 
 
 def _vertical_bar(title, x) -> dict:
-    """A vertical colour bar at `x` (fraction of the window): VTK puts its
-    title above the bar and the tick labels beside it, so they never meet
-    (a horizontal bar draws its title over its labels)."""
+    """A vertical colour bar at `x` (fraction of the window): its title above the bar, the tick
+    labels beside it, never meeting (a horizontal bar draws its title over its labels)."""
     return {"title": title, "vertical": True, "position_x": x, "position_y": 0.3, "height": 0.45,
             "width": 0.05, "fmt": "%.3g", "n_labels": 5}
 

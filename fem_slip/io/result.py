@@ -19,13 +19,11 @@ from ..storage import atomic_write, json_text
 from .files import write_film_xdmf
 from .vtk import FILM_FIELDS as FIELDS, write_film_vtu, write_quadtree_vtu
 
-# λ / λ_res(h) above which a neutral-wall H_min is within ~10–20 % of the
-# grid-converged value (benchmarks/bench_weak_flow.py and bench_presets.py:
-# 17 % at λ = 7 λ_res on `default`, 3 % at 70 λ_res, 50 % at 2 λ_res)
+# λ / λ_res(h) above which a neutral-wall H_min is within ~10–20 % of the grid-converged value
+# (bench_weak_flow.py, bench_presets.py: 17 % at λ = 7 λ_res on `default`, 3 % at 70, 50 % at 2)
 H_MIN_RESOLVED = 10.0
-# H_min farther out than this fraction of the half-width L: the film domain
-# truncates the state (measured on L = 3: the minimum sits at X = −1.65 for
-# λ = 1, −1.8 … −1.9 for λ = 2, −2.4 for λ = 10 and on the edge for λ = 100)
+# H_min farther out than this fraction of the half-width L: the film domain truncates the state
+# (L = 3: the minimum sits at X = −1.65 for λ = 1, −1.8 … −1.9 for λ = 2, −2.4 for λ = 10, on the edge for λ = 100)
 EDGE = 0.75
 RESAMPLE_N = 512     # quadtree fields in fields.npz/XDMF/PNG: at most 2·512 + 1 points per side
 
@@ -76,9 +74,8 @@ class Result:
         raise AttributeError(name)
 
     def full_fields(self) -> dict[str, np.ndarray]:
-        """X, Y (1D) and every field on the whole Ω₂ (mirrored if symmetric).
-        On a quadtree the Q1 fields are resampled (exactly: Q1 evaluation) on
-        a rectilinear grid of spacing max(h_min, L/RESAMPLE_N)."""
+        """X, Y (1D) and every field on the whole Ω₂ (mirrored if symmetric); on a quadtree
+        resampled exactly (Q1 evaluation) on a rectilinear grid of spacing max(h_min, L/RESAMPLE_N)."""
         g = self.grid
         if self.refined:
             return self._resampled()

@@ -11,12 +11,10 @@ CHECKOUT = Path(__file__).resolve().parents[2]    # the source tree holding this
 
 
 def stamp(script: str, root: Path = CHECKOUT) -> str:
-    """Markdown lines naming `script` (with this process's arguments), the
-    commit of the git checkout `root` (marked when its tracked files outside
-    benchmarks/results and docs differ from it; ``$FEM_SLIP_COMMIT`` where
-    `root` is no checkout), the UTC time, the versions of fem_slip and its
-    numerical stack (each module's ``__version__``), the cores and the
-    BLAS/OpenMP thread setting."""
+    """Markdown lines naming `script` (with this process's arguments), the commit of the git
+    checkout `root` (marked when its tracked files outside benchmarks/results and docs differ;
+    ``$FEM_SLIP_COMMIT`` where `root` is no checkout), the UTC time, the versions of fem_slip
+    and its numerical stack, the cores and the BLAS/OpenMP thread setting."""
     def git(*a):
         try:
             return subprocess.run(["git", *a], cwd=root, capture_output=True, text=True).stdout.strip()

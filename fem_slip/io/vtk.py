@@ -50,9 +50,8 @@ FILM_UNITS = {k: UNITS[k] for k in (*FILM_FIELDS, "X, Y, Z")}
 
 
 def write_film_vtu(path, fields: dict, units: bool = True) -> Path:
-    """`fields`: X (nx,), Y (ny,) and (nx, ny) arrays P, H, U_Z, P_r, V (the
-    whole Ω₂, as ``Result.full_fields``); `units`: also write
-    <name>.units.json (a time series writes one for all frames)."""
+    """`fields`: X (nx,), Y (ny,) and (nx, ny) arrays P, H, U_Z, P_r, V on the whole Ω₂
+    (``Result.full_fields``); `units`: also write <name>.units.json (one for a time series)."""
     points, quads = film_mesh(fields["X"], fields["Y"])
     data = {k: np.ravel(fields[k]).astype(float) for k in FILM_FIELDS}
     return _write(path, meshio.Mesh(points, [("quad", quads)], point_data=data),
@@ -79,11 +78,9 @@ def write_pvd(path, entries) -> Path:
 
 
 def write_quadtree_vtu(path, grid, node_fields: dict, units: bool = True) -> Path:
-    """film.vtu of a quadtree film grid (``model.quadtree.QuadGrid``): its
-    leaves as quadrilaterals (hanging vertices carry the interpolated value,
-    so ParaView's bilinear cells show the Q1 field exactly), mirrored to the
-    whole Ω₂ when the grid is the symmetric half. `node_fields`: flat nodal
-    arrays P, H, U_Z, P_r, V."""
+    """film.vtu of a quadtree film grid: its leaves as quadrilaterals (hanging vertices carry
+    the interpolated value, so ParaView's bilinear cells show the Q1 field exactly), mirrored
+    to the whole Ω₂ for the symmetric half. `node_fields`: flat nodal arrays P, H, U_Z, P_r, V."""
     xy = grid.vertex_xy
     cv = grid.cell_vertices[:, [0, 1, 3, 2]]                       # counter-clockwise
     vals = {k: grid.T @ np.ravel(node_fields[k]).astype(float) for k in FILM_FIELDS}

@@ -19,11 +19,9 @@ Exact Jacobian
 (for C_r = 0 the Schur form (A + c D + λ B K_{:,f}) / h²), available dense
 (``jacobian``) and matrix-free with K applied by FFT (``jacobian_operator``).
 
-Accessors for solvers (nothing outside reads a private attribute):
-``film_blocks(z)`` (H, A/h², B/h² of an iterate), ``pore_scale`` (c/h²),
-``pore_block()`` ((c/h²) D_ff dense), ``pore_block_entries(rows, cols)``,
-``film_pressure_block(A)`` (A/h² + (c/h²) D_ff as an operator), ``K``,
-``K_near(w)``.
+Accessors for solvers (nothing outside reads a private attribute): ``film_blocks(z)``,
+``pore_scale``, ``pore_block()``, ``pore_block_entries(rows, cols)``,
+``film_pressure_block(A)``, ``K``, ``K_near(w)``.
 """
 from __future__ import annotations
 
@@ -50,9 +48,8 @@ class FilmBlocks(NamedTuple):
 
 
 class CoupledProblem:
-    """Residual and Jacobian of the coupled system for one grid; the film forms,
-    the elastic operator and its dense matrix are built once per grid and
-    reused for every state."""
+    """Residual and Jacobian of the coupled system for one grid; the film forms, the elastic
+    operator and its dense matrix are built once per grid and reused for every state."""
 
     def __init__(self, grid: FilmGrid):
         self.grid = grid
@@ -64,10 +61,9 @@ class CoupledProblem:
             self.elastic = Op(grid.nx, grid.ny, grid.h)
             self.h2 = grid.h**2          # residual scale: r_P = F / h², pointwise
         else:
-            # a quadtree: nested lattice boxes where they apply (O(N) per
-            # product, relative error ~1e-6: model/elastic_nested.py), the
-            # exact whole-lattice FFT otherwise; each node's residual scaled by
-            # its own finest adjacent cell (point-wise units)
+            # a quadtree: nested lattice boxes where they apply (O(N) per product, relative error
+            # ~1e-6), the exact whole-lattice FFT otherwise; each node's residual scaled by its own
+            # finest adjacent cell (point-wise units)
             self.elastic = quadtree_elastic(grid)
             self.h2 = grid.node_spacing[grid.free] ** 2
         X, Y = grid.XY
@@ -85,9 +81,8 @@ class CoupledProblem:
         self._fields = None              # (state, z, P, H) of the last fields call
 
     def set_darcy(self, darcy):
-        """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0:
-        a dense D, or an operator D with ``near(w)`` (``DarcyHalfSpace`` on a
-        quadtree)."""
+        """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0: a dense D, or an
+        operator D with ``near(w)`` (``DarcyHalfSpace`` on a quadtree)."""
         if darcy is self.darcy:          # _D_ff is set with the map: nothing to redo
             return
         self.darcy = darcy
@@ -108,8 +103,7 @@ class CoupledProblem:
 
     @property
     def pore_scale(self):
-        """c / h²: the pore-flow block of the scaled film residual is (c/h²) D_ff
-        (per free node on a quadtree: its own h²)."""
+        """c / h²: the scaled film residual's pore-flow block is (c/h²) D_ff (quadtree: per node h²)."""
         return self.pore_factor / self.h2
 
     def _need_map(self):
@@ -117,9 +111,8 @@ class CoupledProblem:
             raise RuntimeError("κ̄ > 0 needs a pore-flow map: CoupledProblem.set_darcy(...)")
 
     def pore_block(self) -> np.ndarray:
-        """(c/h²) D_ff, dense (free × free): ∂(pore load)/∂P in residual units.
-        An operator map (quadtree) is applied to the unit vectors: n products,
-        for small grids (dense Jacobians, checks)."""
+        """(c/h²) D_ff, dense (free × free): ∂(pore load)/∂P in residual units. An operator map
+        (quadtree) is applied to the unit vectors: n products, for small grids (dense Jacobians, checks)."""
         self._need_map()
         D = self._D_ff
         if not isinstance(D, np.ndarray):
@@ -128,8 +121,8 @@ class CoupledProblem:
         return np.reshape(self.pore_scale, (-1, 1)) * D
 
     def pore_block_entries(self, rows, cols) -> np.ndarray:
-        """Entries (c/h²) D_ff[rows, cols] (free-node indices), for sparse
-        windows; an operator map gives its sparse near-field approximation."""
+        """Entries (c/h²) D_ff[rows, cols] (free-node indices) for sparse windows; an operator map
+        gives its sparse near-field approximation."""
         self._need_map()
         scale = np.broadcast_to(self.pore_scale, (self.grid.free.size,))[rows]
         if isinstance(self._D_ff, np.ndarray):
@@ -140,17 +133,17 @@ class CoupledProblem:
         return scale * np.asarray(self._D_near[rows, cols]).ravel()
 
     def film_pressure_block(self, A):
-        """∂r_P/∂P at the current state as an operator: the film block A (from
-        ``film_blocks``) plus the dense pore-flow block, which is scaled per
-        product rather than copied (it is n × n). A itself when impermeable."""
+        """∂r_P/∂P at the current state as an operator: the film block A (``film_blocks``) plus
+        the dense pore-flow block, scaled per product rather than copied (it is n × n). A itself
+        when impermeable."""
         if not self.state.permeable:
             return A
         self._need_map()
         return _SumOperator(A, self._D_ff, self.pore_scale)
 
     def pore_inflow(self, P):
-        """Nodal pore inflow V for film pressure P (the load by the lumped
-        mass, ``FilmProblem.flux_field``; zeros for κ̄ = 0)."""
+        """Nodal pore inflow V for film pressure P (the load by the lumped mass,
+        ``FilmProblem.flux_field``; zeros for κ̄ = 0)."""
         if not self.state.permeable:
             return np.zeros(self.grid.size)
         return self.film.flux_field(self.pore_load(P))
@@ -199,9 +192,9 @@ class CoupledProblem:
         return self.elastic_apply(self.state.lam * P + self.repulsive_load(H))
 
     def fields(self, z):
-        """(P, H) nodal arrays for the unknown vector z. The last result is
-        kept: Newton asks for the fields of an accepted line-search iterate
-        again (its Jacobian blocks), which at C_r = 0 is one elastic product."""
+        """(P, H) nodal arrays for the unknown vector z. The last result is kept: Newton asks for
+        an accepted line-search iterate's fields again (its Jacobian blocks): one elastic product
+        at C_r = 0."""
         c = self._fields
         if c is not None and c[0] == self.state and np.array_equal(c[1], z):
             return c[2].copy(), c[3].copy()
@@ -231,9 +224,8 @@ class CoupledProblem:
         return np.concatenate([r_P, r_H])
 
     def film_blocks(self, z) -> FilmBlocks:
-        """(H, A/h², B/h²): the film's Jacobian blocks at z, free rows (A also
-        free columns), assembled with the fields of z. The last result is kept:
-        a Newton step asks for the blocks of the same iterate twice (the
+        """(H, A/h², B/h²): the film's Jacobian blocks at z, free rows (A also free columns). The
+        last result is kept: a Newton step asks for the same iterate's blocks twice (the
         preconditioner and the matrix-free Jacobian)."""
         c = self._blocks
         if c is not None and c[0] == self.state and np.array_equal(c[1], z):
@@ -271,8 +263,8 @@ class CoupledProblem:
         return J
 
     def jacobian_operator(self, z):
-        """Exact Jacobian-vector product at z, matrix-free: sparse film blocks
-        and the elastic operator by FFT (nothing dense)."""
+        """Exact Jacobian-vector product at z, matrix-free: sparse film blocks and the elastic
+        operator by FFT (nothing dense)."""
         s, f = self.state, self.grid.free
         H, A, B = self.film_blocks(z)
         n, m = f.size, self.grid.size
@@ -300,8 +292,8 @@ class CoupledProblem:
 
     # -- initial guess -------------------------------------------------------------
     def initial_guess(self, eps: float = 1.0):
-        """Hertz-like start: the Hertz load (contact radius 1, indentation 1)
-        scaled by (1 + eps) lifts the gap to ≥ eps/2 > 0 everywhere."""
+        """Hertz-like start: the Hertz load (contact radius 1, indentation 1) scaled by (1 + eps)
+        lifts the gap to ≥ eps/2 > 0 everywhere."""
         X, Y = self.grid.XY
         q = (1.0 + eps) * hertz_load(np.hypot(X, Y)).ravel()
         P = self.P_boundary.copy()

@@ -62,10 +62,9 @@ def _rect_integrals(x1, x2, y1, y2):
     return [a - b - c + d for a, b, c, d in zip(c22, c12, c21, c11)]
 
 
-# beyond this offset radius (in grid steps) the kernel is its multipole series:
-# the closed form's corner differences cancel ~ρ⁴ digits (relative error 6e-8
-# at ρ = 64, 4e-4 at 512, 4e-3 at 1000 — measured), the series' truncation
-# error is O(ρ⁻⁶) (1e-9 at ρ = 16)
+# beyond this offset radius (in grid steps) the kernel is its multipole series: the closed
+# form's corner differences lose digits as ~ρ⁴ (relative error 6e-8 at ρ = 64, 4e-4 at 512,
+# 4e-3 at 1000), the series' truncation error is O(ρ⁻⁶) (1e-9 at ρ = 16)
 SERIES_RADIUS = 24.0
 
 
@@ -93,9 +92,8 @@ def unit_kernel(m, n) -> np.ndarray:
     if near.any():
         mm, nn = m[near], n[near]
         k = np.zeros(mm.shape)
-        # the four cells around the source node; on each, φ = (α0 + α1 s)(β0 + β1 t)
-        # in source coordinates (s, t); field point offset (m, n) → local
-        # coordinates x = s − m, y = t − n.
+        # the four cells around the source node; on each, φ = (α0 + α1 s)(β0 + β1 t) in source
+        # coordinates (s, t); field point offset (m, n) → local coordinates x = s − m, y = t − n
         for sx in (-1.0, 1.0):
             for sy in (-1.0, 1.0):
                 # cell [0, sx] × [0, sy]; φ = (1 − sx s)(1 − sy t)
@@ -111,31 +109,23 @@ def unit_kernel(m, n) -> np.ndarray:
 
 
 def influence_kernel(nx: int, ny: int, h: float) -> np.ndarray:
-    """Q1 influence coefficients k[m + nx−1, n + ny−1] for node offsets
-    (m, n) ∈ (−(nx−1)…nx−1) × (−(ny−1)…ny−1) on a uniform grid of spacing h.
-
-    k(m, n) = ∬ φ(Ξ, Θ) / |(mh, nh) − (Ξ, Θ)| with φ the bilinear hat of the
-    source node at the origin (``unit_kernel`` · h). Units: r0 (multiply a load
-    in elastic units to get U_Z in h0). Even in m and in n: computed on the
-    quadrant and mirrored."""
+    """Q1 influence coefficients k[m + nx−1, n + ny−1] = h · unit_kernel(m, n) for node offsets
+    (m, n) ∈ (−(nx−1)…nx−1) × (−(ny−1)…ny−1) on a uniform grid of spacing h. Units: r0 (times a
+    load in elastic units: U_Z in h0). Even in m and n: computed on the quadrant and mirrored."""
     k = h * unit_kernel(np.arange(nx)[:, None], np.arange(ny)[None, :])
     k = np.concatenate([k[:0:-1], k], axis=0)
     return np.concatenate([k[:, :0:-1], k], axis=1)
 
 
 class ElasticOperator:
-    """U_Z = K q on the nodes of a uniform nx × ny grid (full, both signs of Y).
-
-    `apply` uses a zero-padded FFT (linear convolution, no periodic images);
-    `dense_half` builds the matrix on the Y ≥ 0 half with the mirror image
-    folded in, for Jacobians and direct-summation checks."""
+    """U_Z = K q on the nodes of a uniform nx × ny grid (full, both signs of Y); `apply` by a
+    zero-padded FFT (linear convolution, no periodic images)."""
 
     def __init__(self, nx: int, ny: int, h: float):
         self.nx, self.ny, self.h = nx, ny, h
         self.kernel = influence_kernel(nx, ny, h)
-        # padded size ≥ (2nx−1) × (2ny−1), rounded up to a 5-smooth FFT length
-        # (2·97 = 194 has the prime factor 97: four times slower); kernel
-        # centred by a circular shift
+        # padded size ≥ (2nx−1) × (2ny−1), rounded up to a 5-smooth FFT length (2·97 = 194
+        # has the prime factor 97: four times slower); kernel centred by a circular shift
         self._shape = (next_fast_len(2 * nx - 1, real=True), next_fast_len(2 * ny - 1, real=True))
         kpad = np.zeros(self._shape)
         kpad[: 2 * nx - 1, : 2 * ny - 1] = self.kernel
@@ -160,9 +150,8 @@ class ElasticOperator:
         return out
 
     def near(self, w: int) -> sp.csr_matrix:
-        """The entries of the dense matrix between nodes at most w grid steps
-        apart in X and in Y, as a sparse matrix: the part of (E) that a local
-        (smoothing) preconditioner must see."""
+        """The dense matrix's entries between nodes at most w grid steps apart in X and Y, sparse:
+        the part of (E) a local (smoothing) preconditioner must see."""
         return _near(self.nx, self.ny, w, lambda a, b, j, j2: self.kernel[self.nx - 1 - a, self.ny - 1 - b])
 
     def dense(self) -> np.ndarray:
@@ -173,10 +162,8 @@ class ElasticOperator:
 
 
 class SymmetricElasticOperator:
-    """(E) for loads symmetric in Y, on the half grid Y = 0, h, …, (ny−1) h.
-
-    The full grid has 2 ny − 1 rows in Y; the half-grid operator folds the mirror
-    image into the coefficients, so nothing of the lower half is stored."""
+    """(E) for loads symmetric in Y, on the half grid Y = 0, h, …, (ny−1) h: the mirror image
+    is folded into the coefficients, so nothing of the lower half is stored."""
 
     def __init__(self, nx: int, ny: int, h: float):
         self.nx, self.ny, self.h = nx, ny, h
@@ -231,9 +218,8 @@ def _near(nx, ny, w, value):
 
 # -- the refined (quadtree) film grid ---------------------------------------------
 def cell_vertex_integrals(xt, yt, x0, x1, y0, y1) -> np.ndarray:
-    """(n, 4) ∬_cell N_v / |(xt, yt) − (Ξ, Θ)| for the four bilinear shape
-    functions N_v of the rectangles [x0, x1] × [y0, y1] (vertex order (x0,y0),
-    (x1,y0), (x0,y1), (x1,y1)), in closed form (``_rect_integrals``)."""
+    """(n, 4) ∬_cell N_v / |(xt, yt) − (Ξ, Θ)| in closed form for the four bilinear shape
+    functions N_v of the rectangles [x0, x1] × [y0, y1] (vertex order (x0,y0), (x1,y0), (x0,y1), (x1,y1))."""
     I1, Ix, Iy, Ixy = _rect_integrals(x0 - xt, x1 - xt, y0 - yt, y1 - yt)
     a, b, c, d = x1 - xt, x0 - xt, y1 - yt, y0 - yt       # N ∝ (a − x or x − b)(c − y or y − d)
     area = (x1 - x0) * (y1 - y0)
@@ -257,9 +243,8 @@ STRIP_EXACT = 4     # root cells from ∂Ω₂ within which the strip correction
 
 
 def lagrange6(grid, x, y) -> sp.csr_matrix:
-    """(points × nodes) 6 × 6-point Lagrange interpolation of a smooth field,
-    even in Y, from the nodes of a uniform half grid (symmetric FilmGrid) at
-    points ≥ 3 cells inside its outer boundary."""
+    """(points × nodes) 6 × 6-point Lagrange interpolation of a smooth field, even in Y, from the
+    nodes of a uniform half grid (symmetric FilmGrid) at points ≥ 3 cells inside its boundary."""
     rows, cols, vals = [], [], []
     stencils = []
     for coord, lo in ((x, -grid.L), (y, 0.0)):
@@ -287,33 +272,26 @@ def lagrange6(grid, x, y) -> sp.csr_matrix:
 
 @functools.lru_cache(maxsize=2)
 def lattice_operator(nx: int, ny: int, h: float, symmetric: bool):
-    """The uniform operator of a quadtree's lattice, kept for the next grid of
-    the same depth (successive refinements and continuation steps share it:
-    its kernel costs seconds at 10⁶ lattice nodes)."""
+    """The uniform operator of a quadtree's lattice, kept for the next grid of the same depth
+    (refinements and continuation steps share it: its kernel costs seconds at 10⁶ lattice nodes)."""
     return (SymmetricElasticOperator if symmetric else ElasticOperator)(nx, ny, h)
 
 
 class LatticeElastic:
     """(E) on a quadtree film grid (``quadtree.QuadGrid``), exact and by FFT.
 
-    A Q1 load on the quadtree is bilinear on every cell of the finest lattice
-    (the leaves are unions of lattice cells), so its lattice interpolant *is*
-    the load: U_Z = S K_lattice Π q, with Π the exact prolongation to the
-    lattice (``grid.to_lattice``), K_lattice the uniform-grid operator (FFT)
-    and S the sampling at the nodes. No quadrature or approximation error is
-    added; the cost is one zero-padded FFT pair on the lattice of the finest
-    spacing, O(N_f log N_f) — the price of exactness, measured in
-    docs/refinement.md.
+    U_Z = S K_lattice Π q: Π the exact prolongation to the finest lattice
+    (``grid.to_lattice``; a Q1 load on the quadtree is bilinear on every lattice
+    cell), K_lattice the uniform operator (FFT), S the sampling at the nodes —
+    no error beyond the Q1 load, at one FFT pair on the whole finest lattice
+    (docs/refinement.md, The deflection on the quadtree).
 
-    One correction makes it the exact integral over Ω₂: the lattice hats of
-    the boundary nodes reach h_f beyond ∂Ω₂ (the uniform presets' convention,
-    an O(h) boundary error: 2e-4 of H_min = 0.15 at λ = 0.1 on `default`), so
-    the deflection of that outside strip — bilinear on rectangles h_f wide
-    along the boundary edges, plus the corner squares — is subtracted with
-    closed-form integrals, a dense N × (boundary nodes) matrix (the boundary
-    stays at the root spacing, so it has a few hundred columns). `near` gives exact entries between nearby nodes from
-    the closed-form cell integrals (``cell_vertex_integrals``), `dense` the
-    whole matrix that way (small grids: tests, dense preconditioners)."""
+    The boundary nodes' lattice hats reach h_f beyond ∂Ω₂ (an O(h) error: 2e-4
+    of H_min at λ = 0.1 on `default`); that outside strip (rectangles h_f wide
+    along the edges, plus the corner squares) is subtracted in closed form by a
+    dense N × (boundary nodes) matrix (a few hundred columns: the boundary stays
+    at the root spacing). `near` gives exact entries between nearby nodes from
+    ``cell_vertex_integrals``, `dense` the whole matrix that way (small grids)."""
 
     def __init__(self, grid):
         self.grid = grid
@@ -325,10 +303,9 @@ class LatticeElastic:
         self._bnodes, self._strip = self._strip_field()
 
     def apply(self, q, strip: bool = True, at: str = "nodes") -> np.ndarray:
-        """Deflection at the nodes for nodal loads q (flat, node order);
-        strip=False keeps the boundary hats' outside strip (the integral over
-        the lattice hats, as on the uniform presets); at="vertices" (with
-        strip=False): at every vertex, hanging ones included."""
+        """Deflection at the nodes for nodal loads q (flat, node order); strip=False keeps the
+        boundary hats' outside strip (the lattice hats' integral, as on the uniform presets);
+        at="vertices" (with strip=False): at every vertex, hanging ones included."""
         q = np.ravel(q)
         ql = (self._Pi @ q).reshape(self._shape)
         if at == "vertices":
@@ -339,13 +316,11 @@ class LatticeElastic:
         return out - self._strip(q[self._bnodes]) if strip else out
 
     def _strip_field(self, width=None):
-        """(boundary nodes, map q_b → the outside strip's deflection at all
-        nodes). Exact (closed form) at the nodes within STRIP_EXACT root cells
-        of the outer boundary and at the root nodes; elsewhere the field is
-        smooth (its sources ≥ STRIP_EXACT h0 away) and 6-point Lagrange
-        interpolation from the root nodes carries it (error ~ (1/4)⁶ of a
-        correction that is itself ~1e-3 of U_Z) — a dense N × nb matrix
-        costs 30 s at 76 k nodes."""
+        """(boundary nodes, map q_b → the outside strip's deflection at all nodes). Exact (closed
+        form) within STRIP_EXACT root cells of the outer boundary and at the root nodes; elsewhere
+        the field is smooth (its sources ≥ STRIP_EXACT h0 away), 6-point Lagrange interpolated from
+        the root nodes (error ~ (1/4)⁶ of a correction itself ~1e-3 of U_Z): a dense N × nb
+        matrix costs 30 s at 76 k nodes."""
         g = self.grid
         X, Y = g.XY
         if not g.symmetric:
@@ -368,10 +343,8 @@ class LatticeElastic:
         return bnodes, field
 
     def _strip_correction(self, width=None, targets=None):
-        """(boundary node indices, n × nb matrix): deflection at the nodes (or
-        at the points `targets` = (X, Y)) of the load the lattice puts outside
-        Ω₂ (see the class docstring): hats of the boundary nodes reaching
-        `width` (default: the lattice spacing) beyond ∂Ω₂."""
+        """(boundary node indices, n × nb matrix): deflection at the nodes (or at `targets` =
+        (X, Y)) of the boundary hats' load `width` (default: the lattice spacing) beyond ∂Ω₂."""
         g = self.grid
         hf, L = (g.h if width is None else width), g.L
         vxy = g.vertex_xy
@@ -423,13 +396,10 @@ class LatticeElastic:
         return bnodes, C
 
     def _integrals(self, rows, cells):
-        """Exact K entries' building blocks: (len(rows), 4) cell-vertex
-        integrals at node `rows` over leaf `cells`, mirror image included.
-
-        The integral over a cell of side s is s times the unit cell's at the
-        offset / s, and the offsets are exact integers (unit h0 / 2^MAX_DEPTH):
-        it is evaluated once per distinct scaled offset (a few thousand for
-        the ~10⁵ node–cell pairs of a near field: 4× faster at 24 k nodes)."""
+        """(len(rows), 4) cell-vertex integrals at node `rows` over leaf `cells`, mirror image
+        included. A cell of side s gives s times the unit cell's at offset / s, an exact integer
+        (unit h0 / 2^MAX_DEPTH): evaluated once per distinct offset (a few thousand for the ~10⁵
+        node–cell pairs of a near field: 4× faster at 24 k nodes)."""
         g = self.grid
         vi = g._vertices[0][g._constraints[2]][rows]           # node integer coordinates
         lev = g.levels[cells]

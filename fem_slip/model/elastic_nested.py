@@ -3,7 +3,7 @@
 ``elastic.LatticeElastic`` convolves on the lattice of the finest spacing over
 the whole domain; at λ = 1e-3 that is 8192² FFT points for 35 k nodes (2 s
 per product). Here every level l of the quadtree (lattice spacing h_l = h0/2^l)
-convolves only over a box around the leaves of level ≥ l, and the coupling
+convolves only over a box around the leaves of level ≥ l; the coupling
 between levels is carried by two smooth-field approximations, in the spirit of
 multilevel multi-integration (Brandt & Lubrecht, J. Comput. Phys. 90 (1990)
 348) and of the precorrected FFT (Phillips & White, IEEE TCAD 16 (1997) 1059):
@@ -25,24 +25,19 @@ multilevel multi-integration (Brandt & Lubrecht, J. Comput. Phys. 90 (1990)
   the rest is ≥ NEAR h_{l−1} away, its field smooth there and interpolated
   from lattice l−1 (6-point, error O((h/d)⁶)).
 
-Each node takes W of the finest level whose target box holds it; the nodes of
-the constriction (inside every box) see the exact integral, coarser nodes miss
-only the far fields of the residuals. Measured against the exact lattice
-operator (tests/test_refinement.py): relative error ≤ 1e-6 of max |U_Z|.
-The outside-strip correction (the root lattice's boundary hats reach h0 beyond
-∂Ω₂) is the closed-form one of ``LatticeElastic`` at width h0, evaluated at
-the root nodes only and carried to finer levels with the far field (a dense
-N × boundary matrix costs 30 s at 76 k nodes).
+Each node takes W of the finest level whose target box holds it: the
+constriction's nodes (inside every box) see the exact integral, coarser nodes
+miss only the residuals' far fields (≤ 1e-6 of max |U_Z| against the exact
+lattice operator, tests/test_refinement.py). The outside-strip correction is
+``LatticeElastic``'s at width h0, evaluated at the root nodes only and carried
+to finer levels with the far field (a dense N × boundary matrix costs 30 s at
+76 k nodes).
 
-**Tiles.** The finest level's leaves may be few and spread along the whole
-outlet horseshoe (λ = 1e-3: 236 leaves filling 0.05 % of a 575 × 685 box);
-there the level is split into tiles (squares of TILE nodes, each with the
-margins above) where their FFT area is below TILE_GAIN of the one box: the
-product at 24 k nodes fell from 139 to 74 ms. A tile convolves exactly the
-near load within NEAR coarse cells of its own targets, so the near loads of
-the other tiles come through the interpolated coarser field: the finest
-nodes are exact to ~1e-7 of max |U_Z| there (1.9e-8 against the one box at
-λ = 1e-3; tests/test_nested_elastic.py).
+**Tiles.** Where the finest leaves are few and spread along the outlet
+horseshoe, the finest level is split into tiles (squares of TILE nodes, each
+with the margins above) when their FFT area is below TILE_GAIN of the one box;
+the other tiles' near loads reach a tile through the interpolated coarser
+field (finest nodes exact to ~1e-7 of max |U_Z|; docs/refinement.md, Tiles).
 
 Needs the refinement away from ∂Ω₂ (NEAR cells); ``NestedElastic.applicable``
 says whether a grid qualifies (else use ``LatticeElastic``).
@@ -72,10 +67,9 @@ _W6 = np.array([3.0, -25.0, 150.0, 150.0, -25.0, 3.0]) / 256.0
 
 @dataclass(frozen=True)
 class Box:
-    """Node index ranges i0…i1 × j0…j1 on one lattice of the half plane Y ≥ 0.
-    A box with j0 = 0 starts at the symmetry line (fields are mirrored there)
-    and keeps j0 = 0 when grown or shrunk; a box away from it (a tile of the
-    finest level) stops at the line when grown that far."""
+    """Node index ranges i0…i1 × j0…j1 on one lattice of the half plane Y ≥ 0. A box with
+    j0 = 0 starts at the symmetry line (fields mirrored there) and keeps j0 = 0 when grown or
+    shrunk; a box away from it (a finest-level tile) stops at the line when grown that far."""
     i0: int
     i1: int
     j1: int
@@ -135,14 +129,12 @@ class BoxConvolution:
     """u(t) = Σ_s k_h(t − s) f(s) over the source box and its mirror image in
     Y = 0, at the nodes of a target box of the same lattice (spacing h).
 
-    The mirror is not built: with f' = f, its row j = 0 halved,
-    u(t) = Σ_s f'(s) [k(t − s) + k(t − s̄)] (s̄ = (s_i, −s_j)). The first term is
-    a zero-padded convolution; the second a correlation in j, i.e. the
-    convolution of the j-reversed f', whose real 2D transform is
-    conj(F(−k_x, k_y)). One forward and one inverse FFT of (n_s + n_t) × (n_s
-    + n_t) points instead of (n_s + n_t) × (2 n_s + n_t) for the explicit
-    mirror (measured: 1.5× faster at the finest box of λ = 1e-3). The two
-    kernel blocks are transformed once."""
+    The mirror is not built: with f' = f, its row j = 0 halved, u(t) = Σ_s f'(s) [k(t − s) +
+    k(t − s̄)] (s̄ = (s_i, −s_j)). The first term is a zero-padded convolution; the second a
+    correlation in j, the convolution of the j-reversed f', whose real 2D transform is
+    conj(F(−k_x, k_y)). One FFT pair of (n_s + n_t) × (n_s + n_t) points instead of
+    (n_s + n_t) × (2 n_s + n_t) for the explicit mirror (1.5× faster at the finest box of
+    λ = 1e-3); the two kernel blocks are transformed once."""
 
     def __init__(self, src: Box, tgt: Box, h: float):
         nis, njs = src.shape
@@ -150,9 +142,8 @@ class BoxConvolution:
         self._buf = None
         self._plain = not src.axis
         if self._plain:
-            # a tile away from Y = 0: the mirror image of its sources is far
-            # (carried by the coarser level's interpolated field): a plain
-            # zero-padded convolution
+            # a tile away from Y = 0: its sources' mirror image is far (carried by the coarser
+            # level's interpolated field), so a plain zero-padded convolution
             assert not tgt.axis, "sources away from the axis need targets away from it"
             a = np.arange(nis + nit - 1) - (nis - 1) + (tgt.i0 - src.i0)
             b = np.arange(njs + njt - 1) - (njs - 1) + (tgt.j0 - src.j0)
@@ -206,11 +197,9 @@ def prolong(c: np.ndarray) -> np.ndarray:
 
 
 def restrict(g: np.ndarray, box: Box) -> np.ndarray:
-    """Coarse load (I − Δ_h/8) R g on box.coarse().grow(CPAD) for a fine
-    array g on the even-aligned box (R: full weighting ¼[½ 1 ½]⊗[½ 1 ½];
-    mirror rows at the symmetry line). Keeps the monopole and dipole of every
-    fine node's load and, with the Laplacian term, the mean isotropic
-    quadrupole (see the module docstring)."""
+    """Coarse load (I − Δ_h/8) R g on box.coarse().grow(CPAD) for a fine array g on the
+    even-aligned box (R: full weighting ¼[½ 1 ½]⊗[½ 1 ½]; mirror rows at the symmetry line):
+    every fine node's monopole and dipole and, by the Laplacian term, mean isotropic quadrupole."""
     cb = box.coarse().grow(CPAD)
     fb = cb.fine()
     e = np.zeros((fb.shape[0] + 2, fb.shape[1] + 2))      # fine nodes i0−1…i1+1, j0−1…j1+1
@@ -235,9 +224,8 @@ def _mid6(F: np.ndarray, m: int) -> np.ndarray:
 
 
 def interp6(F: np.ndarray, n: tuple[int, int], axis: bool = True) -> np.ndarray:
-    """A smooth coarse field on a box grown by 3 coarse cells → the fine
-    points of the inner box (n coarse points per axis); mirrored at the
-    symmetry line (axis=True: the inner box starts there)."""
+    """A smooth coarse field on a box grown by 3 coarse cells → the fine points of the inner box
+    (n coarse points per axis); mirrored at the symmetry line (axis=True: the inner box starts there)."""
     F = _mid6(F, n[0])
     if axis:
         F = np.concatenate([F[:, 3:0:-1], F], axis=1)    # rows j = −3, −2, −1
@@ -245,9 +233,8 @@ def interp6(F: np.ndarray, n: tuple[int, int], axis: bool = True) -> np.ndarray:
 
 
 def _lattice_values(Pi, box: Box, q) -> np.ndarray:
-    """The quadtree's Q1 field q on the lattice nodes of `box`, with
-    Pi = (flat positions inside Ω₂, their interpolation matrix) from
-    ``NestedElastic._interp`` (zero outside Ω₂)."""
+    """The quadtree's Q1 field q on the lattice nodes of `box` (zero outside Ω₂), with Pi = (flat
+    positions inside Ω₂, their interpolation matrix) from ``NestedElastic._interp``."""
     pos, P = Pi
     a = np.zeros(box.shape)
     a.flat[pos] = P @ q
@@ -255,18 +242,16 @@ def _lattice_values(Pi, box: Box, q) -> np.ndarray:
 
 
 def quadtree_elastic(grid):
-    """The deflection operator of a quadtree: nested boxes where they apply
-    (``NestedElastic.applicable``; its boxes computed once), else the exact
-    whole-lattice FFT (``LatticeElastic``)."""
+    """The deflection operator of a quadtree: nested boxes where they apply (their boxes computed
+    once), else the exact whole-lattice FFT (``LatticeElastic``)."""
     boxes = NestedElastic._boxes(grid, MARGIN, NEAR) if grid.symmetric and grid.depth > 0 else None
     return LatticeElastic(grid) if boxes is None else NestedElastic(grid, boxes=boxes)
 
 
 @functools.lru_cache(maxsize=4)
 def _root_strip(L: float, n0: int):
-    """(boundary node coordinates, root nodes × boundary nodes): the outside
-    strip's field at the root nodes, the same for every quadtree whose
-    boundary leaves are root leaves (which ``NestedElastic`` requires)."""
+    """(boundary node coordinates, root nodes × boundary nodes): the outside strip's field at the
+    root nodes, the same for every quadtree whose boundary leaves are root leaves (as ``NestedElastic`` requires)."""
     g0 = QuadGrid.uniform(L, n0)
     bn, C = LatticeElastic._strip_correction(SimpleNamespace(grid=g0), width=g0.h0,
                                              targets=tuple(a.ravel() for a in g0.root.XY))
@@ -327,9 +312,8 @@ class NestedElastic(LatticeElastic):
 
     @classmethod
     def _boxes(cls, grid, margin, near):
-        """Per level l ≥ 1: G (support of g_l), S (of r_l), X (targets), all
-        on lattice l, and N (the exactly convolved part of Λ_{l−1}, lattice
-        l−1); None if the refinement comes too close to ∂Ω₂."""
+        """Per level l ≥ 1: G (support of g_l), S (of r_l), X (targets), all on lattice l, and N
+        (the exactly convolved part of Λ_{l−1}, lattice l−1); None if refinement nears ∂Ω₂."""
         D = grid.depth
         G, S, X, N = ([None] * (D + 1) for _ in range(4))
         for l in range(D, 0, -1):
@@ -342,11 +326,10 @@ class NestedElastic(LatticeElastic):
             if l < D:
                 x = x.union(X[l + 1].coarse().grow(4)).even()      # W_l feeds level l+1's interpolation
             X[l] = x
-        # targets inside the coarser level's targets less the interpolation
-        # stencil (3 coarse cells); the root level's near load may hold the
-        # boundary nodes (their hats reach h0 beyond ∂Ω₂, kept exactly by the
-        # prolongation on N.grow(1)), finer levels keep NEAR + 1 coarse
-        # cells from ∂Ω₂ so that the boundary hats stay in their far part
+        # targets inside the coarser level's targets less the interpolation stencil (3 coarse
+        # cells); the root level's near load may hold the boundary nodes (their hats reach h0
+        # beyond ∂Ω₂, kept exactly by the prolongation on N.grow(1)), finer levels keep NEAR + 1
+        # coarse cells from ∂Ω₂ so that the boundary hats stay in their far part
         prev = Box(0, 2 * grid.n0, grid.n0)                         # root lattice
         for l in range(1, D + 1):
             X[l] = X[l].intersect(prev.grow(-3).fine())
@@ -378,18 +361,16 @@ class NestedElastic(LatticeElastic):
         return inside, self.grid.interpolation(-self.grid.L + I[inside] * h, J[inside] * h)
 
     def _make_tiles(self, grid, margin, near, tile):
-        """The finest level D as tiles instead of one box, or None where one
-        box is as cheap. Its leaves' lattice points are partitioned into
-        squares of `tile` nodes; per tile: G (the bounding box of its points,
-        `mask` them), S = G grown by 2 CPAD (its residual load r_t = g_t −
-        prolong(c_t), moment-free because c_t = restrict(g_t) — restriction is
-        linear, so Σ c_t is the one-box c_D), X (targets: S grown by 2 MARGIN,
-        as the one-box level), N (near load of lattice D − 1) and the source
-        box of its exact convolution, which holds the residual loads of every
-        tile within 2 MARGIN of its targets (`nb`). A tile whose near load, or a
-        neighbour's residual, would reach Y = 0 starts at the axis (mirrored);
-        the others' mirror images are ≥ NEAR coarse cells away and are carried
-        by the interpolated coarser field, like any far source."""
+        """The finest level D as tiles instead of one box, or None where one box is as cheap. Its
+        leaves' lattice points are partitioned into squares of `tile` nodes; per tile: G (the
+        bounding box of its points, `mask` them), S = G grown by 2 CPAD (its residual load
+        r_t = g_t − prolong(c_t), moment-free as c_t = restrict(g_t); restriction is linear, so
+        Σ c_t is the one-box c_D), X (targets: S grown by 2 MARGIN, as the one-box level), N
+        (near load of lattice D − 1) and the source box of its exact convolution, holding the
+        residual loads of every tile within 2 MARGIN of its targets (`nb`). A tile whose near
+        load, or a neighbour's residual, would reach Y = 0 starts at the axis (mirrored); the
+        others' mirror images are ≥ NEAR coarse cells away, carried by the interpolated coarser
+        field like any far source."""
         D = self.depth
         sel = grid.levels == D
         i, j = grid.ii[sel], grid.jj[sel]
@@ -430,10 +411,9 @@ class NestedElastic(LatticeElastic):
 
     @staticmethod
     def _assign(v, n0, X, tiles=None):
-        """Per level: (point ids, flat index into the level's target array),
-        each point (integer coordinates v, unit h0 / 2^MAX_DEPTH: nodes or
-        vertices) at the finest level whose target box holds it; with tiles,
-        the finest level's entry is a list of those per tile."""
+        """Per level: (point ids, flat index into the level's target array), each point (integer
+        coordinates v, unit h0 / 2^MAX_DEPTH: nodes or vertices) at the finest level whose target
+        box holds it; with tiles, the finest level's entry is a list of those per tile."""
         D = len(X) - 1
         level = np.zeros(v.shape[0], int)
         owner = -np.ones(v.shape[0], int)
@@ -467,9 +447,8 @@ class NestedElastic(LatticeElastic):
 
     # -- the product ---------------------------------------------------------------
     def apply(self, q, strip: bool = True, at: str = "nodes") -> np.ndarray:
-        """Deflection at the nodes (at="vertices": at every vertex, hanging
-        ones included — exact there too) for nodal loads q (flat, node order);
-        strip=False keeps the root boundary hats' outside strip."""
+        """Deflection at the nodes (at="vertices": at every vertex, hanging ones included, exact
+        there too) for nodal loads q (flat, node order); strip=False keeps the outside strip."""
         q = np.ravel(q)
         if at == "vertices":
             if self._out_vertices is None:

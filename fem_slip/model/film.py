@@ -9,12 +9,11 @@ Couette term integrated by parts so that H needs no derivative):
 
     F(P, H; φ) = ∫ H³ ∇P·∇φ + ∫ H ∂φ/∂X + ∫ V φ = 0.
 
-P, H and V are Q1 fields on the grid nodes. On the symmetric half grid the line
-Y = 0 carries the natural condition ∂P/∂Y = 0, exact by symmetry.
+P, H and V are Q1 fields on the grid nodes; on the symmetric half grid Y = 0
+carries the natural condition ∂P/∂Y = 0 (exact by symmetry). `FilmProblem`
+compiles the residual and its two Jacobian blocks once and re-assembles them
+for new nodal values, in the grid's node order (i * ny + j), not dolfinx's.
 
-`FilmProblem` compiles the residual and its two Jacobian blocks once and
-re-assembles them for new nodal values; everything is returned in the grid's
-row-major node order (i * ny + j), not in dolfinx's dof order.
 """
 from __future__ import annotations
 
@@ -41,9 +40,8 @@ def boundary_pressure(X, Y):
 
 
 def grid_node_of_dof(space, x0: float, y0: float, h: float, ny: int) -> np.ndarray:
-    """Row-major grid node index (i * ny + j) of every dof of a Q1 space on a
-    uniform rectangle with lower-left corner (x0, y0) and spacing h (the dof
-    coordinates are exact multiples of h)."""
+    """Row-major grid node index (i * ny + j) of every dof of a Q1 space on a uniform rectangle
+    with lower-left corner (x0, y0) and spacing h (dof coordinates are exact multiples of h)."""
     xy = fx.dof_coordinates(space)[:, :2]
     i = np.rint((xy[:, 0] - x0) / h).astype(int)
     j = np.rint((xy[:, 1] - y0) / h).astype(int)
@@ -76,8 +74,8 @@ class FilmProblem:
             vertex_of_dof = lut[vertex_of_dof]
             assert np.array_equal(np.sort(vertex_of_dof), np.arange(nv)), "dof map is not a bijection"
             nd = vertex_of_dof.size
-            # Z: node values → dof values (hanging dofs interpolated); matrices
-            # and residuals go back by Zᵀ (the conforming Q1 space's basis)
+            # Z: node values → dof values (hanging dofs interpolated); matrices and residuals go
+            # back by Zᵀ (the conforming Q1 space's basis)
             E = sp.csr_matrix((np.ones(nd), (np.arange(nd), vertex_of_dof)), shape=(nd, nv))
             self._E = E
             self._Z = (E @ g.T).tocsr()
@@ -147,34 +145,28 @@ class FilmProblem:
         return self._to_grid(self._dof_stiffness())
 
     def stiffness_vertex_matrix(self) -> sp.csr_matrix:
-        """Quadtree only: (nodes × vertices) Zᵀ A E — the stiffness applied to
-        a field given by its values at every vertex (hanging ones included),
-        Q1 on each leaf: ∫ ∇φ_j · ∇(I_leaf u) for the conforming basis φ_j."""
+        """Quadtree only: (nodes × vertices) Zᵀ A E, the stiffness applied to a field given at
+        every vertex (hanging ones included), Q1 on each leaf: ∫ ∇φ_j · ∇(I_leaf u)."""
         if self._Z is None:
             raise ValueError("stiffness_vertex_matrix: a quadtree grid only")
         return (self._Z.T @ self._dof_stiffness() @ self._E).tocsr()
 
     def flux_field(self, load):
-        """Nodal field v from a load vector b_i = ∫ v φ_i by the lumped mass,
-        v_i = b_i / ∫ φ_i (grid order).
-
-        The pore inflow V is recovered this way: the load b is what enters (R),
-        and it comes from the pore-flow mesh, whose base may be coarser than
-        the film grid — the consistent-mass inverse then turns the unresolved
-        part into node-to-node oscillations (measured: 40 % max difference to
-        the BEM field at λ = 0.1, κ̄ = 2.07e-4 on `default`), the lumped one
-        does not. Both keep ∫ v = Σ b_i, so Q is the same."""
+        """Nodal field v from a load vector b_i = ∫ v φ_i by the lumped mass, v_i = b_i / ∫ φ_i
+        (grid order): the pore inflow V from the load b that enters (R). The pore-flow mesh's base
+        may be coarser than the film grid, and the consistent-mass inverse turns the unresolved
+        part into node-to-node oscillations (40 % max difference to the BEM field at λ = 0.1,
+        κ̄ = 2.07e-4 on `default`); the lumped one does not. Both keep ∫ v = Σ b_i (the same Q)."""
         if not hasattr(self, "_lumped"):
             self._lumped = np.asarray(self.mass_matrix().sum(axis=1)).ravel()
         return np.asarray(load, float) / self._lumped
 
 
 def sparse_lu(A):
-    """Sparse LU of a film-grid matrix. Grid matrices are structurally
-    symmetric: minimum degree on Aᵀ + A gives 1.5–2× less fill and time than
-    SuperLU's default COLAMD (measured on the presets); SuperLU's symmetric
-    mode (diagonal pivots preferred, threshold 0.1) another 1.6× less fill
-    and 2× less time (the near-field Jacobian of a 16 k-node quadtree at
-    λ = 1e-3: 3.7 M against 5.8 M factor entries, solve residual 5e-12)."""
+    """Sparse LU of a film-grid matrix (structurally symmetric): minimum degree on Aᵀ + A gives
+    1.5–2× less fill and time than SuperLU's default COLAMD (the presets); SuperLU's symmetric
+    mode (diagonal pivots preferred, threshold 0.1) another 1.6× less fill and 2× less time (the
+    near-field Jacobian of a 16 k-node quadtree at λ = 1e-3: 3.7 M against 5.8 M factor
+    entries, solve residual 5e-12)."""
     return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
                      options=dict(SymmetricMode=True))

@@ -16,11 +16,10 @@ from ..params import ParameterError
 from ..storage import preset_dir
 
 
-# Neutral wall, impermeable particle: the discrete gap closes below
-# λ_res(h) ≈ LAM_RES_COEF · h^LAM_RES_EXP (bisection on h = 0.0625 and 0.042,
-# benchmarks/bench_weak_flow.py), because the grid cannot resolve the outlet
-# constriction. Repulsion or pore flow change the picture (the gap is held open,
-# or the particle sticks physically), so the law is used for κ̄ = C_r = 0 only.
+# Neutral wall, impermeable particle: the discrete gap closes below λ_res(h) ≈ LAM_RES_COEF ·
+# h^LAM_RES_EXP (bisection on h = 0.0625 and 0.042, benchmarks/bench_weak_flow.py): the grid
+# cannot resolve the outlet constriction. Repulsion holds the gap open and pore flow makes the
+# particle stick physically, so the law is for κ̄ = C_r = 0 only.
 LAM_RES_COEF, LAM_RES_EXP = 0.6, 2.57
 AUTO_SAFETY = 1.25          # resolve λ_res ≤ λ / AUTO_SAFETY
 
@@ -44,11 +43,9 @@ def load_presets() -> dict[str, dict]:
 class FilmGrid:
     """Uniform grid on [-L, L] × [-L, L] with spacing h = L / n.
 
-    ``symmetric=True`` keeps only Y ≥ 0 (exact for this problem, which is
-    invariant under Y → −Y); Y = 0 is then a symmetry line with a natural
-    (zero-flux) condition for the film. ``lam_max``: the largest λ the
-    domain is meant for (the weak-flow presets' smaller Ω₂ truncates the
-    pressure of strong flows)."""
+    ``symmetric=True`` keeps only Y ≥ 0 (exact: the problem is invariant under Y → −Y), Y = 0
+    a symmetry line with the natural (zero-flux) film condition. ``lam_max``: the largest λ the
+    domain is meant for (the weak-flow presets' smaller Ω₂ truncates strong flows' pressure)."""
     L: float
     n: int
     symmetric: bool = True
@@ -72,8 +69,8 @@ class FilmGrid:
 
     @classmethod
     def auto(cls, state, symmetric: bool = True) -> "FilmGrid":
-        """The `default` grid, refined (same domain, n a multiple of 8) when
-        `state` is a neutral-wall weak flow (κ̄ = 0, C_r = 0) it cannot resolve."""
+        """The `default` grid, refined (same domain, n a multiple of 8) for a neutral-wall weak
+        flow (κ̄ = 0, C_r = 0) it cannot resolve."""
         base = cls.preset("default", symmetric)
         if state.permeable or state.repulsive or resolving_spacing(state.lam) >= base.h:
             return base
@@ -134,8 +131,7 @@ class FilmGrid:
 
     @cached_property
     def weights(self) -> np.ndarray:
-        """Trapezoidal weights (nx, ny) for ∬ over the full Ω₂ (the symmetric
-        half counted twice; the Y = 0 line once)."""
+        """Trapezoidal weights (nx, ny) for ∬ over the full Ω₂ (symmetric half twice, Y = 0 once)."""
         wx = np.full(self.nx, self.h)
         wx[[0, -1]] *= 0.5
         wy = np.full(self.ny, self.h)
@@ -149,9 +145,8 @@ class FilmGrid:
 
 
 def bilinear_transfer(grid: FilmGrid, x, y):
-    """Sparse T (len(x) × grid.size): bilinear interpolation of film nodal values
-    at points (x, y), with |y| used on the symmetric half grid; rows of points
-    outside Ω₂ are empty. Returns (T, inside mask)."""
+    """Sparse T (len(x) × grid.size): bilinear interpolation of film nodal values at points
+    (x, y) (|y| on the symmetric half grid; rows outside Ω₂ empty). Returns (T, inside mask)."""
     x = np.asarray(x, float)
     y = np.abs(y) if grid.symmetric else np.asarray(y, float)
     inside = (np.abs(x) <= grid.L + 1e-12) & (np.abs(y) <= grid.L + 1e-12)

@@ -6,8 +6,7 @@ finite-element fields (Q1 P and H, exact quadrature of the Q1 products):
     F_L   = (R/h0)^{1/2} ∬ P                         (units 6 η R U)
     Q     = ∬ V                                      (units V_c r0²)
 
-Integrals run over the whole Ω₂; on the symmetric half grid the integrands are
-even in Y, so twice the half-domain integral is exact.
+Integrals run over the whole Ω₂ (twice the half grid's: the integrands are even in Y).
 """
 from __future__ import annotations
 

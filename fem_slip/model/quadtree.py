@@ -14,12 +14,10 @@ unknowns) to vertex values, composed until no hanging vertex refers to
 another. Nodes are ordered by (X, Y), so an unrefined quadtree numbers its
 nodes exactly as ``FilmGrid`` (row-major i * ny + j).
 
-Why a quadtree (docs/refinement.md): the decisive region — the outlet
-constriction, a horseshoe-shaped band of width ~0.05 r0 at λ = 1e-3 along the
-lagging rim of the contact — is thin in the radial direction only, so
-tensor-product grading would refine the whole quarter disc; a quadtree puts
-the lattice spacing there and keeps the root spacing elsewhere, while its
-nodes stay on the lattice the FFT needs.
+Why a quadtree (docs/refinement.md): the outlet constriction (a horseshoe band
+~0.05 r0 wide at λ = 1e-3 along the lagging rim) is thin radially only, so
+tensor-product grading would refine the whole quarter disc; a quadtree refines
+just there, its nodes on the lattice the FFT needs.
 """
 from __future__ import annotations
 
@@ -88,9 +86,8 @@ class QuadGrid:
         return self.levels.size
 
     def refine(self, mark: np.ndarray) -> "QuadGrid":
-        """Split the marked leaves into four, then split more until the tree is
-        2:1 balanced (leaves sharing an edge or a corner differ by at most one
-        level). Returns a new QuadGrid."""
+        """Split the marked leaves into four, then more until the tree is 2:1 balanced (leaves
+        sharing an edge or a corner differ by at most one level). Returns a new QuadGrid."""
         mark = np.asarray(mark, bool) & (self.levels < MAX_DEPTH)
         lev, i, j = _balance(*_split(self.levels, self.ii, self.jj, mark))
         return QuadGrid(self.L, self.n0, lev, i, j, self.symmetric, self.name, self.lam_max)
@@ -108,8 +105,7 @@ class QuadGrid:
 
     @cached_property
     def _vertices(self):
-        """(vertex integer coords (nv, 2), cell→vertex (n_cells, 4)); vertices
-        sorted by (x, y)."""
+        """(vertex integer coords (nv, 2), cell→vertex (n_cells, 4)); vertices sorted by (x, y)."""
         xs, ys = self._corners
         key = _key(xs.ravel(), ys.ravel())
         uniq, inv = np.unique(key, return_inverse=True)
@@ -214,8 +210,7 @@ class QuadGrid:
 
     @cached_property
     def leaf_boundary_distance(self) -> np.ndarray:
-        """Per leaf: the distance of the leaf from the outer boundary ∂Ω₂
-        (|X| = L, Y = L; and Y = −L without the symmetry), units r0."""
+        """Per leaf: its distance from ∂Ω₂ (|X| = L, Y = L; Y = −L without the symmetry) [r0]."""
         s = self.cell_size
         x0 = -self.L + self.ii * s
         y0 = self.y0 + self.jj * s
@@ -224,9 +219,8 @@ class QuadGrid:
 
     @cached_property
     def node_spacing(self) -> np.ndarray:
-        """Smallest size of the leaves touching each node (through T: a
-        node's basis function reaches the cells of the hanging vertices it
-        constrains)."""
+        """Smallest size of the leaves touching each node (through T: a node's basis function
+        reaches the cells of the hanging vertices it constrains)."""
         s = self.cell_node_incidence.multiply(self.cell_size[:, None]).tocsc()
         return np.minimum.reduceat(s.data, s.indptr[:-1])
 
@@ -280,8 +274,8 @@ class QuadGrid:
         return (V @ self.T).tocsr()
 
     def transfer_from(self, other) -> sp.csr_matrix:
-        """(N × N_other) Q1 interpolation of a field on `other` (a FilmGrid or
-        QuadGrid on a domain containing this one) at this grid's nodes."""
+        """(N × N_other) Q1 interpolation at this grid's nodes of a field on `other` (a FilmGrid
+        or QuadGrid on a domain containing this one)."""
         X, Y = self.XY
         if isinstance(other, QuadGrid):
             return other.interpolation(X, Y)
@@ -289,8 +283,7 @@ class QuadGrid:
 
     @cached_property
     def vertex_lattice_index(self) -> np.ndarray:
-        """Flat index (i * ny_f + j) of every vertex on the finest lattice
-        (exact: integer coordinates)."""
+        """Flat index (i * ny_f + j) of every vertex on the finest lattice (exact: integer coordinates)."""
         step = 2 ** (MAX_DEPTH - self.depth)
         v = self._vertices[0]
         return (v[:, 0] // step) * self.lattice.ny + v[:, 1] // step
@@ -307,8 +300,7 @@ class QuadGrid:
 
     @cached_property
     def to_lattice(self) -> sp.csr_matrix:
-        """(lattice nodes × N): the Q1 field on the lattice, exactly (it is
-        bilinear on every lattice cell)."""
+        """(lattice nodes × N): the Q1 field on the lattice, exactly (bilinear on every lattice cell)."""
         lat = self.lattice
         rows, cols, vals = [], [], []
         T = self.T
@@ -334,21 +326,15 @@ class QuadGrid:
 
 
 def refinement_indicator(grid: QuadGrid, H, q) -> np.ndarray:
-    """Per leaf: the estimated Q1 interpolation error of the gap relative to
-    the leaf's smallest gap, and of the elastic load q = λP + P_r relative
-    to max |q| — the larger.
+    """Per leaf: the larger of the estimated Q1 interpolation errors of the gap (relative to the
+    leaf's smallest gap) and of the elastic load q = λP + P_r (relative to max |q|).
 
-    The error measure is the gradient-recovery one of Zienkiewicz & Zhu (Int.
-    J. Numer. Meth. Eng. 24 (1987) 337): s · max over the leaf's corners of
-    |G_v − g_c|, with g_c the leaf's (centre) gradient and G_v the
-    area-weighted mean of the gradients of the leaves at corner v; ∝ s² |∇²f|,
-    the bilinear interpolation error. A first-order measure (the variation
-    of H over the leaf, ∝ s |∇H| / H) was used before and measured to refine
-    the whole outer film, where the rigid paraboloid makes H vary by ~2s/ρ
-    per leaf but the pressure is nil (76 k nodes at λ = 0.1, most of them
-    beyond ρ = 2). The gap's term is large in the outlet constriction (H
-    small, its walls curved) — H_min and the film flux H³∇P are set there;
-    the load's where the pressure spike is curved, whose Q1 error enters U_Z."""
+    The measure is the gradient recovery of Zienkiewicz & Zhu (Int. J. Numer. Meth. Eng. 24
+    (1987) 337): s · max over the leaf's corners of |G_v − g_c|, g_c the leaf's gradient, G_v
+    the area-weighted mean gradient of the leaves at corner v; ∝ s² |∇²f|. (A first-order
+    measure ∝ s |∇H| / H refines the whole outer film, where the pressure is nil:
+    docs/refinement.md.) The gap's term is large in the outlet constriction, where H_min and
+    the flux H³∇P are set; the load's where the pressure spike is curved."""
     Hv = grid.T @ np.ravel(H)
     qv = grid.T @ np.ravel(q)
     eH = _recovery_error(grid, Hv) / np.clip(Hv[grid.cell_vertices].min(1), 1e-12, None)
@@ -357,8 +343,7 @@ def refinement_indicator(grid: QuadGrid, H, q) -> np.ndarray:
 
 
 def _recovery_error(grid: QuadGrid, fv: np.ndarray) -> np.ndarray:
-    """Per leaf s · max_corners |G_v − g_c| for vertex values fv (see
-    ``refinement_indicator``)."""
+    """Per leaf s · max_corners |G_v − g_c| for vertex values fv (see ``refinement_indicator``)."""
     cv = grid.cell_vertices
     s = grid.cell_size
     f = fv[cv]                                     # corners (x0,y0), (x1,y0), (x0,y1), (x1,y1)
@@ -386,11 +371,9 @@ def _unkey(k):
 
 
 def _balance(lev, i, j):
-    """Refine leaves until no leaf has a same-level neighbour (edge or
-    corner) with a refined child — leaves sharing an edge or a corner then
-    differ by at most one level (2:1 balance). Vectorised per level: a
-    neighbour's child is refined iff a leaf two or more levels finer lies in
-    it."""
+    """Refine leaves until no leaf has a same-level neighbour (edge or corner) with a refined
+    child (2:1 balance). Vectorised per level: a neighbour's child is refined iff a leaf two or
+    more levels finer lies in it."""
     while True:
         mark = np.zeros(lev.size, bool)
         for L in np.unique(lev):

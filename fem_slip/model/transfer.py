@@ -1,7 +1,5 @@
-"""Transfer between nested film grids: a grid and the grid of half its
-spacing on the same domain (every node of the coarse grid is every other node
-of the fine one). Used by grid sequencing (a coarse solution as the fine
-start) and by the multilevel preconditioner (coarse-grid correction).
+"""Transfer between nested film grids (a grid and the grid of half its spacing
+on the same domain), for grid sequencing and the multilevel preconditioner.
 
 * ``prolongation(coarse)``: the sparse bilinear prolongation Π (fine nodes ×
   coarse nodes), ``restriction(coarse)``: full weighting W (Πᵀ with its rows
@@ -47,9 +45,8 @@ def injection(coarse: FilmGrid, fine: FilmGrid) -> np.ndarray:
 
 
 def prolong_field(f: np.ndarray, symmetric: bool, cubic: bool = True) -> np.ndarray:
-    """Nodal field (nx, ny) → the nested grid of half the spacing (tensor
-    product of 1D midpoint rules along X, then Y; on the symmetric half grid
-    the Y = 0 row is a symmetry line, so its ghost is the mirror image)."""
+    """Nodal field (nx, ny) → the nested grid of half the spacing (1D midpoint rules along X,
+    then Y; on the symmetric half grid the ghost of the Y = 0 row is its mirror image)."""
     return _prolong_1d(_prolong_1d(f, 0, False, cubic), 1, symmetric, cubic)
 
 

@@ -1,24 +1,20 @@
 """Adaptive refinement: a state solved on a sequence of quadtree film grids
 until the estimated relative error of its observables is below a request.
 
-The loop (docs/refinement.md):
+The loop (docs/refinement.md, The loop and the error estimate):
 
 1. *Reach the state* on the root grid, directly, or — below λ0 = `lam_start` —
-   by continuation in log λ from λ0 during which the mesh is re-refined
-   after every converged step (the outlet constriction narrows as λ falls,
-   so a mesh good for one λ is too coarse for the next).
-2. *Refine at the state*: level k refines every leaf whose indicator
-   exceeds τ_k (``model.quadtree.refinement_indicator``, the gradient-recovery
-   interpolation error of H and of q), τ_k = τ_{k−1}/2, halved further until
-   the level has ≥ GROWTH × the nodes of the last — except in the band
-   OUTER_BAND along ∂Ω₂ — transfers the solution to the new grid (exact Q1
-   interpolation) and solves by Newton from it. The observables
-   O_k = (H_min, F_D, F_L, Q) of successive levels give the error estimate
-   e_k (``estimate``: geometric remainder and node-count Richardson). At
-   least MIN_LEVELS levels (with two nearly equal meshes, C_r = 2, λ = 0.1,
-   the estimate was 139× too small); it stops when every e_k ≤ accuracy ·
-   |O_k|. benchmarks/bench_accuracy.py checks the estimate (a run at 4×
-   tighter accuracy lands within it).
+   by continuation in log λ from λ0, re-refining the mesh after every
+   converged step (the outlet constriction narrows as λ falls).
+2. *Refine at the state*: level k refines every leaf outside the band
+   OUTER_BAND along ∂Ω₂ whose indicator (``model.quadtree.refinement_indicator``)
+   exceeds τ_k = τ_{k−1}/2, halved further until the level has ≥ GROWTH × the
+   nodes of the last (two nearly equal meshes make the estimate meaningless),
+   transfers the solution (exact Q1 interpolation) and solves by Newton from
+   it. The observables O_k = (H_min, F_D, F_L, Q) of successive levels give
+   the error estimate e_k (``estimate``); the loop stops when every
+   e_k ≤ accuracy · |O_k| after at least MIN_LEVELS levels
+   (benchmarks/bench_accuracy.py checks the estimate at 4× tighter accuracy).
 
 Each grid gets a fresh ``CoupledProblem``, its Newton the preconditioner ``precond.policy``
 chooses for a quadtree (the two-level cycle on the root grid, O(N) memory); ``levels.Levels``.
@@ -55,19 +51,16 @@ MIN_LEVELS = 3         # an estimate needs an observed ratio: three levels at le
 GROWTH = 1.3           # every level has at least 1.3× the nodes of the previous one
 TAU_MIN = 1e-4
 MAX_NODES = 400_000
-# the band along ∂Ω₂ kept at the root spacing: the film there follows its outer
-# solution (B), the pressure is < 1e-3 of its peak, and refining it made the
-# deflection fall back from nested boxes to the whole-lattice FFT (18 GB at
-# λ = 1e-3, accuracy 0.0025); its effect on the observables is measured in
-# docs/refinement.md
+# the band along ∂Ω₂ kept at the root spacing: the film there follows its outer solution (B),
+# the pressure is < 1e-3 of its peak, and refining it makes the deflection fall back from nested
+# boxes to the whole-lattice FFT (18 GB at λ = 1e-3, accuracy 0.0025; docs/refinement.md)
 OUTER_BAND = 0.75
 PATH_STEP = np.log(4.0)  # first continuation step in log λ (×1.5 after easy steps; ×2 instead: λ = 1e-3 3.5 s slower)
 PATH_ADAPT = 1         # re-refinements after each continuation step
-# Newton tolerance of the path steps and the levels, relative to the requested
-# accuracy (the last level is polished to the solver's tolerance): a residual
-# this small moves the observables by far less than the request (measured in
-# docs/refinement.md), and the iteration it saves per solve is the costliest
-# one (its GMRES runs to the forcing floor)
+# Newton tolerance of the path steps and the levels, relative to the requested accuracy (the
+# last level is polished to the solver's tolerance): a residual this small moves the observables
+# by far less than the request (docs/refinement.md), and the iteration it saves per solve is the
+# costliest one (its GMRES runs to the forcing floor)
 LEVEL_TOL = 1e-4
 ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count estimate (default 1)
 
@@ -85,25 +78,20 @@ class AdaptiveRun:
 
 
 def estimate(values: list[float], nodes: list[int] | None = None, order: float = 1.0) -> float:
-    """Absolute error estimate of the last of a sequence of level values:
-    the remaining error max(|O_k − O_{k−1}|, r |O_{k−1} − O_{k−2}|) r/(1 − r)
-    of a geometric sequence from the last difference, and from the one before
-    projected one level on — the larger, because a nodal minimum on
-    non-nested meshes does not converge monotonically (H_min at C_r = 2,
-    λ = 0.1: differences +4.4e-4 then −4.8e-5, while the 4× tighter run lay
-    2.5e-4 further on). r: the observed ratio of the differences clipped to
-    [R_MIN, R_MAX] (R_ASSUMED from two values); R_MIN = 1/2, as trusting 1/4
-    made the estimate of F_D at λ = 0.1 14 % too small.
+    """Absolute error estimate of the last of a sequence of level values
+    (docs/refinement.md, The loop and the error estimate): the larger of
 
-    With the levels' node counts N_k, also the Richardson estimate of an
-    error ∝ N^−order: |O_k − O_{k−1}| / ((N_k/N_{k−1})^order − 1), and the
-    larger of the two. order = 1 (second order in the local spacing, the
-    best rate of a Q1 adaptive sequence) for the integrals: the geometric
-    term alone trusted a level of only 1.35× the nodes, F_D at λ = 1e-3
-    estimated 0.37 % against 0.39 % found by the 4× tighter run. order = 1/2
-    for H_min (``ORDER``): the nodal minimum in the outlet constriction
-    converges at first order in h (uniform grids), and with
-    order 1 the estimate at λ = 1e-4 was 1.11× too small."""
+    * the geometric remainder max(|O_k − O_{k−1}|, r |O_{k−1} − O_{k−2}|) r/(1 − r),
+      from the last difference and from the one before projected one level on
+      (a nodal minimum on non-nested meshes does not converge monotonically);
+      r the observed ratio of the differences clipped to [R_MIN, R_MAX]
+      (R_ASSUMED from two values; a floor of 1/4 makes F_D's estimate at
+      λ = 0.1 14 % too small);
+    * with the levels' node counts N_k, the Richardson estimate of an error
+      ∝ N^−order, |O_k − O_{k−1}| / ((N_k/N_{k−1})^order − 1): order = 1 for the
+      integrals (second order in the local spacing; the geometric term alone
+      trusts a level of only 1.35× the nodes), 1/2 for H_min (``ORDER``: the
+      nodal minimum converges at first order in h)."""
     if len(values) < 2:
         return np.inf
     d1 = abs(values[-1] - values[-2])
@@ -133,9 +121,8 @@ class LevelSolver:
         self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
 
     def problem(self, grid):
-        """(CoupledProblem on `grid` — with the half-space pore-flow map for
-        κ̄ > 0 — and its preconditioner); a level whose projected memory
-        exceeds the configured limit is not built (limits.MemoryLimit)."""
+        """(CoupledProblem on `grid`, with the half-space pore-flow map for κ̄ > 0, and its
+        preconditioner); a level projected to exceed the memory limit is not built (limits.MemoryLimit)."""
         limits.check_level(grid.size, coupled=self.permeable or self.repulsive)
         pb = CoupledProblem(grid)
         if self.permeable:
@@ -233,10 +220,9 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     stopped = None            # memory_limit: the last converged level is the (non-converged) answer
     for k in range(MAX_LEVELS):
         if k > 0:
-            # a level must be a real refinement (≥ GROWTH × the nodes): where
-            # the indicator does not bind at τ (a repulsion-held film varies
-            # little per leaf) the threshold falls until it does — two nearly
-            # equal meshes would give a meaningless difference
+            # a level must be a real refinement (≥ GROWTH × the nodes; two nearly equal meshes give a
+            # meaningless difference): where the indicator does not bind at τ (a repulsion-held film
+            # varies little per leaf) the threshold falls until it does
             while True:
                 tau /= 2
                 nxt = refined_grid(pb, z, tau, state)
@@ -302,12 +288,11 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
 
 
 def _path(sv, pb, pc, state, rep, lam_start, run):
-    """Continuation in log λ from λ0 down (or up) to λ, re-refining the mesh
-    (threshold TAU_PATH) after every converged step: λ0 = lam_start below it;
-    4λ (at most 1) when the root failed at λ itself — a permeable particle
-    near its sticking point, whose outlet gap the root cannot resolve;
-    1 above 1. Returns (z, problem, its preconditioner, reached); the problem
-    is at `state` exactly when reached."""
+    """Continuation in log λ from λ0 down (or up) to λ, re-refining the mesh (threshold
+    TAU_PATH) after every converged step: λ0 = lam_start below it; 4λ (at most 1) when the root
+    failed at λ itself (a permeable particle near sticking, whose outlet gap the root cannot
+    resolve); 1 above 1. Returns (z, problem, its preconditioner, reached); the problem is at
+    `state` exactly when reached."""
     if state.lam < lam_start:
         lam0 = lam_start
     else:

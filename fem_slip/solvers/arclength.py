@@ -1,9 +1,8 @@
 """Pseudo-arclength continuation through turning points, and the direct
 location of a fold (a saddle-node) by the Moore–Spence extended system.
 
-A *branch problem* is a family F(z, p) = 0 with one parameter p (for the
-coupled system p = ln λ, ``CoupledBranch``; anything with the three methods
-below works, e.g. the small test equations of the tests):
+A *branch problem* is a family F(z, p) = 0 with one parameter p (the coupled
+system with p = ln λ, ``CoupledBranch``, or anything with these three methods):
 
     residual(z, p) -> r                 (same length as z)
     jacobian(z, p) -> matvec            v ↦ J(z, p) v, J = ∂F/∂z
@@ -16,20 +15,18 @@ unit tangent t0: predictor x0 + ds t0, corrector Newton on
     F(z, p) = 0,    ⟨t0, x − x0⟩ − ds = 0,
 
 whose bordered Jacobian [[J, F_p], [t0_zᵀ/n, t0_p]] stays regular at a simple
-fold (where J alone is singular); it is solved by GMRES right-preconditioned
-with diag(M, 1), M ≈ J⁻¹ (M J is then a low-rank perturbation of I even
-where J is singular). F_p by central differences. A fold is where the
-p-component of the tangent changes sign (Keller 1977; Seydel, *Practical
-Bifurcation and Stability Analysis*, 2010, §4.5).
+fold (where J is singular); GMRES right-preconditioned with diag(M, 1),
+M ≈ J⁻¹ (M J a low-rank perturbation of I even where J is singular); F_p by
+central differences. A fold is where the tangent's p-component changes sign
+(Keller 1977; Seydel, *Practical Bifurcation and Stability Analysis*, 2010, §4.5).
 
 At a bracketed fold, ``locate_fold`` solves the extended system
 (Moore & Spence, SIAM J. Numer. Anal. 17, 567, 1980)
 
     F(z, p) = 0,    J(z, p) φ = 0,    ℓᵀφ − 1 = 0
 
-for (z, p_f, φ) by Newton (second derivatives of F as central differences of
-the Jacobian action), so p_f is the fold of the discrete problem to solver
-tolerance rather than a fit.
+for (z, p_f, φ) by Newton (second derivatives of F by central differences of
+the Jacobian action): p_f is the discrete fold to solver tolerance, not a fit.
 """
 from __future__ import annotations
 
@@ -43,9 +40,8 @@ from .. import limits, progress
 from ..fem import backend as fx
 
 FD_EPS = 1e-6           # relative step of the central differences (F_p, second derivatives)
-# the tangent-root fold: |dp/ds| at which it counts as located. Near a
-# quadratic fold p(s) ≈ p_f + c (s − s*)², so |dp/ds| = ε leaves an error of
-# ε²/(4c) in p_f — 1e-12/c here, far below the discretisation's
+# the tangent-root fold: |dp/ds| at which it counts as located. Near a quadratic fold
+# p(s) ≈ p_f + c (s − s*)², |dp/ds| = ε leaves ε²/(4c) in p_f: 1e-12/c, far below the discretisation's
 TANGENT_ROOT_TOL = 1e-6
 FOLD_METHODS = ("moore-spence", "tangent-root")
 
@@ -95,9 +91,8 @@ def _dF_dp(prob, z, p):
 
 
 def _gmres(matvec, precond, rhs, rtol, maxiter=80, accept=None):
-    """Right-preconditioned GMRES: (solution or None, iterations). `accept`:
-    also return a non-converged iterate whose relative residual is below it
-    (an inexact Newton step still contracts)."""
+    """Right-preconditioned GMRES: (solution or None, iterations). `accept`: also return a
+    non-converged iterate whose relative residual is below it (an inexact Newton step still contracts)."""
     n = rhs.size
     count = [0]
 
@@ -128,8 +123,8 @@ def _bordered_solve(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, rtol, maxiter=150):
 
 
 def tangent(prob, z, p, previous=None, direction=-1.0, rtol=1e-9, maxiter=150):
-    """Unit tangent at a solution (z, p), oriented along `previous` (a unit
-    tangent), or with sign(dp) = `direction` when there is none."""
+    """Unit tangent at a solution (z, p), oriented along `previous` (a unit tangent), or with
+    sign(dp) = `direction` when there is none."""
     n = z.size
     J, M, Fp = prob.jacobian(z, p), prob.preconditioner(z, p), _dF_dp(prob, z, p)
     c_z, c_p = (np.zeros(n), float(direction)) if previous is None else (previous[:-1], float(previous[-1]))
@@ -145,9 +140,8 @@ def tangent(prob, z, p, previous=None, direction=-1.0, rtol=1e-9, maxiter=150):
 
 
 def correct(prob, z0, p0, t0, ds, tol=1e-9, max_iterations=8, admissible=None):
-    """Pseudo-arclength corrector from the predictor x0 + ds t0. Returns
-    (z, p, iterations) or None when Newton does not converge (or leaves the
-    admissible set: admissible(z, p) False)."""
+    """Pseudo-arclength corrector from the predictor x0 + ds t0: (z, p, iterations), or None when
+    Newton does not converge (or leaves the admissible set: admissible(z, p) False)."""
     n = z0.size
     z, p = z0 + ds * t0[:-1], p0 + ds * t0[-1]
     for k in range(max_iterations + 1):
@@ -175,13 +169,11 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
           steps_after_fold=5, ds_min=1e-6, ds_max=0.5, tol=1e-9, admissible=None, stop=None):
     """Trace the branch through (z0, p0) (a solution) with adaptive arclength.
 
-    direction: initial sign of dp; p_stop: end when the branch crosses it
-    (status reached; the start itself does not count); after each fold `steps_after_fold` more steps are taken (to
-    show the branch beyond) before the trace ends — unless another fold
-    appears in them (up to `max_folds`: bistability shows as two); stop(point)
-    True ends it (stopped: e.g. the gap reached contact); admissible(z, p):
-    False rejects a corrector iterate (e.g. H ≤ 0), which shortens the step.
-    Every bracketed fold is located by ``locate_fold``."""
+    direction: initial sign of dp; p_stop: end when the branch crosses it (status reached; the
+    start does not count); after each fold `steps_after_fold` more steps show the branch beyond,
+    unless another fold appears in them (up to `max_folds`: bistability shows as two);
+    stop(point) True ends it (stopped: e.g. contact); admissible(z, p) False rejects a corrector
+    iterate (e.g. H ≤ 0), which shortens the step. Every bracketed fold is located by ``locate_fold``."""
     t = _robust_tangent(prob, z0, p0, None, direction)
     if t is None:
         return Branch([], [], "corrector_failed", f"tangent: the bordered system did not converge at the start "
@@ -220,10 +212,9 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
 
 
 def _robust_tangent(prob, z, p, previous, direction=-1.0):
-    """The tangent, retried where GMRES did not converge: a larger Krylov
-    budget at a looser tolerance with the same (lagged) preconditioner —
-    near a fold one built at a regular point nearby is the better one — and
-    only then a fresh preconditioner. None if all fail."""
+    """The tangent, retried where GMRES did not converge: a larger Krylov budget at a looser
+    tolerance with the same lagged preconditioner (near a fold one built at a nearby regular
+    point is the better one), only then a fresh preconditioner. None if all fail."""
     for rtol, maxiter, fresh in ((1e-9, 150, False), (1e-7, 400, False), (1e-7, 400, True)):
         if fresh:
             if not hasattr(prob, "invalidate"):
@@ -237,17 +228,13 @@ def _robust_tangent(prob, z, p, previous, direction=-1.0):
 
 
 def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, admissible=None):
-    """The fold between consecutive branch points a, b whose tangents'
-    p-components differ in sign: Newton on the Moore–Spence system; if that
-    does not converge (its monolithic GMRES needs a good preconditioner of
-    both J blocks, which a near-singular J lacks), the bordered formulation:
-    the root s* of the tangent's p-component along the arc from a, found by
-    the Illinois secant rule on corrector solves. There the tangent (ż, 0)
-    satisfies F = 0, J ż = 0, ‖ż‖ = 1 — the same extended system — with
-    only well-conditioned bordered solves. ``Fold.method`` says which.
-
-    A branch problem may name the methods that suit it, in order, as
-    ``fold_methods`` (default: both, Moore–Spence first)."""
+    """The fold between consecutive branch points a, b whose tangents' p-components differ in
+    sign: Newton on the Moore–Spence system; if that does not converge (its monolithic GMRES
+    needs a good preconditioner of both J blocks, which a near-singular J lacks), the root s*
+    of the tangent's p-component along the arc from a, by the Illinois secant rule on corrector
+    solves: there the tangent (ż, 0) satisfies F = 0, J ż = 0, ‖ż‖ = 1 — the same extended
+    system — with only well-conditioned bordered solves. ``Fold.method`` says which; a branch
+    problem may name its methods, in order, as ``fold_methods`` (default: both, Moore–Spence first)."""
     history, f = [], None
     for method in getattr(prob, "fold_methods", FOLD_METHODS):
         f = (_moore_spence(prob, a, b, tol) if method == "moore-spence"
@@ -359,24 +346,20 @@ def _moore_spence(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, max_iterations
 
 
 class CoupledBranch:
-    """The coupled system of a ``CoupledProblem`` as a branch problem in one
-    parameter, the others of `state` fixed: `param` "lam" (p = ln λ), "Cr"
-    (p = C_r) or "kappa" (p = κ̄; the problem needs its pore-flow map).
-    ``admissible_p(p)`` says whether p is a valid value (C_r, κ̄ ≥ 0). `precond`: a
-    Preconditioner of the protocol (``precond.protocol``) — by default the
-    dense reduced LU in double precision (a single-precision one would cap
-    the bordered solves at ~1e-7); it is refreshed when p has moved by more
-    than `refresh_dp` since its last refresh, or after `refresh_uses` uses (a
-    lagged preconditioner only slows GMRES down; near a fold one from a
-    nearby regular point is better than one at the fold), or when z has
-    moved by more than `refresh_dz` (relative, max norm: near a fold z
-    changes along the branch while p hardly does)."""
+    """The coupled system of a ``CoupledProblem`` as a branch problem in one parameter, the
+    others of `state` fixed: `param` "lam" (p = ln λ), "Cr" (p = C_r) or "kappa" (p = κ̄; the
+    problem needs its pore-flow map); ``admissible_p(p)``: p valid (C_r, κ̄ ≥ 0).
+
+    `precond` (``precond.protocol``; default the dense reduced LU in double precision: single
+    precision would cap the bordered solves at ~1e-7) is refreshed when p has moved by more than
+    `refresh_dp`, after `refresh_uses` uses (lagging only slows GMRES; near a fold one from a
+    nearby regular point beats one at the fold), or when z has moved by more than `refresh_dz`
+    (relative, max norm: near a fold z changes while p hardly does)."""
 
     PARAMS = ("lam", "Cr", "kappa")
-    # Moore–Spence never converged on the coupled system with these
-    # preconditioners (its monolithic GMRES fails at the first step; on
-    # `default` the two doomed attempts cost 8.4 s of a 26 s trace), the
-    # tangent root always did: it alone locates the folds here
+    # the tangent root alone locates the folds here: Moore–Spence does not converge on the
+    # coupled system with these preconditioners (its monolithic GMRES fails at the first step;
+    # on `default` the two doomed attempts cost 8.4 s of a 26 s trace)
     fold_methods = ("tangent-root",)
 
     def __init__(self, problem, state, precond=None, refresh_dp=0.01, refresh_uses=12, refresh_dz=0.05,
@@ -465,10 +448,9 @@ H_CONTACT = 1e-4        # H_min [h0] below which a traced branch has reached con
 
 @dataclass(frozen=True)
 class EndRules:
-    """How ``trace_to_end`` follows a branch of the coupled system down in
-    p = ln λ and where it stops. The gap rules are fixed: an iterate with
-    H_min ≤ 0 is not admissible (the step shortens), H_min < h_contact ends
-    the trace at contact."""
+    """How ``trace_to_end`` follows a branch of the coupled system down in p = ln λ and where it
+    stops. Fixed gap rules: an iterate with H_min ≤ 0 is not admissible (the step shortens),
+    H_min < h_contact ends the trace at contact."""
     ds: float                       # first arclength step
     ds_max: float = 0.5             # largest arclength step
     p_stop: float | None = None     # ln λ where the branch has slipped far enough (None: no floor)
@@ -481,11 +463,10 @@ class EndRules:
 
 @dataclass
 class BranchEnd:
-    """A traced branch and how it ends (``classify``): status is a branch end
-    of ``solvers.report`` (fold | contact | slips | solver_failed), lambda_s
-    the fold or contact λ, H_s the gap there [h0] (0 at contact), gaps[i]
-    the H_min of branch.points[i]; lambda_fold2 and contact_beyond: what lies
-    beyond a fold (None where nothing)."""
+    """A traced branch and how it ends (``classify``): status a branch end of ``solvers.report``
+    (fold | contact | slips | solver_failed), lambda_s the fold or contact λ, H_s the gap there
+    [h0] (0 at contact), gaps[i] the H_min of branch.points[i]; lambda_fold2, contact_beyond:
+    what lies beyond a fold (None where nothing)."""
     status: str
     lambda_s: float | None
     H_s: float | None
@@ -496,8 +477,8 @@ class BranchEnd:
 
 
 def trace_to_end(prob, z0, p0, rules: EndRules) -> BranchEnd:
-    """Trace the branch of `prob` (a ``CoupledBranch``) down from the solution
-    (z0, p0 = ln λ0) by ``trace`` under `rules`, and classify its end."""
+    """Trace the branch of `prob` (a ``CoupledBranch``) down from the solution (z0, p0 = ln λ0)
+    by ``trace`` under `rules`, and classify its end."""
     def gap_min(z, p):
         return float(prob.gap(z, p).min())
 

@@ -5,14 +5,11 @@ steps and a secant predictor.
 When the path cannot be continued (the step has shrunk below `min_step`), the
 run ends with the last converged state and a status saying why:
 
-* ``stick``  — H_min was falling steeply towards zero: the gap closes, the
-  particle sticks near λ_c (``report.lam_critical``, from ``fold_fit``);
-* ``fold``   — the same steepening towards a finite H_min: a turning point
-  of the branch at λ_c;
-
-(both are provisional: the driver traces the branch on from the last
-converged state by pseudo-arclength, ``solvers.arclength``, and replaces them
-by what the branch does — contact or a located fold);
+* ``stick``  — H_min falls steeply towards zero: the gap closes, the particle
+  sticks near λ_c (``report.lam_critical``, from ``fold_fit``);
+* ``fold``   — the same steepening towards a finite H_min: a turning point at λ_c
+  (both provisional: the driver traces the branch on by pseudo-arclength and
+  replaces them by what it does, contact or a located fold);
 * ``under_resolved`` — the gap closes for an impermeable particle at a neutral
   wall, which physically always slips: the film grid cannot resolve the
   outlet constriction (refine it);
@@ -56,17 +53,15 @@ class Start:
 
 def solve_state(problem, state: State, start: Start | None = None, tol=1e-8, max_iterations=40,
                 continuation=True, precond=None, deadline=None):
-    """Steady state of `state` on `problem`. Returns (z, report); the problem
-    is left at `state` (converged) or at the last converged state.
+    """Steady state of `state` on `problem`. Returns (z, report); the problem is left at `state`
+    (converged) or at the last converged state.
 
-    From ``start.z0`` (at ``start.state``) a continuation walks to `state`;
-    otherwise a direct Newton solve from ``start.guess`` is tried first, then
-    from the Hertz-like guess, then (if `continuation`) the path neutral wall
-    (λ0 = lam_start) → C_r → κ̄ → λ, its first state solved from
-    ``start.path_guess`` or the Hertz-like guess. `precond`: a factory of the
-    Newton preconditioner (default ``ReducedLU``). `deadline`: a
-    ``time.monotonic()`` value after which the solve stops with status
-    ``time_limit`` (and its last converged state)."""
+    From ``start.z0`` (at ``start.state``) a continuation walks to `state`; otherwise Newton
+    from ``start.guess``, then from the Hertz-like guess, then (if `continuation`) the path
+    neutral wall (λ0 = lam_start) → C_r → κ̄ → λ, its first state from ``start.path_guess`` or
+    the Hertz-like guess. `precond`: a factory of the Newton preconditioner (default
+    ``ReducedLU``). `deadline`: a ``time.monotonic()`` value after which the solve stops with
+    status ``time_limit`` (and its last converged state)."""
     start = start or Start()
     z0, z0_state, guess = start.z0, start.state, start.guess
     report = SolverReport()
@@ -102,15 +97,13 @@ def solve_state(problem, state: State, start: Start | None = None, tol=1e-8, max
 
 
 def continuation_start(state: State, lam_start=1.0) -> State:
-    """The first state of a continuation path: neutral wall, impermeable, at
-    λ0 = lam_start (the path then walks log λ down or up to the target; a
-    strong flow that fails directly starts from λ0 too)."""
+    """The first state of a continuation path: neutral wall, impermeable, at λ0 = lam_start
+    (the path walks log λ down or up to the target: a strong flow that fails directly starts there too)."""
     return state.with_(lam=lam_start, Cr=0.0, kappa=0.0)
 
 
 def _walk(problem, z, frm: State, to: State, tol, report, pc, max_iterations, deadline=None):
-    """Continue a converged z at `frm` to `to`: C_r first, then κ̄ (both linear),
-    then λ (in log λ)."""
+    """Continue a converged z at `frm` to `to`: C_r, then κ̄ (both linear), then λ (in log λ)."""
     cur = frm
     for stage in (dict(Cr=to.Cr), dict(kappa=to.kappa), dict(lam=to.lam)):
         target = cur.with_(**stage)
@@ -135,8 +128,7 @@ def _path(a: State, b: State):
 
 
 def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations, deadline=None):
-    """Natural-parameter continuation a → b with adaptive steps. Returns
-    (z, state reached, reached b?)."""
+    """Natural-parameter continuation a → b with adaptive steps: (z, state reached, reached b?)."""
     at, scale = _path(a, b)
     t, step = 0.0, min(1.0, np.log(4.0) / scale)
     P, H = problem.fields(z)
@@ -175,9 +167,8 @@ def _continue(problem, z, a: State, b: State, tol, report, pc, max_iterations, d
 
 
 def _predict(problem, path, t_next, s_next):
-    """Secant predictor in t on (P, H) from the last two converged states; for
-    the first step keep the elastic load λP (Hertz-like scaling in λ). A
-    predictor with a non-positive gap falls back to the last state."""
+    """Secant predictor in t on (P, H) from the last two converged states; the first step keeps
+    the elastic load λP (Hertz-like scaling in λ); a non-positive gap falls back to the last state."""
     t1, s1, P1, H1 = path[-1]
     if len(path) >= 2:
         t0, _, P0, H0 = path[-2]
@@ -193,8 +184,7 @@ def _predict(problem, path, t_next, s_next):
 
 
 def _status(lam, hmin, fit, newton_status, target: State):
-    """Why the continuation stopped (see the module docstring), from the
-    (λ, H_min) of its converged states and their fold fit."""
+    """Why the continuation stopped (module docstring), from its converged (λ, H_min) and their fold fit."""
     if lam.size >= 2 and lam[-1] != lam[-2] and hmin[-1] < hmin[-2]:
         slope = np.log(hmin[-2] / hmin[-1]) / abs(np.log(lam[-2] / lam[-1]))
         if slope > 1.5:              # steeper than any slipping branch (≈ 0.5 … 1)
@@ -206,10 +196,9 @@ def _status(lam, hmin, fit, newton_status, target: State):
 
 
 def fold_fit(lam, hmin):
-    """(λ_c, H_f) of the turning point λ ≈ λ_c + β (H_min − H_f)² through the
-    last three (λ, H_min) points of a path; H_f ≈ 0 is sticking, H ∝ (λ − λ_c)^{1/2}.
-    With two points (or no curvature) H_f = 0 is assumed. None if the data
-    show no turning point."""
+    """(λ_c, H_f) of the turning point λ ≈ λ_c + β (H_min − H_f)² through the last three
+    (λ, H_min) points of a path (H_f ≈ 0: sticking, H ∝ (λ − λ_c)^{1/2}); H_f = 0 with two
+    points or no curvature; None if the data show no turning point."""
     lam, h = np.asarray(lam, float), np.asarray(hmin, float)
     if lam.size < 2 or np.ptp(lam) == 0 or np.ptp(h) <= 1e-12 * np.abs(h).max():
         return None

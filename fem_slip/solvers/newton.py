@@ -3,17 +3,13 @@
 iteration and its options).
 
 Unknowns z and residual r(z) are the problem's (film block r_P on the free
-nodes, gap block r_H on all nodes when C_r > 0). Each Newton step solves
-J dz = −r by GMRES on the exact Jacobian applied matrix-free (sparse film
-blocks, elastic operator by FFT, dense pore-flow map), right-preconditioned
-by a preconditioner of the protocol of ``precond.protocol`` (by default the
-dense ``precond.dense.ReducedLU``; the driver picks the multilevel one on
-large grids and with repulsion). The preconditioner is kept while GMRES
-converges within `gmres_max` iterations and its Krylov work costs less than
-one factorisation (an operation count), and refreshed otherwise or when a
-step fails. A backtracking line search keeps H > min_gap and enforces an
-Armijo decrease of ‖r‖_∞ (the stopping rule is on the same full-system
-residual).
+nodes, gap block r_H on all nodes when C_r > 0). Each step solves J dz = −r by
+GMRES on the exact matrix-free Jacobian, right-preconditioned by a
+``precond.protocol`` preconditioner (default the dense ``ReducedLU``; the
+driver's ``policy`` picks), kept while GMRES converges within `gmres_max`
+iterations at less Krylov work than one factorisation, refreshed otherwise or
+when a step fails. A backtracking line search keeps H > min_gap and enforces
+an Armijo decrease of ‖r‖_∞ (the stopping rule's full-system residual).
 """
 from __future__ import annotations
 
@@ -97,18 +93,16 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
     fresh = precond.needs_refresh(z.size)
     if fresh:
         precond.refresh(problem, z)
-    # forcing term: superlinear convergence, floored above the noise of the
-    # single-precision preconditioner (GMRES cannot go below ~1e-7 with it);
-    # and no tighter than the step needs: near the end the linear residual
-    # only has to fall below a tenth of tol (λ = 1e-3, accuracy 0.01: the last
-    # step at ‖r‖ = 2.5e-7 takes 13 GMRES iterations at η = 4e-3, 22 at the floor)
+    # forcing term: superlinear convergence, floored above the noise of the single-precision
+    # preconditioner (GMRES cannot go below ~1e-7 with it), and no tighter than the step needs:
+    # near the end the linear residual only has to fall below a tenth of tol (λ = 1e-3,
+    # accuracy 0.01: the last step at ‖r‖ = 2.5e-7 takes 13 GMRES iterations at η = 4e-3, 22 at the floor)
     eta = min(1e-2, max(0.1 * rn, ETA_FLOOR, 0.1 * tol / rn))
     dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
     report.linear_iterations += nit
-    # cost model: refactorise at the next iteration once the Krylov work of
-    # this step exceeds about one factorisation — (2/3) m³ flops at BLAS-3
-    # speed against 2 m² per iteration at BLAS-2 speed, ≈ m/60 iterations
-    # on this hardware. Counted, not timed, so runs are reproducible.
+    # cost model: refactorise at the next iteration once this step's Krylov work exceeds about
+    # one factorisation — (2/3) m³ flops at BLAS-3 speed against 2 m² per iteration at BLAS-2
+    # speed, ≈ m/60 iterations on this hardware. Counted, not timed, so runs are reproducible.
     if dz is not None and nit > max(8, precond.cost / 60):
         precond.invalidate()
     if dz is None and not fresh:
@@ -118,8 +112,8 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
         report.linear_iterations += nit
     fb = precond.fallback()
     if dz is None and fb is not None:
-        # an approximate preconditioner failed even fresh (near a fold or
-        # sticking point): the dense reduced LU for this step
+        # an approximate preconditioner failed even fresh (near a fold or sticking point): the
+        # dense reduced LU (its fallback) for this step
         fb.refresh(problem, z)
         precond.factorizations += 1
         dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
@@ -130,8 +124,8 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
 
 
 def _gmres(problem, z, r, precond, maxiter, rtol):
-    """Right-preconditioned GMRES for J dz = −r: (dz or None if not converged
-    within `maxiter` iterations, iterations used)."""
+    """Right-preconditioned GMRES for J dz = −r: (dz, or None if not converged within
+    `maxiter`; iterations used)."""
     matvec, n = problem.jacobian_operator(z)
     count = [0]
 

@@ -1,7 +1,7 @@
 """The published fixed-point scheme — the baseline every benchmark compares against.
 
-One iteration, as in the published procedure (docs/formulation.md §8), on the same FE film, FFT convolution and pore-flow
-map as Newton (so only the nonlinear solver differs):
+One iteration, as published (docs/formulation.md §8), on Newton's FE film, FFT
+convolution and pore-flow map (only the nonlinear solver differs):
 
   1. pore flow: every `pore_every`-th iteration, b = c (D P + d0) from the
      current P (κ̄ > 0 only);
@@ -15,8 +15,7 @@ Stopping rules (`rule`):
     steady to 5 decimals (relative change < 1e-5) between iterations;
   * ``residual`` (default, for like-for-like benchmarks): the full-system
     residual of ``CoupledProblem`` ≤ tol, the rule Newton uses.
-The report always carries the full-system residual of the final state, so a
-"converged" published-rule state can be judged on the same scale as Newton's.
+The report carries the final full-system residual: a published-rule state is judged on Newton's scale.
 """
 from __future__ import annotations
 

@@ -19,10 +19,9 @@ a sweep             complete (every λ converged); its            sweep.json "st
                     state to trace it from)
 ==================  ===========================================  ======================
 
-A branch end becomes a path status by ``PATH_STATUS_OF_END`` (contact →
-stick, fold → fold); slips and solver_failed leave the path's status as it
-was. A sweep's status is ``complete`` (every λ converged) or the status of
-the state it stopped at (``SWEEP_STATUSES`` are the sweep's own).
+A branch end becomes a path status by ``PATH_STATUS_OF_END`` (contact → stick,
+fold → fold; slips and solver_failed leave the path's status). A sweep's status
+is ``complete`` or that of the state it stopped at (``SWEEP_STATUSES``: its own).
 """
 from __future__ import annotations
 

@@ -85,9 +85,8 @@ class StickSpec(ParticleSpec):
 
 
 def same_spec(stored: dict, spec: StickSpec) -> bool:
-    """Whether a stick.json's "spec" describes `spec`: equal fields, and a
-    field the stored spec lacks (written before the field existed) at its
-    default — so adding a field does not invalidate stored results."""
+    """Whether a stick.json's "spec" describes `spec`: equal fields, a field the stored spec
+    lacks at its default (a new field does not invalidate stored results)."""
     cur = json.loads(json.dumps(asdict(spec)))
     defaults = {f.name: f.default for f in fields(StickSpec)}
     if set(stored) - set(cur):
@@ -96,9 +95,8 @@ def same_spec(stored: dict, spec: StickSpec) -> bool:
 
 
 def approach_exponent(lam, gap, lam_s, h_s, window=0.1):
-    """β and its standard error from H − H_s ≈ A (λ − λ_s)^β on the points
-    with 0 < λ − λ_s ≤ window λ_s (log-log least squares); (None, None, n)
-    with fewer than three points."""
+    """β and its standard error from H − H_s ≈ A (λ − λ_s)^β on the points with
+    0 < λ − λ_s ≤ window λ_s (log-log least squares); (None, None, n) with fewer than three."""
     lam, gap = np.asarray(lam), np.asarray(gap) - h_s
     m = (lam - lam_s > 0) & (lam - lam_s <= window * lam_s) & (gap > 0)
     n = int(m.sum())
@@ -152,13 +150,11 @@ def level_line(lev) -> str:
 
 @dataclass
 class BranchRecord:
-    """How one traced branch ends, as stick.json's levels and sweep.json's
-    branch_end record it (``to_json``): status (a branch end of
-    ``solvers.report``), λ_s and H_min there [h0], what lies beyond a fold
-    (only when there are folds), β ± its error from `beta_points` stable
-    points, the located folds, the trace's own status and message, and the
-    branch rows {lam, H_min, dp_ds}. `points` (the BranchPoints, to continue
-    from) is not written."""
+    """How one traced branch ends, as stick.json's levels and sweep.json's branch_end record it
+    (``to_json``): status (a branch end of ``solvers.report``), λ_s and H_min there [h0], what
+    lies beyond a fold (only with folds), β ± its error from `beta_points` stable points, the
+    located folds, the trace's status and message, the branch rows {lam, H_min, dp_ds};
+    `points` (the BranchPoints, to continue from) is not written."""
     status: str
     lambda_s: float | None
     H_at_lambda_s: float | None
@@ -181,12 +177,10 @@ class BranchRecord:
 
 def branch_record(problem, precond, state: State, z0, spec: StickSpec, ds=0.1, ds_max=0.3,
                   window=True) -> BranchRecord:
-    """Trace the branch of `problem` (a CoupledProblem, with preconditioner
-    `precond`) down in ln λ from its solution z0 at `state` to
-    spec.lam_min (``solvers.arclength.trace_to_end``: first step ds, at most
-    ds_max; the defaults are those of a start state at λ ~ 1) and record how
-    it ends; β on the stable branch is resampled inside the β window when
-    `window`."""
+    """Trace the branch of `problem` (a CoupledProblem, preconditioner `precond`) down in ln λ
+    from its solution z0 at `state` to spec.lam_min (``arclength.trace_to_end``: first step ds,
+    at most ds_max; defaults for a start at λ ~ 1) and record how it ends; with `window` the
+    stable branch is resampled inside the β window."""
     prob = CoupledBranch(problem, state, precond)
     end = trace_to_end(prob, z0, float(np.log(state.lam)),
                        EndRules(ds=ds, ds_max=ds_max, p_stop=float(np.log(spec.lam_min)), max_steps=spec.max_steps,

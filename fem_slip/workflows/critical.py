@@ -3,24 +3,21 @@
 Two numbers, as a user needs both:
 
 1. The published route (an estimate): the impermeable plateau H_r(C_r) from
-   plateau fits of short impermeable sweeps for a ladder of C_r; the closest
-   gap before sticking, H_close = H_min at the last converged λ of the sweep
-   grid of the permeable particle at a neutral wall (C_r = 0); invert
-   H_r(C_r*) = H_close (piecewise-linear in ln C_r; the log-linear fit
-   H_r ≈ α + β ln C_r is reported too).
-2. The branch ends: the solution branch from λ = 1 traced by
-   pseudo-arclength (``sticking.trace_level`` on the sweep's preset, or with
-   `accuracy` ``sticking.stick_point`` on refined quadtrees with the
-   half-space map, each C_r's status confirmed on a refined level) ends in
-   contact or a fold (sticks) or reaches lam_min (slips); bracketing C_r
-   values bisected in ln C_r give [C_stick, C_slip], C_r* = their geometric
-   mean ± half the bracket, and the curve λ_s(C_r) of the contact/fold
-   points — the phase boundary.
+   short impermeable sweeps over a ladder of C_r, and the closest gap before
+   sticking, H_close = H_min at the last converged λ of the permeable
+   particle's sweep at a neutral wall; invert H_r(C_r*) = H_close
+   (piecewise-linear in ln C_r; the fit H_r ≈ α + β ln C_r is reported too).
+2. The branch ends: the branch from λ = 1 traced by pseudo-arclength
+   (``sticking.trace_level`` on the sweep's preset, or with `accuracy`
+   ``sticking.stick_point`` on refined quadtrees, each C_r's status confirmed
+   on a refined level) ends in contact or a fold (sticks) or reaches lam_min
+   (slips); C_r bisected in ln C_r gives [C_stick, C_slip], C_r* = their
+   geometric mean ± half the bracket, and the phase boundary λ_s(C_r).
 3. The check by sweeps: full permeable sweeps at C_r bracketing the estimate,
-   bisected the same way — "slips" meaning converged down to lam_min.
+   bisected the same way ("slips": converged down to lam_min).
 
-Each sweep is a ``sweep.run_sweep`` into its own directory under `out`, so the
-whole workflow is resumable and every sweep behind the numbers is on disk.
+Each sweep is a ``sweep.run_sweep`` into its own directory under `out`: the
+workflow is resumable and every sweep behind the numbers is on disk.
 """
 from __future__ import annotations
 
@@ -79,8 +76,7 @@ class CriticalSpec:
 
     @classmethod
     def of(cls, kappa, ladder=LADDER, bisections=3, check_sweeps=True, accuracy=None, **sweep) -> "CriticalSpec":
-        """Defaults of the workflow: λ 2 → 1e-3 in 16 values on `coarse`;
-        `sweep` overrides any SweepSpec field (Lr, R_over_h0, lam_max, …)."""
+        """Defaults: λ 2 → 1e-3 in 16 values on `coarse`; `sweep` overrides any SweepSpec field."""
         args = {"lam_max": 2.0, "lam_min": 1e-3, "n": 16, "preset": "coarse", **sweep}
         return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections, check_sweeps, accuracy)
 
@@ -205,13 +201,11 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
 
 
 def extrapolated_critical(curve, lo=None, hi=None):
-    """C_r where the contact curve λ_s(C_r) reaches λ = 0, extrapolated
-    linearly from its two highest-C_r sticking points (None with fewer): the
-    bracket [lo, hi] says where the branch slips down to lam_min; this says
-    where it would slip at every λ > 0 (λ_s falls almost linearly to zero
-    there). None too where it falls outside the bracket: the two points are
-    then too far from C_r* for a line (κ̄ = 2.07e-3: 0.238 from C_r = 0.112
-    and 0.158, while C_r = 0.188 already slips)."""
+    """C_r where the contact curve λ_s(C_r) reaches λ = 0, extrapolated linearly from its two
+    highest-C_r sticking points (λ_s falls almost linearly to zero there): where the branch would
+    slip at every λ > 0, beside the bracket's slip down to lam_min. None with fewer points, or
+    outside the bracket: the points are then too far from C_r* for a line (κ̄ = 2.07e-3: 0.238
+    from C_r = 0.112 and 0.158, while C_r = 0.188 already slips)."""
     st = sorted((c["Cr"], c["lambda_s"]) for c in curve if c["lambda_s"] is not None)
     if len(st) < 2 or st[-1][0] == st[-2][0]:
         return None
@@ -224,8 +218,8 @@ def extrapolated_critical(curve, lo=None, hi=None):
 
 
 def _bracket(slips, estimate, bisections):
-    """[lo, hi] with slips(lo) False and slips(hi) True around `estimate`
-    (each end widened by factors of 2 up to three times), bisected in ln C_r."""
+    """[lo, hi] with slips(lo) False and slips(hi) True around `estimate` (each end widened by
+    factors of 2 up to three times), bisected in ln C_r."""
     lo, hi = estimate / 2.0, estimate * 2.0
     for _ in range(3):
         if not slips(lo):

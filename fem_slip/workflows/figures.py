@@ -105,9 +105,8 @@ def sticking_mark(doc):
 
 
 def sweep_figures(docs, out_dir, stem="sweep") -> list[Path]:
-    """H_min(λ) and F_D(λ) of several sweeps (sweep.json documents): the
-    fits that are determined, the branch end λ_s of a sweep that sticks
-    (dashed)."""
+    """H_min(λ) and F_D(λ) of several sweeps (sweep.json documents), their determined fits and
+    the branch end λ_s of a sweep that sticks (dashed)."""
     plt = _plt()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -162,9 +161,8 @@ def sweep_figures(docs, out_dir, stem="sweep") -> list[Path]:
 def regime_map(docs, out_dir, stem="regime_map", curve=None) -> list[Path]:
     """Slip/stick over (λ, C_r) for sweeps of one κ̄: each swept λ of each C_r is
     'slip' if a converged state exists there, 'stick' if the sweep stopped above it.
-    `curve`: the branch ends λ_s(C_r) (``critical_repulsion(...)["branches"]["curve"]``
-    or rows {Cr, status, lambda_s}), drawn as the phase boundary, contact (●)
-    and fold (◆) points marked; written to <stem>_boundary.csv."""
+    `curve`: the branch ends λ_s(C_r) (``critical_repulsion(...)["branches"]["curve"]`` or rows
+    {Cr, status, lambda_s}), the phase boundary with contact (●) and fold (◆) points; to <stem>_boundary.csv."""
     plt = _plt()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

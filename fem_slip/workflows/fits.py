@@ -6,12 +6,11 @@
 * repulsive wall: H_min ≈ a λ + b λ^{1/2} + H_r        (plateau H_r at weak flows)
 
 Each fit is linear least squares in suitable variables and returns its
-parameters with one-standard-error uncertainties from the fit covariance
-(scaled by the residual variance), plus the points it used. A fit needs more
-points inside its range than it has parameters — the scatter about the fit is
-its error bar, and an exactly determined fit has none — and a sticking point
-no converged state contradicts; otherwise it raises ``Undetermined``, whose
-``record`` is the fit's dictionary with every value None and the reason.
+parameters with one-standard-error uncertainties (fit covariance scaled by the
+residual variance) and the points it used. A fit needs more points in its
+range than parameters (the scatter is its error bar: an exactly determined fit
+has none) and a sticking point no converged state contradicts; else it raises
+``Undetermined``.
 """
 from __future__ import annotations
 
@@ -79,11 +78,9 @@ def strong_flow_exponent(lam, h_min, lam_from: float = 0.25) -> Fit:
 
 
 def sticking_point(lam, h_min, n_last: int = 4) -> Fit:
-    """H_min² ≈ A² (λ − λ_s) through the `n_last` lowest-λ converged points
-    (the square-root law holds only close to sticking). λ_s = −c/a of the line
-    H² = a λ + c; its error by the delta method. Undetermined where λ_s would
-    lie at or above the lowest of these λ (a converged state there: the data
-    do not follow the law)."""
+    """H_min² ≈ A² (λ − λ_s) through the `n_last` lowest-λ converged points (the law holds only
+    close to sticking): λ_s = −c/a of the line H² = a λ + c, its error by the delta method.
+    Undetermined where λ_s is at or above the lowest of these λ (a converged state there)."""
     params = ("lambda_s", "A")
     lam, h = _check(lam, h_min, "sticking", params, " near sticking")
     order = np.argsort(lam)[: max(3, n_last)]
@@ -105,9 +102,8 @@ def sticking_point(lam, h_min, n_last: int = 4) -> Fit:
 
 
 def sticking_power(lam, h_min, n_last: int = 4) -> Fit:
-    """H_min ≈ A (λ − λ_s)^β with a free exponent β through the `n_last`
-    lowest-λ points (nonlinear least squares, λ_s below the lowest λ): tells
-    whether the data really follow the square-root law near sticking."""
+    """H_min ≈ A (λ − λ_s)^β, free β, through the `n_last` lowest-λ points (nonlinear least
+    squares, λ_s below the lowest λ): whether the data follow the square-root law near sticking."""
     from scipy.optimize import curve_fit
     params = ("lambda_s", "beta", "A")
     lam, h = _check(lam, h_min, "sticking_power", params, " near sticking")

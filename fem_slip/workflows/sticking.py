@@ -1,28 +1,25 @@
 """The sticking transition as a property of the solution branch.
 
-From a converged strong-flow state the branch H(λ) is traced down in
-p = ln λ by pseudo-arclength continuation (``solvers.arclength``), which
-passes through turning points. Where it ends decides what "sticking" means
-on that discretisation:
+From a converged strong-flow state the branch H(λ) is traced down in p = ln λ
+by pseudo-arclength continuation (``solvers.arclength``), through turning
+points. Where it ends decides what "sticking" means on that discretisation
+(``arclength.classify``; docs/workflows.md, Sticking points):
 
-* ``fold``    — the branch turns (the tangent's λ-component changes sign) at
-                a finite gap: a saddle-node at λ_f, located by the extended
-                system; below λ_f there is no slipping state nearby. The
-                trace goes on past the fold to show the unstable branch
-                (its contact λ, or a second fold: bistability, both reported);
-* ``contact`` — H_min → 0 along the branch without a turn (below
-                `h_contact`): λ_s is the contact λ, extrapolated linearly in
-                H_min to zero from the last two branch points;
+* ``fold``    — the branch turns at a finite gap: a saddle-node at λ_f, below
+                which no slipping state is nearby; the trace goes on past it
+                to show the unstable branch (its contact λ, or a second fold:
+                bistability, both reported);
+* ``contact`` — H_min falls below `h_contact` without a turn: λ_s is H_min
+                extrapolated linearly to zero from the last two branch points;
 * ``slips``   — the branch reaches lam_min with an open gap;
 * ``solver_failed`` — the continuation could not go on (its message says
                 where): a failure of the solver, not a physical answer.
 
-``stick_point`` repeats this on successive resolutions (film preset
-and its cap mesh refined together) and estimates the error of λ_s and of the
-approach exponent β (H_min − H_s ≈ A (λ − λ_s)^β, fitted to the stable
-branch within 10 % of λ_s) from the last two levels. An impermeable particle
-has no sticking mechanism (docs/formulation.md §7): κ̄ = 0 is `slips`
-without a computation.
+``stick_point`` repeats this on successive resolutions (film preset and its
+cap mesh refined together) and estimates the error of λ_s and of the approach
+exponent β (H_min − H_s ≈ A (λ − λ_s)^β on the stable branch within 10 % of
+λ_s) from the last two levels. κ̄ = 0 is `slips` without a computation (no
+sticking mechanism: docs/formulation.md §7).
 """
 from __future__ import annotations
 
@@ -63,10 +60,9 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
 
 
 def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=False) -> dict:
-    """λ_s on the levels of spec.levels (coarsest first), with the error
-    estimate from the last two; with spec.accuracy the levels stop as soon as
-    two successive ones agree to it; mesh="adaptive": refined levels
-    (``sticking_adaptive``).
+    """λ_s on the levels of spec.levels (coarsest first), the error estimate from the last two;
+    with spec.accuracy the levels stop once two successive ones agree to it; mesh="adaptive":
+    refined levels (``sticking_adaptive``).
 
     Parameters
     ----------

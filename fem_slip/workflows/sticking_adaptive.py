@@ -1,40 +1,37 @@
 """The sticking point on locally refined film grids (``stick-point --accuracy``).
 
-On uniform presets the end of the branch moves by ~15 % per level (the outlet
-constriction that closes is a few grid steps wide; benchmarks/results/
-sticking.md). Here each level (``solvers.levels``) is a quadtree over the `default`
-preset, refined *at a state on the approach to sticking*, and the branch is
-traced on it by pseudo-arclength (``branch_end.branch_record``); pore flow by
-the half-space DtN map (``model.porous.halfspace_map``: the exact half-space,
-no cap mesh to refine with the film).
+On uniform presets λ_s moves by ~15 % per level (the closing outlet
+constriction is a few grid steps wide; benchmarks/results/sticking.md). Here
+each level (``solvers.levels``) is a quadtree over the `default` preset,
+refined at a state on the approach to sticking, and the branch is traced on
+it by pseudo-arclength (``branch_end.branch_record``); pore flow by the
+half-space DtN map (the exact half-space: no cap mesh to refine with the film).
 
 Level 0 is the uniform root, traced down from lam_start. Level k ≥ 1:
 
 1. *Anchor*: the state at λ_a = (1 + m_k) λ_s,k−1 on level k−1 (Newton from
    the nearest branch point above it), m_1 = ANCHOR_MARGIN, then m_k =
-   clip(3 |Δλ_s| / λ_s, ANCHOR_MIN, ANCHOR_MARGIN) — close enough to
-   sticking that the constriction is as thin as on the approach, far enough
-   that the state still exists on the finer grid (λ_s falls under
-   refinement).
+   clip(3 |Δλ_s| / λ_s, ANCHOR_MIN, ANCHOR_MARGIN): close enough to sticking
+   for the constriction to be as thin as on the approach, far enough for the
+   state to exist on the finer grid (λ_s falls under refinement).
 2. *Refine at the anchor*: up to PASSES passes of ``adaptive.refined_grid`` at
-   the level's threshold τ_k (τ_1 = adaptive.TAU_PATH, halved per level, and
-   halved further until the grid has ≥ adaptive.GROWTH × the nodes of the
-   last), each followed by Newton from the exactly interpolated state.
+   τ_k (τ_1 = adaptive.TAU_PATH, halved per level and until the grid has
+   ≥ adaptive.GROWTH × the last's nodes), each followed by Newton from the
+   exactly interpolated state.
 3. *Trace* from the anchor down in arclength steps of a tenth of ln(1 + m_k)
-   — dense, so that the finest level has the ≥ 6 stable points within 10 %
-   of λ_s that β needs — to the fold, contact or lam_min.
+   (the ≥ 6 stable points within 10 % of λ_s that β needs) to the fold,
+   contact or lam_min.
 
-A refined level that fails (no anchor, Newton on a refined grid, or the
-trace) is kept as a `solver_failed` record saying why, and the levels stop:
-the answer is the last level that did not fail, with accuracy not reached.
+A refined level that fails (anchor, Newton or trace) is kept as a
+`solver_failed` record saying why and the levels stop: the answer is the last
+level that did not fail, accuracy not reached.
 A level that slips (reaches lam_min) is checked once: the next level is
 anchored at (1 + ANCHOR_MARGIN) lam_min and refined there; if it slips too,
 `slips` stands (accuracy reached: λ_s has no error to estimate), if it sticks
 the levels go on from its λ_s.
 
-The error estimate of λ_s is ``adaptive.estimate`` of the level sequence
-(geometric remainder and node-count Richardson, order 1); levels stop when it
-is ≤ accuracy · λ_s after at least adaptive.MIN_LEVELS levels.
+λ_s's error estimate is ``adaptive.estimate`` of the level sequence (order 1);
+levels stop when it is ≤ accuracy · λ_s after adaptive.MIN_LEVELS levels.
 """
 from __future__ import annotations
 
@@ -54,8 +51,8 @@ ANCHOR_MIN = 0.02
 PASSES = 3               # refinement passes at one threshold (each splits a marked leaf once)
 MAX_RESOLUTIONS = 7      # resolutions of one stick-point (each a refined grid and its branch)
 STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
-# [s] budget of the anchor solve, and of the refinement solves, of one level
-# (a failing one took 335 s near C_r*; the successful ones take < 60 s)
+# [s] budget of one level's anchor solve and of its refinement solves (a failing one takes
+# 335 s near C_r*, the successful ones < 60 s)
 ANCHOR_TIME = 180.0
 
 
@@ -134,9 +131,8 @@ def _error(levels):
 
 
 def _anchor(sv, pb, pc, points, spec, lam_a, rep):
-    """(state, z) at λ_a on the current grid: Newton from the nearest stable
-    branch point above λ_a (its pressure rescaled to keep the load λP); the
-    point itself where that fails. None without a point above."""
+    """(state, z) at λ_a on the current grid: Newton from the nearest stable branch point above
+    λ_a (its pressure rescaled to keep the load λP), else that point; None without one."""
     above = [q for q in stable_part(points) if np.exp(q.p) >= lam_a]
     if not above:
         return None
@@ -153,8 +149,8 @@ def _anchor(sv, pb, pc, points, spec, lam_a, rep):
 
 
 def _refine(sv, pb, pc, z, state, tau, rep):
-    """Refinement passes at the anchor (module docstring, 2.): (problem,
-    preconditioner, z, τ used) or None when Newton fails on a refined grid."""
+    """Refinement passes at the anchor (module docstring, 2.): (problem, preconditioner, z,
+    τ used), or None when Newton fails on a refined grid."""
     n0 = pb.grid.size
     while True:
         cur, cur_pc, cur_z = pb, pc, z

@@ -3,19 +3,16 @@ stop cleanly at sticking, fit, and resume or distribute the work.
 
 A sweep solves λ_k = geomspace(lam_max, lam_min, n) in order, each state
 continued from the previous converged one (``solve(..., start=...)``), all on
-one film grid: the preset's, or with preset ``auto`` the grid that resolves
-lam_min (``FilmGrid.auto``), so every state of the sweep is resolved too. When a
-state does not converge the sweep stops: the row of that λ carries the status
-(``stick``, ``fold``, …); if the continuation got closer, rows for the last
-converged λ on the way (within ~0.1 % of where it stopped) and for REFINE
-states between it and the last swept λ are added, so the sticking fit has
-converged states right up to the sticking point. A sweep that stops at
-sticking (``stick``, ``fold``) then traces the branch on from its last
-converged state by pseudo-arclength (``branch_end.branch_record``, the
-machinery of ``stick-point``): where it ends — contact or fold, never above
-a converged λ — is the sweep's sticking point, ``branch_end`` in sweep.json.
-Only λ ≤ lam_max is ever a row: a start state the continuation had to reach
-from above lam_max is not one.
+one film grid: the preset's, or with ``auto`` the grid resolving lam_min (and
+so every state). At the first state that does not converge the sweep stops,
+its row carrying the status (``stick``, ``fold``, …); if the continuation got
+closer, rows for its last converged λ (within ~0.1 % of where it stopped) and
+REFINE states between that and the last swept λ are added, so the sticking fit
+has converged states up to the sticking point. A sweep stopped at sticking
+then traces the branch on from its last converged state
+(``branch_end.branch_record``, as ``stick-point``): where it ends — contact or
+fold, never above a converged λ — is ``branch_end`` in sweep.json. Only
+λ ≤ lam_max is ever a row (not a start state reached from above it).
 
 Files in the output directory, all written atomically after every state:
 
@@ -24,9 +21,8 @@ Files in the output directory, all written atomically after every state:
   undetermined fit is kept with its reason), the branch end, the progress
 * ``state-<k>.npz`` — fields of the last converged state (the resume point)
 
-Resumable: rerun with the same arguments and the sweep continues from
-the last converged state at the next λ; nothing computed is lost or duplicated, and the
-rows are the ones an uninterrupted run writes (wall times aside).
+Resumable: rerun with the same arguments and the sweep continues from the last
+converged state at the next λ, with the rows an uninterrupted run writes.
 
 Distributed (mpi4py): ``run_batch`` gives each rank whole sweeps of a list of
 (κ̄, C_r) pairs; a single sweep under K > 1 ranks is split into K contiguous
@@ -217,10 +213,9 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False
 
 
 def sweep_branch_end(spec: SweepSpec, doc: dict, start, grid, pore) -> dict:
-    """The branch through the sweep's last converged state (`start`) traced
-    down by pseudo-arclength to its end (``branch_end.branch_record``): status
-    (contact | fold | slips | solver_failed), lambda_s, H_at_lambda_s, β of
-    H_min − H_s ≈ A (λ − λ_s)^β from the converged rows and branch points
+    """The branch through the sweep's last converged state (`start`) traced down to its end
+    (``branch_end.branch_record``): status (contact | fold | slips | solver_failed), lambda_s,
+    H_at_lambda_s, β of H_min − H_s ≈ A (λ − λ_s)^β from the converged rows and branch points
     within 10 % of λ_s (None with fewer than three), and how it was found."""
     if start is None:
         return {"status": "undetermined", "lambda_s": None, "H_at_lambda_s": None, "beta": None,
@@ -336,9 +331,8 @@ def _write(out: Path, doc: dict):
 
 
 def _save_start(out: Path, res, k: int) -> str:
-    """Fields of the converged state of step k, as state-<k>.npz. sweep.json,
-    written after it, names the file: a run killed in between resumes from the
-    previous step's file, which is still there."""
+    """Fields of the converged state of step k as state-<k>.npz; sweep.json, written after it,
+    names the file (a run killed in between resumes from the previous step's, still there)."""
     name = f"state-{k}.npz"
     atomic_write(out / name, lambda f: np.savez(f, P=res.P, H=res.H, lam=res.state.lam))
     return name
@@ -359,9 +353,8 @@ class _Start:
 
 
 def last_converged(out_dir):
-    """The last converged state of the sweep in `out_dir` (state, P, H), usable
-    as ``solve(state, start=…)`` — e.g. to get the full Result right before
-    sticking."""
+    """The last converged state of the sweep in `out_dir` (state, P, H), usable as
+    ``solve(state, start=…)``, e.g. for the full Result right before sticking."""
     out = Path(out_dir)
     doc = stored(out)
     if not doc.get("start"):
@@ -423,9 +416,8 @@ def _comm():
 
 
 def run_distributed(spec: SweepSpec, out_dir, progress=True) -> dict | None:
-    """One sweep on all ranks: K contiguous λ segments, merged by rank 0 into
-    out_dir (rows after the first non-converged one are dropped, as a serial
-    sweep would never compute them). Serial when there is one rank."""
+    """One sweep on all ranks: K contiguous λ segments, merged by rank 0 into out_dir (rows
+    after the first non-converged one dropped: a serial sweep never computes them)."""
     comm = _comm()
     if comm is None or comm.size == 1:
         return run_sweep(spec, out_dir, progress)
@@ -455,10 +447,9 @@ def run_distributed(spec: SweepSpec, out_dir, progress=True) -> dict | None:
 
 def run_batch(pairs, base: SweepSpec, out_dir, progress=False, vtk=False) -> list | None:
     """Whole sweeps of many (κ̄, C_r) pairs, pair i on rank i mod K, each into
-    out_dir/kappa=<κ̄>_Cr=<C_r>/; rank 0 writes out_dir/batch.csv (one line per
-    pair: status, last converged λ, the branch end λ_s, the fitted H_r and
-    strong-flow exponent; "undetermined" where the sweep sticks without a
-    branch end or a fit that applies has too few points)."""
+    out_dir/kappa=<κ̄>_Cr=<C_r>/; rank 0 writes out_dir/batch.csv (per pair: status, last
+    converged λ, branch-end λ_s, fitted H_r and strong-flow exponent; "undetermined" where the
+    sweep sticks without a branch end or a fit that applies has too few points)."""
     comm = _comm()
     rank, size = (0, 1) if comm is None else (comm.rank, comm.size)
     out = Path(out_dir)

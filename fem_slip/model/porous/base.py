@@ -1,9 +1,8 @@
 """What both pore-flow engines share: the base pressure outside the film
-domain and the description of a map (the bilinear film → base transfer is
-``grid.bilinear_transfer``).
+domain and the description of a map (film → base transfer:
+``grid.bilinear_transfer``). A map reduces the Darcy problem (P) to the film
+grid: for nodal film pressure P the film load is
 
-A pore-flow map reduces the Darcy problem (P) to the film grid (see
-``fem_map`` and ``bem_map``): for nodal film pressure P the film load is
 
     b = c (D P + d0),   c = 12 κ̄ (R/h0)^{1/2},   b_j = ∫ V φ_j,
 

@@ -9,16 +9,13 @@ Lagrange P1/P2 on the cap (``meshes.py``). Base data by bilinear
 interpolation of the film field, p_B = T P + p_out; the interior solve
 A_II p_I = −A_IB p_B is factorised once (MUMPS Cholesky); the **variationally
 consistent flux** is the weak-form residual at the base dofs,
-R_B = A_BI p_I + A_BB p_B = ∫ ∂p/∂n ψ_B ds (n = −z there, so ∂p/∂n = −∂p/∂z),
-the flux field v = M_B⁻¹ R_B (base mass) is integrated against the film
-test functions on the base triangles by quadrature, b = c G v with
-G_ji = ∫_base φ_j ψ_i (a mixed mass matrix; exact up to quadrature of the
-piecewise-bilinear φ_j). Far boundary: ``robin`` ∂p/∂n + p/R_cap = 0 (the
-monopole decay p ~ 1/r of a half-space solution) or ``dirichlet`` p = 0.
+R_B = A_BI p_I + A_BB p_B = ∫ ∂p/∂n ψ_B ds (n = −z there), and the flux field
+v = M_B⁻¹ R_B (base mass) gives b = c G v, G_ji = ∫_base φ_j ψ_i (mixed mass,
+by quadrature on the base triangles). Far boundary: ``robin``
+∂p/∂n + p/R_cap = 0 (the monopole decay p ~ 1/r) or ``dirichlet`` p = 0.
 
-The dense map (D, d0) is kept in a ``DiskStore`` (the on-disk cache) keyed by
-mesh, film grid, degree and far condition, so later processes skip the 3D
-solves; pass ``store=None`` for none.
+The dense map (D, d0) is kept in a ``DiskStore`` (on-disk cache) keyed by mesh,
+film grid, degree and far condition: later processes skip the 3D solves.
 """
 from __future__ import annotations
 
@@ -122,9 +119,8 @@ class DarcyFEM:
         return out
 
     def consistent_flux(self, p_fixed: np.ndarray) -> np.ndarray:
-        """R_B = ∫ ∂p/∂n ψ_B ds at the base dofs for Dirichlet values p_fixed
-        (one per fixed dof; columns for several data sets): the weak-form
-        residual of the discrete solution, not a derivative of it."""
+        """R_B = ∫ ∂p/∂n ψ_B ds at the base dofs for Dirichlet values p_fixed (one per fixed dof;
+        columns for several data sets): the discrete solution's weak-form residual, not a derivative."""
         p_I = self._solve_interior(-(self.A_IF @ p_fixed))
         return self.A_BI @ p_I + self.A_BF @ p_fixed
 
@@ -132,9 +128,8 @@ class DarcyFEM:
         return self.consistent_flux(self.fixed_values(p_base))
 
     def _reduce(self, block=256):
-        """(D, d0) with the fewest 3D solves: one per base dof (the Schur
-        complement S of the base, then D = G M_B⁻¹ S T) when there are fewer
-        base dofs than film nodes touching the base, else one per such film node."""
+        """(D, d0) with the fewest 3D solves: one per base dof (the base's Schur complement S, then
+        D = G M_B⁻¹ S T) when fewer than the film nodes touching the base, else one per such node."""
         T = self.T.tocsc()
         n = self.grid.size
         cols = np.flatnonzero(np.diff(T.indptr))        # film nodes that touch the base
@@ -169,9 +164,8 @@ def _base_transfer(mesh, base_facets, base_xyz, degree, grid):
     """Mixed mass G (film nodes × base dofs), G_ji = ∫_base φ_j ψ_i ds, and the
     base mass M_B (base dofs²), by a degree-4 triangle rule on every base facet.
 
-    The facet's dofs are found by their coordinates (vertices; for P2 also edge
-    midpoints), which keeps this independent of dolfinx's dof layout. The film
-    functions φ_j are evaluated at the projected (X, Y) of the quadrature points."""
+    The facet's dofs are found by their coordinates (vertices; P2 also edge midpoints),
+    independent of dolfinx's dof layout; φ_j at the quadrature points' projected (X, Y)."""
     from scipy.spatial import cKDTree
 
     tri = fx.facet_vertex_coordinates(mesh, base_facets)          # (nf, 3, 3)

@@ -10,10 +10,9 @@ Integrals*, 1970, §V.1). Hence
     V = −12 κ̄ (R/h0)^{1/2} ∂p/∂z = c (−Δ) u,   u = (1/2π) ∬ P/r,   c = 12 κ̄ (R/h0)^{1/2},
 
 and the film load b_j = ∫ V φ_j = (c/2π) ∫ ∇φ_j · ∇(K P) for every free node
-j (φ_j vanishes on ∂Ω₂: no boundary term), with K the elastic influence
-operator of ``elastic.py``/``elastic_nested.py`` (the same 1/r integral of the
-Q1 load) and the Q1 stiffness matrix of the film grid. The pressure on the
-plane is P on Ω₂ and the outer solution (B) beyond it (``outer_pressure``,
+j (φ_j vanishes on ∂Ω₂), K the elastic influence operator (the same 1/r
+integral of the Q1 load), with the film grid's Q1 stiffness matrix. The plane
+pressure is P on Ω₂ and the outer solution (B) beyond (``outer_pressure``,
 zero beyond `extend` · L, as ``DarcyBEM``), so b = c (D P + d0) with
 
     D P = (1/2π) S (K_plane P),   d0 = (1/2π) S u_out,
@@ -24,10 +23,10 @@ pressure's lattice hats outside Ω₂ (root spacing; smooth inside Ω₂, so
 6-point interpolated to nodes finer than the root).
 
 The BEM (``bem_map.py``) solves the first-kind equation K q = −2π P for the
-same half-space; this engine applies (−Δ)^{1/2} = −Δ (−Δ)^{−1/2} instead —
-the two agree to their discretisation errors (tests/test_halfspace_map.py).
-On a uniform grid D is returned dense; on a quadtree D is an operator (one
-convolution and one sparse product per application).
+same half-space; this engine applies (−Δ)^{1/2} = −Δ (−Δ)^{−1/2} instead (they
+agree to their discretisation errors: tests/test_halfspace_map.py). D is dense
+on a uniform grid, an operator on a quadtree (one convolution and one sparse
+product per application).
 """
 from __future__ import annotations
 
@@ -48,10 +47,9 @@ class DarcyHalfSpace:
 
     def __init__(self, grid, film: FilmProblem | None = None, elastic=None, extend: float = 1.5,
                  exterior=outer_pressure):
-        """film, elastic: the grid's FilmProblem and (quadtree) elastic operator
-        if they exist already (their stiffness matrix and convolution are
-        reused); exterior(X, Y): the base pressure outside Ω₂ (default: the
-        outer solution (B); tests pass analytic fields)."""
+        """film, elastic: the grid's FilmProblem and (quadtree) elastic operator if they exist
+        (their stiffness matrix and convolution are reused); exterior(X, Y): the base pressure
+        outside Ω₂ (default: the outer solution (B); tests pass analytic fields)."""
         self._exterior = exterior
         t0 = time.perf_counter()
         if not grid.symmetric:
@@ -69,10 +67,9 @@ class DarcyHalfSpace:
             self.d0 = self.S @ self._exterior_field(root, extend, X, Y)
             self.D = self.S @ op.dense()
         else:
-            # the potential at every vertex, hanging ones included (exact
-            # there, not interpolated from the edge's ends: that made the
-            # nodal V first-order wrong at level transitions), and the
-            # stiffness of the leaf-wise Q1 interpolant of it
+            # the potential at every vertex, hanging ones included (exact there: interpolating
+            # from the edge's ends makes the nodal V first-order wrong at level transitions), and
+            # the stiffness of its leaf-wise Q1 interpolant
             self._elastic = elastic if elastic is not None else quadtree_elastic(grid)
             self._Sv = (film.stiffness_vertex_matrix() / (2 * np.pi)).tocsr()
             self._Bn = (Bn / (2 * np.pi)).tocsr()
@@ -99,9 +96,9 @@ class DarcyHalfSpace:
         return (self.S @ self._elastic.near(w)).tocsr()
 
     def _exterior_field(self, root: FilmGrid, extend: float, X, Y) -> np.ndarray:
-        """u_out at the points (X, Y) of Ω₂: the field of the outer pressure's
-        root-lattice hats outside Ω₂, on a lattice extended to `extend` · L
-        (exact at root nodes, 6-point interpolated elsewhere)."""
+        """u_out at the points (X, Y) of Ω₂: the field of the outer pressure's root-lattice hats
+        outside Ω₂, on a lattice extended to `extend` · L (exact at root nodes, 6-point
+        interpolated elsewhere)."""
         ne = int(round(extend * root.n))
         ext = FilmGrid(root.h * ne, ne, symmetric=True, name="halfspace-extended")
         Xe, Ye = ext.XY
@@ -123,8 +120,7 @@ class DarcyHalfSpace:
 
 
 def _root_index(root: FilmGrid, X, Y):
-    """(i, j, on): the nearest root-node indices of the points (X, Y) and
-    whether the points are root nodes."""
+    """(i, j, on): the nearest root-node indices of the points (X, Y), and whether they are root nodes."""
     i = np.rint((X + root.L) / root.h).astype(int)
     j = np.rint(Y / root.h).astype(int)
     on = (np.abs(X - (-root.L + i * root.h)) < 1e-9 * root.L) & (np.abs(Y - j * root.h) < 1e-9 * root.L)
@@ -132,10 +128,9 @@ def _root_index(root: FilmGrid, X, Y):
 
 
 def _boundary_flux(grid, root: FilmGrid) -> sp.csr_matrix:
-    """(N × N) u ↦ ∮_{∂Ω₂} φ_j ∂u/∂n ds on the outer boundary (X = ±L, Y = L;
-    the symmetry line carries ∂u/∂Y = 0): one-sided second-order normal
-    differences (3u_b − 4u_{b−1} + u_{b−2})/(2h) at the boundary nodes (root
-    spacing there: the outer band is never refined) and the consistent 1D
+    """(N × N) u ↦ ∮_{∂Ω₂} φ_j ∂u/∂n ds on the outer boundary (X = ±L, Y = L; the symmetry line
+    carries ∂u/∂Y = 0): one-sided second-order normal differences (3u_b − 4u_{b−1} + u_{b−2})/(2h)
+    at the boundary nodes (root spacing: the outer band is never refined) and the consistent 1D
     mass of the boundary hats."""
     X, Y = (np.ravel(a) for a in grid.XY)
     h = root.h

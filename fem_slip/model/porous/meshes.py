@@ -1,31 +1,28 @@
 """gmsh meshes of the particle cap Ω₃ for the pore-flow problem (P).
 
-Lengths in units of r0 (the same isotropic scale as the film's X, Y). Only the
-half y ≥ 0 is meshed: the problem is symmetric in Y and the plane y = 0 then
-carries the natural (zero-flux) condition. Physical groups:
+Lengths in r0 (the film's X, Y scale). Only the half y ≥ 0 is meshed (the
+problem is symmetric in Y; y = 0 carries the natural zero-flux condition).
+Physical groups:
 
     volume 1 : the cap,
     surface 1 (BASE): the surface facing the wall, where p = P (film pressure),
-    surface 2 (FAR) : the far boundary (condition chosen in `darcy.py`),
+    surface 2 (FAR) : the far boundary (condition chosen in `fem_map.py`),
     surface 3 (SYMMETRY): y = 0 (natural condition; not used explicitly).
 
 Geometries:
-  * ``halfspace`` – the half ball {|x| < R_cap, z > 0} of the half-space the BEM
-    formulation assumes, with the flat base z = 0 (a half disk here);
-  * ``sphere`` – the finite particle itself, a ball of radius R_s = sqrt(R/h0)
-    (in r0) touching the base plane at its lowest point; its lower hemisphere is
-    the BASE (the film pressure applied at the projected (X, Y)), the upper
-    hemisphere is FAR (bulk fluid, p = 0).
+  * ``halfspace`` – the half ball {|x| < R_cap, z > 0} of the BEM's half-space,
+    with the flat base z = 0 (a half disk here);
+  * ``sphere`` – the particle itself, a ball of radius R_s = sqrt(R/h0) [r0]
+    touching the base plane: lower hemisphere BASE (the film pressure at the
+    projected (X, Y)), upper hemisphere FAR (bulk fluid, p = 0).
 
-The mesh size is h_fine inside the radius r_fine around the contact (where the
-film pressure varies) and grows linearly to h_far over the distance `grading`
-(gmsh Distance → Threshold background field). Meshes are keyed by all their
-parameters. The presets' meshes ship with the package (``meshes/caps/``,
-listed in its ``MANIFEST.toml``): gmsh's tetrahedra differ between gmsh
-versions (4.8 on Debian 12, 4.13 on Debian 13) by enough to move a permeable
-state's H_min by 0.5 % on the coarse cap, so every stack reads the same files
-and computes the same numbers. Any other mesh is generated and kept in the
-on-disk cache (``fem_slip.storage.cache_dir()``).
+The mesh size is h_fine within r_fine of the contact (where the film pressure
+varies), growing linearly to h_far over `grading` (gmsh Distance → Threshold
+field). Meshes are keyed by all their parameters. The presets' meshes ship
+with the package (``meshes/caps/``, ``MANIFEST.toml``): gmsh 4.8 (Debian 12)
+and 4.13 (Debian 13) make tetrahedra different enough to move a permeable
+state's H_min by 0.5 % on the coarse cap, so every stack reads the same files.
+Any other mesh is generated into the on-disk cache (``storage.cache_dir()``).
 """
 from __future__ import annotations
 
@@ -87,8 +84,7 @@ def shipped_mesh(spec: CapMeshSpec) -> Path | None:
 
 
 def cap_mesh_file(spec: CapMeshSpec) -> Path:
-    """Path of the .msh for `spec`: the shipped one, else the cached one,
-    generating it with gmsh if needed."""
+    """Path of the .msh for `spec`: the shipped one, else the cached one (generated if needed)."""
     shipped = shipped_mesh(spec)
     if shipped is not None:
         return shipped
@@ -169,15 +165,14 @@ def generate(spec: CapMeshSpec, path: Path):
 
 
 def mesh_digest(spec: CapMeshSpec) -> str:
-    """A short hash of the .msh file's content: what a map reduced on this mesh
-    is keyed by (another gmsh makes other tetrahedra from the same spec)."""
+    """A short hash of the .msh file's content, the key of a map reduced on this mesh (another
+    gmsh makes other tetrahedra from the same spec)."""
     return hashlib.sha1(cap_mesh_file(spec).read_bytes()).hexdigest()[:12]
 
 
 def read_cap_mesh(spec: CapMeshSpec):
-    """(mesh, cell_tags, facet_tags) of the cached cap mesh (serial). A cached
-    file that cannot be read (truncated, corrupt) is logged, regenerated and
-    read again."""
+    """(mesh, cell_tags, facet_tags) of the cached cap mesh (serial); an unreadable cached file
+    (truncated, corrupt) is logged, regenerated and read again."""
     path = cap_mesh_file(spec)
     try:
         return fx.read_gmsh(path)

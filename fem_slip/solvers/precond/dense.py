@@ -11,11 +11,10 @@
   with S = I − d K; then v1 = (S u − d r2)_f / λ. That is one m × m dense
   system instead of (n + m)² — eight times fewer flops for the LU.
 
-Entries are flushed below 1e-20 of the largest before factorising (else
-denormals slow it three-fold). By default the factorisation is done in single
-precision (half the time of double): it is only a preconditioner, GMRES
-restores full accuracy; as the coarse solve of ``multilevel.TwoLevel`` it is
-double (single would cap GMRES at ~1e-6).
+Entries below 1e-20 of the largest are flushed before factorising (denormals
+slow it three-fold). The factorisation is single precision by default (half
+the time; GMRES restores full accuracy), double as the coarse solve of
+``multilevel.TwoLevel`` (single would cap GMRES at ~1e-6).
 """
 from __future__ import annotations
 
@@ -58,9 +57,8 @@ class ReducedLU(Preconditioner):
             self._B, self._d, self._K, self._lam = B, d, K, s.lam
             self._f, self._n = f, f.size
         M = M.astype(self.dtype, copy=False)
-        # entries below 1e-20 of the largest (exp(−H/L_r) far from contact) are
-        # noise to this preconditioner but turn into denormals in the elimination
-        # and make the LU three times slower
+        # entries below 1e-20 of the largest (exp(−H/L_r) far from contact) are noise here but
+        # become denormals in the elimination (the LU three times slower): module docstring
         M[np.abs(M) < 1e-20 * np.abs(M).max()] = 0.0
         self._lu = sla.lu_factor(M, check_finite=False)
         return M.shape[0]

@@ -1,8 +1,7 @@
 """Two-level preconditioner for large film grids: no dense fine-grid matrix.
 
-The dense reduced LU of ``dense.ReducedLU`` costs O(m³) flops and O(m²)
-memory — fine up to a few thousand nodes. On larger grids the Jacobian is
-split by scale instead:
+``dense.ReducedLU`` costs O(m³) flops and O(m²) memory, fine up to a few
+thousand nodes; on larger grids the Jacobian is split by scale:
 
 * smooth error components are governed by the elastic coupling (the 1/r
   kernel is smoothing) and the pore-flow map: they are corrected on the grid
@@ -10,12 +9,10 @@ split by scale instead:
   Jacobian (the coarse state is the fine state injected at the coarse nodes);
 * oscillatory components see only nearby nodes: they are smoothed by an exact
   sparse LU of the Jacobian with K and D cut to their near field (|Δi|, |Δj|
-  ≤ 1, ``near_jacobian``). At C_r = 0 this matters: in the contact λ B K
-  outweighs the film block A = ∂r_P/∂P (H³ is tiny there) at every resolved
-  wavenumber, and a smoother with A alone made the cycle amplify the
-  residual. With repulsion the film block with the gap block's diagonal
-  (I − K_ii d_i) is enough (the (n + m)² near-field LU halves the GMRES
-  iterations but costs more than it saves).
+  ≤ 1, ``near_jacobian``) — at C_r = 0 λ B K outweighs the film block
+  A = ∂r_P/∂P in the contact (H³ is tiny) at every resolved wavenumber, and a
+  smoother with A alone makes the cycle amplify the residual. With repulsion
+  the film block with the gap block's diagonal (I − K_ii d_i) is enough.
 
 One application is a symmetric two-grid cycle on the strong (point-wise)
 residuals, which are level-independent by the scaling of ``CoupledProblem``:
@@ -23,13 +20,12 @@ residuals, which are level-independent by the scaling of ``CoupledProblem``:
     e₁ = S⁻¹ r,  e₂ = e₁ + Π J_c⁻¹ W (r − J e₁),  e = e₂ + S⁻¹ (r − J e₂)
 
 with Π bilinear prolongation of nested grids and W full weighting (Πᵀ with
-rows averaged; ``model.transfer``). Where the coarse grid itself is too large for a dense LU,
-J_c⁻¹ is one cycle of the next level (a V-cycle over the hierarchy). GMRES on
-the exact matrix-free Jacobian (FFT) does the rest.
-Where GMRES still fails with a fresh cycle (near a fold or sticking point,
-where J is nearly singular), Newton uses the ``fallback`` given at
-construction (the driver passes a dense ``ReducedLU`` on grids small enough
-for it) for that step.
+rows averaged; ``model.transfer``). Where the coarse grid is too large for a
+dense LU, J_c⁻¹ is one cycle of the next level (a V-cycle). GMRES on the exact
+matrix-free Jacobian (FFT) does the rest; where it fails with a fresh cycle
+(J nearly singular near a fold or sticking point), Newton uses the
+``fallback`` given at construction (the driver passes a dense ``ReducedLU`` on
+grids small enough for it) for that step.
 """
 from __future__ import annotations
 
@@ -51,24 +47,19 @@ class TwoLevel(Preconditioner):
     def __init__(self, coarse_problem, coarse_solver: Preconditioner | None = None,
                  fallback: Preconditioner | None = None, transfer=None, cycle: str = "exact",
                  full_smoother: bool = False):
-        """coarse_problem: the CoupledProblem of the nested grid of half the
-        resolution (its pore-flow map set when permeable); coarse_solver: the
-        coarse Jacobian's inverse — by default its dense reduced LU in double
-        precision, or another TwoLevel (one cycle of it: the hierarchy becomes
-        a V-cycle); fallback: for hard steps (see the protocol); transfer:
-        (Π, W, injection) for a fine grid that is not the nested uniform grid
-        of half the spacing (a quadtree over the coarse grid:
-        ``quadtree_transfer``); cycle: the Jacobian the cycle's residual
-        updates use — "exact" (matrix-free, one elastic product each) or
-        "near" (the sparse near-field Jacobian: on a quadtree the elastic
-        product is an FFT on the finest lattice, and the cycle's two updates
-        would triple the cost of a GMRES iteration; where the smoother is
-        the exact near-field LU — C_r = 0 or full_smoother — the cycle then
-        reduces to that LU, and the coarse level is skipped); full_smoother: with
-        repulsion too, smooth by the LU of the whole near-field Jacobian (the
-        bordered solves of pseudo-arclength near contact need it: with the
-        film block alone the tangent's GMRES failed at H_min = 0.007,
-        κ̄ = 2.07e-4, C_r = 0.15)."""
+        """coarse_problem: the CoupledProblem of the nested grid of half the resolution (its
+        pore-flow map set when permeable); coarse_solver: the coarse Jacobian's inverse — by
+        default its dense reduced LU in double precision, or another TwoLevel (one cycle of it:
+        a V-cycle); fallback: for hard steps (see the protocol); transfer: (Π, W, injection) for
+        a fine grid that is not the nested uniform grid of half the spacing (a quadtree over the
+        coarse grid: ``quadtree_transfer``); cycle: the Jacobian of the cycle's residual
+        updates — "exact" (matrix-free, one elastic product each) or "near" (the sparse
+        near-field Jacobian: on a quadtree the elastic product is an FFT on the finest lattice,
+        and two updates would triple the cost of a GMRES iteration; with the exact near-field LU
+        as smoother — C_r = 0 or full_smoother — the cycle is that LU alone, no coarse level);
+        full_smoother: with repulsion too, smooth by the LU of the whole near-field Jacobian
+        (pseudo-arclength's bordered solves near contact need it: with the film block alone the
+        tangent's GMRES fails at H_min = 0.007, κ̄ = 2.07e-4, C_r = 0.15)."""
         super().__init__()
         self.full_smoother = full_smoother
         if cycle not in ("exact", "near"):
@@ -97,18 +88,17 @@ class TwoLevel(Preconditioner):
         P = problem.pressure(z)
         self._repulsive = s.repulsive                 # the unknowns include the gap
         self._split = s.repulsive and not self.full_smoother
-        # with cycle="near" and the exact near-field LU as the smoother, the
-        # residual after the first smoothing, r − J_near S⁻¹ r, is zero: the
-        # coarse correction and the second smoothing would add nothing (the
-        # GMRES iterations are the same to the count, measured) — the cycle
-        # is the near-field LU alone, and the coarse level is not built
+        # with cycle="near" and the exact near-field LU as the smoother, the residual after the
+        # first smoothing, r − J_near S⁻¹ r, is zero: the coarse correction and the second
+        # smoothing add nothing (the same GMRES iterations to the count), so the cycle is the
+        # near-field LU alone and the coarse level is not built
         self._one_level = self.cycle == "near" and not self._split
         if not self._one_level:
             self.coarse.set_state(s)
             self._lu_c.refresh(self.coarse, self.coarse.pack(P[self.inject], H[self.inject]))
         if self._split:
-            # film block and the gap block's diagonal: the near-field (n + m)²
-            # LU would halve the GMRES iterations but cost more than it saves
+            # film block and the gap block's diagonal: the near-field (n + m)² LU would halve the
+            # GMRES iterations but cost more than it saves
             self._S_lu = sparse_lu(A)
             self._B = B
             self._dH = 1.0 - problem.K_near(0).diagonal() * repulsion.derivative(H, s.Cr, s.Lr)
@@ -119,9 +109,9 @@ class TwoLevel(Preconditioner):
         self._matvec = (Jn.__matmul__ if self.cycle == "near"
                         else problem.jacobian_operator(z)[0])
         self._g, self._n = g, problem.n_free
-        # cost: the near-field LU alone is kept by Newton's rule as the cycle
-        # was (the coarse grid's reduced dimension); refreshing it whenever a
-        # step took > 8 iterations cost 3 s more at λ = 1e-3 (16.8 s vs 13.8 s)
+        # cost: the near-field LU alone is kept by Newton's rule like the full cycle (the coarse
+        # grid's reduced dimension); refreshing it whenever a step takes > 8 iterations costs 3 s
+        # more at λ = 1e-3 (16.8 s vs 13.8 s)
         return self.coarse.grid.free.size if self._one_level else self._lu_c.cost
 
     # -- pieces ---------------------------------------------------------------------
@@ -157,9 +147,8 @@ class TwoLevel(Preconditioner):
 
 
 def quadtree_transfer(coarse_grid, fine_grid):
-    """(Π, W, injection) between a uniform grid and a quadtree refined from it
-    (every coarse node is a quadtree node): Π the exact Q1 interpolation, W
-    its transpose with rows averaged."""
+    """(Π, W, injection) between a uniform grid and a quadtree refined from it (every coarse
+    node is a quadtree node): Π the exact Q1 interpolation, W its transpose with rows averaged."""
     Pi = fine_grid.transfer_from(coarse_grid)
     W = Pi.T.tocsr()
     W = sp.diags(1.0 / np.asarray(W.sum(axis=1)).ravel()) @ W
@@ -170,9 +159,9 @@ def quadtree_transfer(coarse_grid, fine_grid):
 
 
 def near_jacobian(problem, z, w):
-    """The Jacobian at z with the dense couplings (elastic matrix K, pore-flow
-    map D) cut to their near field |Δi|, |Δj| ≤ w: sparse, and exact for the
-    oscillatory error components, which see only nearby nodes."""
+    """The Jacobian at z with the dense couplings (elastic K, pore-flow D) cut to their near
+    field |Δi|, |Δj| ≤ w: sparse, exact for the oscillatory error components (they see only
+    nearby nodes)."""
     s, g = problem.state, problem.grid
     f = g.free
     H, A, B = problem.film_blocks(z)

@@ -10,9 +10,9 @@ TWO_LEVEL_MIN = 1500    # grid nodes from which C_r = 0 uses the two-level preco
 
 def uses_two_level(grid, repulsive: bool = False, bordered: bool = False) -> bool:
     """Multilevel cycle rather than dense reduced LU, on a grid that has a coarse level. A
-    quadtree: always (its coarse level is the root grid; O(N) memory). The bordered solves of
-    pseudo-arclength (`bordered`): only where the dense LU in double precision does not fit
-    (the two-level cycle failed them at 1e-9 with repulsion, measured). Newton: with repulsion
+    quadtree: always (its coarse level is the root grid; O(N) memory). Pseudo-arclength's
+    bordered solves (`bordered`): only where the dense LU in double precision does not fit
+    (the two-level cycle fails them at 1e-9 with repulsion). Newton: with repulsion
     always (its m × m reduction costs m³ per refresh, the cycle a coarse LU and sparse solves:
     1.5–4× faster from `coarse` up), at C_r = 0 from TWO_LEVEL_MIN nodes (`default`: 2–3×
     faster than the dense Schur LU; on `coarse` the dense LU is 15–50 % faster)."""

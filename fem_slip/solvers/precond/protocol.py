@@ -4,16 +4,14 @@ A preconditioner approximates J(z)⁻¹ for the Jacobian J of a
 ``CoupledProblem`` at its current state. Newton drives it so:
 
 * ``needs_refresh(n)`` — True before the first ``refresh``, after
-  ``invalidate()``, and when the number of unknowns n is not the one it was
-  built for (the state changed from C_r = 0 to C_r > 0 or back);
+  ``invalidate()``, and when the number of unknowns n differs from its build
+  (C_r = 0 ↔ C_r > 0);
 * ``refresh(problem, z)`` — build it from the Jacobian of `problem` at the
-  iterate z (the problem's blocks through its public accessors only; the
-  problem is at the state to solve). Counts one factorisation;
-* ``apply(r)`` — e ≈ J(z_refresh)⁻¹ r, for r of the length of z; no side
-  effects (GMRES calls it many times);
+  iterate z (through the problem's public accessors only). One factorisation;
+* ``apply(r)`` — e ≈ J(z_refresh)⁻¹ r; no side effects (GMRES calls it often);
 * ``invalidate()`` — the next ``needs_refresh`` is True: Newton calls it when
-  the Krylov work of a step has exceeded a factorisation, or when a step
-  failed; continuation calls it when the state jumps;
+  a step's Krylov work has exceeded a factorisation or a step failed,
+  continuation when the state jumps;
 * ``cost`` — dimension of its largest dense factorisation; Newton keeps a
   preconditioner while a step's GMRES iterations stay below max(8, cost/60)
   (an operation count of Krylov work against one factorisation);
@@ -32,9 +30,8 @@ import numpy as np
 
 
 class Preconditioner(abc.ABC):
-    """Base class: refresh bookkeeping of the protocol above; a subclass
-    implements ``_build`` and ``apply`` (abstract: it cannot be instantiated
-    without them)."""
+    """Base class: the protocol's refresh bookkeeping; a subclass implements ``_build`` and
+    ``apply`` (abstract: it cannot be instantiated without them)."""
 
     def __init__(self):
         self.factorizations = 0
