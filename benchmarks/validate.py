@@ -62,7 +62,7 @@ CR_SET = (0.0, 1.0, 2.0, 10.0)
 LADDER = (0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
 PUBLISHED_CRITICAL = {2.07e-4: (0.5, 0.0668), 1.03e-3: (2.0, 0.241), 2.07e-3: (3.0, 0.327)}
 PUBLISHED_EXPONENT = 0.65
-LEVELS = ("coarse", "default")
+PRESET_PAIR = ("coarse", "default")   # the two film presets whose difference is a curve's error
 SWEEP = dict(lam_max=2.0, lam_min=1e-3, n=16, darcy="bem")
 STICK_ACCURACY = 0.005
 STATE_ACCURACY = 0.01
@@ -305,7 +305,7 @@ def write_csv(name, header, rows):
 
 # -- the quantities the claims share -------------------------------------------------------------
 # the sweeps (κ̄, C_r): κ̄ ∈ {0, 2.07e-4} × C_r ∈ CR_SET; the published critical strengths; C_r = 0, 10 at
-# the other κ̄ — each on every level of LEVELS
+# the other κ̄ — each on both presets of PRESET_PAIR
 SWEEP_PAIRS = ([(k, c) for k in (0.0, 2.07e-4) for c in CR_SET] + [(k, PUBLISHED_CRITICAL[k][0]) for k in KAPPAS]
                + [(k, c) for k in KAPPAS[1:] for c in (0.0, 10.0)])
 
@@ -332,7 +332,7 @@ class Study:
     def exponent(self):
         """H_min ∝ λ^a of the impermeable particle at a neutral wall, per level, and the local slope."""
         a_lv = []
-        for p in LEVELS:
+        for p in PRESET_PAIR:
             f = fits.strong_flow_exponent(self.sweep(0.0, 0.0, p)["lam"], self.sweep(0.0, 0.0, p)["H_min"])
             a_lv.append((f.params["a"], f.errors["a"]))
         sd = self.sweep(0.0, 0.0, "default")
@@ -353,7 +353,7 @@ class Study:
         plat = []
         for c in LADDER:
             v = [plateau_value(cached(f"sweep_k0_Cr{c:g}_{p}_short", lambda: sweep(0.0, c, p, lam_max=0.1, n=6)))
-                 for p in LEVELS]
+                 for p in PRESET_PAIR]
             if None in v:
                 continue
             H, e_fit = v[-1]
@@ -423,7 +423,7 @@ class Study:
 
     @cached_property
     def critical(self):
-        CR = {(k, p): critical(k, p) for k in KAPPAS for p in LEVELS}
+        CR = {(k, p): critical(k, p) for k in KAPPAS for p in PRESET_PAIR}
         crit = []
         for k in KAPPAS:
             a_, b = CR[k, "coarse"], CR[k, "default"]
@@ -547,7 +547,7 @@ def _critical_exponents(s):
     for k in KAPPAS:
         c = PUBLISHED_CRITICAL[k][0]
         v = [fits.strong_flow_exponent(s.sweep(k, c, p)["lam"], s.sweep(k, c, p)["H_min"],
-                                       lam_from=PUBLISHED_CRITICAL[k][1]).params["a"] for p in LEVELS]
+                                       lam_from=PUBLISHED_CRITICAL[k][1]).params["a"] for p in PRESET_PAIR]
         ex.append((k, v[-1], abs(v[-1] - v[0])))
     return {"ex": ex, "a": s.exponent["value"]}
 
@@ -606,7 +606,7 @@ CLAIMS = [
     # a neutral-wall sweep ends `under_resolved` where the grid cannot resolve the
     # outlet (docs/formulation.md); it must never end `stick` or `fold`
     Claim("1b", "impermeable, neutral wall: slips at every λ",
-          lambda s: {"ends": {p: s.sweep(0.0, 0.0, p)["status"] for p in LEVELS}, "weak": s.weak},
+          lambda s: {"ends": {p: s.sweep(0.0, 0.0, p)["status"] for p in PRESET_PAIR}, "weak": s.weak},
           lambda v: confirmed(all(e in ("complete", "under_resolved") for e in v["ends"].values()) and
                               all(w["converged"] for w in v["weak"])),
           lambda v: f"sweeps from λ = 2 end {', '.join(f'{e} ({p})' for p, e in v['ends'].items())}, never "
@@ -744,7 +744,7 @@ def main():
     study = Study()
     if only is None:              # every sweep first, in a fixed order (the from-scratch sum counts them all)
         for k, c in SWEEP_PAIRS:
-            for p in LEVELS:
+            for p in PRESET_PAIR:
                 study.sweep(k, c, p)
     claims = [d for d in (c.check(study) for c in CLAIMS if only is None or c.id in only) if d is not None]
     if only is not None:

@@ -50,7 +50,7 @@ def test_balance_and_constraints():
     d = np.maximum(np.abs(cx[:, None] - cx[None]) - (s[:, None] + s[None]) / 2,
                    np.abs(cy[:, None] - cy[None]) - (s[:, None] + s[None]) / 2)
     touch = d <= 1e-12
-    assert np.abs(g.levels[:, None] - g.levels[None])[touch].max() <= 1
+    assert np.abs(g.depths[:, None] - g.depths[None])[touch].max() <= 1
     T = g.T
     assert np.allclose(np.asarray(T.sum(axis=1)).ravel(), 1.0), "vertex values are not convex combinations"
     # Q1 on the quadtree reproduces bilinear functions exactly, at vertices and on the lattice
@@ -235,7 +235,7 @@ def test_refinement_concentrates_in_a_constriction():
         H = 0.01 + 0.5 * (np.hypot(X, Y) - 1.0) ** 2 + 0.2 * np.clip(X, 0, None)
         g = g.refine(refinement_indicator(g, H, np.zeros(g.size)) > 0.2)
     cx, cy = centres(g)
-    fine = g.levels == g.levels.max()
+    fine = g.depths == g.depths.max()
     r = np.hypot(cx[fine], cy[fine])
     assert g.depth == 3 and np.abs(r - 1.0).max() < 0.35, "finest leaves outside the groove"
     assert (cx[fine] < 0.3).all(), "finest leaves on the leading side, where the groove is shallow"
@@ -322,8 +322,8 @@ def test_outer_band_is_never_refined():
     pb = SimpleNamespace(grid=g, fields=lambda z: (np.zeros(g.size), H), repulsive_load=lambda H: 0 * H)
     gn, _, _ = adaptive.refined_grid(pb, None, 1e-6, State(lam=0.1))
     d = gn.leaf_boundary_distance
-    assert (gn.levels[d < adaptive.OUTER_BAND - g.h0] == 0).all(), "leaves refined in the outer band"
-    assert (gn.levels[d >= adaptive.OUTER_BAND] > 0).all(), "the interior was not refined"
+    assert (gn.depths[d < adaptive.OUTER_BAND - g.h0] == 0).all(), "leaves refined in the outer band"
+    assert (gn.depths[d >= adaptive.OUTER_BAND] > 0).all(), "the interior was not refined"
     # the distance itself: the leaf [x0, x0 + s] × [y0, y0 + s] against |X| = L, Y = L
     s = g.cell_size
     x0, y0 = -g.L + g.ii * s, g.jj * s

@@ -402,7 +402,7 @@ class LatticeElastic:
         node–cell pairs of a near field: 4× faster at 24 k nodes)."""
         g = self.grid
         vi = g._vertices[0][g._constraints[2]][rows]           # node integer coordinates
-        lev = g.levels[cells]
+        lev = g.depths[cells]
         si = 2 ** (MAX_DEPTH - lev)
         dx = (vi[:, 0] - g.ii[cells] * si) << lev               # offset / s, in units 2^−MAX_DEPTH
         dy = (vi[:, 1] - g.jj[cells] * si) << lev

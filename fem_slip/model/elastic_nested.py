@@ -303,8 +303,8 @@ class NestedElastic(LatticeElastic):
     @staticmethod
     def _leaf_box(grid, l: int) -> Box:
         """Lattice-l node box of the leaves of level ≥ l."""
-        sel = grid.levels >= l
-        k = 2 ** (grid.levels[sel] - l)            # leaves per lattice-l cell, per axis
+        sel = grid.depths >= l
+        k = 2 ** (grid.depths[sel] - l)            # leaves per lattice-l cell, per axis
         i0 = grid.ii[sel] // k
         i1 = -(-(grid.ii[sel] + 1) // k)
         j1 = -(-(grid.jj[sel] + 1) // k)
@@ -372,7 +372,7 @@ class NestedElastic(LatticeElastic):
         others' mirror images are ≥ NEAR coarse cells away, carried by the interpolated coarser
         field like any far source."""
         D = self.depth
-        sel = grid.levels == D
+        sel = grid.depths == D
         i, j = grid.ii[sel], grid.jj[sel]
         pts = np.unique(np.concatenate([np.stack([i + a, j + b], 1) for a in (0, 1) for b in (0, 1)]), axis=0)
         key = (pts[:, 0] // tile) * (1 << 20) + pts[:, 1] // tile

@@ -34,13 +34,13 @@ MAX_DEPTH = 12          # deepest leaf (refinements of a root cell) the integer 
 
 @dataclass(frozen=True, eq=False)
 class QuadGrid:
-    """Leaves (level, i, j) of a quadtree over the root grid ``FilmGrid(L, n0)``.
+    """Leaves (depth, i, j) of a quadtree over the root grid ``FilmGrid(L, n0)``.
 
     Cell (l, i, j) is [x0 + i s, x0 + (i+1) s] × [y0 + j s, y0 + (j+1) s] with
     s = h0 / 2^l. Build with ``QuadGrid.uniform(L, n0)`` and ``refine``."""
     L: float
     n0: int
-    levels: np.ndarray = field(repr=False)
+    depths: np.ndarray = field(repr=False)
     ii: np.ndarray = field(repr=False)
     jj: np.ndarray = field(repr=False)
     symmetric: bool = True
@@ -70,7 +70,7 @@ class QuadGrid:
     @cached_property
     def depth(self) -> int:
         """Finest level present, m (lattice spacing h0 / 2^m)."""
-        return int(self.levels.max())
+        return int(self.depths.max())
 
     @property
     def h(self) -> float:
@@ -79,17 +79,17 @@ class QuadGrid:
 
     @property
     def h_max(self) -> float:
-        return self.h0 / 2 ** int(self.levels.min())
+        return self.h0 / 2 ** int(self.depths.min())
 
     @property
     def n_cells(self) -> int:
-        return self.levels.size
+        return self.depths.size
 
     def refine(self, mark: np.ndarray) -> "QuadGrid":
         """Split the marked leaves into four, then more until the tree is 2:1 balanced (leaves
         sharing an edge or a corner differ by at most one level). Returns a new QuadGrid."""
-        mark = np.asarray(mark, bool) & (self.levels < MAX_DEPTH)
-        lev, i, j = _balance(*_split(self.levels, self.ii, self.jj, mark))
+        mark = np.asarray(mark, bool) & (self.depths < MAX_DEPTH)
+        lev, i, j = _balance(*_split(self.depths, self.ii, self.jj, mark))
         return QuadGrid(self.L, self.n0, lev, i, j, self.symmetric, self.name, self.lam_max)
 
     # -- integer geometry (unit: h0 / 2^MAX_DEPTH) --------------------------------
@@ -97,7 +97,7 @@ class QuadGrid:
     def _corners(self):
         """(n_cells, 4) integer (x, y) keys of the cell corners in dolfinx's
         quadrilateral order (x0,y0), (x1,y0), (x0,y1), (x1,y1)."""
-        s = 2 ** (MAX_DEPTH - self.levels)
+        s = 2 ** (MAX_DEPTH - self.depths)
         x0, y0 = self.ii * s, self.jj * s
         xs = np.stack([x0, x0 + s, x0, x0 + s], axis=1)
         ys = np.stack([y0, y0, y0 + s, y0 + s], axis=1)
@@ -206,7 +206,7 @@ class QuadGrid:
 
     @cached_property
     def cell_size(self) -> np.ndarray:
-        return self.h0 / 2.0**self.levels
+        return self.h0 / 2.0**self.depths
 
     @cached_property
     def leaf_boundary_distance(self) -> np.ndarray:
@@ -248,9 +248,9 @@ class QuadGrid:
         kx = np.clip(np.floor((x + self.L) / u).astype(np.int64), 0, 2 * self.n0 * 2**MAX_DEPTH - 1)
         ky = np.clip(np.floor((y - self.y0) / u).astype(np.int64), 0, (self.root.ny - 1) * 2**MAX_DEPTH - 1)
         leaf = -np.ones(x.shape, int)
-        for lev in np.unique(self.levels):
+        for lev in np.unique(self.depths):
             s = 2 ** (MAX_DEPTH - int(lev))
-            sel = self.levels == lev
+            sel = self.depths == lev
             keys = _key(self.ii[sel], self.jj[sel])
             order = np.argsort(keys)
             keys, idx = keys[order], np.flatnonzero(sel)[order]
@@ -305,8 +305,8 @@ class QuadGrid:
         rows, cols, vals = [], [], []
         T = self.T
         cv = self.cell_vertices
-        for lev in np.unique(self.levels):
-            sel = np.flatnonzero(self.levels == lev)
+        for lev in np.unique(self.depths):
+            sel = np.flatnonzero(self.depths == lev)
             r = 2 ** (self.depth - int(lev))            # lattice steps per cell
             a = np.arange(r + 1)
             sa, sb = np.meshgrid(a / r, a / r, indexing="ij")
