@@ -33,6 +33,16 @@ def state_dir(tmp_path_factory):
     return out
 
 
+def test_every_package_of_the_source_tree_is_installed():
+    """pyproject.toml lists the packages explicitly (the presets ship as fem_slip._meshes from
+    meshes/): a package folder missing there is missing from the wheel (a stale build/ folder can
+    hide that from the install test below)."""
+    import tomllib
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "fem_slip").rglob("__init__.py")}
+    assert found <= listed, f"packages missing from pyproject.toml: {sorted(found - listed)}"
+
+
 def test_install_from_a_wheel_works_from_another_folder(tmp_path):
     """pip install . (not editable) into a fresh venv as the README builds it,
     then fem-slip from a folder outside the checkout: presets ship as package data."""
