@@ -18,11 +18,25 @@ from pathlib import Path
 import numpy as np
 
 
-def _plt():
+def _plt(out_dir=None):
+    """pyplot off-screen; with `out_dir`, also that directory (created) as a Path."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    return plt
+    if out_dir is None:
+        return plt
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return plt, out
+
+
+def _save(fig, path: Path) -> Path:
+    """The figure, laid out, as PNG at `path`; closed."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def _csv(path: Path, header: list[str], cols) -> Path:
@@ -33,9 +47,7 @@ def _csv(path: Path, header: list[str], cols) -> Path:
 def state_figures(res, out_dir, stem="state") -> list[Path]:
     """Profiles at Y = 0, the V map and the deflection split of a converged Result."""
     from ..driver import CACHE
-    plt = _plt()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    plt, out = _plt(out_dir)
     g, s = res.grid, res.state
     j0 = 0 if g.symmetric else g.ny // 2            # the line Y = 0
     X = g.x
@@ -49,10 +61,7 @@ def state_figures(res, out_dir, stem="state") -> list[Path]:
         a.grid(alpha=0.3)
     ax[0].set_title(f"λ={s.lam:g}, κ̄={s.kappa:g}, C_r={s.Cr:g}: profiles along Y = 0")
     ax[-1].set_xlabel("X [r0] (sliding direction)")
-    fig.tight_layout()
-    written += [out / f"{stem}_profiles.png"]
-    fig.savefig(written[-1], dpi=120)
-    plt.close(fig)
+    written.append(_save(fig, out / f"{stem}_profiles.png"))
     written.append(_csv(out / f"{stem}_profiles.csv", ["X", "H", "P", "P_r", "V"],
                         [X, res.H[:, j0], res.P[:, j0], res.P_r[:, j0], res.V[:, j0]]))
 
@@ -63,14 +72,8 @@ def state_figures(res, out_dir, stem="state") -> list[Path]:
     fig.colorbar(c, label="V [V_c] (> 0: into the particle)")
     a.contour(XX, YY, full["H"], levels=[0.5 * res.H_min + 0.5 * float(np.median(full["H"]))],
               colors="k", linewidths=0.5)
-    a.set_aspect("equal")
-    a.set_xlabel("X [r0]")
-    a.set_ylabel("Y [r0]")
-    a.set_title("pore inflow V")
-    fig.tight_layout()
-    written.append(out / f"{stem}_V_map.png")
-    fig.savefig(written[-1], dpi=120)
-    plt.close(fig)
+    a.set(aspect="equal", xlabel="X [r0]", ylabel="Y [r0]", title="pore inflow V")
+    written.append(_save(fig, out / f"{stem}_V_map.png"))
     written.append(_csv(out / f"{stem}_V_map.csv", ["X", "Y", "V"], [XX.ravel(), YY.ravel(), full["V"].ravel()]))
 
     pb = CACHE.problem(g)
@@ -80,14 +83,10 @@ def state_figures(res, out_dir, stem="state") -> list[Path]:
     a.plot(X, res.U_Z[:, j0], "k", label="U_Z")
     a.plot(X, U_hyd[:, j0], "--", label="hydrodynamic K(λP)")
     a.plot(X, U_rep[:, j0], ":", label="repulsive K(P_r)")
-    a.set_xlabel("X [r0]")
-    a.set_ylabel("deflection [h0]")
+    a.set(xlabel="X [r0]", ylabel="deflection [h0]")
     a.legend()
     a.grid(alpha=0.3)
-    fig.tight_layout()
-    written.append(out / f"{stem}_deflection.png")
-    fig.savefig(written[-1], dpi=120)
-    plt.close(fig)
+    written.append(_save(fig, out / f"{stem}_deflection.png"))
     written.append(_csv(out / f"{stem}_deflection.csv", ["X", "U_Z", "U_hydrodynamic", "U_repulsive"],
                         [X, res.U_Z[:, j0], U_hyd[:, j0], U_rep[:, j0]]))
     return written
@@ -107,9 +106,7 @@ def sticking_mark(doc):
 def sweep_figures(docs, out_dir, stem="sweep") -> list[Path]:
     """H_min(λ) and F_D(λ) of several sweeps (sweep.json documents), their determined fits and
     the branch end λ_s of a sweep that sticks (dashed)."""
-    plt = _plt()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    plt, out = _plt(out_dir)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5))
     rows_csv = []
     lam_all = []
@@ -142,14 +139,10 @@ def sweep_figures(docs, out_dir, stem="sweep") -> list[Path]:
         ref = max(r[3] for r in rows_csv)
         a1.loglog(ll, ref * np.sqrt(ll / ll[-1]), "k--", lw=0.8, label="∝ λ^1/2")
     for a, yl in ((a1, "H_min [h0]"), (a2, "F_D [6ηRU]")):
-        a.set_xlabel("λ")
-        a.set_ylabel(yl)
+        a.set(xlabel="λ", ylabel=yl)
         a.grid(alpha=0.3, which="both")
     a1.legend(fontsize=7)
-    fig.tight_layout()
-    png = out / f"{stem}_H_min_F_D.png"
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
+    png = _save(fig, out / f"{stem}_H_min_F_D.png")
     path = out / f"{stem}_H_min_F_D.csv"
     with open(path, "w") as fcsv:
         fcsv.write("kappa,Cr,lam,H_min,F_D\n")
@@ -163,9 +156,7 @@ def regime_map(docs, out_dir, stem="regime_map", curve=None) -> list[Path]:
     'slip' if a converged state exists there, 'stick' if the sweep stopped above it.
     `curve`: the branch ends λ_s(C_r) (``critical_repulsion(...)["branches"]["curve"]`` or rows
     {Cr, status, lambda_s}), the phase boundary with contact (●) and fold (◆) points; to <stem>_boundary.csv."""
-    plt = _plt()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    plt, out = _plt(out_dir)
     pts = []
     for doc in docs:
         a = doc["args"]
@@ -192,15 +183,8 @@ def regime_map(docs, out_dir, stem="regime_map", curve=None) -> list[Path]:
                     ax.plot([ls[i] for i in m], [cr[i] for i in m], "k" + mk, ms=5, mfc="none")
             written.append(_csv(out / f"{stem}_boundary.csv", ["Cr", "lambda_s", "contact1_fold2"],
                                 [np.array(cr), np.array(ls), np.array([1 if x == "contact" else 2 for x in st])]))
-    ax.set_xscale("log")
-    ax.set_xlabel("λ")
-    ax.set_ylabel("C_r")
     kap = docs[0]["args"]["kappa"] if docs else float("nan")
-    ax.set_title(f"slip/stick regimes, κ̄={kap:g}")
+    ax.set(xscale="log", xlabel="λ", ylabel="C_r", title=f"slip/stick regimes, κ̄={kap:g}")
     ax.legend()
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    png = out / f"{stem}.png"
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
-    return [png, _csv(out / f"{stem}.csv", ["Cr", "lam", "slip"], [pts[:, 0], pts[:, 1], pts[:, 2]])] + written
+    return [_save(fig, out / f"{stem}.png"), _csv(out / f"{stem}.csv", ["Cr", "lam", "slip"], [pts[:, 0], pts[:, 1], pts[:, 2]])] + written

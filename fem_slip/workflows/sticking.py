@@ -153,10 +153,8 @@ def _write(out_dir, doc, levels):
 
 
 def _figure(path, levels):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    from .figures import _plt, _save
+    fig, ax = _plt().subplots(figsize=(6.5, 4.5))
     for lev in levels:
         lam = [b["lam"] for b in lev["branch"]]
         h = [b["H_min"] for b in lev["branch"]]
@@ -165,13 +163,8 @@ def _figure(path, levels):
             ax.plot(lev["lambda_s"], lev["H_at_lambda_s"], "o", color=line.get_color(), mfc="none", ms=9)
         elif lev["status"] == "contact":
             ax.axvline(lev["lambda_s"], color=line.get_color(), lw=0.8, ls=":")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("λ")
-    ax.set_ylabel("H_min [h0]")
-    ax.set_title("solution branch (pseudo-arclength); ○ fold, ┆ contact")
+    ax.set(xscale="log", yscale="log", xlabel="λ", ylabel="H_min [h0]",
+           title="solution branch (pseudo-arclength); ○ fold, ┆ contact")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
