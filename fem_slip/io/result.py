@@ -79,16 +79,9 @@ class Result:
         g = self.grid
         if self.refined:
             return self._resampled()
-        out = {"X": g.x.copy()}
-        if g.symmetric:
-            out["Y"] = np.concatenate([-g.y[:0:-1], g.y])
-            for f in FIELDS:
-                a = getattr(self, f)
-                out[f] = np.concatenate([a[:, :0:-1], a], axis=1)
-        else:
-            out["Y"] = g.y.copy()
-            out.update({f: getattr(self, f).copy() for f in FIELDS})
-        return out
+        whole = (lambda a: np.concatenate([a[:, :0:-1], a], axis=1)) if g.symmetric else (lambda a: a.copy())
+        Y = np.concatenate([-g.y[:0:-1], g.y]) if g.symmetric else g.y.copy()
+        return {"X": g.x.copy(), "Y": Y, **{f: whole(getattr(self, f)) for f in FIELDS}}
 
     def _resampled(self) -> dict[str, np.ndarray]:
         g = self.grid
@@ -97,10 +90,7 @@ class Result:
         Y = X.copy()                       # the whole Ω₂ (the half mirrored)
         XX, YY = np.meshgrid(X, Y, indexing="ij")
         M = g.interpolation(XX.ravel(), np.abs(YY.ravel()) if g.symmetric else YY.ravel())
-        out = {"X": X, "Y": Y}
-        for f in FIELDS:
-            out[f] = (M @ np.ravel(getattr(self, f))).reshape(XX.shape)
-        return out
+        return {"X": X, "Y": Y, **{f: (M @ np.ravel(getattr(self, f))).reshape(XX.shape) for f in FIELDS}}
 
     def node_fields(self) -> dict[str, np.ndarray]:
         """The native nodal values (flat, node order) with node coordinates
@@ -163,19 +153,17 @@ class Result:
 
     def save(self, out_dir) -> list[Path]:
         """Write result.json and fields.npz (atomically) for a converged result."""
-        if not self.converged:
-            raise RuntimeError("refusing to save a non-converged state as a result")
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        out = self._out(out_dir, "save")
         native = self.node_fields() if self.refined else {}
         atomic_write(out / "fields.npz", lambda f: np.savez_compressed(
             f, **self.full_fields(), **native, **{k: np.float64(v) for k, v in self.observable_dict().items()}))
         atomic_write(out / "result.json", self.to_json())
         return [out / "result.json", out / "fields.npz"]
 
-    def _out(self, out_dir) -> Path:
+    def _out(self, out_dir, verb="write") -> Path:
+        """`out_dir`, created, for a converged result's files (RuntimeError for a non-converged one)."""
         if not self.converged:
-            raise RuntimeError("refusing to write a non-converged state as a result")
+            raise RuntimeError(f"refusing to {verb} a non-converged state as a result")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         return out
