@@ -153,10 +153,8 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
                        lam_start=min(1.0, base.lam_max), lam_min=base.lam_min, darcy=base.darcy,
                        levels=(preset,), accuracy=spec.accuracy,
                        mesh="presets" if spec.accuracy is None else "adaptive")
-        if spec.accuracy is None:
-            lev = trace_level(st, preset)
-        else:
-            lev = stick_point(st, out / f"branch_Cr={Cr:.6g}", log=lambda *a: None, resume=True)
+        lev = (trace_level(st, preset) if spec.accuracy is None else
+               stick_point(st, out / f"branch_Cr={Cr:.6g}", log=lambda *a: None, resume=True))
         curve.append({"Cr": float(Cr), "status": lev["status"], "lambda_s": lev["lambda_s"],
                       "H_at_lambda_s": lev["H_at_lambda_s"], "lambda_s_error": lev.get("lambda_s_error")})
         log(f"branch   C_r={Cr:<8.4g} {lev['status']}" +
@@ -232,8 +230,5 @@ def _bracket(slips, estimate, bisections):
     for i in range(bisections):
         stages.report(f"critical bracket [{lo:.4g}, {hi:.4g}], bisection {i + 1}", done=i, total=bisections)
         mid = float(np.sqrt(lo * hi))
-        if slips(mid):
-            hi = mid
-        else:
-            lo = mid
+        lo, hi = (lo, mid) if slips(mid) else (mid, hi)
     return lo, hi
