@@ -260,12 +260,9 @@ def _add_vtk(out: Path, doc: dict, res):
 
 def _row(res, failed=False) -> dict:
     r = res.report
-    row = {"lam": res.state.lam, "status": r.status,
-           "iterations": r.iterations + r.coarse_iterations, "residual": r.residual,
-           "wall_time_s": res.wall_time_s}
-    for k in ("H_min", "F_D", "F_L", "Q"):
-        row[k] = None if failed else float(getattr(res, k))
-    return row
+    return {"lam": res.state.lam, "status": r.status, "iterations": r.iterations + r.coarse_iterations,
+            "residual": r.residual, "wall_time_s": res.wall_time_s,
+            **{k: None if failed else float(getattr(res, k)) for k in ("H_min", "F_D", "F_L", "Q")}}
 
 
 def converged_rows(doc):
@@ -397,8 +394,7 @@ def _progress_end(n, doc):
     else:
         failed = next((r for r in reversed(doc["rows"]) if r["status"] != "converged"), None)
         last = doc.get("lam_last_converged")
-        why = (f"stopped after {done}/{n}: {doc['status']} at λ={failed['lam']:.3e}" if failed else
-               f"stopped after {done}/{n}: {doc['status']}")
+        why = f"stopped after {done}/{n}: {doc['status']}" + (f" at λ={failed['lam']:.3e}" if failed else "")
         why += "" if last is None else f", last converged λ={last:.4g}"
         why += f"; the {n - done} weaker λ values are not reached" if done < n else ""
     line = f"[{'#' * _WIDTH}] {why}"
