@@ -289,11 +289,10 @@ def _apply_si(args):
     from .params import read_case
     case = read_case(path, optional=optional, name=path, repulsion=args.command == "critical")
     groups = case.groups()
-    for name in sets:
+    for name in sets:                                # a refusal ends the run: nothing set is used
         if name in _given(args):
             what = (f"sets {name} = {groups[name]:.6g}" if name in groups else "gives one state")
             _refuse(_option(name), f"conflicts with --si {path}, which {what}; give one or the other")
-    for name in sets:
         if name in groups:
             setattr(args, name, groups[name])
     if args.command == "sweep" and args.Cr is None:
@@ -396,12 +395,10 @@ def _solver_options(args, picard=True):
     --max-iterations bounds whichever solver runs: Newton's iterations per
     step, or the fixed point's iterations (PICARD_ITERATIONS unless given)."""
     from .options import SolverOptions
-    extra = {}
-    if picard:
-        extra = dict(solver=args.solver, picard_omega=args.picard_omega, picard_rule=args.picard_rule)
-        if args.solver == "picard":
-            extra["picard_max_iterations"] = (args.max_iterations if "max_iterations" in _given(args)
-                                              else PICARD_ITERATIONS)
+    extra = _fields(args, "solver", "picard_omega", "picard_rule") if picard else {}
+    if picard and args.solver == "picard":
+        extra["picard_max_iterations"] = (args.max_iterations if "max_iterations" in _given(args)
+                                          else PICARD_ITERATIONS)
     return SolverOptions(tol=args.tol, max_iterations=args.max_iterations,
                          max_time=getattr(args, "max_time", None), **extra)
 
@@ -452,9 +449,14 @@ def _summary(res) -> str:
     return "\n".join(lines)
 
 
+def _fields(args, *names) -> dict:
+    """The options `names` (a spec's fields, named as the options' dests) as keyword arguments."""
+    return {name: getattr(args, name) for name in names}
+
+
 def _state(args):
     from .params import State
-    return State(lam=args.lam, kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0)
+    return State(**_fields(args, "lam", "kappa", "Cr", "Lr", "R_over_h0"))
 
 
 # Every file `solve --out DIR` can write: an earlier run's copies move to
@@ -550,7 +552,7 @@ def _notes(args, state, grid) -> list[str]:
 
 
 def _solve(args) -> int:
-    from . import driver
+    from . import driver, progress
 
     state = _state(args)
     _check_solve_options(args)                      # the CLI's own words first, then the options' checks
@@ -563,7 +565,7 @@ def _solve(args) -> int:
         for note in _notes(args, state, grid):
             print(f"note     {note}", file=sys.stderr)
     res = driver.solve(state, grid, solver, pore, accuracy=args.accuracy)
-    _end_progress()
+    progress.deactivate()
     print(_summary(res))
     if args._case is not None and res.converged:
         res.si = args._case.si_observables(res.H_min, res.F_D, res.F_L, res.Q)
@@ -571,12 +573,9 @@ def _solve(args) -> int:
     _set_aside(args.out, SOLVE_FILES + _outputs_of_others("solve"))
     if not res.converged:
         r = res.report
-        hint = (f"; last converged lam={r.lam_reached:g}" if r.lam_reached else "")
-        if r.lam_critical is not None:
-            hint += f"; estimated lam_c={r.lam_critical:.6g}"
-        hint += _STATUS_HINTS.get(r.status, "")
-        if r.message:
-            hint += f"; {r.message}"
+        hint = ((f"; last converged lam={r.lam_reached:g}" if r.lam_reached else "")
+                + ("" if r.lam_critical is None else f"; estimated lam_c={r.lam_critical:.6g}")
+                + _STATUS_HINTS.get(r.status, "") + (f"; {r.message}" if r.message else ""))
         written = ""
         if args.out and res.last_converged is not None:
             d = Path(args.out) / "last_converged"
@@ -627,7 +626,7 @@ _STATUS_HINTS = {
 
 def _pore_options(args, engine):
     from .options import PoreFlowOptions
-    return PoreFlowOptions(engine=engine, geometry=args.geometry, degree=args.degree, far_bc=args.far_bc)
+    return PoreFlowOptions(engine=engine, **_fields(args, "geometry", "degree", "far_bc"))
 
 
 COMPARE_FILES = ("fem", "bem", "comparison.json")
@@ -696,9 +695,7 @@ def _compare(args) -> int:
     print(markdown(rows, label="reference" if ref_file is not None else "BEM"))
     if args.out:
         out = Path(args.out)
-        written = fem_res.save(out / "fem")
-        if bem_res is not None:
-            written += bem_res.save(out / "bem")
+        written = fem_res.save(out / "fem") + ([] if bem_res is None else bem_res.save(out / "bem"))
         doc = {"params": state.as_dict(), "preset": grid.name, "tol": solver.tol,
                "fem": {"dir": "fem", "engine": "fem", "geometry": args.geometry, "degree": args.degree,
                        "far_bc": "dirichlet" if args.geometry == "sphere" else args.far_bc},
@@ -724,11 +721,8 @@ def _sweep(args) -> int:
         _refuse("--vtk", "writes the states of one sweep in order, on one rank: not under mpirun with "
                 f"{comm.size} ranks (run it serially, or with --batch)")
     _check_state_options(args, _given(args))
-    kappa = 0.0 if args.kappa is None else args.kappa
-    Cr = 0.0 if args.Cr is None else args.Cr
-    spec = sw.SweepSpec(kappa=kappa, Cr=Cr, Lr=args.Lr, R_over_h0=args.R_over_h0, lam_max=args.lam_max,
-                        lam_min=args.lam_min, n=args.n, preset=args.preset, darcy=args.darcy,
-                        tol=args.tol)
+    spec = sw.SweepSpec(kappa=0.0 if args.kappa is None else args.kappa, Cr=0.0 if args.Cr is None else args.Cr,
+                        **_fields(args, "Lr", "R_over_h0", "lam_max", "lam_min", "n", "preset", "darcy", "tol"))
     pairs = sw.read_pairs(args.batch) if args.batch else None
     _writable(args.out)
     out = Path(args.out)
@@ -792,8 +786,7 @@ def _sweep_files(out, doc) -> list:
     files = [out / "sweep.csv", out / "sweep.json"]
     if doc.get("start"):
         files.append(out / doc["start"])
-    if doc.get("segments"):
-        files += [out / f"segment{i}" for i in range(doc["segments"])]
+    files += [out / f"segment{i}" for i in range(doc.get("segments") or 0)]
     if doc.get("vtk"):
         v = doc["vtk"]
         files += [out / v[0][2]] if len(v) == 1 else [out / "vtk" / f"film-*.vtu ({len(v)} files)"]
@@ -865,10 +858,8 @@ def _pm(v, e) -> str:
 def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
     _nonempty_out(args.out)
-    spec = CriticalSpec.of(args.kappa, bisections=args.bisections, check_sweeps=not args.no_check_sweeps,
-                           accuracy=args.accuracy, Lr=args.Lr, R_over_h0=args.R_over_h0,
-                           lam_max=args.lam_max, lam_min=args.lam_min, n=args.n, preset=args.preset,
-                           darcy=args.darcy)
+    spec = CriticalSpec.of(args.kappa, check_sweeps=not args.no_check_sweeps, **_fields(
+        args, "bisections", "accuracy", "Lr", "R_over_h0", "lam_max", "lam_min", "n", "preset", "darcy"))
     _writable(args.out)
     _set_aside(args.out, _outputs_of_others("critical"))
     if args.accuracy is not None:
@@ -910,10 +901,8 @@ def _stick_point(args) -> int:
     _stick_point_refusals(args, adaptive, levels)
     _check_state_options(args, _given(args))
     _nonempty_out(args.out)
-    spec = StickSpec(kappa=args.kappa, Cr=args.Cr, Lr=args.Lr, R_over_h0=args.R_over_h0,
-                     lam_start=args.lam_start, lam_min=args.lam_min, darcy=args.darcy,
-                     degree=args.degree, levels=levels, accuracy=args.accuracy,
-                     mesh="adaptive" if adaptive else "presets")
+    spec = StickSpec(levels=levels, mesh="adaptive" if adaptive else "presets", **_fields(
+        args, "kappa", "Cr", "Lr", "R_over_h0", "lam_start", "lam_min", "darcy", "degree", "accuracy"))
     _writable(args.out)
     _set_aside(args.out, _outputs_of_others("stick-point"))
     doc = stick_point(spec, args.out)
@@ -1002,14 +991,17 @@ def _cache(args) -> int:
     return EXIT_OK
 
 
+def _actions(p) -> list:
+    """Every action of parser `p` and of its subcommands."""
+    return [a for sp in [p, *p._subparsers._group_actions[0].choices.values()] for a in sp._actions]
+
+
 def _given_dests(argv) -> set:
     """The dests of the options typed on the command line: a second parse with every default
     suppressed (so help texts keep showing the effective defaults)."""
     p = _parser()
-    parsers = [p, *p._subparsers._group_actions[0].choices.values()]
-    for sp in parsers:
-        for a in sp._actions:
-            a.default = argparse.SUPPRESS
+    for a in _actions(p):
+        a.default = argparse.SUPPRESS
     return set(vars(p.parse_args(argv)))
 
 
@@ -1022,9 +1014,8 @@ def _options() -> dict:
     """Python names in library messages → the options as typed (the CLI translates, here only):
     every option's dest and the library's names of two options; a sweep's `n` is left out
     (``grid auto(n=40)`` is no option)."""
-    p = _parser()
-    names = {a.dest: a.option_strings[0] for sp in [p, *p._subparsers._group_actions[0].choices.values()]
-             for a in sp._actions if a.option_strings and a.dest not in ("help", "version", "n")}
+    names = {a.dest: a.option_strings[0] for a in _actions(_parser())
+             if a.option_strings and a.dest not in ("help", "version", "n")}
     return {**names, "engine": "--darcy", "grid": "--preset", "bem-file": "--bem-file"}
 
 
@@ -1052,12 +1043,8 @@ def _os_error(e: OSError) -> str:
     return str(e)
 
 
-def _end_progress():
-    from . import progress
-    progress.deactivate()
-
-
 def main(argv=None) -> int:
+    from . import progress
     from .limits import MemoryLimit, TimeLimit
     args = _parser().parse_args(argv)
     args._given = _given_dests(argv)
@@ -1086,7 +1073,7 @@ def main(argv=None) -> int:
     except TimeLimit as e:                           # a workflow's --max-time
         code, why = EXIT_NOT_CONVERGED, f"{e}; raise --max-time"
     finally:
-        _end_progress()
+        progress.deactivate()
     print(f"fem-slip: {why}", file=sys.stderr)
     return code
 
