@@ -108,15 +108,12 @@ def sweep_figures(docs, out_dir, stem="sweep") -> list[Path]:
     the branch end λ_s of a sweep that sticks (dashed)."""
     plt, out = _plt(out_dir)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5))
-    rows_csv = []
-    lam_all = []
+    rows_csv, lam_all = [], []
     for doc in docs:
         rows = [r for r in doc["rows"] if r["status"] == "converged"]
         if not rows:
             continue
-        lam = np.array([r["lam"] for r in rows])
-        h = np.array([r["H_min"] for r in rows])
-        fd = np.array([r["F_D"] for r in rows])
+        lam, h, fd = (np.array([r[k] for r in rows]) for k in ("lam", "H_min", "F_D"))
         lam_all += list(lam)
         line, = a1.loglog(lam, h, "o-", ms=3, label=_label(doc["args"]))
         a2.loglog(lam, fd, "o-", ms=3, color=line.get_color(), label=_label(doc["args"]))

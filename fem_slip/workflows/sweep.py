@@ -273,8 +273,7 @@ def sweep_fits(doc, spec: SweepSpec) -> dict:
     """The fits that apply to this sweep; one its data cannot support is kept
     as its ``fits.Undetermined`` record (values None, the reason)."""
     rows = converged_rows(doc)
-    lam = np.array([r["lam"] for r in rows])
-    h = np.array([r["H_min"] for r in rows])
+    lam, h = (np.array([r[k] for r in rows]) for k in ("lam", "H_min"))
     out = {}
     for name, fn, when in (
             ("strong_flow", lambda: fits.strong_flow_exponent(lam, h), True),
