@@ -1,4 +1,5 @@
 """The header of generated result files (fem_slip.io.stamp): what produced them."""
+import shutil
 import subprocess
 
 import pytest
@@ -17,6 +18,8 @@ def test_outside_a_checkout_the_commit_comes_from_the_environment(tmp_path, monk
 
 def test_in_the_checkout_the_commit_is_its_head(monkeypatch):
     monkeypatch.setenv("FEM_SLIP_COMMIT", "abc1234")     # ignored where git answers
+    if shutil.which("git") is None:
+        pytest.skip("no git on this machine (the Debian 13 test root): the environment's commit is used")
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=CHECKOUT, capture_output=True,
                           text=True).stdout.strip()
     if not head:
