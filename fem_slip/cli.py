@@ -586,7 +586,7 @@ def _solve(args) -> int:
     if args.out:
         out = Path(args.out)
         written = res.save(out)
-        pore_p = (driver.CACHE.pore_map(grid, pore).pore_pressure(res.P)
+        pore_p = (driver.CACHE.pore_map(grid, pore, state.R_over_h0).pore_pressure(res.P)
                   if state.permeable and grid is not None and pore.engine == "fem"
                   and (args.vtk or args.png or args.xdmf) else None)
         if args.vtk:

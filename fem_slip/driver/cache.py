@@ -1,6 +1,7 @@
 """The in-memory cache of problems and pore-flow maps, shared by every solve."""
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 
 from ..model.coupled import CoupledProblem
@@ -41,9 +42,10 @@ class Cache:
         """The CoupledProblem of `grid` (built on first use)."""
         return self._get(self._problems, grid, self.max_problems, lambda: CoupledProblem(grid))
 
-    def pore_map(self, grid: FilmGrid, pore: PoreFlowOptions):
-        """The pore-flow map of `grid` for options `pore` (built on first use)."""
-        spec = cap_spec(grid, pore) if pore.engine == "fem" else None
+    def pore_map(self, grid: FilmGrid, pore: PoreFlowOptions, R_over_h0: float | None = None):
+        """The pore-flow map of `grid` for options `pore` (built on first use); R_over_h0, the
+        state's R/h0, sizes a FEM sphere (``cap_spec``)."""
+        spec = cap_spec(grid, pore, R_over_h0) if pore.engine == "fem" else None
         key = (grid, pore.engine, spec, pore.degree, pore.far_bc)
         if pore.engine == "bem":
             build = lambda: DarcyBEM(grid, film=self.problem(grid).film)
@@ -70,10 +72,31 @@ def clear_cache():
     CACHE.clear()
 
 
-def cap_spec(grid: FilmGrid, pore: PoreFlowOptions) -> CapMeshSpec:
+def cap_spec(grid: FilmGrid, pore: PoreFlowOptions, R_over_h0: float | None = None) -> CapMeshSpec:
     """The cap mesh of a FEM pore-flow map: pore.cap (a preset name or a
-    CapMeshSpec), else the cap preset named like the film grid, else `default`."""
+    CapMeshSpec), else the cap preset named like the film grid, else `default`.
+
+    A sphere is the particle, so its radius is the state's: R_s = sqrt(R_over_h0) [r0]
+    on a preset (needs R_over_h0), and a given CapMeshSpec whose sphere_radius is another
+    is refused (ParameterError) rather than one of the two ignored. A half ball does not
+    depend on R/h0."""
     if isinstance(pore.cap, CapMeshSpec):
-        return pore.cap
+        spec = pore.cap
+        if (spec.geometry == "sphere" and R_over_h0 is not None
+                and not math.isclose(spec.sphere_radius, sphere_radius(R_over_h0), rel_tol=1e-9)):
+            raise ParameterError(f"cap.sphere_radius={spec.sphere_radius:g} disagrees with the state's "
+                                 f"R_over_h0={R_over_h0:g}: the sphere is the particle; valid: "
+                                 f"sphere_radius = sqrt(R_over_h0) = {sphere_radius(R_over_h0):.6g} [r0]")
+        return spec
     name = pore.cap or (grid.name if grid.name in CAP_PRESETS else "default")
-    return CapMeshSpec.preset(name, geometry=pore.geometry)
+    if pore.geometry != "sphere":
+        return CapMeshSpec.preset(name, geometry=pore.geometry)
+    if R_over_h0 is None:
+        raise ValueError("a sphere cap follows the state: give R_over_h0 (State.R_over_h0)")
+    # at R/h0 = 10 this is the presets' spec, so their shipped meshes are read
+    return CapMeshSpec.preset(name, geometry="sphere", sphere_radius=sphere_radius(R_over_h0))
+
+
+def sphere_radius(R_over_h0: float) -> float:
+    """The particle's radius in r0 = sqrt(R h0): R/r0 = sqrt(R/h0)."""
+    return float(R_over_h0) ** 0.5

@@ -48,12 +48,12 @@ def set_up(grid, state, pore, needs_map, cache) -> Level:
     """The level of `grid` set up for `state`: its problem (with the pore-flow map when needed)
     and the factory of the preconditioner ``policy`` chooses."""
     problem, precond = cache.problem(grid), None
-    dmap = cache.pore_map(grid, pore) if needs_map else None
+    dmap = cache.pore_map(grid, pore, state.R_over_h0) if needs_map else None
     if dmap is not None:          # impermeable states never read the map: keep it
         problem.set_darcy(dmap)
     if coarser_grid(grid) is not None and policy.uses_two_level(grid, state.repulsive):
         cpore = coarse_pore(pore)
-        precond = lambda: _multilevel(grid, cpore, needs_map, cache)
+        precond = lambda: _multilevel(grid, cpore, needs_map, cache, state.R_over_h0)
     else:
         problem.K                 # the dense elastic matrix, before the timer starts
     return Level(grid, problem=problem, precond=precond, darcy=dmap)
@@ -76,14 +76,14 @@ def _branch_precond(level) -> ReducedLU | TwoLevel:
     return level.precond()
 
 
-def _multilevel(grid, pore, needs_map, cache) -> TwoLevel:
+def _multilevel(grid, pore, needs_map, cache, R_over_h0) -> TwoLevel:
     """TwoLevel on the coarser grid, nested (a V-cycle) while that grid is too large for a dense
     LU; the dense LU as fallback on grids small enough."""
     cg = coarser_grid(grid)
     cpb = cache.problem(cg)
     if needs_map:
-        cpb.set_darcy(cache.pore_map(cg, pore))
-    inner = _multilevel(cg, pore, needs_map, cache) if cg.size > policy.DENSE_MAX and coarser_grid(cg) is not None else None
+        cpb.set_darcy(cache.pore_map(cg, pore, R_over_h0))
+    inner = _multilevel(cg, pore, needs_map, cache, R_over_h0) if cg.size > policy.DENSE_MAX and coarser_grid(cg) is not None else None
     return TwoLevel(cpb, inner, fallback=ReducedLU() if grid.size <= policy.DENSE_MAX else None)
 
 
