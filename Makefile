@@ -56,6 +56,7 @@ bench: setup
 	$(PY) benchmarks/bench_critical.py | tee benchmarks/results/critical.md
 	$(PY) benchmarks/bench_weak_flow.py | tee benchmarks/results/weak_flow.md
 	$(PY) benchmarks/bench_darcy.py | tee benchmarks/results/darcy.md
+	$(PY) benchmarks/bench_sphere.py | tee benchmarks/results/sphere_rh0.md
 	$(PY) benchmarks/stress.py --out benchmarks/results/stress.csv | tee benchmarks/results/stress.md
 	$(PY) benchmarks/bench_sticking.py | tee benchmarks/results/sticking.md
 	$(PY) benchmarks/bench_critical_branches.py | tee benchmarks/results/critical_branches.md
