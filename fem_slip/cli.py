@@ -142,6 +142,11 @@ def _limit_args(p, max_time=None):
                         + (" and its last converged state" if max_time else ""))
 
 
+def _jobs_arg(p, what):
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help=f"{what} (>= 1; default: the cores; under mpirun the ranks)")
+
+
 def _progress_args(p):
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr (DIR/progress.jsonl, one "
                    "JSON object per stage with stage and elapsed_s, is still written with --out)")
@@ -200,6 +205,7 @@ def _parser():
     w.add_argument("--figures", action="store_true", help="also write H_min(λ), F_D(λ) figures (PNG + CSV; "
                    "all pairs in one with --batch)")
     w.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    _jobs_arg(w, "with --batch: sweeps at once, each in its own process")
     _si_args(w, "kappa, Cr, Lr, R/h0 (U optional: its λ is printed); not with --batch")
 
     k = _sub(sub, "critical", "critical repulsion C_r*(κ̄): estimate by the published route, check by sweeps",
@@ -214,6 +220,8 @@ def _parser():
                    "sqrt(0.02/REL) each (11–16 min at 0.02), the estimate printed before the run")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
+    _jobs_arg(k, "C_r values at once, each in its own process: each round of a bracket evaluates N interior "
+              "points ((N+1)-section; 1: bisection), the sweeps of step 1 go N at a time")
     _out_args(k, "critical.json and every sweep", resumable=True)
     _si_args(k, "kappa, Lr, R/h0 (c_r optional: whether it keeps the particle slipping; U not needed); "
              "critical.json gets si.c_r_star [Pa]")
@@ -709,6 +717,7 @@ def _compare(args) -> int:
 
 
 def _sweep(args) -> int:
+    from . import farm
     from .workflows import sweep as sw
     if args.batch is not None and (args.kappa is not None or args.Cr is not None):
         given = " and ".join(o for o, v in (("--kappa", args.kappa), ("--Cr", args.Cr)) if v is not None)
@@ -716,6 +725,9 @@ def _sweep(args) -> int:
     if args.batch is None and (args.kappa is None or args.Cr is None):
         raise ParameterError("sweep needs --kappa and --Cr (or --batch FILE)")
     _nonempty_out(args.out)
+    if args.jobs is not None and args.batch is None:
+        _refuse("--jobs", "runs the sweeps of a batch at once; valid: with --batch (one sweep runs in order)")
+    farm.workers(args.jobs)                 # a bad --jobs: refused before any work
     comm = sw._comm()
     if args.vtk and args.batch is None and comm is not None and comm.size > 1:
         _refuse("--vtk", "writes the states of one sweep in order, on one rank: not under mpirun with "
@@ -734,7 +746,7 @@ def _sweep(args) -> int:
         _set_aside(args.out, _outputs_of_others("sweep"))
     progress = not args.no_progress
     if pairs is not None:
-        docs = sw.run_batch(pairs, spec, out, progress=progress, vtk=args.vtk)
+        docs = sw.run_batch(pairs, spec, out, progress=progress, vtk=args.vtk, jobs=args.jobs)
         dirs = [out / sw.pair_dir(k, c) for k, c in pairs]
     else:
         doc = (sw.run_sweep(spec, out, progress=progress, vtk=True) if args.vtk else
@@ -856,15 +868,20 @@ def _pm(v, e) -> str:
 
 
 def _critical(args) -> int:
+    from . import farm
     from .workflows.critical import CriticalSpec, critical_repulsion
     _nonempty_out(args.out)
+    jobs = farm.workers(args.jobs)          # a bad --jobs: refused before any work
     spec = CriticalSpec.of(args.kappa, check_sweeps=not args.no_check_sweeps, **_fields(
         args, "bisections", "accuracy", "Lr", "R_over_h0", "lam_max", "lam_min", "n", "preset", "darcy"))
     _writable(args.out)
-    _set_aside(args.out, _outputs_of_others("critical"))
-    if args.accuracy is not None:
-        print(f"note     {_critical_cost(args.accuracy, args.bisections)}", file=sys.stderr)
-    r = critical_repulsion(spec, args.out)
+    if farm.is_root():
+        _set_aside(args.out, _outputs_of_others("critical"))
+    if args.accuracy is not None and farm.is_root():
+        print(f"note     {_critical_cost(args.accuracy, args.bisections, jobs)}", file=sys.stderr)
+    r = critical_repulsion(spec, args.out, jobs=args.jobs)
+    if not farm.is_root():                  # an MPI rank other than 0: rank 0 reports
+        return EXIT_OK
     b, w = r["branches"], r["sweeps"]
     sw = "" if w is None else f", sweeps [{w['Cr_stick']:.4g}, {w['Cr_slip']:.4g}]"
     lam0 = "" if b.get("Cr_star_lambda0") is None else f", contact curve at λ → 0: {b['Cr_star_lambda0']:.4g}"
@@ -885,8 +902,15 @@ def _critical(args) -> int:
 _BRANCH_END_S = 120.0
 
 
-def _critical_cost(accuracy, bisections) -> str:
-    """The up-front estimate of `critical --accuracy REL`'s run time."""
+def _critical_cost(accuracy, bisections, jobs=1) -> str:
+    """The up-front estimate of `critical --accuracy REL`'s run time with `jobs` branch ends at once."""
+    if jobs > 1:        # the widening (4 ends) in 2 rounds, then the (J+1)-section rounds
+        from .workflows.critical import bracket_rounds
+        rounds = 2 + bracket_rounds(bisections, jobs)
+        minutes = rounds * _BRANCH_END_S * (0.02 / accuracy) ** 0.5 / 60
+        return (f"--accuracy {accuracy:g}: about {rounds} rounds of up to {jobs} refined branch ends at once "
+                f"(stick-point --accuracy {accuracy:g} each), estimated {minutes:.0f} min if each takes as long "
+                f"as alone (about 2 min × sqrt(0.02/REL) on two cores); rerun with the same --out to resume")
     ends = bisections + 4
     minutes = ends * _BRANCH_END_S * (0.02 / accuracy) ** 0.5 / 60
     return (f"--accuracy {accuracy:g}: about {ends} refined branch ends (stick-point --accuracy {accuracy:g} "

@@ -46,6 +46,9 @@ class MemoryLimit(MemoryError):
         super().__init__(f"{what} would need {projected_gb:.2f} GB (projected), over the memory limit "
                          f"{limit_gb:.2f} GB")
 
+    def __reduce__(self):          # re-raised in the parent of a farm worker (fem_slip.farm)
+        return MemoryLimit, (self.what, self.projected_gb, self.limit_gb)
+
 
 class TimeLimit(Exception):
     """The time budget ran out (not a RuntimeError: the solvers catch those as linear-algebra failures)."""
@@ -106,6 +109,21 @@ def configure(max_memory_gb: float | None = None, max_time_s: float | None = Non
     _LIMIT_GB = max_memory_gb
     _BUDGET_S = max_time_s
     _DEADLINE = None if max_time_s is None else time.monotonic() + max_time_s
+
+
+def current() -> tuple:
+    """(memory limit [GB], time budget [s], seconds left of it), each None when unset: what a
+    worker process of ``fem_slip.farm`` starts from."""
+    left = None if _DEADLINE is None else max(_DEADLINE - time.monotonic(), 0.0)
+    return _LIMIT_GB, _BUDGET_S, left
+
+
+def configure_share(max_memory_gb, budget_s, left_s):
+    """A worker's limits: its share of the memory [GB], and the deadline `left_s` [s] from now
+    of the run's budget `budget_s` [s] (the one its message names)."""
+    global _LIMIT_GB, _DEADLINE, _BUDGET_S
+    _LIMIT_GB, _BUDGET_S = max_memory_gb, budget_s
+    _DEADLINE = None if left_s is None else time.monotonic() + left_s
 
 
 def limit_gb() -> float | None:

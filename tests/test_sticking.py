@@ -141,7 +141,8 @@ def test_critical_prints_the_cost_of_an_accuracy_before_the_run(tmp_path, monkey
         raise RuntimeError("stopped by the test")
 
     monkeypatch.setattr(critical, "critical_repulsion", fake)
-    assert cli.main(["critical", "--kappa", "1e-3", "--accuracy", "0.001", "--out", str(tmp_path)]) == 3
+    assert cli.main(["critical", "--kappa", "1e-3", "--accuracy", "0.001", "--jobs", "1",
+                     "--out", str(tmp_path)]) == 3
     assert "stopped by the test" in capsys.readouterr().err
 
 

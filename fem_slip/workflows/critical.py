@@ -18,6 +18,13 @@ Two numbers, as a user needs both:
 
 Each sweep is a ``sweep.run_sweep`` into its own directory under `out`: the
 workflow is resumable and every sweep behind the numbers is on disk.
+
+Concurrent (``fem_slip.farm``, J = `jobs` processes or the MPI ranks): the
+sweeps of step 1 run J at a time; the brackets of steps 2 and 3 evaluate both
+ends at once while they widen, then in each round J interior points, equally
+spaced in ln C_r ((J+1)-section), so a round shrinks the bracket (J+1)×, in
+as many rounds as it takes to shrink it at least as much as `bisections`
+bisections. J = 1 is the serial bisection.
 """
 from __future__ import annotations
 
@@ -28,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import farm
 from .. import progress as stages      # (`progress` is critical_repulsion's sweep flag)
 from ..params import ParameterError, check_accuracy, check_integer
 from ..storage import atomic_write, json_text
@@ -81,7 +89,7 @@ class CriticalSpec:
         return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections, check_sweeps, accuracy)
 
 
-def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -> dict:
+def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print, jobs: int | None = 1) -> dict:
     """C_r*(κ̄) by the published route, the branch ends and bracketing sweeps (module docstring).
 
     Parameters
@@ -94,6 +102,9 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
         Progress bars of the sweeps
     log : callable
         Receives one line per plateau, branch and check
+    jobs : int or None
+        C_r values evaluated at once (``fem_slip.farm``; None: the cores; under MPI the
+        ranks); 1: the serial bisection (module docstring)
 
     Returns
     -------
@@ -108,15 +119,31 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     RuntimeError
         No critical repulsion to find: fewer than two plateaus, or no sticking at C_r = 0 in the λ range
     """
-    out = Path(out_dir)
+    with farm.session(jobs):          # one set of workers (and their caches) for every round
+        return _critical_repulsion(spec, Path(out_dir), progress, log, jobs)
+
+
+def _critical_repulsion(spec: CriticalSpec, out: Path, progress, log, jobs) -> dict:
     base, ladder, bisections = spec.sweep, spec.ladder, spec.bisections
     kappa = base.kappa
+    J = farm.workers(jobs)
+    if not farm.is_root():
+        log = (lambda *a: None)                      # one log: rank 0's
+    plateau_runs = [(replace(base, kappa=0.0, Cr=Cr, lam_max=0.1, n=6), out / f"plateau_Cr={Cr:g}", True)
+                    for Cr in ladder]
+    neutral_run = (base, out / "neutral_Cr=0", False)          # its branch ends come in 2.
+    if J > 1:       # the plateau and neutral-wall sweeps are independent: all at once
+        stages.report(f"critical plateau and neutral-wall sweeps, {J} at a time")
+        *plateau_docs, neutral = farm.map(_sweep_task, plateau_runs + [neutral_run], jobs)
 
     # 1a. impermeable plateaus
     plateaus = []
     for i, Cr in enumerate(ladder):
-        stages.report(f"critical plateau sweep C_r = {Cr:g}", done=i, total=len(ladder))
-        doc = run_sweep(replace(base, kappa=0.0, Cr=Cr, lam_max=0.1, n=6), out / f"plateau_Cr={Cr:g}", progress)
+        if J > 1:
+            doc = plateau_docs[i]
+        else:
+            stages.report(f"critical plateau sweep C_r = {Cr:g}", done=i, total=len(ladder))
+            doc = run_sweep(*plateau_runs[i][:2], progress)
         fit = doc["fits"].get("plateau")
         if doc["status"] == "complete" and fit is not None and not fit.get("undetermined"):
             plateaus.append((Cr, fit["params"]["H_r"], fit["errors"]["H_r"]))
@@ -127,8 +154,9 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     beta, alpha = np.polyfit(np.log(C), Hr, 1)
 
     # 1b. closest gap before sticking at a neutral wall
-    stages.report("critical neutral-wall sweep")
-    neutral = run_sweep(base, out / "neutral_Cr=0", progress, trace_end=False)   # the branch ends come in 2.
+    if J == 1:
+        stages.report("critical neutral-wall sweep")
+        neutral = run_sweep(*neutral_run[:2], progress, trace_end=False)
     rows = [r for r in converged_rows(neutral) if r["lam"] in set(base.lams())]
     if neutral["status"] == "complete" or not rows:
         raise RuntimeError(f"the permeable particle (kappa={kappa:g}) did not stick at C_r = 0 down to "
@@ -148,13 +176,15 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     # `auto` is the default grid for every state here (each is permeable or repulsive)
     preset = "default" if base.preset == "auto" else base.preset
 
-    def branch_slips(Cr):
+    def branch_task(Cr):
         st = StickSpec(kappa=kappa, Cr=float(Cr), Lr=base.Lr, R_over_h0=base.R_over_h0,
                        lam_start=min(1.0, base.lam_max), lam_min=base.lam_min, darcy=base.darcy,
                        levels=(preset,), accuracy=spec.accuracy,
                        mesh="presets" if spec.accuracy is None else "adaptive")
-        lev = (trace_level(st, preset) if spec.accuracy is None else
-               stick_point(st, out / f"branch_Cr={Cr:.6g}", log=lambda *a: None, resume=True))
+        return st, preset, None if spec.accuracy is None else out / f"branch_Cr={Cr:.6g}"
+
+    def branch_slips(Cr, lev=None):
+        lev = _branch_end(branch_task(Cr)) if lev is None else lev
         curve.append({"Cr": float(Cr), "status": lev["status"], "lambda_s": lev["lambda_s"],
                       "H_at_lambda_s": lev["H_at_lambda_s"], "lambda_s_error": lev.get("lambda_s_error")})
         log(f"branch   C_r={Cr:<8.4g} {lev['status']}" +
@@ -163,7 +193,12 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
             raise RuntimeError(f"the branch at C_r={Cr:g} could not be traced: {lev['message']}")
         return lev["status"] == "slips"
 
-    b_lo, b_hi = _bracket(branch_slips, estimate, bisections)
+    def branches_slip(crs):
+        return [branch_slips(c, lev) for c, lev in zip(crs, farm.map(_branch_end, [branch_task(c) for c in crs],
+                                                                     jobs))]
+
+    b_lo, b_hi = (_bracket(branch_slips, estimate, bisections) if J == 1 else
+                  _bracket_concurrent(branches_slip, estimate, bisections, J))
     curve.sort(key=lambda c: c["Cr"])
     log(f"branches C_r* in [{b_lo:.4g}, {b_hi:.4g}] → {np.sqrt(b_lo * b_hi):.4g}")
     cr_lam0 = extrapolated_critical(curve, b_lo, b_hi)
@@ -171,8 +206,11 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     # 3. bracketing sweeps, bisected in ln C_r
     sweeps = {}
 
-    def slips(Cr):
-        doc = run_sweep(replace(base, Cr=float(Cr)), out / f"check_Cr={Cr:.6g}", progress, trace_end=False)
+    def check_run(Cr):
+        return replace(base, Cr=float(Cr)), out / f"check_Cr={Cr:.6g}"
+
+    def slips(Cr, doc=None):
+        doc = run_sweep(*check_run(Cr), progress, trace_end=False) if doc is None else doc
         sweeps[f"{Cr:.6g}"] = {"status": doc["status"], "lam_last_converged": doc["lam_last_converged"]}
         ok = doc["status"] == "complete"
         last = doc["lam_last_converged"]         # None: sticks already at lam_max
@@ -180,7 +218,12 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
             + ("above lam_max" if last is None else f"down to λ={last:.4g}"))
         return ok
 
-    lo, hi = _bracket(slips, estimate, bisections) if spec.check_sweeps else (None, None)
+    def all_slip(crs):
+        return [slips(c, d) for c, d in zip(crs, farm.map(_sweep_task, [(*check_run(c), False) for c in crs],
+                                                         jobs))]
+
+    lo, hi = (None, None) if not spec.check_sweeps else (
+        _bracket(slips, estimate, bisections) if J == 1 else _bracket_concurrent(all_slip, estimate, bisections, J))
     result = {
         "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
         "branch_mesh": "presets" if spec.accuracy is None else f"adaptive (accuracy {spec.accuracy:g})",
@@ -194,8 +237,22 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print) -
     }
     if spec.check_sweeps:
         log(f"sweeps   C_r* in [{lo:.4g}, {hi:.4g}] → {np.sqrt(lo * hi):.4g} (estimate {estimate:.4g})")
-    atomic_write(out / "critical.json", json_text(result))
+    if farm.is_root():
+        atomic_write(out / "critical.json", json_text(result))
     return result
+
+
+def _sweep_task(task) -> dict:
+    """A farm task: one sweep (spec, directory, trace_end) without a progress bar."""
+    spec, out, trace_end = task
+    return run_sweep(spec, out, False, trace_end=trace_end)
+
+
+def _branch_end(task) -> dict:
+    """A farm task: the branch end of one C_r (StickSpec, preset, directory of the refined run or None)."""
+    st, preset, out = task
+    lev = trace_level(st, preset) if out is None else stick_point(st, out, log=lambda *a: None, resume=True)
+    return {k: lev.get(k) for k in ("status", "lambda_s", "H_at_lambda_s", "lambda_s_error", "message")}
 
 
 def extrapolated_critical(curve, lo=None, hi=None):
@@ -232,3 +289,50 @@ def _bracket(slips, estimate, bisections):
         mid = float(np.sqrt(lo * hi))
         lo, hi = (lo, mid) if slips(mid) else (mid, hi)
     return lo, hi
+
+
+def _bracket_concurrent(slip_all, estimate, bisections, J):
+    """``_bracket`` with J evaluations at once: `slip_all(list of C_r)` → list of slips. The ends
+    widen as there (each up to three times), both in one round; then (J+1)-section rounds in
+    ln C_r, ``bracket_rounds`` of them. After every round the bracket is the tightest the
+    evaluated points give: the lowest that slips above the highest that sticks."""
+    known = {}                   # C_r → slips
+
+    def evaluate(pts):
+        new = sorted({p for p in pts if p not in known})
+        known.update(zip(new, slip_all(new)))
+        return [known[p] for p in pts]
+
+    def tightest(lo, hi):
+        hi = min([c for c, s in known.items() if s and c > lo] + [hi])
+        return max([c for c, s in known.items() if not s and c < hi] + [lo]), hi
+
+    lo, hi = estimate / 2.0, estimate * 2.0
+    tries = {"lo": 0, "hi": 0}
+    done = {"lo": False, "hi": False}           # lo sticks / hi slips (or out of widenings)
+    while not (done["lo"] and done["hi"]):
+        ends = [e for e in ("lo", "hi") if not done[e]]
+        for e, s in zip(ends, evaluate([lo if e == "lo" else hi for e in ends])):
+            tries[e] += 1
+            if (e == "lo" and not s) or (e == "hi" and s):
+                done[e] = True
+            elif e == "lo":
+                lo /= 2.0
+            else:
+                hi *= 2.0
+            done[e] = done[e] or tries[e] == 3
+    lo, hi = tightest(lo, hi)
+    rounds = bracket_rounds(bisections, J)
+    for i in range(rounds):
+        stages.report(f"critical bracket [{lo:.4g}, {hi:.4g}], round {i + 1} of {J} points", done=i, total=rounds)
+        evaluate([float(c) for c in np.exp(np.linspace(np.log(lo), np.log(hi), J + 2)[1:-1])])
+        lo, hi = tightest(lo, hi)
+    return lo, hi
+
+
+def bracket_rounds(bisections, J) -> int:
+    """(J+1)-section rounds that shrink a bracket at least as much as `bisections` bisections."""
+    rounds = 0
+    while (J + 1) ** rounds < 2 ** bisections:
+        rounds += 1
+    return rounds

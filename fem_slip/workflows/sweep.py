@@ -24,10 +24,11 @@ Files in the output directory, all written atomically after every state:
 Resumable: rerun with the same arguments and the sweep continues from the last
 converged state at the next λ, with the rows an uninterrupted run writes.
 
-Distributed (mpi4py): ``run_batch`` gives each rank whole sweeps of a list of
-(κ̄, C_r) pairs; a single sweep under K > 1 ranks is split into K contiguous
-λ segments (each starting with a direct solve) and merged by rank 0. Every
-rank solves serially on MPI.COMM_SELF.
+Concurrent: ``run_batch`` runs whole sweeps of a list of (κ̄, C_r) pairs as
+``fem_slip.farm`` tasks (over local processes, or the ranks under MPI); a
+single sweep under K > 1 ranks is split into K contiguous λ segments (each
+starting with a direct solve) and merged by rank 0. Every process solves
+serially on MPI.COMM_SELF.
 """
 from __future__ import annotations
 
@@ -44,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import driver
+from .. import driver, farm
 from ..model.grid import FilmGrid, load_presets
 from ..options import PoreFlowOptions, SolverOptions
 from ..params import ParameterError, ParticleSpec, State, check_integer
@@ -401,13 +402,8 @@ def _progress_end(n, doc):
     sys.stderr.flush()
 
 
-# -- MPI -------------------------------------------------------------------------
-def _comm():
-    try:
-        from mpi4py import MPI
-        return MPI.COMM_WORLD
-    except ImportError:         # pragma: no cover - mpi4py ships with dolfinx
-        return None
+# -- MPI and batches ---------------------------------------------------------------
+_comm = farm.world
 
 
 def run_distributed(spec: SweepSpec, out_dir, progress=True) -> dict | None:
@@ -440,35 +436,38 @@ def run_distributed(spec: SweepSpec, out_dir, progress=True) -> dict | None:
     return doc
 
 
-def run_batch(pairs, base: SweepSpec, out_dir, progress=False, vtk=False) -> list | None:
-    """Whole sweeps of many (κ̄, C_r) pairs, pair i on rank i mod K, each into
+def run_batch(pairs, base: SweepSpec, out_dir, progress=False, vtk=False, jobs: int | None = 1) -> list | None:
+    """Whole sweeps of many (κ̄, C_r) pairs, concurrently (``fem_slip.farm``: `jobs` local
+    processes, None the cores; under MPI pair i on rank i mod K), each into
     out_dir/kappa=<κ̄>_Cr=<C_r>/; rank 0 writes out_dir/batch.csv (per pair: status, last
     converged λ, branch-end λ_s, fitted H_r and strong-flow exponent; "undetermined" where the
-    sweep sticks without a branch end or a fit that applies has too few points)."""
-    comm = _comm()
-    rank, size = (0, 1) if comm is None else (comm.rank, comm.size)
+    sweep sticks without a branch end or a fit that applies has too few points). Returns the
+    sweep docs in pair order (None on the other ranks)."""
     out = Path(out_dir)
-    mine = []
-    for i, (kappa, Cr) in enumerate(pairs):
-        if i % size == rank:
-            spec = replace(base, kappa=float(kappa), Cr=float(Cr))
-            doc = run_sweep(spec, out / pair_dir(kappa, Cr), progress and rank == 0, vtk=vtk)
-            mine.append((i, kappa, Cr, doc))
-    alldocs = [mine] if comm is None else comm.gather(mine, root=0)
-    if rank != 0:
+    n = farm.workers(jobs)
+    # the progress bar of the pairs the first worker (rank 0) takes, as one bar at a time
+    tasks = [(replace(base, kappa=float(kappa), Cr=float(Cr)), out / pair_dir(kappa, Cr), progress and i % n == 0, vtk)
+             for i, (kappa, Cr) in enumerate(pairs)]
+    docs = farm.map(_batch_sweep, tasks, jobs)
+    if not farm.is_root():
         return None
-    rows = sorted((x for part in alldocs for x in part), key=lambda x: x[0])
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["kappa", "Cr", "status", "lam_last_converged", "lambda_s", "H_r", "a_strong_flow"])
-    for _, kappa, Cr, doc in rows:
+    for (kappa, Cr), doc in zip(pairs, docs):
         f, end = doc["fits"], doc.get("branch_end")
         lam_s = "" if end is None else ("undetermined" if end["lambda_s"] is None else end["lambda_s"])
         w.writerow([f"{kappa:g}", f"{Cr:g}", doc["status"], doc.get("lam_last_converged"), lam_s,
                     _fit_cell(f.get("plateau"), "H_r"), _fit_cell(f.get("strong_flow"), "a")])
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "batch.csv", buf.getvalue())
-    return [d for *_, d in rows]
+    return docs
+
+
+def _batch_sweep(task) -> dict:
+    """One sweep of a batch (a farm task: module level, picklable)."""
+    spec, out, progress, vtk = task
+    return run_sweep(spec, out, progress, vtk=vtk)
 
 
 def _fit_cell(fit, key):
