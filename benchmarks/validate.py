@@ -14,6 +14,15 @@ docs/validation.md (generated), and a PNG + CSV per figure in
 benchmarks/results/validation/; ``--claims`` computes and prints only the
 claims named, writing none of them.
 
+Concurrent: the tasks the claims need (TASK_GROUPS) are independent, all but
+the inflow states (they sit at 1.05 λ_s, so they wait for the sticking task);
+``--jobs N`` (default: the cores) computes the missing ones first, N at a time
+(``fem_slip.farm``: spawned processes with one BLAS thread each; under
+``mpirun -n N`` over the ranks, rank 0 then writing the outputs). The claims
+are then evaluated in this process from the store, in the serial order, so
+the outputs do not depend on N (tests/test_validate.py checks it byte for
+byte); ``--jobs 1`` computes each task where a claim first needs it.
+
 Resolution levels and errors (docs/validation.md, "How the errors are made"):
 * curves H_min(λ), F_D(λ): sweeps on the `coarse` and `default` presets
   (BEM pore flow, the published model's half-space); the error of a value is
@@ -39,7 +48,7 @@ from typing import Callable
 import numpy as np
 
 import fem_slip
-from fem_slip import progress
+from fem_slip import farm, progress
 from fem_slip.io.stamp import stamp
 from fem_slip.model.coupled import CoupledProblem
 from fem_slip.model.grid import FilmGrid
@@ -95,6 +104,23 @@ def cached(name, fn):
     store.put(name, json=np.frombuffer(json.dumps(doc, indent=1, default=float).encode(), dtype=np.uint8))
     print(f"  task {name}: {doc['_time_s']:.0f} s", flush=True)
     return doc
+
+
+def _run_task(task):
+    """A farm worker's task: (the parent's store directories, a task function, its arguments).
+    The function computes and stores its entry (``cached``); nothing comes back but the name."""
+    dirs, fn, args = task
+    globals().update(dirs)
+    logging.getLogger().setLevel(logging.WARNING)
+    fn(*args)
+    return f"{fn.__name__}{args}"
+
+
+def swept(kappa, Cr, preset, short=False):
+    """The cached sweep of (κ̄, C_r) on `preset`: SWEEP, or (short) the plateau's 6 values from λ = 0.1."""
+    if short:
+        return cached(f"sweep_k{kappa:g}_Cr{Cr:g}_{preset}_short", lambda: sweep(kappa, Cr, preset, lam_max=0.1, n=6))
+    return cached(f"sweep_k{kappa:g}_Cr{Cr:g}_{preset}", lambda: sweep(kappa, Cr, preset))
 
 
 def sweep(kappa, Cr, preset, **kw):
@@ -324,8 +350,7 @@ class Study:
 
     def sweep(self, kappa, Cr, preset):
         if (kappa, Cr, preset) not in self.sweeps:
-            self.sweeps[kappa, Cr, preset] = cached(f"sweep_k{kappa:g}_Cr{Cr:g}_{preset}",
-                                                    lambda: sweep(kappa, Cr, preset))
+            self.sweeps[kappa, Cr, preset] = swept(kappa, Cr, preset)
         return self.sweeps[kappa, Cr, preset]
 
     @cached_property
@@ -352,8 +377,7 @@ class Study:
         """H_r(C_r) of short impermeable sweeps over LADDER, and the law C_r = a e^(b H_r) + c."""
         plat = []
         for c in LADDER:
-            v = [plateau_value(cached(f"sweep_k0_Cr{c:g}_{p}_short", lambda: sweep(0.0, c, p, lam_max=0.1, n=6)))
-                 for p in PRESET_PAIR]
+            v = [plateau_value(swept(0.0, c, p, short=True)) for p in PRESET_PAIR]
             if None in v:
                 continue
             H, e_fit = v[-1]
@@ -406,7 +430,7 @@ class Study:
     def inflow(self):
         """Claim 5's accurate states at λ = Q_OFFSET λ_s(κ̄ = 2.07e-4) per C_r (None: one did not converge)."""
         lam_q = Q_OFFSET * self.stick_of(2.07e-4)["lambda_s"]
-        QS = {c: accurate_state(2.07e-4, c, round(lam_q, 6)) for c in CR_SET}
+        QS = {c: accurate_state(*args) for c, args in inflow_tasks(self)}
         if not all(QS[c]["converged"] for c in CR_SET):
             return None
 
@@ -459,6 +483,62 @@ class Study:
 
 
 SECTIONS = ("exponent", "plateau", "sticking", "sticking_exponent", "critical", "table4", "sensitivity")
+
+
+# -- the tasks, for computing them concurrently ---------------------------------------------------
+def _sweeps(pairs, presets=PRESET_PAIR):
+    return [(swept, (k, c, p)) for k, c in pairs for p in presets]
+
+
+# the tasks behind each group of numbers, longest first (the farm starts them in this order)
+TASK_GROUPS = {
+    "critical": lambda: [(critical_refined, (k,)) for k in KAPPAS] + [(critical, (k, p)) for k in KAPPAS
+                                                                       for p in PRESET_PAIR],
+    "stick": lambda: [(sticking, (k,)) for k in KAPPAS],
+    "sensitivity": lambda: [(sensitivity, x) for x in SENS_STATES],
+    "table4": lambda: [(accurate_state, (k, *PUBLISHED_CRITICAL[k])) for k in KAPPAS] +
+                      _sweeps([(k, PUBLISHED_CRITICAL[k][0]) for k in KAPPAS], ("default",)),
+    "weak": lambda: [(accurate_state, (0.0, 0.0, 1e-4, 0.02)), (accurate_state, (0.0, 0.0, 1e-3, 0.01))],
+    "splits": lambda: [(deflection_split, (k, *PUBLISHED_CRITICAL[k])) for k in KAPPAS],
+    "neutral": lambda: _sweeps([(0.0, 0.0)]),
+    "impermeable": lambda: _sweeps([(0.0, c) for c in CR_SET]),
+    "kappa2": lambda: _sweeps([(2.07e-4, c) for c in CR_SET[1:]]),
+    "published": lambda: _sweeps([(k, PUBLISHED_CRITICAL[k][0]) for k in KAPPAS]),
+    "strong": lambda: _sweeps([(k, 10.0) for k in KAPPAS], ("default",)),
+    "stick_sweeps": lambda: _sweeps([(k, 0.0) for k in KAPPAS], ("default",)),
+    "all_sweeps": lambda: _sweeps(SWEEP_PAIRS),
+    "plateau": lambda: [(swept, (0.0, c, p, True)) for c in LADDER for p in PRESET_PAIR],
+}
+# what each claim's numbers need ("inflow": the states at 1.05 λ_s, after "stick")
+CLAIM_GROUPS = {"1a": ("neutral",), "1b": ("neutral", "weak"), "2a": ("plateau",), "2b": ("impermeable", "kappa2"),
+                "3a": ("impermeable", "weak"), "3b": ("impermeable", "weak"), "3c": ("impermeable", "weak"),
+                "4a": ("stick",), "4b": ("stick", "stick_sweeps"), "4c": ("stick", "stick_sweeps"),
+                "5a": ("stick", "inflow"), "5b": ("stick", "inflow"), "6a": ("critical",), "6b": ("critical",),
+                "6c": ("critical",), "7a": ("published", "neutral"), "7b": ("table4",), "8": ("strong", "stick"),
+                "9": ("splits",)}
+
+
+def inflow_tasks(study):
+    """Claim 5's states, at λ = Q_OFFSET λ_s(κ̄ = 2.07e-4) per C_r (needs the sticking task)."""
+    lam_q = Q_OFFSET * study.stick_of(2.07e-4)["lambda_s"]
+    return [(c, (2.07e-4, c, round(lam_q, 6))) for c in CR_SET]
+
+
+def compute_tasks(study, groups, jobs):
+    """The tasks of `groups` computed with ``fem_slip.farm`` (`jobs` processes or the MPI ranks),
+    each once: the independent ones at once, then the inflow states. They are stored (RUNS);
+    the claims read them from there."""
+    dirs = {"RUNS": RUNS, "CRITICAL_RUNS": CRITICAL_RUNS}
+    order = [g for g in TASK_GROUPS if g in groups]
+    waves = [list(dict.fromkeys(t for g in order for t in TASK_GROUPS[g]()))]
+    if "inflow" in groups:
+        waves.append(lambda: [(accurate_state, args) for _, args in inflow_tasks(study)])
+    for w, tasks in enumerate(waves):
+        tasks = tasks() if callable(tasks) else tasks
+        count = iter(range(1, len(tasks) + 1))
+        farm.map(_run_task, [(dirs, fn, args) for fn, args in tasks], jobs,
+                 done=lambda i, name: progress.report(f"validate task {name} stored", done=next(count),
+                                                      total=len(tasks), wave=w + 1))
 
 
 # -- the claims --------------------------------------------------------------------------------
@@ -726,22 +806,33 @@ CLAIMS = [
 ]
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quiet", action="store_true", help="no progress line on stderr (validation_runs/"
                     "progress.jsonl is still written)")
     ap.add_argument("--claims", metavar="ID,ID", help="compute and print only these claims (ids: "
                     f"{', '.join(c.id for c in CLAIMS)}); no output file is written")
-    args = ap.parse_args()
+    ap.add_argument("--jobs", type=int, default=None, metavar="N", help="tasks computed at once, each in its own "
+                    "process (>= 1; default: the cores; under mpirun the ranks; 1: serially, in this process)")
+    args = ap.parse_args(argv)
     only = None if args.claims is None else args.claims.split(",")
     if only and not set(only) <= {c.id for c in CLAIMS}:
         ap.error(f"--claims {args.claims}: unknown {', '.join(sorted(set(only) - {c.id for c in CLAIMS}))}; "
                  f"the ids are {', '.join(c.id for c in CLAIMS)}")
+    try:
+        jobs = farm.workers(args.jobs)
+    except fem_slip.ParameterError as e:
+        ap.error(f"--jobs: {e}")
     logging.getLogger().setLevel(logging.WARNING)
     t_start = time.perf_counter()
     RUNS.mkdir(parents=True, exist_ok=True)
-    progress.activate(RUNS, quiet=args.quiet)
+    progress.activate(RUNS if farm.is_root() else None, quiet=args.quiet or not farm.is_root())
     study = Study()
+    if jobs > 1:
+        groups = set(TASK_GROUPS) | {"inflow"} if only is None else {g for c in only for g in CLAIM_GROUPS[c]}
+        compute_tasks(study, groups, args.jobs)
+        if not farm.is_root():          # an MPI rank other than 0: its tasks are stored, rank 0 writes
+            return
     if only is None:              # every sweep first, in a fixed order (the from-scratch sum counts them all)
         for k, c in SWEEP_PAIRS:
             for p in PRESET_PAIR:
@@ -755,11 +846,13 @@ def main():
     out = {name: getattr(study, name) for name in SECTIONS}
     out["claims"] = claims
     out["run_time_s"] = time.perf_counter() - t_start
+    out["jobs"] = jobs
     # from scratch: every task's own compute time (the refined C_r* and sticking tasks resume
     # branch ends computed by the benchmarks: their stored level times are added)
     out["from_scratch_s"] = float(sum(TASK_TIMES.values()) + _stored_branch_times())
     out["stamp"] = stamp("validate.py")
     figures(study, out)
+    out["wall_s"] = time.perf_counter() - t_start        # the whole run: tasks, claims, figures
     atomic_write(OUT_JSON, json_text(out))
     write_markdown(out)
     print(f"validate: {len(claims)} claims, {sum(c['verdict'] == 'confirmed' for c in claims)} confirmed; "
@@ -935,8 +1028,8 @@ def write_markdown(out):
          "# Validation: what the finite-element check says about the published BEM study", "",
          out["stamp"].splitlines()[-1], "",
          f"*Run time: from scratch (the sum of every task's compute time) {out['from_scratch_s'] / 60:.0f} min on "
-         f"this machine; this run {out['run_time_s']:.0f} s (cached tasks reused from "
-         "benchmarks/results/validation_runs/ and results/critical_runs/).*", "",
+         f"this machine; this run {out['wall_s']:.0f} s wall time, {out['jobs']} task(s) at once (cached tasks "
+         "reused from benchmarks/results/validation_runs/ and results/critical_runs/).*", "",
          "L_r = 0.1, R/h0 = 10 throughout. Errors: see the docstring of benchmarks/validate.py — "
          "a curve value's error is its change from `coarse` to `default` (BEM pore flow); sticking points "
          "come from `stick-point --accuracy 0.005` (refined films, half-space map) with their estimated error; "

@@ -27,7 +27,7 @@ from __future__ import annotations
 __all__ = ["map", "session", "workers", "default_jobs", "world", "is_root"]
 
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 
 from . import limits
@@ -80,20 +80,28 @@ def workers(jobs: int | None = None) -> int:
     return int(jobs) if jobs is not None else default_jobs()
 
 
-def map(fn, items, jobs: int | None = None) -> list:  # noqa: A001  (the farm's map)
+def map(fn, items, jobs: int | None = None, done=None) -> list:  # noqa: A001  (the farm's map)
     """[fn(x) for x in items], concurrently over `jobs` processes or the MPI ranks (module
-    docstring); in a ``session`` over its workers (`jobs` is then the session's)."""
+    docstring); in a ``session`` over its workers (`jobs` is then the session's). `done(i,
+    result)`, if given, is called in this process as each of its results arrives."""
     items = list(items)
+    done = done or (lambda i, r: None)
     comm = _mpi()
     if comm is not None:
-        return _mpi_map(comm, fn, items)
+        return _mpi_map(comm, fn, items, done)
     if _session is not None and len(items) > 1:
-        return _collect(_session[0], fn, items)
+        return _collect(_session[0], fn, items, done)
     n = min(workers(jobs), len(items))
     if n <= 1:
-        return [fn(x) for x in items]
+        return [_call(fn, i, x, done) for i, x in enumerate(items)]
     with _pool(n) as pool:
-        return _collect(pool, fn, items)
+        return _collect(pool, fn, items, done)
+
+
+def _call(fn, i, x, done):
+    r = fn(x)
+    done(i, r)
+    return r
 
 
 @contextmanager
@@ -112,14 +120,14 @@ def session(jobs: int | None = None):
             _session = None
 
 
-def _mpi_map(comm, fn, items):
+def _mpi_map(comm, fn, items, done):
     global _in_task
     mine = {}
     _in_task = True
     try:
         for i, x in enumerate(items):
             if i % comm.size == comm.rank:
-                mine[i] = fn(x)
+                mine[i] = _call(fn, i, x, done)
     finally:
         _in_task = False
     out = {}
@@ -153,10 +161,15 @@ def _start_worker(*limit_share):
     limits.configure_share(*limit_share)
 
 
-def _collect(pool, fn, items):
-    futures = [pool.submit(fn, x) for x in items]
+def _collect(pool, fn, items, done):
+    futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+    out = [None] * len(items)
     try:
-        return [f.result() for f in futures]
+        for f in as_completed(futures):
+            i = futures[f]
+            out[i] = f.result()
+            done(i, out[i])
+        return out
     except BaseException:
         for f in futures:        # the first failure ends the farm: nothing new starts
             f.cancel()

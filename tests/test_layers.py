@@ -10,7 +10,7 @@ PKG = Path(__file__).resolve().parent.parent / "fem_slip"
 
 # rank of each layer; a module may import modules of its own rank or lower
 LAYERS = [
-    (0, ("params", "options", "storage", "analytic", "limits", "progress")),
+    (0, ("params", "options", "storage", "analytic", "limits", "progress", "farm")),
     (1, ("fem",)),
     (2, ("model",)),
     (3, ("solvers",)),
