@@ -5,7 +5,9 @@ For every target state (κ̄ = 0, and the permeable state near sticking,
 κ̄ = 2.07e-4, λ = 0.06) it runs the adaptive solve at an accuracy
 and at 4× tighter, each in a fresh process (cold = first solve, with form
 compilation; warm = the faster of two more solves in that process; peak = the
-process's maximum resident memory), and checks that the tighter run lands
+process's maximum resident memory; process = what a user waits for: a fresh
+``python -m fem_slip solve …`` timed end to end, imports, compilation and
+result files included), and checks that the tighter run lands
 within the first run's error estimate (column "honest"; "4× tighter" than
 the larger of the request and what the first run achieved, so it goes at
 least one level deeper). The uniform presets
@@ -13,7 +15,7 @@ are timed on the same states and their errors measured against the tighter
 adaptive run, which gives the error-versus-time picture (table and
 benchmarks/results/accuracy_curve.{csv,png}).
 
-    .venv/bin/python benchmarks/bench_accuracy.py [--quick] [--fresh]
+    .venv/bin/python benchmarks/bench_accuracy.py [--quick | --state LAM,CR[,KAPPA]] [--fresh]
 
 Every finished run is kept as JSON in benchmarks/results/accuracy_runs/
 (keyed by its arguments), so an interrupted run resumes where it stopped;
@@ -24,6 +26,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -93,9 +96,35 @@ def run(lam, Cr, acc=None, preset=None, repeat=3, max_time=MAX_TIME, kappa=0.0):
     return json.loads(line[-1][7:])
 
 
+def process(lam, Cr, acc=None, preset=None, kappa=0.0, max_time=MAX_TIME):
+    """The wall time [s] of a fresh ``python -m fem_slip solve`` of the state, end to end (the
+    interpreter, imports, form compilation, the solve, result.json and fields.npz): a cold
+    start as a user runs the command. Stored in RUNS like the runs (None: the command failed)."""
+    grid = ["--accuracy", str(acc)] if acc else ["--preset", preset]
+    key = RUNS / (f"process_{lam}_{Cr}_{kappa:g}_" + "_".join(grid).replace("-", "") + ".json")
+    if key.exists() and not FRESH:
+        return json.loads(key.read_text())["process_s"]
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        p = subprocess.run([sys.executable, "-m", "fem_slip", "solve", "--lam", str(lam), "--Cr", str(Cr),
+                            "--kappa", str(kappa), *grid, "--max-time", str(max_time), "--quiet", "--out", out],
+                           capture_output=True, text=True)
+        t = time.perf_counter() - t
+    if p.returncode != 0:
+        return None
+    RUNS.mkdir(parents=True, exist_ok=True)
+    key.write_text(json.dumps({"process_s": t}))
+    return t
+
+
+def _p(x):
+    return "–" if x is None else f"{x:.1f}"
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="the λ = 0.1 states only")
+    ap.add_argument("--state", metavar="LAM,CR[,KAPPA]", help="this target state only (and its uniform presets)")
     ap.add_argument("--fresh", action="store_true", help="ignore the stored runs of results/accuracy_runs/")
     ap.add_argument("--worker", nargs=7, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -106,14 +135,22 @@ def main():
         return worker(float(lam), float(Cr), float(kappa), float(acc), preset or None, int(repeat), float(max_time))
     print(stamp(__file__.split("/")[-1]))
     targets = [t for t in TARGETS if not a.quick or t[0] == 0.1]
+    uniform = UNIFORM_STATES
+    if a.state:
+        want = tuple(float(x) for x in a.state.split(",")) + (0.0,) * (3 - len(a.state.split(",")))
+        targets = [t for t in targets if t[:3] == want]
+        uniform = [u for u in UNIFORM_STATES if u + (0.0,) == want]
+        if not targets:
+            ap.error(f"--state {a.state}: not a target; the targets (λ, C_r, κ̄) are "
+                     + ", ".join(f"{t[0]:g},{t[1]:g},{t[2]:g}" for t in TARGETS))
     perm = [t for t in targets if t[2] > 0]
     targets = [t for t in targets if t[2] == 0]
     refs = {}
     print("Adaptive solves (κ̄ = 0). est: the run's estimated relative error; honest: the 4× tighter run "
           "lies within the estimate (|O_tight − O| ≤ est · |O| for H_min, F_D, F_L).\n")
     print("| λ | C_r | accuracy | status | reached | levels | nodes | h_min | H_min | est H_min | F_D | est F_D "
-          "| F_L | est F_L | cold [s] | warm [s] | peak [GB] | honest |")
-    print("|" + "---|" * 18)
+          "| F_L | est F_L | cold [s] | warm [s] | process [s] | peak [GB] | honest |")
+    print("|" + "---|" * 19)
     rows = []
     for lam, Cr, _, acc in targets:
         pair = [run(lam, Cr, acc, repeat=1 if (lam, Cr) in COLD_ONLY else 3)]
@@ -133,20 +170,21 @@ def main():
                     ok = "n/a (the check run went no deeper)"
             acc_k = acc if k == 0 else tight
             if not r["converged"]:
-                print(f"| {lam:g} | {Cr:g} | {acc_k:g} | {r['status']} |" + " |" * 14)
+                print(f"| {lam:g} | {Cr:g} | {acc_k:g} | {r['status']} |" + " |" * 15)
                 continue
             o, e, m = r["obs"], r["estimate"], r["mesh"]
+            proc = process(lam, Cr, acc) if k == 0 else None       # the check run: no whole-process time
             print(f"| {lam:g} | {Cr:g} | {acc_k:g} | {r['status']} | {r['reached']} | {r['levels']} | {m['nodes']} "
                   f"| {m['h_min']:.4g} | {o['H_min']:.6e} | {e['H_min']:.1e} | {o['F_D']:.6f} | {e['F_D']:.1e} "
-                  f"| {o['F_L']:.5f} | {e['F_L']:.1e} | {r['cold']:.1f} | {_t(r['warm'])} | {r['peak_gb']:.2f} | {ok} |",
-                  flush=True)
+                  f"| {o['F_L']:.5f} | {e['F_L']:.1e} | {r['cold']:.1f} | {_t(r['warm'])} | {_p(proc)} "
+                  f"| {r['peak_gb']:.2f} | {ok} |", flush=True)
             rows.append(("adaptive", lam, Cr, acc_k, r))
     if perm:
         print("\nPermeable (pore flow by the half-space DtN map on the refined film). dV: relative L2 change "
               "of the pore inflow V between the last two levels; honest as above, for H_min, F_D, F_L and Q.\n")
         print("| λ | κ̄ | C_r | accuracy | status | reached | nodes | H_min | est H_min | Q | est Q | dV "
-              "| cold [s] | warm [s] | peak [GB] | honest |")
-        print("|" + "---|" * 16)
+              "| cold [s] | warm [s] | process [s] | peak [GB] | honest |")
+        print("|" + "---|" * 17)
     for lam, Cr, kappa, acc in perm:
         first = run(lam, Cr, acc, kappa=kappa)
         tight = min(acc, max(first["estimate"].values()) if first["converged"] else acc) / 4
@@ -158,17 +196,19 @@ def main():
                           for o in OBS + ("Q",)]
                 ok = ("yes" if max(ratios) <= 1 else "no") + f" ({max(ratios):.2f})"
             if not r["converged"]:
-                print(f"| {lam:g} | {kappa:g} | {Cr:g} | {(acc, tight)[k]:g} | {r['status']} |" + " |" * 11)
+                print(f"| {lam:g} | {kappa:g} | {Cr:g} | {(acc, tight)[k]:g} | {r['status']} |" + " |" * 12)
                 continue
             o, e = r["obs"], r["estimate"]
             dv = "–" if r.get("V_change") is None else f"{r['V_change']:.3f}"
+            proc = process(lam, Cr, acc, kappa=kappa) if k == 0 else None
             print(f"| {lam:g} | {kappa:g} | {Cr:g} | {(acc, tight)[k]:g} | {r['status']} | {r['reached']} "
                   f"| {r['mesh']['nodes']} | {o['H_min']:.6e} | {e['H_min']:.1e} | {o['Q']:.6e} | {e['Q']:.1e} "
-                  f"| {dv} | {r['cold']:.1f} | {_t(r['warm'])} | {r['peak_gb']:.2f} | {ok} |", flush=True)
+                  f"| {dv} | {r['cold']:.1f} | {_t(r['warm'])} | {_p(proc)} | {r['peak_gb']:.2f} | {ok} |", flush=True)
     print("\nUniform presets on the same states; error: relative to the 4× tighter adaptive run (the reference).\n")
-    print("| λ | C_r | grid | nodes | status | H_min | error H_min | error F_D | error F_L | warm [s] | peak [GB] |")
-    print("|" + "---|" * 11)
-    for lam, Cr in UNIFORM_STATES:
+    print("| λ | C_r | grid | nodes | status | H_min | error H_min | error F_D | error F_L | warm [s] | process [s] "
+          "| peak [GB] |")
+    print("|" + "---|" * 12)
+    for lam, Cr in uniform:
         if (lam, Cr) not in refs or not refs[(lam, Cr)]["converged"]:
             continue
         ref = refs[(lam, Cr)]["obs"]
@@ -176,12 +216,12 @@ def main():
             r = run(lam, Cr, preset=name)
             rows.append((name, lam, Cr, None, r))
             if not r["converged"]:
-                print(f"| {lam:g} | {Cr:g} | {name} | {r.get('mesh', {}).get('nodes', '')} | {r['status']} |" + " |" * 6)
+                print(f"| {lam:g} | {Cr:g} | {name} | {r.get('mesh', {}).get('nodes', '')} | {r['status']} |" + " |" * 7)
                 continue
             err = {o: abs(r["obs"][o] - ref[o]) / abs(ref[o]) for o in OBS}
             print(f"| {lam:g} | {Cr:g} | {name} | {r['mesh']['nodes']} | {r['status']} | {r['obs']['H_min']:.6e} "
-                  f"| {err['H_min']:.2e} | {err['F_D']:.2e} | {err['F_L']:.2e} | {r['warm']:.2f} | {r['peak_gb']:.2f} |",
-                  flush=True)
+                  f"| {err['H_min']:.2e} | {err['F_D']:.2e} | {err['F_L']:.2e} | {r['warm']:.2f} "
+                  f"| {_p(process(lam, Cr, preset=name))} | {r['peak_gb']:.2f} |", flush=True)
     _curve(rows, refs)
 
 
