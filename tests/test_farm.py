@@ -102,3 +102,16 @@ def test_critical_with_two_jobs_brackets_consistently_with_bisection(tmp_path):
         assert not status[lo] and status[hi] and lo < hi
     assert c < b and a < d
     assert d / c < b / a, ((a, b), (c, d))
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["sweep", "--kappa", "0", "--Cr", "1", "--lam-max", "1", "--lam-min", "0.1", "--n", "3", "--jobs", "2"],
+     ("--jobs", "with --batch")),
+    (["critical", "--kappa", "1e-3", "--jobs", "0"], ("--jobs 0", "integer >= 1")),
+])
+def test_a_jobs_that_would_not_act_or_is_out_of_range_is_refused(tmp_path, argv, words):
+    p = subprocess.run([sys.executable, "-m", "fem_slip", *argv, "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and all(w in lines[0] for w in words), p.stderr
+    assert not (tmp_path / "o").exists()         # refused before any work
