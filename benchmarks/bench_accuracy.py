@@ -222,7 +222,8 @@ def main():
             print(f"| {lam:g} | {Cr:g} | {name} | {r['mesh']['nodes']} | {r['status']} | {r['obs']['H_min']:.6e} "
                   f"| {err['H_min']:.2e} | {err['F_D']:.2e} | {err['F_L']:.2e} | {r['warm']:.2f} "
                   f"| {_p(process(lam, Cr, preset=name))} | {r['peak_gb']:.2f} |", flush=True)
-    _curve(rows, refs)
+    if not a.state:                  # one state does not replace the whole curve
+        _curve(rows, refs)
 
 
 def _t(x):
