@@ -21,7 +21,9 @@ the inflow states (they sit at 1.05 λ_s, so they wait for the sticking task);
 ``mpirun -n N`` over the ranks, rank 0 then writing the outputs). The claims
 are then evaluated in this process from the store, in the serial order, so
 the outputs do not depend on N (tests/test_validate.py checks it byte for
-byte); ``--jobs 1`` computes each task where a claim first needs it.
+byte); ``--jobs 1`` computes each task where a claim first needs it, with
+this process's BLAS threads (more than one changes the round-off, ~1e-15
+relative: run it with OPENBLAS_NUM_THREADS=1 for the workers' last digits).
 
 Resolution levels and errors (docs/validation.md, "How the errors are made"):
 * curves H_min(λ), F_D(λ): sweeps on the `coarse` and `default` presets
