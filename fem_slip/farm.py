@@ -20,7 +20,8 @@ and ``make validate``'s tasks.
 Inside ``with session(jobs):`` every ``map`` reuses one set of workers, and
 with them what each worker has cached (compiled forms, pore-flow maps).
 
-Layer 0: imports only mpi4py and the standard library (limits for the budget).
+A failed task is raised in the caller once the tasks already running end
+(no new one starts). Layer 0: mpi4py, the standard library, params, limits.
 """
 from __future__ import annotations
 
