@@ -13,8 +13,8 @@ and ``make validate``'s tasks.
   also gives the round-off of ``OPENBLAS_NUM_THREADS=1``, the same in every
   worker), the memory limit shared between them and the time budget what is
   left of it;
-* ``jobs`` = 1, a single item, or a call from inside a farm task: in this
-  process, in order (the serial run, with this process's threads).
+* ``jobs`` = 1, or a call from inside a farm task: in this process, in order
+  (the serial run, with this process's threads).
 
 `fn` and the items must be picklable: a module-level function, plain data.
 Inside ``with session(jobs):`` every ``map`` reuses one set of workers, and
@@ -90,12 +90,13 @@ def map(fn, items, jobs: int | None = None, done=None) -> list:  # noqa: A001  (
     comm = _mpi()
     if comm is not None:
         return _mpi_map(comm, fn, items, done)
-    if _session is not None and len(items) > 1:
+    if _session is not None:
         return _collect(_session[0], fn, items, done)
-    n = min(workers(jobs), len(items))
-    if n <= 1:
+    n = workers(jobs)
+    if n <= 1 or not items:
         return [_call(fn, i, x, done) for i, x in enumerate(items)]
-    with _pool(n) as pool:
+    # a single item too: every task of a concurrent run has the workers' one BLAS thread
+    with _pool(min(n, len(items))) as pool:
         return _collect(pool, fn, items, done)
 
 
