@@ -497,6 +497,7 @@ TASK_GROUPS = {
     "critical": lambda: [(critical_refined, (k,)) for k in KAPPAS] + [(critical, (k, p)) for k in KAPPAS
                                                                        for p in PRESET_PAIR],
     "stick": lambda: [(sticking, (k,)) for k in KAPPAS],
+    "stick_q": lambda: [(sticking, (2.07e-4,))],          # the inflow states' λ_s
     "sensitivity": lambda: [(sensitivity, x) for x in SENS_STATES],
     "table4": lambda: [(accurate_state, (k, *PUBLISHED_CRITICAL[k])) for k in KAPPAS] +
                       _sweeps([(k, PUBLISHED_CRITICAL[k][0]) for k in KAPPAS], ("default",)),
@@ -511,11 +512,11 @@ TASK_GROUPS = {
     "all_sweeps": lambda: _sweeps(SWEEP_PAIRS),
     "plateau": lambda: [(swept, (0.0, c, p, True)) for c in LADDER for p in PRESET_PAIR],
 }
-# what each claim's numbers need ("inflow": the states at 1.05 λ_s, after "stick")
+# what each claim's numbers need ("inflow": the states at 1.05 λ_s, after "stick_q")
 CLAIM_GROUPS = {"1a": ("neutral",), "1b": ("neutral", "weak"), "2a": ("plateau",), "2b": ("impermeable", "kappa2"),
                 "3a": ("impermeable", "weak"), "3b": ("impermeable", "weak"), "3c": ("impermeable", "weak"),
                 "4a": ("stick",), "4b": ("stick", "stick_sweeps"), "4c": ("stick", "stick_sweeps"),
-                "5a": ("stick", "inflow"), "5b": ("stick", "inflow"), "6a": ("critical",), "6b": ("critical",),
+                "5a": ("stick_q", "inflow"), "5b": ("stick_q", "inflow"), "6a": ("critical",), "6b": ("critical",),
                 "6c": ("critical",), "7a": ("published", "neutral"), "7b": ("table4",), "8": ("strong", "stick"),
                 "9": ("splits",)}
 
