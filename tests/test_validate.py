@@ -153,6 +153,19 @@ def test_two_workers_give_the_serial_outputs(tmp_path, monkeypatch):
     assert f_doc["from_scratch_s"] > 0 and f_doc["wall_s"] >= f_doc["run_time_s"] > 0
 
 
+def test_claims_compute_only_their_tasks_in_the_workers(tmp_path, monkeypatch, capsys):
+    """--claims 2a,9 with two workers: the 14 plateau sweeps and 3 deflection splits, all
+    computed by the workers (the parent only reads them), nothing else."""
+    for name, fake in FAKES.items():
+        monkeypatch.setattr(validate, name, fake)
+    monkeypatch.setattr(validate, "RUNS", tmp_path)
+    validate.main(["--quiet", "--jobs", "2", "--claims", "2a,9"])
+    names = sorted(str(np.load(p)["key"]) for p in tmp_path.glob("task-*.npz"))
+    assert len(names) == 17 and sum(n.startswith("fake_split_") for n in names) == 3, names
+    out = capsys.readouterr().out                       # this process's prints (the workers' go to the fd)
+    assert "2a: " in out and "9: " in out and "  task " not in out      # it computed none
+
+
 def test_the_claims_name_the_tasks_they_need():
     """Every claim has its task groups, every group is known (a new claim without them would
     be computed serially after the concurrent phase, silently)."""
