@@ -83,8 +83,8 @@ stick = json.loads((out / "stick" / "stick.json").read_text())
 # The critical repulsion C_r* (the branch ends, bisected in C_r) as c_r* in
 # Pa at the case's l_r; critical.json says whether the 1 mM double layer is
 # above it.
-# (`--jobs 1`: one C_r at a time, the bisection, so the answer does not depend on
-# the machine's cores; `--jobs N` evaluates N at once, an (N+1)-section)
+# (`--jobs 1`: one C_r at a time in this process; `--jobs N` evaluates N at once,
+# the same bisection and the same critical.json)
 assert fem_slip(["critical", "--si", str(salt), "--preset", args.preset, "--no-check-sweeps", "--jobs", "1",
                  "--out", str(out / "critical")]) == 0
 crit = json.loads((out / "critical" / "critical.json").read_text())

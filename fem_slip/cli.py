@@ -220,8 +220,9 @@ def _parser():
                    "sqrt(0.02/REL) each (11–16 min at 0.02), the estimate printed before the run")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
-    _jobs_arg(k, "C_r values at once, each in its own process: each round of a bracket evaluates N interior "
-              "points ((N+1)-section; 1: bisection), the sweeps of step 1 go N at a time")
+    _jobs_arg(k, "C_r values at once, each in its own process: each round of a bracket evaluates N points of "
+              "the serial bisection's next steps (the same critical.json for every N), the sweeps of step 1 go N "
+              "at a time")
     _out_args(k, "critical.json and every sweep", resumable=True)
     _si_args(k, "kappa, Lr, R/h0 (c_r optional: whether it keeps the particle slipping; U not needed); "
              "critical.json gets si.c_r_star [Pa]")
@@ -904,9 +905,9 @@ _BRANCH_END_S = 120.0
 
 def _critical_cost(accuracy, bisections, jobs=1) -> str:
     """The up-front estimate of `critical --accuracy REL`'s run time with `jobs` branch ends at once."""
-    if jobs > 1:        # the widening (4 ends) in 2 rounds, then the (J+1)-section rounds
+    if jobs > 1:        # the serial run's bisections + 4 ends, floor(log2(J + 1)) of them per round
         from .workflows.critical import bracket_rounds
-        rounds = 2 + bracket_rounds(bisections, jobs)
+        rounds = bracket_rounds(bisections + 4, jobs)
         minutes = rounds * _BRANCH_END_S * (0.02 / accuracy) ** 0.5 / 60
         return (f"--accuracy {accuracy:g}: about {rounds} rounds of up to {jobs} refined branch ends at once "
                 f"(stick-point --accuracy {accuracy:g} each), estimated {minutes:.0f} min if each takes as long "

@@ -1,12 +1,15 @@
 """fem_slip.farm, the engine of every concurrent workflow: results in item order
 from spawned workers with one BLAS thread and their share of the limits, no
 nested pools, failures re-raised; and the workflows on it (sweep --batch --jobs,
-critical's (J+1)-section) against their serial runs."""
+critical's speculative bisection) against their serial runs."""
 import csv
+import json
 import os
+import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from fem_slip import farm, limits
@@ -79,29 +82,74 @@ def test_batch_with_two_jobs_gives_the_serial_rows(tmp_path):
     assert (tmp_path / "2" / "batch.csv").read_text() == (tmp_path / "1" / "batch.csv").read_text()
 
 
-def test_critical_with_two_jobs_brackets_consistently_with_bisection(tmp_path):
-    """C_r* of a cheap case by bisection (jobs 1) and by 3-section rounds (jobs 2): the same
-    estimate; every C_r either evaluated sticks below every one that slips; each bracket
-    sticks at its low end and slips at its high end, the two overlap, and the 3-section's is
-    tighter (a round shrinks it 3×, not 2×, and the bracket is the tightest its points give)."""
-    from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
-    spec = CriticalSpec.of(2.07e-3, ladder=(0.5, 1.0, 2.0), bisections=2, check_sweeps=False, preset="coarse",
-                           darcy="bem", lam_min=1e-2, n=8)
-    one = critical_repulsion(spec, tmp_path / "j1", log=lambda *a: None, jobs=1)
-    two = critical_repulsion(spec, tmp_path / "j2", log=lambda *a: None, jobs=2)
-    assert two["estimate"]["Cr_star"] == pytest.approx(one["estimate"]["Cr_star"], rel=1e-8)
-    status = {}
-    for r in (one, two):
-        for c in r["branches"]["curve"]:
-            status[c["Cr"]] = c["status"] == "slips"
-    stick = [c for c, s in status.items() if not s]
-    slip = [c for c, s in status.items() if s]
-    assert stick and slip and max(stick) < min(slip), sorted(status.items())
-    (a, b), (c, d) = [(r["branches"]["Cr_stick"], r["branches"]["Cr_slip"]) for r in (one, two)]
-    for lo, hi in ((a, b), (c, d)):
-        assert not status[lo] and status[hi] and lo < hi
-    assert c < b and a < d
-    assert d / c < b / a, ((a, b), (c, d))
+def _serial_bracket_reference(slips, estimate, bisections):
+    """The serial bracket written out: each end widened up to three times, then bisected."""
+    lo, hi = estimate / 2.0, estimate * 2.0
+    for _ in range(3):
+        if not slips(lo):
+            break
+        lo /= 2.0
+    for _ in range(3):
+        if slips(hi):
+            break
+        hi *= 2.0
+    for _ in range(bisections):
+        mid = float(np.sqrt(lo * hi))
+        lo, hi = (lo, mid) if slips(mid) else (mid, hi)
+    return lo, hi
+
+
+def test_speculative_rounds_follow_the_serial_bracket():
+    """For C_r* anywhere from far below to far above the estimate (every widening, a midpoint
+    on a widened end) and J = 1…8 points a round: the serial bracket's ends and its steps, in
+    order and nothing else recorded; at most J new points a round, J = 3 two steps a round."""
+    from fem_slip.workflows.critical import _bracket
+    for star in np.exp(np.linspace(np.log(1e-2), np.log(1e2), 101)):
+        for bisections in (0, 3):
+            serial = []
+            ends = _serial_bracket_reference(lambda c: serial.append(c) or c > star, 1.0, bisections)
+            for J in range(1, 9):
+                steps, rounds = [], []
+
+                def run(crs):
+                    rounds.append(crs)
+                    return [c > star for c in crs]
+                assert _bracket(run, bool, lambda c, s: steps.append(c), 1.0, bisections, J) == ends
+                assert steps == serial, (star, bisections, J)
+                assert all(0 < len(r) <= J and len(set(r)) == len(r) for r in rounds)
+                if J == 3:           # two steps a round at least (a step already evaluated is free)
+                    assert len(rounds) <= (len(serial) + 1) // 2, (star, bisections, rounds)
+
+
+CHEAP_CRITICAL = """
+import sys
+from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
+spec = CriticalSpec.of(2.07e-3, ladder=(0.5, 1.0, 2.0), bisections=2, check_sweeps=False, preset="coarse",
+                       darcy="bem", lam_min=1e-2, n=8)
+critical_repulsion(spec, sys.argv[1], log=lambda *a: None, jobs=int(sys.argv[2]))
+"""
+
+
+def test_critical_gives_the_serial_json_for_any_jobs_and_under_mpi(tmp_path):
+    """C_r* of a cheap case with --jobs 1, 2, 3 and on two MPI ranks, every run with one BLAS
+    thread (thread counts change the round-off): critical.json byte for byte, the serial
+    bisection's."""
+    mpirun = shutil.which("mpirun")
+    if mpirun is None:
+        pytest.skip("mpirun not installed")
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    script = [sys.executable, "-c", CHEAP_CRITICAL]
+    runs = {jobs: script + [str(tmp_path / jobs), jobs] for jobs in ("1", "2", "3")}
+    runs["mpi"] = [mpirun, "-n", "2"] + script + [str(tmp_path / "mpi"), "1"]      # under mpirun: the ranks
+    for name, argv in runs.items():
+        p = subprocess.run(argv, capture_output=True, text=True, env=env)
+        assert p.returncode == 0, (name, p.stdout + p.stderr)
+    serial = (tmp_path / "1" / "critical.json").read_text()
+    for name in ("2", "3", "mpi"):
+        assert (tmp_path / name / "critical.json").read_text() == serial, name
+    curve = json.loads(serial)["branches"]["curve"]
+    assert {c["status"] == "slips" for c in curve} == {True, False}, curve
 
 
 @pytest.mark.parametrize("argv, words", [

@@ -20,16 +20,19 @@ Each sweep is a ``sweep.run_sweep`` into its own directory under `out`: the
 workflow is resumable and every sweep behind the numbers is on disk.
 
 Concurrent (``fem_slip.farm``, J = `jobs` processes or the MPI ranks): the
-sweeps of step 1 run J at a time; the brackets of steps 2 and 3 evaluate both
-ends at once while they widen, then in each round J interior points, equally
-spaced in ln C_r ((J+1)-section), so a round shrinks the bracket (J+1)×, in
-as many rounds as it takes to shrink it at least as much as `bisections`
-bisections. J = 1 is the serial bisection.
+sweeps of step 1 run J at a time; the brackets of steps 2 and 3 are the
+serial bisection, speculated: each round evaluates at once the J points
+nearest the root of the tree of its next steps (breadth first: J = 1 its
+next point, J = 3 two steps, J = 7 three; one outcome of each query assumed
+first: a widened end holding, a midpoint slipping), then advances it as far
+as the evaluated points go. The bracket, C_r* and curve are the serial
+run's for every J; points off its path stay on disk only.
 """
 from __future__ import annotations
 
 __all__ = ["CriticalSpec", "critical_repulsion", "extrapolated_critical"]
 
+from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -183,22 +186,19 @@ def _critical_repulsion(spec: CriticalSpec, out: Path, progress, log, jobs) -> d
                        mesh="presets" if spec.accuracy is None else "adaptive")
         return st, preset, None if spec.accuracy is None else out / f"branch_Cr={Cr:.6g}"
 
-    def branch_slips(Cr, lev=None):
-        lev = _branch_end(branch_task(Cr)) if lev is None else lev
+    def record_branch(Cr, lev):
         curve.append({"Cr": float(Cr), "status": lev["status"], "lambda_s": lev["lambda_s"],
                       "H_at_lambda_s": lev["H_at_lambda_s"], "lambda_s_error": lev.get("lambda_s_error")})
         log(f"branch   C_r={Cr:<8.4g} {lev['status']}" +
             ("" if lev["lambda_s"] is None else f" at λ_s={lev['lambda_s']:.5g}"))
         if lev["status"] == "solver_failed":
             raise RuntimeError(f"the branch at C_r={Cr:g} could not be traced: {lev['message']}")
-        return lev["status"] == "slips"
 
-    def branches_slip(crs):
-        return [branch_slips(c, lev) for c, lev in zip(crs, farm.map(_branch_end, [branch_task(c) for c in crs],
-                                                                     jobs))]
+    def run_branches(crs):
+        return farm.map(_branch_end, [branch_task(c) for c in crs], jobs)
 
-    b_lo, b_hi = (_bracket(branch_slips, estimate, bisections) if J == 1 else
-                  _bracket_concurrent(branches_slip, estimate, bisections, J))
+    b_lo, b_hi = _bracket(run_branches, lambda lev: lev["status"] == "slips", record_branch, estimate,
+                          bisections, J)
     curve.sort(key=lambda c: c["Cr"])
     log(f"branches C_r* in [{b_lo:.4g}, {b_hi:.4g}] → {np.sqrt(b_lo * b_hi):.4g}")
     cr_lam0 = extrapolated_critical(curve, b_lo, b_hi)
@@ -209,21 +209,20 @@ def _critical_repulsion(spec: CriticalSpec, out: Path, progress, log, jobs) -> d
     def check_run(Cr):
         return replace(base, Cr=float(Cr)), out / f"check_Cr={Cr:.6g}"
 
-    def slips(Cr, doc=None):
-        doc = run_sweep(*check_run(Cr), progress, trace_end=False) if doc is None else doc
+    def record_check(Cr, doc):
         sweeps[f"{Cr:.6g}"] = {"status": doc["status"], "lam_last_converged": doc["lam_last_converged"]}
         ok = doc["status"] == "complete"
         last = doc["lam_last_converged"]         # None: sticks already at lam_max
         log(f"check    C_r={Cr:<8.4g} {'slips' if ok else 'sticks (' + doc['status'] + ')'} "
             + ("above lam_max" if last is None else f"down to λ={last:.4g}"))
-        return ok
 
-    def all_slip(crs):
-        return [slips(c, d) for c, d in zip(crs, farm.map(_sweep_task, [(*check_run(c), False) for c in crs],
-                                                         jobs))]
+    def run_checks(crs):
+        if J == 1:           # in this process, with the sweeps' progress bars
+            return [run_sweep(*check_run(c), progress, trace_end=False) for c in crs]
+        return farm.map(_sweep_task, [(*check_run(c), False) for c in crs], jobs)
 
-    lo, hi = (None, None) if not spec.check_sweeps else (
-        _bracket(slips, estimate, bisections) if J == 1 else _bracket_concurrent(all_slip, estimate, bisections, J))
+    lo, hi = (None, None) if not spec.check_sweeps else _bracket(
+        run_checks, lambda doc: doc["status"] == "complete", record_check, estimate, bisections, J)
     result = {
         "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
         "branch_mesh": "presets" if spec.accuracy is None else f"adaptive (accuracy {spec.accuracy:g})",
@@ -272,67 +271,82 @@ def extrapolated_critical(curve, lo=None, hi=None):
     return None if (lo is not None and c0 < lo) or (hi is not None and c0 > hi) else c0
 
 
-def _bracket(slips, estimate, bisections):
-    """[lo, hi] with slips(lo) False and slips(hi) True around `estimate` (each end widened by
-    factors of 2 up to three times), bisected in ln C_r."""
+def _serial_bracket(estimate, bisections):
+    """The serial bracket as a generator: [lo, hi] around `estimate` with lo sticking and hi
+    slipping (each end widened by factors of 2 up to three times), then bisected in ln C_r.
+    Yields (C_r, expected, stage): the next C_r, the outcome a speculative round assumes first
+    and the progress stage (text, done, total) or None; receives whether that C_r slips;
+    returns (lo, hi)."""
     lo, hi = estimate / 2.0, estimate * 2.0
     for _ in range(3):
-        if not slips(lo):
+        if not (yield lo, False, None):
             break
         lo /= 2.0
     for _ in range(3):
-        if slips(hi):
+        if (yield hi, True, None):
             break
         hi *= 2.0
     for i in range(bisections):
-        stages.report(f"critical bracket [{lo:.4g}, {hi:.4g}], bisection {i + 1}", done=i, total=bisections)
         mid = float(np.sqrt(lo * hi))
-        lo, hi = (lo, mid) if slips(mid) else (mid, hi)
+        stage = (f"critical bracket [{lo:.4g}, {hi:.4g}], bisection {i + 1}", i, bisections)
+        lo, hi = (lo, mid) if (yield mid, True, stage) else (mid, hi)
     return lo, hi
 
 
-def _bracket_concurrent(slip_all, estimate, bisections, J):
-    """``_bracket`` with J evaluations at once: `slip_all(list of C_r)` → list of slips. The ends
-    widen as there (each up to three times), both in one round; then (J+1)-section rounds in
-    ln C_r, ``bracket_rounds`` of them. After every round the bracket is the tightest the
-    evaluated points give: the lowest that slips above the highest that sticks."""
-    known = {}                   # C_r → slips
-
-    def evaluate(pts):
-        new = sorted({p for p in pts if p not in known})
-        known.update(zip(new, slip_all(new)))
-        return [known[p] for p in pts]
-
-    def tightest(lo, hi):
-        hi = min([c for c, s in known.items() if s and c > lo] + [hi])
-        return max([c for c, s in known.items() if not s and c < hi] + [lo]), hi
-
-    lo, hi = estimate / 2.0, estimate * 2.0
-    tries = {"lo": 0, "hi": 0}
-    done = {"lo": False, "hi": False}           # lo sticks / hi slips (or out of widenings)
-    while not (done["lo"] and done["hi"]):
-        ends = [e for e in ("lo", "hi") if not done[e]]
-        for e, s in zip(ends, evaluate([lo if e == "lo" else hi for e in ends])):
-            tries[e] += 1
-            if (e == "lo" and not s) or (e == "hi" and s):
-                done[e] = True
-            elif e == "lo":
-                lo /= 2.0
-            else:
-                hi *= 2.0
-            done[e] = done[e] or tries[e] == 3
-    lo, hi = tightest(lo, hi)
-    rounds = bracket_rounds(bisections, J)
-    for i in range(rounds):
-        stages.report(f"critical bracket [{lo:.4g}, {hi:.4g}], round {i + 1} of {J} points", done=i, total=rounds)
-        evaluate([float(c) for c in np.exp(np.linspace(np.log(lo), np.log(hi), J + 2)[1:-1])])
-        lo, hi = tightest(lo, hi)
-    return lo, hi
+def _replay(outcomes, estimate, bisections):
+    """The serial bracket driven by `outcomes` (C_r → slips) as far as they go: (its path, the
+    C_r it evaluated in order; its next query (C_r, expected, stage), or None once it ended;
+    (lo, hi) once it ended, else None)."""
+    gen, path = _serial_bracket(estimate, bisections), []
+    try:
+        query = next(gen)
+        while query[0] in outcomes:
+            path.append(query[0])
+            query = gen.send(outcomes[query[0]])
+    except StopIteration as end:
+        return path, None, end.value
+    return path, query, None
 
 
-def bracket_rounds(bisections, J) -> int:
-    """(J+1)-section rounds that shrink a bracket at least as much as `bisections` bisections."""
-    rounds = 0
-    while (J + 1) ** rounds < 2 ** bisections:
-        rounds += 1
-    return rounds
+def _speculate(outcomes, estimate, bisections, J):
+    """Up to J C_r of the serial bracket's next steps, unknown to `outcomes`: breadth first
+    through the tree of its possible outcomes, each query's expected outcome first."""
+    picks, queue = [], deque([outcomes])
+    while queue and len(picks) < J:
+        assumed = queue.popleft()
+        _, query, _ = _replay(assumed, estimate, bisections)
+        if query is None:
+            continue
+        c, expected, _ = query
+        if c not in picks:
+            picks.append(c)
+        queue.extend(({**assumed, c: expected}, {**assumed, c: not expected}))
+    return picks
+
+
+def _bracket(run, slips, record, estimate, bisections, J):
+    """``_serial_bracket`` with J evaluations at once: `run(list of C_r)` → their results,
+    `slips(result)` → bool, `record(C_r, result)` for each step of the serial path in its order
+    (every C_r evaluated but off that path is left out). Returns (lo, hi)."""
+    results, recorded = {}, 0                   # C_r → result of every evaluation; steps recorded
+    while True:
+        outcomes = {c: slips(r) for c, r in results.items()}
+        path, query, ends = _replay(outcomes, estimate, bisections)
+        for c in path[recorded:]:
+            record(c, results[c])
+        recorded = len(path)
+        if query is None:
+            return ends
+        points = _speculate(outcomes, estimate, bisections, J)
+        if query[2] is not None:
+            text, done, total = query[2]
+            stages.report(text + ("" if len(points) == 1 else f", {len(points)} points at once"),
+                          done=done, total=total)
+        results.update(zip(points, run(points)))
+
+
+def bracket_rounds(steps, J) -> int:
+    """Rounds of J points that cover `steps` steps of the serial bracket whatever their outcomes:
+    a round covers the full levels of its tree that J points fill, floor(log2(J + 1))."""
+    per_round = (J + 1).bit_length() - 1
+    return -(-steps // per_round)
