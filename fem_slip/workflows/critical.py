@@ -107,7 +107,7 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print, j
         Receives one line per plateau, branch and check
     jobs : int or None
         C_r values evaluated at once (``fem_slip.farm``; None: the cores; under MPI the
-        ranks); 1: the serial bisection (module docstring)
+        ranks), the same result for every value (module docstring)
 
     Returns
     -------
