@@ -77,8 +77,10 @@ def _grid_args(p, default="default", tol=True, permeable=False):
 
 # the pore flow of a permeable particle (kappa > 0): each command takes the options it uses
 PORE_ARGS = {
-    "--darcy": dict(choices=["fem", "bem"], default="fem",
-                    help="pore-flow engine (kappa > 0): 3D FEM on a gmsh cap, or half-space BEM"),
+    "--darcy": dict(choices=["fem", "bem", "halfspace"], default="fem",
+                    help="pore-flow engine (kappa > 0): 3D FEM on a gmsh cap (refined with the film under "
+                         "--accuracy), half-space BEM (presets only), or the half-space 1/r map (no 3D mesh; "
+                         "the default with --accuracy)"),
     "--geometry": dict(choices=["halfspace", "sphere"], default="halfspace",
                        help="fem: the cap is a half ball of the half-space, or the particle itself"),
     "--degree": dict(type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure"),
@@ -165,8 +167,8 @@ def _parser():
     _state_args(s, lam=True, kappa_range="0 <= kappa <= 1 (0: impermeable, no pore-flow work)")
     _grid_args(s, default="auto")
     _accuracy_args(s, "H_min, F_D, F_L and Q", "the film grid is refined locally (quadtree over the default "
-                   "preset) until their estimated error is <= REL; not with --preset, --solver picard or the "
-                   "pore-flow options (kappa > 0: pore flow by the half-space DtN map)")
+                   "preset) until their estimated error is <= REL; not with --preset or --solver picard "
+                   "(kappa > 0: pore flow by --darcy halfspace, the default, or fem on caps refined with the film)")
     _solver_args(s)
     _pore_args(s)
     _out_args(s, "result.json, fields.npz", required=False,
@@ -508,11 +510,20 @@ def _check_state_options(args, given):
     for name in PORE_OPTIONS:
         if name in given and args.kappa == 0:
             _refuse(_option(name), "sets the pore flow of a permeable particle; valid: with --kappa > 0")
-        if name in given and name != "darcy" and getattr(args, "darcy", "fem") == "bem":
-            _refuse(_option(name), "sets the 3D FEM pore flow; valid: with --darcy fem, not --darcy bem")
+        if name in given and name != "darcy" and _engine(args) != "fem":
+            _refuse(_option(name), f"sets the 3D FEM pore flow; valid: with --darcy fem, not --darcy {_engine(args)}"
+                    + (" (the default with --accuracy)" if "darcy" not in given else ""))
     if getattr(args, "geometry", None) == "sphere" and "far_bc" in given and args.far_bc != "dirichlet":
         _refuse("--far-bc", f"{args.far_bc} conflicts with --geometry sphere, whose far boundary (the upper "
                 "hemisphere, facing the bulk fluid) is p = 0; valid: --far-bc dirichlet or --geometry halfspace")
+
+
+def _engine(args) -> str:
+    """The pore-flow engine a command uses: --darcy as typed, else halfspace with --accuracy
+    (refined films), else the parser's default."""
+    if "darcy" not in _given(args) and getattr(args, "accuracy", None) is not None:
+        return "halfspace"
+    return getattr(args, "darcy", "fem")
 
 
 def _check_solve_options(args):
@@ -525,9 +536,9 @@ def _check_solve_options(args):
                     "not both")
         if args.solver != "newton":
             _refuse("--accuracy", "needs --solver newton (it sequences its own grids)")
-        for name in PORE_OPTIONS:
-            if name in given:
-                _refuse(_option(name), "has no effect with --accuracy (its pore flow is the half-space DtN map)")
+        if _engine(args) == "bem":
+            _refuse("--darcy", "bem works on the uniform presets only; valid with --accuracy: --darcy fem (a cap "
+                    "refined with the film) or --darcy halfspace (the 1/r map, the default)")
     if args.solver == "newton":
         for name in ("picard_omega", "picard_rule"):
             if name in given:
@@ -546,7 +557,7 @@ def _notes(args, state, grid) -> list[str]:
     from .model.grid import lam_res
     given, out = _given(args), []
     accuracy = getattr(args, "accuracy", None)
-    if (state.permeable and getattr(args, "darcy", "fem") == "fem" and args.geometry == "sphere"
+    if (state.permeable and _engine(args) == "fem" and args.geometry == "sphere"
             and "far_bc" not in given):
         out.append("--geometry sphere: far condition dirichlet (p = 0 on the upper hemisphere), not robin")
     if accuracy is None and "preset" not in given and args.preset == "auto" and grid.name != "default":
@@ -565,10 +576,10 @@ def _solve(args) -> int:
 
     state = _state(args)
     _check_solve_options(args)                      # the CLI's own words first, then the options' checks
-    solver, pore = _solver_options(args), _pore_options(args, args.darcy)
+    solver, pore = _solver_options(args), _pore_options(args, _engine(args))
     if args.accuracy is not None:
         grid = None
-        driver.check_accurate_request(state, grid, solver, args.accuracy)
+        driver.check_accurate_request(state, grid, solver, args.accuracy, pore=pore)
     else:
         grid = driver.resolve_grid(args.preset, state)
         for note in _notes(args, state, grid):
@@ -595,9 +606,8 @@ def _solve(args) -> int:
     if args.out:
         out = Path(args.out)
         written = res.save(out)
-        pore_p = (driver.CACHE.pore_map(grid, pore, state.R_over_h0).pore_pressure(res.P)
-                  if state.permeable and grid is not None and pore.engine == "fem"
-                  and (args.vtk or args.png or args.xdmf) else None)
+        pore_p = (res.pore_map.pore_pressure(res.P)
+                  if res.pore_map is not None and (args.vtk or args.png or args.xdmf) else None)
         if args.vtk:
             from .io.vtk import write_pore_vtu
             written.append(res.write_vtk(out))
@@ -635,6 +645,8 @@ _STATUS_HINTS = {
 
 def _pore_options(args, engine):
     from .options import PoreFlowOptions
+    if engine != "fem":
+        return PoreFlowOptions(engine=engine)
     return PoreFlowOptions(engine=engine, **_fields(args, "geometry", "degree", "far_bc"))
 
 

@@ -16,7 +16,7 @@ from .params import ParameterError, _check, check_integer
 
 SOLVERS = ("newton", "picard")
 PICARD_RULES = ("residual", "published")
-ENGINES = ("fem", "bem")
+ENGINES = ("fem", "bem", "halfspace")
 GEOMETRIES = ("halfspace", "sphere")
 FAR_BCS = ("robin", "dirichlet")
 CAP_PRESETS = ("coarse", "default", "fine")
@@ -93,10 +93,12 @@ class PoreFlowOptions:
 
     Parameters
     ----------
-    engine : {"fem", "bem"}
-        3D Lagrange FE on a gmsh cap, or the half-space BEM on the base plane
+    engine : {"fem", "bem", "halfspace"}
+        3D Lagrange FE on a gmsh cap (on refined films a cap refined with the film), the half-space
+        BEM on the base plane (uniform grids only), or the half-space map as the Laplacian of the 1/r
+        potential (no 3D mesh; the default of refined films)
     geometry : {"halfspace", "sphere"}
-        fem: the cap, a half ball of radius R_cap or the particle itself
+        fem: the cap, a half ball of radius R_cap or the particle itself (radius √(R/h0) r0)
     degree : {1, 2}
         fem: Lagrange degree of the pore pressure
     far_bc : {"robin", "dirichlet"}
@@ -117,6 +119,11 @@ class PoreFlowOptions:
         _choice("far_bc", self.far_bc, FAR_BCS)
         if self.degree not in (1, 2) or isinstance(self.degree, bool):
             raise ParameterError(f"degree={self.degree!r} is out of range; valid: 1, 2")
+        if self.engine != "fem":            # the 3D options would not act: refused
+            for name in ("geometry", "degree", "far_bc", "cap"):
+                if getattr(self, name) != getattr(PoreFlowOptions, name):
+                    raise ParameterError(f"{name}={getattr(self, name)!r} sets the 3D FEM pore flow and has no "
+                                         f"effect with engine={self.engine!r}; valid: with engine='fem'")
         if isinstance(self.cap, str):
             _choice("cap", self.cap, CAP_PRESETS)
         elif self.cap is not None and not hasattr(self.cap, "key"):

@@ -87,6 +87,8 @@ def test_a_run_without_a_result_leaves_no_result_json(tmp_path):
     (["--accuracy", "0.01", "--preset", "fine"], ["--accuracy", "--preset"]),
     (["--accuracy", "0.01", "--solver", "picard"], ["--accuracy", "--solver newton"]),
     (["--kappa", "2e-4", "--accuracy", "0.01", "--darcy", "bem"], ["--darcy", "--accuracy"]),
+    (["--kappa", "2e-4", "--accuracy", "0.01", "--degree", "2"], ["--degree", "--darcy fem", "default"]),
+    (["--kappa", "2e-4", "--darcy", "halfspace", "--geometry", "sphere"], ["--geometry", "--darcy fem"]),
     (["--kappa", "2e-4", "--preset", "xfine"], ["--preset 'xfine'", "kappa > 0", "GB"]),
     (["--kappa", "2e-4", "--preset", "weak", "--lam", "0.01"], ["--preset 'weak'", "kappa > 0"]),
     (["--R-over-h0", "0.5"], ["--R-over-h0 0.5", "1 < --R-over-h0"]),

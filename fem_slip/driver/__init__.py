@@ -22,7 +22,8 @@ from .sequence import _sequence, branch_setup, coarser_grid, hierarchy, set_up
 from .transition import _locate_transition
 
 __all__ = ["solve", "Cache", "CACHE", "clear_cache", "cap_spec", "resolve_grid", "check_permeable_grid",
-           "check_map_fits", "check_accuracy", "check_accurate_request", "coarser_grid", "hierarchy", "branch_setup"]
+           "check_map_fits", "check_accuracy", "check_accurate_request", "check_refined_pore", "coarser_grid",
+           "hierarchy", "branch_setup"]
 
 # Film nodes above which a permeable state is refused: its pore-flow map is a dense (nodes × nodes)
 # matrix — `fine` 4753 nodes 0.18 GB, `weak` 8385 0.56 GB, `xfine` 18 721 2.8 GB, each of its
@@ -89,7 +90,8 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
     accuracy : float, optional
         Instead of a grid: refine quadtrees over `default` (``solvers.adaptive``)
         until the estimated relative errors of H_min, F_D, F_L, Q are ≤ it
-        (0 < accuracy < 1); κ̄ > 0: the half-space pore-flow map, `pore` unused.
+        (0 < accuracy < 1); κ̄ > 0: `pore` engine ``halfspace`` (the 1/r map,
+        the default here) or ``fem`` on caps refined with the film.
 
     Returns
     -------
@@ -102,12 +104,12 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
     if not isinstance(state, State):
         raise TypeError("state must be a fem_slip.State")
     solver = SolverOptions() if solver is None else solver
-    pore = PoreFlowOptions() if pore is None else pore
+    pore = PoreFlowOptions(engine="halfspace" if accuracy is not None else "fem") if pore is None else pore
     if not isinstance(solver, SolverOptions) or not isinstance(pore, PoreFlowOptions):
         raise TypeError("solver must be SolverOptions and pore PoreFlowOptions")
     cache = CACHE if cache is None else cache
     if accuracy is not None:
-        return _solve_accurate(state, grid, solver, accuracy, start)
+        return _solve_accurate(state, grid, solver, accuracy, start, pore)
     grid = resolve_grid("default" if grid is None else grid, state)
     needs_map = state.permeable or (start is not None and start.state.permeable)
     if needs_map:
@@ -141,10 +143,24 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
     return _result(problem, state, z, report, wall, level.darcy, last_converged=last)
 
 
-def check_accurate_request(state, grid, solver, accuracy, start=None) -> float:
+def check_refined_pore(pore: PoreFlowOptions) -> PoreFlowOptions:
+    """The pore-flow options of refined films (``accuracy=``): engine ``halfspace`` or ``fem``, the cap
+    refined with the film (no ``cap``); a ParameterError otherwise."""
+    if pore.engine == "bem":
+        raise ParameterError("engine='bem' works on uniform film grids (presets) only; valid with accuracy=: "
+                             "engine='fem' (caps refined with the film) or 'halfspace' (the 1/r map)")
+    if pore.cap is not None:
+        raise ParameterError(f"cap={pore.cap!r} has no effect with accuracy=: the caps are refined with the "
+                             "film; valid: cap=None")
+    return pore
+
+
+def check_accurate_request(state, grid, solver, accuracy, start=None, pore=None) -> float:
     """What ``solve(…, accuracy=…)`` refuses, checked before any work (the CLI
     calls it too); returns the accuracy."""
     accuracy = check_accuracy(accuracy)
+    if pore is not None:
+        check_refined_pore(pore)
     if grid is not None:
         raise ParameterError("accuracy= refines its own grids from the `default` preset; "
                              "give either a grid (preset) or accuracy, not both")
@@ -153,14 +169,14 @@ def check_accurate_request(state, grid, solver, accuracy, start=None) -> float:
     return accuracy
 
 
-def _solve_accurate(state, grid, solver, accuracy, start) -> Result:
+def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
     """``solve(…, accuracy=…)``: adaptive quadtree refinement (solvers.adaptive)."""
-    accuracy = check_accurate_request(state, grid, solver, accuracy, start)
+    accuracy = check_accurate_request(state, grid, solver, accuracy, start, pore)
     root = FilmGrid.preset("default")
     deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
     t0 = time.perf_counter()
     run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
-                         deadline=deadline)
+                         deadline=deadline, pore=pore)
     wall = time.perf_counter() - t0
 
     def result(report, **extra):       # with its own error_estimate and accuracy dicts
@@ -190,4 +206,5 @@ def _result(problem, state, z, report, wall, dmap, **extra) -> Result:
                   P=P.reshape(shape), H=H.reshape(shape), U_Z=U_Z.reshape(shape),
                   P_r=P_r.reshape(shape), V=V.reshape(shape),
                   wall_time_s=wall, n_unknowns=problem.n_unknowns(),
-                  darcy=None if dmap is None else dmap.info, **extra)
+                  darcy=None if dmap is None else dmap.info,
+                  pore_map=dmap if hasattr(dmap, "pore_pressure") else None, **extra)

@@ -8,6 +8,7 @@ from ..model.coupled import CoupledProblem
 from ..model.grid import FilmGrid
 from ..model.porous.bem_map import DarcyBEM
 from ..model.porous.fem_map import MAP_STORE, DarcyFEM
+from ..model.porous.halfspace_map import DarcyHalfSpace
 from ..model.porous.meshes import CapMeshSpec
 from ..options import CAP_PRESETS, PoreFlowOptions
 from ..params import ParameterError
@@ -49,6 +50,8 @@ class Cache:
         key = (grid, pore.engine, spec, pore.degree, pore.far_bc)
         if pore.engine == "bem":
             build = lambda: DarcyBEM(grid, film=self.problem(grid).film)
+        elif pore.engine == "halfspace":
+            build = lambda: DarcyHalfSpace(grid, film=self.problem(grid).film)
         else:
             build = lambda: DarcyFEM(grid, spec, pore.degree, pore.far_bc, store=self.store)
         return self._get(self._maps, key, self.max_maps, build)

@@ -6,7 +6,7 @@ units G_p h0^{1/2}/R^{1/2} (λ P is the film load in the same units); V in V_c;
 F_D, F_L in 6 η R U; Q in V_c r0²."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +46,7 @@ class Result:
     error_estimate: dict | None = None       # accuracy= runs: estimated relative errors
     accuracy: dict | None = None             # accuracy= runs: request, reached, levels
     si: dict | None = None                   # a physical case: observables in SI and the scales
+    pore_map: object = field(default=None, repr=False, compare=False)   # the FEM map (pore.vtu/png), not saved
 
     @property
     def refined(self) -> bool:

@@ -28,11 +28,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.coupled import CoupledProblem
+from ..model.porous.fem_map import DarcyFEM
 from ..model.porous.halfspace_map import DarcyHalfSpace
+from ..model.porous.meshes import FilmCapSpec
 from ..model.grid import FilmGrid
 from ..model.observables import OBSERVABLES
 from ..model.quadtree import QuadGrid, refinement_indicator
 from .. import limits, progress
+from ..options import PoreFlowOptions
 from ..params import State
 from .continuation import MIN_STEP
 from .levels import Level, Levels
@@ -62,6 +65,7 @@ PATH_ADAPT = 1         # re-refinements after each continuation step
 # by far less than the request (docs/refinement.md), and the iteration it saves per solve is the
 # costliest one (its GMRES runs to the forcing floor)
 LEVEL_TOL = 1e-4
+CAP_OVERRIDES = {}       # (factor, rate, radius) of the refined caps instead of FilmCapSpec.resolution's
 ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count estimate (default 1)
 
 
@@ -108,25 +112,42 @@ def estimate(values: list[float], nodes: list[int] | None = None, order: float =
 
 class LevelSolver:
     """Newton on a quadtree grid, preconditioned on the root grid (also used by
-    ``workflows.sticking_adaptive``, which traces branches on its grids)."""
+    ``workflows.sticking_adaptive``, which traces branches on its grids).
+
+    `pore` (κ̄ > 0): the pore-flow engine of every level, ``halfspace`` (the 1/r map, default)
+    or ``fem`` (``PoreFlowOptions``: geometry, degree, far condition) on a cap that refines with
+    the film (``meshes.FilmCapSpec``; the sphere's radius is √(R/h0) r0). The coarse correction
+    of the preconditioner always uses the half-space map on the root grid."""
 
     def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False, full_smoother=False,
-                 repulsive=None):
+                 repulsive=None, pore: PoreFlowOptions | None = None, R_over_h0: float = 10.0):
         self.root, self.full_smoother = root, full_smoother
         self.repulsive = full_smoother if repulsive is None else repulsive   # for the memory projection
         self.coarse = CoupledProblem(root)
         self.permeable = permeable
+        self.pore = PoreFlowOptions(engine="halfspace") if pore is None else pore
+        self.R_over_h0 = R_over_h0
         if permeable:
             self.coarse.set_darcy(DarcyHalfSpace(root, film=self.coarse.film))
         self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
 
+    def pore_map(self, pb):
+        """The pore-flow map of problem `pb`'s quadtree (``pore``)."""
+        hs = DarcyHalfSpace(pb.grid, film=pb.film, elastic=pb.elastic)
+        if self.pore.engine == "halfspace":
+            return hs
+        o = self.pore
+        spec = FilmCapSpec.from_quadtree(pb.grid, o.geometry, sphere_radius=float(np.sqrt(self.R_over_h0)),
+                                         **FilmCapSpec.resolution(o.degree, **CAP_OVERRIDES))
+        return DarcyFEM(pb.grid, spec, o.degree, o.far_bc, near=hs)
+
     def problem(self, grid):
-        """(CoupledProblem on `grid`, with the half-space pore-flow map for κ̄ > 0, and its
-        preconditioner); a level projected to exceed the memory limit is not built (limits.MemoryLimit)."""
+        """(CoupledProblem on `grid`, with its pore-flow map for κ̄ > 0, and its preconditioner);
+        a level projected to exceed the memory limit is not built (limits.MemoryLimit)."""
         limits.check_level(grid.size, coupled=self.permeable or self.repulsive)
         pb = CoupledProblem(grid)
         if self.permeable:
-            pb.set_darcy(DarcyHalfSpace(grid, film=pb.film, elastic=pb.elastic))
+            pb.set_darcy(self.pore_map(pb))
         if not policy.uses_two_level(grid, self.repulsive):
             return pb, ReducedLU()
         return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
@@ -189,15 +210,15 @@ def refined_grid(pb, z, tau, state):
 
 
 def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, max_iterations=40,
-                   lam_start=0.01, deadline=None, max_nodes=MAX_NODES) -> AdaptiveRun:
-    """Solve `state` to relative `accuracy` on quadtrees over `root` (κ̄ > 0:
-    pore flow by the half-space DtN map, ``model.porous.halfspace_map``).
+                   lam_start=0.01, deadline=None, max_nodes=MAX_NODES, pore=None) -> AdaptiveRun:
+    """Solve `state` to relative `accuracy` on quadtrees over `root` (κ̄ > 0: pore flow by
+    `pore`'s engine, ``LevelSolver``; default the half-space DtN map, ``model.porous.halfspace_map``).
     Returns an AdaptiveRun (its report says whether the last level converged;
     accuracy_reached whether the estimate met the request)."""
     run = AdaptiveRun()
     rep = run.report
     sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable,
-                     repulsive=state.repulsive)
+                     repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
     pb, pc = sv.problem(g)
     pb.set_state(state)

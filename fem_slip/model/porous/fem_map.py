@@ -5,8 +5,8 @@ map P ↦ V of the particle reduced to the film grid (docs/formulation.md §5).
 
 (z into the particle; V > 0 = inflow; p, P in P_c; lengths in r0; V in V_c).
 
-Lagrange P1/P2 on the cap (``meshes.py``). Base data by bilinear
-interpolation of the film field, p_B = T P + p_out; the interior solve
+Lagrange P1/P2 on the cap (``meshes.py``). Base data by Q1 interpolation of
+the film field (uniform grid or quadtree, hanging nodes resolved), p_B = T P + p_out; the interior solve
 A_II p_I = −A_IB p_B is factorised once (MUMPS Cholesky); the **variationally
 consistent flux** is the weak-form residual at the base dofs,
 R_B = A_BI p_I + A_BB p_B = ∫ ∂p/∂n ψ_B ds (n = −z there), and the flux field
@@ -14,8 +14,13 @@ v = M_B⁻¹ R_B (base mass) gives b = c G v, G_ji = ∫_base φ_j ψ_i (mixed m
 by quadrature on the base triangles). Far boundary: ``robin``
 ∂p/∂n + p/R_cap = 0 (the monopole decay p ~ 1/r) or ``dirichlet`` p = 0.
 
-The dense map (D, d0) is kept in a ``DiskStore`` (on-disk cache) keyed by mesh,
-film grid, degree and far condition: later processes skip the 3D solves.
+On a uniform film grid the map is reduced to a dense (D, d0), kept in a
+``DiskStore`` (on-disk cache) keyed by mesh, film grid, degree and far
+condition: later processes skip the 3D solves. On a quadtree film (a cap that
+refines with it, ``meshes.FilmCapSpec``) D is an operator: D P = G M_B⁻¹ R_B(T P),
+one solve with the kept factorisation per product, exact (the map is linear, so
+c D is also the exact Jacobian block); ``near(w)`` hands preconditioners the
+half-space map's sparse near field (the same operator in the limit R_cap → ∞).
 """
 from __future__ import annotations
 
@@ -28,8 +33,8 @@ import ufl
 
 from ...fem import backend as fx
 from ...storage import DiskStore
-from ..grid import FilmGrid, bilinear_transfer
-from .base import DarcyInfo, outer_pressure
+from ..grid import FilmGrid
+from .base import DarcyInfo, MapOperator, film_interpolation, outer_pressure
 from .meshes import BASE, FAR, CapMeshSpec, mesh_digest, read_cap_mesh
 
 MAP_VERSION = 1      # bump when the reduction changes: invalidates cached maps
@@ -39,10 +44,12 @@ MAP_STORE = DiskStore(prefix="dtn")
 class DarcyFEM:
     """FEM Dirichlet-to-Neumann map on a cap mesh, reduced to the film grid."""
 
-    def __init__(self, grid: FilmGrid, spec: CapMeshSpec, degree: int = 1, far_bc: str = "robin",
-                 reduce: bool = True, store: DiskStore | None = MAP_STORE):
-        """reduce: build the dense map D, d0 (else only the 3D problem);
-        store: where D, d0 are kept between processes (None: always rebuilt)."""
+    def __init__(self, grid, spec, degree: int = 1, far_bc: str = "robin",
+                 reduce: bool = True, store: DiskStore | None = MAP_STORE, near=None):
+        """grid: a FilmGrid or QuadGrid; spec: a CapMeshSpec or FilmCapSpec; reduce: build the
+        dense map D, d0 (a FilmGrid only; else D is the operator); store: where a dense D, d0 are
+        kept between processes (None: always rebuilt); near: the map whose ``near(w)`` this one
+        hands to preconditioners (a DarcyHalfSpace on the same grid; an operator D needs one)."""
         if degree not in (1, 2):
             raise ValueError(f"degree={degree!r} is out of range; valid: 1, 2")
         if far_bc not in ("robin", "dirichlet"):
@@ -68,7 +75,7 @@ class DarcyFEM:
         self.base, self.fixed, self.interior = base, fixed, interior
         self._base_in_fixed = np.searchsorted(fixed, base)
         xyz = fx.dof_coordinates(self.space)
-        self.T, inside = bilinear_transfer(grid, xyz[base, 0], xyz[base, 1])
+        self.T, inside = film_interpolation(grid, xyz[base, 0], xyz[base, 1])
         self.G, self.M_B = _base_transfer(self.mesh, fx.tagged_entities(facets, BASE), xyz[base], degree, grid)
         self._mb_lu = spla.splu(self.M_B.tocsc())
         self.p_out = np.where(inside, 0.0, outer_pressure(xyz[base, 0], xyz[base, 1]))
@@ -77,13 +84,17 @@ class DarcyFEM:
         self._chol = None
         self.factorizations = 0
         self.solves = 0
-        if reduce:
+        self._near = near
+        if reduce and isinstance(grid, FilmGrid):
             self.D, self.d0 = self._stored_map(store)
+        elif reduce:
+            self.D = MapOperator(self)
+            self.d0 = self._load(self.p_out[:, None])[:, 0]
         else:
             self.D, self.d0 = None, None
         self.info = DarcyInfo("fem", spec.geometry, spec.radius if spec.geometry == "halfspace" else spec.sphere_radius,
                               degree, far_bc, base.size, A.shape[0], self.factorizations,
-                              time.perf_counter() - t0)
+                              time.perf_counter() - t0, spec.h_min)
 
     def map_key(self) -> str:
         g = self.grid
@@ -151,6 +162,20 @@ class DarcyFEM:
         d0 = self.G @ self._mb_lu.solve(self.base_flux(self.p_out[:, None])[:, 0])
         return D, d0
 
+    def _load(self, p_base: np.ndarray) -> np.ndarray:
+        """G M_B⁻¹ R_B(p_base): the film load of base values (columns), without the factor c."""
+        return self.G @ self._mb_lu.solve(self.base_flux(p_base))
+
+    def apply(self, P) -> np.ndarray:
+        """D P (nodal film pressure → the map's load without the factor c): one 3D solve."""
+        return self._load((self.T @ np.ravel(P))[:, None])[:, 0]
+
+    def near(self, w: int = 1) -> sp.csr_matrix:
+        """A sparse approximation of D for preconditioners: the `near` map's (constructor)."""
+        if self._near is None:
+            raise RuntimeError("DarcyFEM.near needs the near= map given at construction")
+        return self._near.near(w)
+
     def pore_pressure(self, P: np.ndarray):
         """The 3D pore pressure p for film pressure P (a finite-element Function)."""
         p_F = self.fixed_values(self.T @ np.ravel(P) + self.p_out)
@@ -199,6 +224,6 @@ def _base_transfer(mesh, base_facets, base_xyz, degree, grid):
     cols = np.repeat(dofs, nq, axis=0).ravel()
     vals = np.tile(basis, (nf, 1)).ravel()
     Psi = sp.csr_matrix((vals, (rows, cols)), shape=(nf * nq, base_xyz.shape[0]))
-    Phi, _ = bilinear_transfer(grid, qpts[:, 0], qpts[:, 1])
+    Phi, _ = film_interpolation(grid, qpts[:, 0], qpts[:, 1])
     W = sp.diags(qw)
     return (Phi.T @ W @ Psi).tocsr(), (Psi.T @ W @ Psi).tocsr()

@@ -39,7 +39,7 @@ from ..elastic import SymmetricElasticOperator, lagrange6
 from ..elastic_nested import quadtree_elastic
 from ..film import FilmProblem
 from ..grid import FilmGrid
-from .base import DarcyInfo, outer_pressure
+from .base import DarcyInfo, MapOperator, outer_pressure
 
 
 class DarcyHalfSpace:
@@ -76,7 +76,7 @@ class DarcyHalfSpace:
             self._node_vertex = grid._constraints[2]
             vx, vy = grid.vertex_xy.T
             self.d0 = self._vertex_load(self._exterior_field(root, extend, vx, vy))
-            self.D = _Operator(self)
+            self.D = MapOperator(self)
         self.info = DarcyInfo("halfspace", "halfspace", None, None, None, grid.size, 0, 0,
                               time.perf_counter() - t0)
 
@@ -155,15 +155,3 @@ def _boundary_flux(grid, root: FilmGrid) -> sp.csr_matrix:
                     for col, c in ((idx[m], 3.0), (inner1[m], -4.0), (inner2[m], 1.0)):
                         rows.append(idx[j_loc]); cols.append(col); vals.append(h / 6 * w * c / (2 * h))
     return sp.csr_matrix((vals, (rows, cols)), shape=(grid.size, grid.size))
-
-
-class _Operator:
-    """D as an operator: ``D @ P`` = S (K_plane P)."""
-
-    def __init__(self, owner: DarcyHalfSpace):
-        self._owner = owner
-        n = owner.grid.size
-        self.shape = (n, n)
-
-    def __matmul__(self, P):
-        return self._owner.apply(P)

@@ -31,7 +31,7 @@ import json
 import logging
 import os
 import tomllib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -69,8 +69,142 @@ class CapMeshSpec:
             raise ValueError(f"preset={name!r} is unknown; valid presets: {', '.join(presets)}")
         return cls(geometry=geometry, **{**presets[name], **overrides})
 
+    ALGORITHM_3D = 1                # Delaunay: the same tetrahedra on every run of one gmsh
+
+    @property
+    def h_min(self) -> float:
+        return self.h_fine
+
     def key(self) -> str:
         return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
+
+    def set_sizes(self, gmsh):
+        """Size field: h_fine within r_fine of the contact point, growing linearly to h_far over
+        `grading` (gmsh Distance → Threshold)."""
+        occ = gmsh.model.occ
+        fd = gmsh.model.mesh.field.add("Distance")
+        pt = occ.addPoint(0, 0, 0)
+        occ.synchronize()
+        gmsh.model.mesh.field.setNumbers(fd, "NodesList", [pt])
+        ft = gmsh.model.mesh.field.add("Threshold")
+        gmsh.model.mesh.field.setNumber(ft, "InField", fd)
+        gmsh.model.mesh.field.setNumber(ft, "SizeMin", self.h_fine)
+        gmsh.model.mesh.field.setNumber(ft, "SizeMax", self.h_far)
+        gmsh.model.mesh.field.setNumber(ft, "DistMin", self.r_fine)
+        gmsh.model.mesh.field.setNumber(ft, "DistMax", self.r_fine + self.grading)
+        gmsh.model.mesh.field.setAsBackgroundMesh(ft)
+
+
+@dataclass(frozen=True, eq=False)
+class FilmCapSpec:
+    """A cap mesh that follows a refined (quadtree) film: the element size on the base is
+    `factor` × the size of the film leaf beneath, graded at slope `rate` (size growth per unit
+    distance) across the base, out of Ω₂ and up into the volume, capped at `h_far` [r0].
+
+    The in-plane field is a raster over Ω₂ (spacing ≤ h0/8; a cell holds the smallest leaf it
+    meets) of s(p) = min_q (factor · leaf(q) + rate · |p − q|), by one Euclidean distance
+    transform per leaf size; beyond Ω₂ it grows from the root band's size s_b = factor · h0 at
+    the same slope, and at height d above the base the size is s + rate · d. A gmsh size
+    callback evaluates it (raster look-up), so the mesh is a function of the film grid's leaves
+    and these parameters only; its key is their content hash."""
+    raster: np.ndarray = field(repr=False)    # (nx, ny) graded base sizes over Ω₂ [r0]
+    L: float = 3.0                  # film half-width [r0]
+    h_root: float = 0.09375         # film root spacing h0 [r0]
+    geometry: str = "halfspace"
+    radius: float = 12.0            # R_cap (halfspace) [r0]
+    sphere_radius: float = 10.0**0.5  # R_s (sphere) [r0]
+    factor: float = 1.0
+    rate: float = 0.3
+    h_far: float = 3.0
+
+    RASTER_DEPTH = 3                # raster spacing h0 / 2^3
+    FACTOR = {1: 1.0, 2: 2.0}       # base size / leaf size per Lagrange degree
+    RATE = 0.3
+    # HXT: 3-6× faster than Delaunay on these graded meshes, but not repeatable run to run, so
+    # the first mesh written for a key is the one every later run reads (``cap_mesh_file``)
+    ALGORITHM_3D = 10
+
+    RADIUS = 24.0
+
+    @classmethod
+    def resolution(cls, degree: int, **overrides) -> dict:
+        """The (factor, rate, radius) of a refined cap for Lagrange `degree`."""
+        return {"factor": cls.FACTOR[degree], "rate": cls.RATE, "radius": cls.RADIUS, **overrides}
+
+    @classmethod
+    def from_quadtree(cls, grid, geometry="halfspace", *, factor=1.0, rate=0.3, radius=12.0,
+                      sphere_radius=10.0**0.5, h_far=3.0) -> "FilmCapSpec":
+        from scipy.ndimage import distance_transform_edt
+        if not grid.symmetric:
+            raise ValueError("FilmCapSpec needs the symmetric half film grid (the cap is meshed for y >= 0)")
+        R = cls.RASTER_DEPTH
+        n0 = grid.n0
+        raster = np.full((2 * n0 * 2**R, n0 * 2**R), np.inf)
+        for d in np.unique(grid.depths):
+            sel = grid.depths == d
+            size = factor * grid.h0 / 2.0**d
+            if d <= R:
+                r = 2 ** (R - int(d))
+                a = np.arange(r)
+                ci = (grid.ii[sel] * r)[:, None, None] + a[None, :, None]
+                cj = (grid.jj[sel] * r)[:, None, None] + a[None, None, :]
+                ci, cj = np.broadcast_arrays(ci, cj)
+            else:
+                ci, cj = grid.ii[sel] >> (int(d) - R), grid.jj[sel] >> (int(d) - R)
+            np.minimum.at(raster, (ci.ravel(), cj.ravel()), size)
+        ds = grid.h0 / 2**R
+        graded = raster.copy()
+        for v in np.unique(raster):
+            mask = raster <= v
+            if mask.all():
+                continue
+            graded = np.minimum(graded, v + rate * ds * distance_transform_edt(~mask))
+        return cls(np.minimum(graded, h_far), float(grid.L), float(grid.h0), geometry, float(radius),
+                   float(sphere_radius), float(factor), float(rate), float(h_far))
+
+    def __post_init__(self):
+        if self.geometry not in ("halfspace", "sphere"):
+            raise ValueError(f"geometry={self.geometry!r} is unknown; valid: halfspace, sphere")
+        for name in ("L", "h_root", "radius", "sphere_radius", "factor", "rate", "h_far"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} must be finite and > 0")
+
+    def key(self) -> str:
+        h = hashlib.sha1(np.ascontiguousarray(self.raster, np.float64).tobytes())
+        h.update(json.dumps([self.L, self.h_root, self.geometry, self.radius, self.sphere_radius, self.factor,
+                             self.rate, self.h_far, list(self.raster.shape)]).encode())
+        return h.hexdigest()[:12]
+
+    def __eq__(self, other):
+        return isinstance(other, FilmCapSpec) and other.key() == self.key()
+
+    def __hash__(self):
+        return hash(self.key())
+
+    @property
+    def h_min(self) -> float:
+        return float(self.raster.min())
+
+    def size(self, x, y, z) -> float:
+        """The mesh size at (x, y, z) [r0] (module docstring of the class)."""
+        L, y = self.L, abs(y)
+        if abs(x) <= L and y <= L:
+            ds = self.h_root / 2**self.RASTER_DEPTH
+            nx, ny = self.raster.shape
+            s = self.raster[min(int((x + L) / ds), nx - 1), min(int(y / ds), ny - 1)]
+        else:
+            s = self.factor * self.h_root + self.rate * np.hypot(max(abs(x) - L, 0.0), max(y - L, 0.0))
+        if self.geometry == "sphere":
+            Rs = self.sphere_radius
+            r2 = min(x * x + y * y, Rs * Rs)
+            z = max(z - (Rs - (Rs * Rs - r2) ** 0.5), 0.0)
+        return min(self.h_far, s + self.rate * max(z, 0.0))
+
+    def set_sizes(self, gmsh):
+        # gmsh 4.8 passes (dim, tag, x, y, z), 4.13 also the current size: accept both
+        gmsh.model.mesh.setSizeCallback(lambda dim, tag, x, y, z, *rest: self.size(x, y, z))
+        gmsh.option.setNumber("Mesh.MeshSizeMax", self.h_far)
 
 
 def mesh_name(spec: CapMeshSpec) -> str:
@@ -94,74 +228,74 @@ def cap_mesh_file(spec: CapMeshSpec) -> Path:
     if not path.exists():
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.msh")   # per process: no race
         generate(spec, tmp)
-        tmp.replace(path)            # atomic: a killed run leaves no half file
+        try:                         # atomic, and the first writer wins: concurrent runs read one mesh
+            os.link(tmp, path)
+        except FileExistsError:
+            pass
+        finally:
+            tmp.unlink()
     return path
 
 
-def generate(spec: CapMeshSpec, path: Path):
-    """Mesh `spec` with gmsh into `path` (deterministic for one gmsh version)."""
+def generate(spec, path: Path):
+    """Mesh `spec` (a CapMeshSpec or FilmCapSpec) with gmsh into `path` (deterministic for one
+    gmsh version)."""
     import gmsh
     gmsh.initialize(["-noenv"])
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add("cap")
-        occ = gmsh.model.occ
-        big = 4.0 * max(spec.radius, spec.sphere_radius)
-        if spec.geometry == "halfspace":
-            ball = occ.addSphere(0, 0, 0, spec.radius)
-            # keep z > 0 and y > 0
-            box = occ.addBox(-big, 0, 0, 2 * big, big, big)
-            vols, _ = occ.intersect([(3, ball)], [(3, box)])
-        else:
-            Rs = spec.sphere_radius
-            ball = occ.addSphere(0, 0, Rs, Rs)
-            box = occ.addBox(-big, 0, -big, 2 * big, big, 2 * big)
-            vols, _ = occ.intersect([(3, ball)], [(3, box)])
-            # split at the equator: the lower hemisphere faces the film (BASE)
-            cut = occ.addBox(-big, 0, -big, 2 * big, big, big + Rs)
-            vols, _ = occ.fragment(vols, [(3, cut)])
-            occ.synchronize()
-            inside = [(d, t) for d, t in gmsh.model.getEntities(3)
-                      if np.sum((np.array(occ.getCenterOfMass(d, t)) - [0, 0, Rs]) ** 2) < Rs**2]
-            occ.remove([e for e in gmsh.model.getEntities(3) if e not in inside], recursive=True)
-            vols = inside
-        occ.synchronize()
-        vol_tags = [t for _, t in vols]
-        base, far, sym = [], [], []
-        for dim, tag in gmsh.model.getBoundary(vols, oriented=False):
-            com = occ.getCenterOfMass(dim, tag)
-            if abs(com[1]) < 1e-9 * big:
-                sym.append(tag)
-            elif spec.geometry == "halfspace" and abs(com[2]) < 1e-9 * big:
-                base.append(tag)
-            elif spec.geometry == "sphere" and com[2] < spec.sphere_radius:
-                base.append(tag)
-            else:
-                far.append(tag)
-        gmsh.model.addPhysicalGroup(3, vol_tags, 1)
-        gmsh.model.addPhysicalGroup(2, base, BASE)
-        gmsh.model.addPhysicalGroup(2, far, FAR)
-        gmsh.model.addPhysicalGroup(2, sym, SYMMETRY)
-        # size field: fine near the contact point (0, 0, 0), coarse far away
-        fd = gmsh.model.mesh.field.add("Distance")
-        pt = occ.addPoint(0, 0, 0)
-        occ.synchronize()
-        gmsh.model.mesh.field.setNumbers(fd, "NodesList", [pt])
-        ft = gmsh.model.mesh.field.add("Threshold")
-        gmsh.model.mesh.field.setNumber(ft, "InField", fd)
-        gmsh.model.mesh.field.setNumber(ft, "SizeMin", spec.h_fine)
-        gmsh.model.mesh.field.setNumber(ft, "SizeMax", spec.h_far)
-        gmsh.model.mesh.field.setNumber(ft, "DistMin", spec.r_fine)
-        gmsh.model.mesh.field.setNumber(ft, "DistMax", spec.r_fine + spec.grading)
-        gmsh.model.mesh.field.setAsBackgroundMesh(ft)
+        _cap_geometry(gmsh, spec)
+        spec.set_sizes(gmsh)
         gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-        gmsh.option.setNumber("Mesh.Algorithm3D", 1)     # Delaunay
+        gmsh.option.setNumber("Mesh.Algorithm3D", spec.ALGORITHM_3D)
         gmsh.model.mesh.generate(3)
         gmsh.write(str(path))
     finally:
         gmsh.finalize()
+
+
+def _cap_geometry(gmsh, spec):
+    """The cap's solid (y >= 0) and its physical groups in the current gmsh model."""
+    occ = gmsh.model.occ
+    big = 4.0 * max(spec.radius, spec.sphere_radius)
+    if spec.geometry == "halfspace":
+        ball = occ.addSphere(0, 0, 0, spec.radius)
+        # keep z > 0 and y > 0
+        box = occ.addBox(-big, 0, 0, 2 * big, big, big)
+        vols, _ = occ.intersect([(3, ball)], [(3, box)])
+    else:
+        Rs = spec.sphere_radius
+        ball = occ.addSphere(0, 0, Rs, Rs)
+        box = occ.addBox(-big, 0, -big, 2 * big, big, 2 * big)
+        vols, _ = occ.intersect([(3, ball)], [(3, box)])
+        # split at the equator: the lower hemisphere faces the film (BASE)
+        cut = occ.addBox(-big, 0, -big, 2 * big, big, big + Rs)
+        vols, _ = occ.fragment(vols, [(3, cut)])
+        occ.synchronize()
+        inside = [(d, t) for d, t in gmsh.model.getEntities(3)
+                  if np.sum((np.array(occ.getCenterOfMass(d, t)) - [0, 0, Rs]) ** 2) < Rs**2]
+        occ.remove([e for e in gmsh.model.getEntities(3) if e not in inside], recursive=True)
+        vols = inside
+    occ.synchronize()
+    vol_tags = [t for _, t in vols]
+    base, far, sym = [], [], []
+    for dim, tag in gmsh.model.getBoundary(vols, oriented=False):
+        com = occ.getCenterOfMass(dim, tag)
+        if abs(com[1]) < 1e-9 * big:
+            sym.append(tag)
+        elif spec.geometry == "halfspace" and abs(com[2]) < 1e-9 * big:
+            base.append(tag)
+        elif spec.geometry == "sphere" and com[2] < spec.sphere_radius:
+            base.append(tag)
+        else:
+            far.append(tag)
+    gmsh.model.addPhysicalGroup(3, vol_tags, 1)
+    gmsh.model.addPhysicalGroup(2, base, BASE)
+    gmsh.model.addPhysicalGroup(2, far, FAR)
+    gmsh.model.addPhysicalGroup(2, sym, SYMMETRY)
 
 
 def mesh_digest(spec: CapMeshSpec) -> str:
