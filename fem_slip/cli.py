@@ -241,9 +241,10 @@ def _parser():
                         "error estimate of λ_s is the difference of the last two (default: coarse,default); "
                         "with --accuracy (then at least two levels): stop once two successive levels agree to it")
     _accuracy_args(t, "λ_s", "the films are refined until its estimated error is <= REL·λ_s — quadtrees "
-                   "refined on the approach to sticking (pore flow by the half-space map), or with --levels the "
-                   "presets given, until two successive levels agree to REL; stick.json says whether it was reached")
-    _pore_args(t, "--darcy", "--degree")
+                   "refined on the approach to sticking (pore flow by --darcy halfspace, the default, or fem), "
+                   "or with --levels the presets given, until two successive levels agree to REL; stick.json "
+                   "says whether it was reached")
+    _pore_args(t, "--darcy", "--degree", "--geometry")
     _out_args(t, "stick.json, branch.csv, stick.png",
               exit3="the branch cannot be traced or --accuracy is not reached")
     _si_args(t, "kappa, Cr, Lr, R/h0 (U optional: whether it sticks at U); stick.json gets si.U_s [m/s]")
@@ -519,9 +520,10 @@ def _check_state_options(args, given):
 
 
 def _engine(args) -> str:
-    """The pore-flow engine a command uses: --darcy as typed, else halfspace with --accuracy
-    (refined films), else the parser's default."""
-    if "darcy" not in _given(args) and getattr(args, "accuracy", None) is not None:
+    """The pore-flow engine a command uses: --darcy as typed, else halfspace on refined films
+    (--accuracy without --levels), else the parser's default."""
+    refined = getattr(args, "accuracy", None) is not None and getattr(args, "levels", None) is None
+    if "darcy" not in _given(args) and refined:
         return "halfspace"
     return getattr(args, "darcy", "fem")
 
@@ -938,8 +940,8 @@ def _stick_point(args) -> int:
     _stick_point_refusals(args, adaptive, levels)
     _check_state_options(args, _given(args))
     _nonempty_out(args.out)
-    spec = StickSpec(levels=levels, mesh="adaptive" if adaptive else "presets", **_fields(
-        args, "kappa", "Cr", "Lr", "R_over_h0", "lam_start", "lam_min", "darcy", "degree", "accuracy"))
+    spec = StickSpec(levels=levels, mesh="adaptive" if adaptive else "presets", darcy=_engine(args), **_fields(
+        args, "kappa", "Cr", "Lr", "R_over_h0", "lam_start", "lam_min", "degree", "geometry", "accuracy"))
     _writable(args.out)
     _set_aside(args.out, _outputs_of_others("stick-point"))
     doc = stick_point(spec, args.out)
@@ -970,7 +972,7 @@ def _stick_point_refusals(args, adaptive, levels):
     """Options stick-point would not use: refused before any work."""
     from .model.grid import load_presets
     given = _given(args)
-    typed = [_option(name) for name in ("levels", "accuracy", "darcy", "degree") if name in given]
+    typed = [_option(name) for name in ("levels", "accuracy", *PORE_OPTIONS) if name in given]
     if args.kappa == 0 and typed:
         _refuse(", ".join(typed) + ":", "nothing is computed at --kappa 0 (an impermeable particle slips); "
                 "valid: --kappa > 0 with them, or --kappa 0 without")
@@ -982,10 +984,9 @@ def _stick_point_refusals(args, adaptive, levels):
     if args.accuracy is not None and not adaptive and len(levels) < 2:
         _refuse("--accuracy", f"needs two or more --levels (it stops once two successive levels agree to REL); "
                 f"got --levels {args.levels}")
-    for opt in ("--darcy", "--degree"):
-        if adaptive and opt in typed:
-            _refuse(opt, "cannot be combined with --accuracy without --levels: the refined films use the "
-                    "half-space pore-flow map")
+    if adaptive and _engine(args) == "bem":
+        _refuse("--darcy", "bem works on the film presets (--levels) only; valid with --accuracy alone: --darcy "
+                "fem (caps refined with the film) or --darcy halfspace (the 1/r map, the default)")
 
 
 def _stick_line(doc) -> str:

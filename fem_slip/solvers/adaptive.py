@@ -138,7 +138,8 @@ class LevelSolver:
             return hs
         o = self.pore
         spec = FilmCapSpec.from_quadtree(pb.grid, o.geometry, sphere_radius=float(np.sqrt(self.R_over_h0)),
-                                         **FilmCapSpec.resolution(o.degree, **CAP_OVERRIDES))
+                                         **FilmCapSpec.resolution(o.degree, pb.grid.h / self.root.h,
+                                                                  **CAP_OVERRIDES))
         return DarcyFEM(pb.grid, spec, o.degree, o.far_bc, near=hs)
 
     def problem(self, grid):

@@ -34,7 +34,8 @@ class StickSpec(ParticleSpec):
     lam_start, lam_min : float
         The branch starts at lam_start (converged directly), is followed down to lam_min < lam_start
     darcy, degree, geometry
-        The pore flow, as ``PoreFlowOptions`` engine, degree, geometry
+        The pore flow, as ``PoreFlowOptions`` engine, degree, geometry; darcy None: ``fem`` on
+        presets, ``halfspace`` (the 1/r map) on refined films
     levels : tuple of str
         Resolution levels: film presets, coarsest first, each with the cap preset of its name
     h_contact : float
@@ -48,7 +49,7 @@ class StickSpec(ParticleSpec):
     """
     lam_start: float = 1.0
     lam_min: float = 1e-3
-    darcy: str = "fem"
+    darcy: str | None = None
     degree: int = 1
     geometry: str = "halfspace"     # fem: the cap's shape (halfspace | sphere)
     levels: tuple = ("coarse", "default")
@@ -71,7 +72,12 @@ class StickSpec(ParticleSpec):
                     raise ParameterError(str(e).replace("preset=", "levels=", 1)) from None
         if not (np.isfinite(self.h_contact) and 0 < self.h_contact < 0.1):
             raise ParameterError(f"h_contact={self.h_contact!r} is out of range; valid range: 0 < h_contact < 0.1")
-        PoreFlowOptions(engine=self.darcy, degree=self.degree, geometry=self.geometry)
+        if self.darcy is None:
+            object.__setattr__(self, "darcy", "halfspace" if self.mesh == "adaptive" else "fem")
+        if self.mesh == "adaptive" and self.darcy == "bem":
+            raise ParameterError("darcy='bem' works on the film presets only; valid with mesh='adaptive': "
+                                 "'fem' (caps refined with the film) or 'halfspace' (the 1/r map)")
+        self.pore_options()          # validates darcy, degree, geometry
         if self.accuracy is not None:
             check_accuracy(self.accuracy)
         if self.mesh not in MESHES:
@@ -82,6 +88,14 @@ class StickSpec(ParticleSpec):
         if self.mesh == "adaptive" and self.accuracy is None:
             raise ParameterError("mesh='adaptive' needs accuracy= (0 < accuracy < 1): it refines until λ_s "
                                  "is estimated to that relative error")
+
+
+    def pore_options(self) -> PoreFlowOptions:
+        """The pore flow of every level (degree and geometry act with darcy='fem' only: refused elsewhere)."""
+        if self.darcy != "fem":
+            return PoreFlowOptions(engine=self.darcy, **{k: getattr(self, k) for k in ("degree", "geometry")
+                                                        if getattr(self, k) != getattr(StickSpec, k)})
+        return PoreFlowOptions(engine=self.darcy, degree=self.degree, geometry=self.geometry)
 
 
 def same_spec(stored: dict, spec: StickSpec) -> bool:

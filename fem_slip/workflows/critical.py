@@ -181,7 +181,8 @@ def _critical_repulsion(spec: CriticalSpec, out: Path, progress, log, jobs) -> d
 
     def branch_task(Cr):
         st = StickSpec(kappa=kappa, Cr=float(Cr), Lr=base.Lr, R_over_h0=base.R_over_h0,
-                       lam_start=min(1.0, base.lam_max), lam_min=base.lam_min, darcy=base.darcy,
+                       lam_start=min(1.0, base.lam_max), lam_min=base.lam_min,
+                       darcy=base.darcy if spec.accuracy is None else None,     # refined: the half-space map
                        levels=(preset,), accuracy=spec.accuracy,
                        mesh="presets" if spec.accuracy is None else "adaptive")
         return st, preset, None if spec.accuracy is None else out / f"branch_Cr={Cr:.6g}"

@@ -45,11 +45,12 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
     """The branch on one resolution level: status, λ_s, the branch points."""
     t0 = time.perf_counter()
     grid = FilmGrid.preset(preset)
-    pore = PoreFlowOptions(engine=spec.darcy, degree=spec.degree, geometry=spec.geometry)
+    pore = spec.pore_options()
     s0 = spec.state(min(spec.lam_start, grid.lam_max))
     res = driver.solve(s0, grid, SolverOptions(tol=1e-10), pore, cache=cache)
     out = {"preset": preset, "nodes": grid.size, "h": grid.h,
-           "cap_dofs": None if res.darcy is None else res.darcy.volume_dofs}
+           "cap_dofs": None if res.darcy is None else res.darcy.volume_dofs,
+           "darcy": None if res.darcy is None else asdict(res.darcy)}
     if not res.converged:
         return {**out, "status": "solver_failed", "lambda_s": None, "H_at_lambda_s": None,
                 "message": f"the start state lam={s0.lam:g} did not converge ({res.report.status})",
@@ -134,7 +135,7 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
            "accuracy_requested": spec.accuracy, "accuracy_reached": reached,
            "message": "; ".join(f"{lev['preset']}: {lev['message']}" for lev in levels
                                 if lev["status"] == "solver_failed" and lev.get("message")),
-           "spec": asdict(spec), "note": note}
+           "darcy": fin.get("darcy"), "spec": asdict(spec), "note": note}
     _write(out_dir, doc, levels)
     return doc
 

@@ -5,7 +5,8 @@ constriction is a few grid steps wide; benchmarks/results/sticking.md). Here
 each level (``solvers.levels``) is a quadtree over the `default` preset,
 refined at a state on the approach to sticking, and the branch is traced on
 it by pseudo-arclength (``branch_end.branch_record``); pore flow by the
-half-space DtN map (the exact half-space: no cap mesh to refine with the film).
+engine of ``StickSpec.darcy``: the half-space DtN map (default), or the FEM on
+caps refined with each level's film (``adaptive.LevelSolver``).
 
 Level 0 is the uniform root, traced down from lam_start. Level k ≥ 1:
 
@@ -36,6 +37,7 @@ levels stop when it is ≤ accuracy · λ_s after adaptive.MIN_LEVELS levels.
 from __future__ import annotations
 
 import time
+from dataclasses import asdict
 
 import numpy as np
 
@@ -60,7 +62,8 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     """(levels, accuracy reached, λ_s error estimate) on refined quadtrees."""
     root = FilmGrid.preset("default")
     # the bordered solves near contact need the whole near-field LU as smoother with repulsion
-    sv = adaptive.LevelSolver(root, 1e-9, 40, None, permeable=spec.kappa > 0, full_smoother=spec.Cr > 0)
+    sv = adaptive.LevelSolver(root, 1e-9, 40, None, permeable=spec.kappa > 0, full_smoother=spec.Cr > 0,
+                              pore=spec.pore_options(), R_over_h0=spec.R_over_h0)
     rep = SolverReport()
     t0 = time.perf_counter()
     pb, pc = sv.problem(QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive"))
@@ -170,8 +173,11 @@ def _refine(sv, pb, pc, z, state, tau, rep):
 def _level(pb, k, tau, lam_anchor, rec, t0) -> dict:
     """Record of refined level k: its ``Level`` (grid, τ, time), anchor λ, branch record."""
     L = Level(pb.grid, tau=tau, time_s=time.perf_counter() - t0)
+    info = None if pb.darcy is None else pb.darcy.info
     return {"preset": f"adaptive {k}", "nodes": L.nodes, "h": float(L.grid.h), "h_max": float(L.grid.h_max),
-            "cap_dofs": None, "tau": L.tau, "anchor_lambda": float(lam_anchor), **rec, "time_s": L.time_s}
+            "cap_dofs": info.volume_dofs if info is not None and info.volume_dofs else None,
+            "darcy": None if info is None else asdict(info),
+            "tau": L.tau, "anchor_lambda": float(lam_anchor), **rec, "time_s": L.time_s}
 
 
 def _failed(pb, k, t0, message) -> dict:

@@ -118,8 +118,12 @@ class FilmCapSpec:
     h_far: float = 3.0
 
     RASTER_DEPTH = 3                # raster spacing h0 / 2^3
-    FACTOR = {1: 1.0, 2: 2.0}       # base size / leaf size per Lagrange degree
-    RATE = 0.3
+    # base size / leaf size and the grading slope of the root level per Lagrange degree, the slope
+    # falling as (h_f/h0)^(1/4) with the finest leaf h_f: the volume is refined with the film, so
+    # the level-to-level estimate sees its error too (P1 at slope 0.3 is 0.5 % off in F_D, 0.1 at
+    # 0.1; P2 at 0.3 within 6e-4 of 0.15 and of R_cap 48: benchmarks/results/pore_refined.md)
+    FACTOR = {1: 1.0, 2: 2.0}
+    RATE = {1: 0.2, 2: 0.3}
     # HXT: 3-6× faster than Delaunay on these graded meshes, but not repeatable run to run, so
     # the first mesh written for a key is the one every later run reads (``cap_mesh_file``)
     ALGORITHM_3D = 10
@@ -127,9 +131,11 @@ class FilmCapSpec:
     RADIUS = 24.0
 
     @classmethod
-    def resolution(cls, degree: int, **overrides) -> dict:
-        """The (factor, rate, radius) of a refined cap for Lagrange `degree`."""
-        return {"factor": cls.FACTOR[degree], "rate": cls.RATE, "radius": cls.RADIUS, **overrides}
+    def resolution(cls, degree: int, h_ratio: float = 1.0, **overrides) -> dict:
+        """The (factor, rate, radius) of a refined cap for Lagrange `degree` under a film whose
+        finest leaf is h_ratio × the root spacing."""
+        return {"factor": cls.FACTOR[degree], "rate": cls.RATE[degree] * h_ratio**0.25, "radius": cls.RADIUS,
+                **overrides}
 
     @classmethod
     def from_quadtree(cls, grid, geometry="halfspace", *, factor=1.0, rate=0.3, radius=12.0,

@@ -1,0 +1,171 @@
+"""The FEM pore flow on refined (quadtree) films: the cap that refines with the film
+(``meshes.FilmCapSpec``), ``DarcyFEM`` as an operator with hanging nodes, its exact
+Jacobian block, and ``solve(…, accuracy=…, pore=fem)`` against the half-space map
+(docs/pore-flow.md, "Refined films")."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fem_slip import PoreFlowOptions, State, solve
+from fem_slip.model.coupled import CoupledProblem
+from fem_slip.model.grid import FilmGrid
+from fem_slip.model.porous.fem_map import DarcyFEM
+from fem_slip.model.porous.halfspace_map import DarcyHalfSpace
+from fem_slip.model.porous.meshes import FilmCapSpec
+from fem_slip.model.quadtree import QuadGrid
+from fem_slip.params import ParameterError
+
+
+def corner_grid(n0=8, levels=2):
+    """Refined twice around (X, Y) = (−1, 0.5), ≥ 3 root cells from ∂Ω₂."""
+    g = QuadGrid.uniform(3.0, n0)
+    for _ in range(levels):
+        s = g.cell_size
+        cx, cy = -g.L + (g.ii + 0.5) * s, (g.jj + 0.5) * s
+        g = g.refine(np.hypot(cx + 1.0, cy - 0.5) < 0.6)
+    return g
+
+
+# cheap caps: the tests check identities, not accuracy
+CHEAP = dict(factor=2.0, rate=0.6, h_far=3.0, radius=8.0)
+
+
+# -- the size field ------------------------------------------------------------------
+def test_cap_size_follows_the_leaves_and_is_graded():
+    g = corner_grid()
+    spec = FilmCapSpec.from_quadtree(g, factor=1.0, rate=0.3)
+    deep = np.flatnonzero(g.depths == g.depth)
+    s = g.cell_size
+    cx, cy = -g.L + (g.ii + 0.5) * s, (g.jj + 0.5) * s
+    for k in deep[:20]:
+        assert spec.size(cx[k], cy[k], 0.0) == pytest.approx(g.h), "base size ≠ factor × the leaf beneath"
+    assert spec.size(0.0, 2.9, 0.0) == pytest.approx(g.h0), "an unrefined root leaf far from the refinement"
+    ds = g.h0 / 2**FilmCapSpec.RASTER_DEPTH
+    r = spec.raster
+    steps = max(np.abs(np.diff(r, axis=0)).max(), np.abs(np.diff(r, axis=1)).max())
+    assert steps <= 0.3 * ds * (1 + 1e-9), f"size grows by {steps / ds:.3f} per unit length, more than the rate 0.3"
+    # out of Ω₂ and up into the volume at the rate, capped at h_far
+    assert spec.size(g.L + 1.0, 0.5, 0.0) == pytest.approx(g.h0 + 0.3)
+    assert spec.size(cx[deep[0]], cy[deep[0]], 2.0) == pytest.approx(g.h + 0.6)
+    assert spec.size(0.0, 0.0, 100.0) == spec.h_far
+    # the key is the content: the same leaves the same key, other leaves another
+    assert FilmCapSpec.from_quadtree(corner_grid(), factor=1.0, rate=0.3).key() == spec.key()
+    assert FilmCapSpec.from_quadtree(corner_grid(levels=1), factor=1.0, rate=0.3).key() != spec.key()
+    assert FilmCapSpec.from_quadtree(g, factor=1.0, rate=0.25).key() != spec.key()
+
+
+def test_cap_resolution_is_refined_with_the_film():
+    """The grading slope falls with the finest leaf: the level sequence refines the volume too."""
+    for degree in (1, 2):
+        root, fine = FilmCapSpec.resolution(degree, 1.0), FilmCapSpec.resolution(degree, 1 / 16)
+        assert fine["rate"] == pytest.approx(root["rate"] / 2)
+        assert fine["factor"] == root["factor"]
+
+
+# -- the operator --------------------------------------------------------------------
+def test_operator_on_an_unrefined_quadtree_is_the_dense_map():
+    """An unrefined quadtree numbers its nodes as the FilmGrid: the operator D P and d0
+    equal the dense map's on the same cap mesh."""
+    q = QuadGrid.uniform(3.0, 8)
+    spec = FilmCapSpec.from_quadtree(q, **CHEAP)
+    dense = DarcyFEM(FilmGrid(3.0, 8), spec, store=None)
+    op = DarcyFEM(q, spec, near=DarcyHalfSpace(q))
+    P = np.exp(-(q.xy**2).sum(1))
+    assert isinstance(dense.D, np.ndarray) and not isinstance(op.D, np.ndarray)
+    ref = dense.D @ P
+    assert np.abs(op.D @ P - ref).max() < 1e-12 * np.abs(ref).max()
+    assert np.abs(op.d0 - dense.d0).max() < 1e-12 * np.abs(dense.d0).max()
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_transfer_with_hanging_nodes(degree):
+    """The film → base transfer reproduces a linear field exactly (hanging vertices included) and
+    the mixed mass integrates the film's partition of unity over the base inside Ω₂."""
+    g = corner_grid()
+    spec = FilmCapSpec.from_quadtree(g, **CHEAP)
+    m = DarcyFEM(g, spec, degree, near=DarcyHalfSpace(g))
+    X, Y = g.XY
+    f = 1.0 + 0.3 * X - 0.2 * Y
+    from fem_slip.fem import backend as fx
+    xyz = fx.dof_coordinates(m.space)[m.base]
+    inside = (np.abs(xyz[:, 0]) <= g.L) & (xyz[:, 1] <= g.L)
+    err = np.abs((m.T @ f)[inside] - (1.0 + 0.3 * xyz[inside, 0] - 0.2 * xyz[inside, 1])).max()
+    assert err < 1e-12, f"Q1 transfer of a linear field off by {err:.2e}"
+    assert np.all((m.T @ f)[~inside] == 0.0)
+    # Σ_j φ_j = 1 on Ω₂, so for a base function ψ_i supported inside Ω₂, Σ_j G_ji = ∫ ψ_i (the base
+    # mass row sum): the quadrature is exact for the polynomial ψ_i
+    well_inside = (np.abs(xyz[:, 0]) < g.L - 2.0) & (xyz[:, 1] < g.L - 2.0)
+    colsum, mass = np.asarray(m.G.sum(0)).ravel(), np.asarray(m.M_B.sum(1)).ravel()
+    err = np.abs(colsum[well_inside] - mass[well_inside]).max() / mass[well_inside].max()
+    assert well_inside.sum() > 20 and err < 1e-12, f"mixed mass misses the partition of unity by {err:.2e}"
+
+
+def test_pore_jacobian_block_matches_finite_differences_on_a_refined_mesh():
+    """The coupled Jacobian with the FEM operator map (c D, exact: the map is linear), matrix-free,
+    against central differences of the residual on a quadtree with hanging nodes."""
+    g = corner_grid(n0=12, levels=2)
+    pb = CoupledProblem(g)
+    hs = DarcyHalfSpace(g, film=pb.film, elastic=pb.elastic)
+    pb.set_darcy(DarcyFEM(g, FilmCapSpec.from_quadtree(g, **CHEAP), near=hs))
+    for Cr in (0.0, 2.0):
+        pb.set_state(State(lam=0.1, Cr=Cr, kappa=2.07e-3))
+        z = pb.initial_guess()
+        v = np.random.default_rng(3).standard_normal(z.size)
+        v /= np.abs(v).max()
+        eps = 1e-6 * max(1.0, np.abs(z).max())
+        fd = (pb.residual(z + eps * v) - pb.residual(z - eps * v)) / (2 * eps)
+        mv, _ = pb.jacobian_operator(z)
+        err = np.abs(mv(v) - fd).max() / np.abs(fd).max()
+        assert err < 1e-6, f"C_r={Cr}: Jacobian with the FEM pore block off finite differences by {err:.2e}"
+
+
+def test_operator_needs_a_near_map_for_preconditioners():
+    q = QuadGrid.uniform(3.0, 8)
+    m = DarcyFEM(q, FilmCapSpec.from_quadtree(q, **CHEAP))
+    with pytest.raises(RuntimeError, match="near="):
+        m.near(1)
+
+
+# -- refined solves -----------------------------------------------------------------
+def test_refined_fem_state_agrees_with_the_half_space_map():
+    """The FEM half ball on caps refined with the film reaches the request and lands within the
+    two estimates of the half-space map's answer (P2: measured 0.0–0.2 % at accuracy 0.01)."""
+    s = State(lam=0.3, kappa=2.07e-4)
+    fem = solve(s, accuracy=0.03, pore=PoreFlowOptions(engine="fem", degree=2))
+    hs = solve(s, accuracy=0.03)
+    assert fem.converged and fem.accuracy["reached"], fem.accuracy
+    assert (fem.darcy.engine, fem.darcy.degree, fem.darcy.cap_radius) == ("fem", 2, FilmCapSpec.RADIUS)
+    assert fem.darcy.cap_h_min == pytest.approx(FilmCapSpec.FACTOR[2] * fem.grid.h)
+    assert hs.darcy.engine == "halfspace"
+    for key in ("H_min", "F_D", "Q"):
+        a, b = getattr(fem, key), getattr(hs, key)
+        tol = max(0.01, 2 * (fem.error_estimate[key] + hs.error_estimate[key]))
+        assert abs(a / b - 1) < tol, f"{key}: FEM {a:.6g} vs half-space {b:.6g} (tolerance {tol:.3g})"
+    assert fem.pore_map is not None and fem.pore_map.pore_pressure(fem.P) is not None
+
+
+def test_refined_pore_options_are_checked():
+    s = State(lam=0.3, kappa=2.07e-4)
+    with pytest.raises(ParameterError, match="engine='bem'"):
+        solve(s, accuracy=0.05, pore=PoreFlowOptions(engine="bem"))
+    with pytest.raises(ParameterError, match="cap="):
+        solve(s, accuracy=0.05, pore=PoreFlowOptions(cap="fine"))
+    with pytest.raises(ParameterError, match="degree=2.*engine='halfspace'"):
+        PoreFlowOptions(engine="halfspace", degree=2)
+
+
+def test_cli_solve_accuracy_with_the_fem_sphere(tmp_path):
+    """`solve --accuracy --darcy fem --geometry sphere --degree 2` acts: result.json records the
+    engine, geometry, degree, radius √(R/h0) and mesh size used, and pore.vtu is written."""
+    out = tmp_path / "s"
+    p = subprocess.run([sys.executable, "-m", "fem_slip", "solve", "--lam", "0.3", "--kappa", "2.07e-4",
+                        "--R-over-h0", "20", "--accuracy", "0.05", "--darcy", "fem", "--geometry", "sphere",
+                        "--degree", "2", "--out", str(out), "--vtk"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+    d = json.loads((out / "result.json").read_text())["darcy"]
+    assert (d["engine"], d["geometry"], d["degree"], d["far_bc"]) == ("fem", "sphere", 2, "dirichlet")
+    assert d["cap_radius"] == pytest.approx(20**0.5) and d["volume_dofs"] > 0 and d["cap_h_min"] > 0
+    assert (out / "pore.vtu").stat().st_size > 0
