@@ -34,7 +34,7 @@ import numpy as np
 
 from .. import driver
 from ..model.grid import FilmGrid
-from ..options import PoreFlowOptions, SolverOptions
+from ..options import SolverOptions
 from ..storage import atomic_write, json_text
 from .branch_end import (MESHES, StickSpec, approach_exponent, branch_record,  # noqa: F401 (re-exported)
                          level_line, same_spec)

@@ -35,7 +35,7 @@ from ...fem import backend as fx
 from ...storage import DiskStore
 from ..grid import FilmGrid
 from .base import DarcyInfo, MapOperator, film_interpolation, outer_pressure
-from .meshes import BASE, FAR, CapMeshSpec, mesh_digest, read_cap_mesh
+from .meshes import BASE, FAR, mesh_digest, read_cap_mesh
 
 MAP_VERSION = 1      # bump when the reduction changes: invalidates cached maps
 MAP_STORE = DiskStore(prefix="dtn")

@@ -1,0 +1,303 @@
+"""The FEM pore flow on refined films against the half-space map, and the finite sphere
+(docs/pore-flow.md, "Refined films"; the summary in docs/validation.md).
+
+    .venv/bin/python benchmarks/bench_pore_refined.py [--parts a,b,c,d] [--jobs N]
+
+Parts:
+  a. single states (κ̄, C_r, λ) at accuracy 0.01: the FEM half ball (P1, P2) and the half-space
+     map level by level: H_min, F_D, Q, max|ΔV|/max|V| (ΔV: the FEM level's V minus the
+     half-space level's, interpolated exactly onto the FEM grid), run time and peak memory;
+  b. λ_s (stick-point --accuracy 0.01) at C_r = 0 for the three κ̄ by the FEM half ball (P2)
+     and by the half-space map, each with its estimate;
+  c. the finite sphere (P2, accuracy 0.02): λ_s for the three κ̄ at R/h0 = 10, Q at 1.05 λ_s
+     (sphere and half-space map), and sphere → half space as R/h0 grows (10, 100, 1000) at
+     κ̄ = 2.07e-3, the sphere's radius √(R/h0) r0;
+  d. one table: what the half-space assumption changes at R/h0 = 10.
+
+Every task runs in a fresh process (its time is what a user waits, cold; its peak memory its
+own) and its result is an entry of a DiskStore in benchmarks/results/pore_refined_runs/
+(gitignored): a rerun computes only what is missing, so the hours of runs can be spread over
+several sessions and resume after an interruption; stick-points resume inside their own
+directories there. Output: benchmarks/results/pore_refined.md (stamped) and .json.
+"""
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+RUNS = HERE / "results" / "pore_refined_runs"
+OUT_MD = HERE / "results" / "pore_refined.md"
+OUT_JSON = HERE / "results" / "pore_refined.json"
+
+KAPPAS = (2.07e-4, 1.03e-3, 2.07e-3)
+STATES = ((2.07e-4, 0.0, 0.06), (2.07e-4, 2.0, 0.06), (2.07e-3, 0.0, 0.2))
+STATE_ACCURACY = 0.01
+STICK_ACCURACY = 0.01
+SPHERE_ACCURACY = 0.02
+R_SERIES = (10.0, 100.0, 1000.0)
+ENGINES = (("halfspace", None), ("fem", 1), ("fem", 2))
+
+
+# -- tasks (run in a child process) -------------------------------------------------------
+def task_state(kappa, Cr, lam, engine, degree, geometry="halfspace", R_over_h0=10.0, accuracy=STATE_ACCURACY):
+    from fem_slip import PoreFlowOptions, State
+    from fem_slip.model.grid import FilmGrid
+    from fem_slip.solvers.adaptive import solve_adaptive
+    pore = (PoreFlowOptions(engine="halfspace") if engine == "halfspace" else
+            PoreFlowOptions(engine="fem", degree=degree, geometry=geometry))
+    run = solve_adaptive(State(lam=lam, kappa=kappa, Cr=Cr, R_over_h0=R_over_h0), accuracy,
+                         FilmGrid.preset("default"), pore=pore)
+    g = run.problem.grid if run.problem is not None else None
+    arrays = {}
+    for k, L in enumerate(run.levels):
+        arrays.update({f"V{k}": L.V, f"depths{k}": L.grid.depths, f"ii{k}": L.grid.ii, f"jj{k}": L.grid.jj})
+    info = None if run.problem is None or run.problem.darcy is None else run.problem.darcy.info
+    doc = {"converged": run.report.converged, "status": run.report.status, "reached": run.accuracy_reached,
+           "levels": [{"nodes": L.nodes, **L.observables, "time_s": L.time_s} for L in run.levels],
+           "error": {k: float(v) for k, v in run.error_estimate.items()},
+           "newton": run.report.iterations, "gmres": run.report.linear_iterations,
+           "darcy": None if info is None else {k: getattr(info, k) for k in ("engine", "degree", "base_dofs",
+                                                                            "volume_dofs", "cap_h_min")},
+           "L": None if g is None else g.L, "n0": None if g is None else g.n0}
+    return doc, arrays
+
+
+def task_stick(kappa, engine, degree, geometry="halfspace", R_over_h0=10.0, accuracy=STICK_ACCURACY, Cr=0.0):
+    from fem_slip.workflows.sticking import StickSpec, stick_point
+    kw = {} if engine == "halfspace" else {"degree": degree, "geometry": geometry}
+    spec = StickSpec(kappa=kappa, Cr=Cr, R_over_h0=R_over_h0, mesh="adaptive", accuracy=accuracy, darcy=engine, **kw)
+    d = stick_point(spec, RUNS / "stick" / _name("stick", kappa, engine, degree, geometry, R_over_h0, accuracy, Cr),
+                    log=lambda *a: None, resume=True)
+    keep = ("status", "lambda_s", "lambda_s_error", "beta", "beta_error", "accuracy_reached", "darcy")
+    return {k: d.get(k) for k in keep} | {"levels": len(d["levels"])}, {}
+
+
+def task_q(kappa, engine, degree, geometry, lam, R_over_h0=10.0, accuracy=SPHERE_ACCURACY):
+    doc, _ = task_state(kappa, 0.0, lam, engine, degree, geometry, R_over_h0, accuracy)
+    last = doc["levels"][-1] if doc["levels"] else {}
+    return {k: doc[k] for k in ("converged", "status", "reached", "error")} | {
+        k: last.get(k) for k in ("H_min", "F_D", "Q", "nodes")}, {}
+
+
+TASKS = {"state": task_state, "stick": task_stick, "q": task_q}
+
+
+def _name(kind, *args) -> str:
+    return kind + "_" + "_".join("-" if a is None else f"{a:g}" if isinstance(a, float) else str(a) for a in args)
+
+
+def _child(spec_json):
+    """Run one task (this process is fresh) and store its result with time and peak memory."""
+    from fem_slip.storage import DiskStore
+    spec = json.loads(spec_json)
+    t0 = time.perf_counter()
+    doc, arrays = TASKS[spec["kind"]](*spec["args"])
+    doc["_time_s"] = time.perf_counter() - t0
+    doc["_peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    DiskStore(RUNS, prefix="task").put(spec["name"], json=np.frombuffer(json.dumps(doc, default=float).encode(),
+                                                                        dtype=np.uint8), **arrays)
+
+
+def run_tasks(specs, jobs):
+    """Each task not in the store computed in a fresh process (`jobs` at a time); their entries."""
+    from fem_slip.storage import DiskStore
+    store = DiskStore(RUNS, prefix="task")
+
+    def one(spec):
+        if store.get(spec["name"]) is None:
+            t0 = time.perf_counter()
+            p = subprocess.run([sys.executable, __file__, "--task", json.dumps(spec)], capture_output=True, text=True)
+            print(f"  task {spec['name']}: {time.perf_counter() - t0:.0f} s"
+                  + ("" if p.returncode == 0 else f" FAILED ({p.stderr.strip().splitlines()[-1:]})"), flush=True)
+        hit = store.get(spec["name"])
+        if hit is None:
+            return None
+        doc = json.loads(hit.pop("json").tobytes())
+        return doc, hit
+    with ThreadPoolExecutor(jobs) as ex:
+        return dict(zip([s["name"] for s in specs], ex.map(one, specs)))
+
+
+def spec(kind, *args):
+    return {"kind": kind, "args": list(args), "name": _name(kind, *args)}
+
+
+# -- tables -----------------------------------------------------------------------------
+def _rel(a, b):
+    return abs(a / b - 1) if a is not None and b not in (None, 0) else None
+
+
+def _f(v, fmt=".4g"):
+    return "–" if v is None else format(v, fmt)
+
+
+def part_a(jobs) -> list[str]:
+    from fem_slip.model.quadtree import QuadGrid
+    specs = [spec("state", k, c, lam, e, d) for (k, c, lam) in STATES for e, d in ENGINES]
+    res = run_tasks(specs, jobs)
+    out = [f"A. single states at accuracy {STATE_ACCURACY:g}: FEM half ball (P1, P2) and the half-space map, "
+           "level by level", ""]
+    for (k, c, lam) in STATES:
+        runs = {(e, d): res[_name("state", k, c, lam, e, d)] for e, d in ENGINES}
+        out += [f"(κ̄, C_r, λ) = ({k:g}, {c:g}, {lam:g})", "",
+                "| level | engine | nodes | H_min | F_D | Q | max\\|ΔV\\|/max\\|V\\| vs half-space | level time [s] |",
+                "|---|---|---|---|---|---|---|---|"]
+        hs = runs[("halfspace", None)]
+        for lev in range(max(len(r[0]["levels"]) for r in runs.values() if r)):
+            for (e, d), r in runs.items():
+                if r is None or lev >= len(r[0]["levels"]):
+                    continue
+                L = r[0]["levels"][lev]
+                dv = None
+                if e != "halfspace" and hs is not None and lev < len(hs[0]["levels"]):
+                    gf = QuadGrid(r[0]["L"], r[0]["n0"], r[1][f"depths{lev}"], r[1][f"ii{lev}"], r[1][f"jj{lev}"])
+                    gh = QuadGrid(hs[0]["L"], hs[0]["n0"], hs[1][f"depths{lev}"], hs[1][f"ii{lev}"], hs[1][f"jj{lev}"])
+                    Vh = gf.transfer_from(gh) @ hs[1][f"V{lev}"]
+                    dv = np.abs(r[1][f"V{lev}"] - Vh).max() / np.abs(Vh).max()
+                label = "half-space" if e == "halfspace" else f"FEM P{d}"
+                out.append(f"| {lev} | {label} | {L['nodes']} | {L['H_min']:.6g} | {L['F_D']:.6g} | {L['Q']:.6g} | "
+                           f"{_f(dv, '.2e')} | {L['time_s']:.1f} |")
+        out += ["", "| engine | status | reached | est. H_min / F_D / Q | ΔH_min / ΔF_D / ΔQ vs half-space | "
+                "Newton / GMRES | cap volume dofs | run [s] | peak [GB] |", "|---|---|---|---|---|---|---|---|---|"]
+        for (e, d), r in runs.items():
+            if r is None:
+                out.append(f"| {e} P{d} | task failed | | | | | | | |")
+                continue
+            doc = r[0]
+            last, ref = doc["levels"][-1], hs[0]["levels"][-1] if hs else None
+            est = " / ".join(f"{doc['error'][q]:.1e}" for q in ("H_min", "F_D", "Q"))
+            dif = "–" if ref is None or e == "halfspace" else " / ".join(
+                f"{_rel(last[q], ref[q]):.1e}" for q in ("H_min", "F_D", "Q"))
+            vol = "–" if not doc["darcy"] or not doc["darcy"]["volume_dofs"] else doc["darcy"]["volume_dofs"]
+            out.append(f"| {'half-space' if e == 'halfspace' else f'FEM P{d}'} | {doc['status']} | {doc['reached']} | "
+                       f"{est} | {dif} | {doc['newton']} / {doc['gmres']} | {vol} | {doc['_time_s']:.0f} | "
+                       f"{doc['_peak_gb']:.2f} |")
+        out.append("")
+    return out
+
+
+def part_b(jobs) -> list[str]:
+    specs = [spec("stick", k, e, d) for k in KAPPAS for e, d in (("halfspace", None), ("fem", 2))]
+    res = run_tasks(specs, jobs)
+    out = [f"B. λ_s at C_r = 0, stick-point --accuracy {STICK_ACCURACY:g}: FEM half ball P2 and the half-space map",
+           "", "| κ̄ | half-space λ_s ± est | FEM P2 λ_s ± est | apart | max(1 %, estimates) | agree | "
+           "FEM levels, run [s], peak [GB] |", "|---|---|---|---|---|---|---|"]
+    for k in KAPPAS:
+        h, f = (res[_name("stick", k, e, d)] for e, d in (("halfspace", None), ("fem", 2)))
+        if h is None or f is None or h[0]["lambda_s"] is None or f[0]["lambda_s"] is None:
+            out.append(f"| {k:g} | {_f(h and h[0]['lambda_s'])} | {_f(f and f[0]['lambda_s'])} | | | not computed | |")
+            continue
+        h, f = h[0], f[0]
+        apart = abs(f["lambda_s"] - h["lambda_s"]) / h["lambda_s"]
+        bound = max(0.01, (f["lambda_s_error"] + h["lambda_s_error"]) / h["lambda_s"])
+        out.append(f"| {k:g} | {h['lambda_s']:.6f} ± {h['lambda_s_error']:.1e} | {f['lambda_s']:.6f} ± "
+                   f"{f['lambda_s_error']:.1e} | {100 * apart:.2f} % | {100 * bound:.2f} % | "
+                   f"{'yes' if apart <= bound else 'NO'} | {f['levels']}, {f['_time_s']:.0f}, {f['_peak_gb']:.2f} |")
+    return out + [""]
+
+
+def part_c(jobs) -> tuple[list[str], dict]:
+    sticks = [spec("stick", k, "fem", 2, "sphere", 10.0, SPHERE_ACCURACY) for k in KAPPAS]
+    sticks += [spec("stick", k, "halfspace", None, "halfspace", 10.0, SPHERE_ACCURACY) for k in KAPPAS]
+    sticks += [spec("stick", 2.07e-3, e, d, g, R, SPHERE_ACCURACY) for R in R_SERIES[1:]
+               for e, d, g in (("fem", 2, "sphere"), ("halfspace", None, "halfspace"))]
+    res = run_tasks(sticks, jobs)
+    lam_s = {}
+    for s in sticks:
+        r = res[s["name"]]
+        lam_s[s["name"]] = None if r is None else r[0]
+    qs = []
+    for k in KAPPAS:
+        d = lam_s[_name("stick", k, "fem", 2, "sphere", 10.0, SPHERE_ACCURACY)]
+        if d and d["lambda_s"]:
+            lam = round(1.05 * d["lambda_s"], 6)
+            qs += [spec("q", k, "fem", 2, "sphere", lam), spec("q", k, "halfspace", None, "halfspace", lam)]
+    qres = run_tasks(qs, jobs)
+    out = [f"C. the finite sphere (P2, accuracy {SPHERE_ACCURACY:g})", "",
+           "| κ̄ | R/h0 | sphere λ_s ± est | half-space λ_s ± est | apart | sphere run [s], peak [GB] |",
+           "|---|---|---|---|---|---|"]
+    rows = [(k, 10.0) for k in KAPPAS] + [(2.07e-3, R) for R in R_SERIES[1:]]
+    for k, R in rows:
+        s = lam_s[_name("stick", k, "fem", 2, "sphere", R, SPHERE_ACCURACY)]
+        h = lam_s[_name("stick", k, "halfspace", None, "halfspace", R, SPHERE_ACCURACY)]
+        apart = "–"
+        if s and h and s["lambda_s"] and h["lambda_s"]:
+            apart = f"{100 * abs(s['lambda_s'] / h['lambda_s'] - 1):.2f} %"
+        cost = "–" if not s else f"{s['_time_s']:.0f}, {s['_peak_gb']:.2f}"
+        out.append(f"| {k:g} | {R:g} | {_pm(s)} | {_pm(h)} | {apart} | {cost} |")
+    out += ["", "Q at λ = 1.05 λ_s (sphere's λ_s), R/h0 = 10", "",
+            "| κ̄ | λ | sphere Q ± est | half-space Q ± est | sphere / half-space | sphere H_min | half-space H_min |",
+            "|---|---|---|---|---|---|---|"]
+    for i in range(0, len(qs), 2):
+        s, h = qres[qs[i]["name"]], qres[qs[i + 1]["name"]]
+        k, lam = qs[i]["args"][0], qs[i]["args"][4]
+        if s is None or h is None or not s[0]["converged"] or not h[0]["converged"]:
+            out.append(f"| {k:g} | {lam:g} | not converged | | | | |")
+            continue
+        s, h = s[0], h[0]
+        out.append(f"| {k:g} | {lam:g} | {s['Q']:.5g} ± {s['error']['Q'] * s['Q']:.1e} | {h['Q']:.5g} ± "
+                   f"{h['error']['Q'] * h['Q']:.1e} | {s['Q'] / h['Q']:.3f} | {s['H_min']:.5g} | {h['H_min']:.5g} |")
+    q = {(s["args"][0], s["args"][1]): (None if qres[s["name"]] is None else qres[s["name"]][0]) for s in qs}
+    return out + [""], {"lam_s": lam_s, "q": q}
+
+
+def _pm(d):
+    if not d or d.get("lambda_s") is None:
+        return "–" if not d else d.get("status", "–")
+    err = d.get("lambda_s_error")
+    return f"{d['lambda_s']:.5f} ± {err:.1e}" if err is not None else f"{d['lambda_s']:.5f}"
+
+
+def part_d(c) -> list[str]:
+    out = ["D. what the published half-space assumption changes at R/h0 = 10 (sphere P2 − half-space map, "
+           f"accuracy {SPHERE_ACCURACY:g})", "", "| κ̄ | Δλ_s / λ_s | Q sphere / half-space at 1.05 λ_s | "
+           "H_min sphere / half-space there |", "|---|---|---|---|"]
+    for k in KAPPAS:
+        s = c["lam_s"].get(_name("stick", k, "fem", 2, "sphere", 10.0, SPHERE_ACCURACY))
+        h = c["lam_s"].get(_name("stick", k, "halfspace", None, "halfspace", 10.0, SPHERE_ACCURACY))
+        dl = "–" if not (s and h and s["lambda_s"] and h["lambda_s"]) else f"{s['lambda_s'] / h['lambda_s'] - 1:+.1%}"
+        sph, hs = c["q"].get((k, "fem")), c["q"].get((k, "halfspace"))
+        qr = hr = "–"
+        if sph and hs and sph["converged"] and hs["converged"]:
+            qr, hr = f"{sph['Q'] / hs['Q']:.3f}", f"{sph['H_min'] / hs['H_min']:.3f}"
+        out.append(f"| {k:g} | {dl} | {qr} | {hr} |")
+    return out + ["", "C_r* of the sphere (κ̄ = 2.07e-4) is not computed here yet: `critical --accuracy` traces "
+                  "its branch ends with the half-space map only.", ""]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", default="a,b,c,d")
+    ap.add_argument("--jobs", type=int, default=1, help="tasks at a time (each a fresh process)")
+    ap.add_argument("--task", default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.task is not None:
+        return _child(a.task)
+    from fem_slip.io.stamp import stamp
+    from fem_slip.storage import atomic_write
+    parts = set(a.parts.split(","))
+    lines = [stamp("bench_pore_refined.py"), ""]
+    c = None
+    if "a" in parts:
+        lines += part_a(a.jobs)
+    if "b" in parts:
+        lines += part_b(a.jobs)
+    if "c" in parts or "d" in parts:
+        cl, c = part_c(a.jobs)
+        lines += cl if "c" in parts else []
+    if "d" in parts:
+        lines += part_d(c)
+    RUNS.mkdir(parents=True, exist_ok=True)
+    atomic_write(OUT_MD, "\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
