@@ -56,6 +56,9 @@ STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
 # [s] budget of one level's anchor solve and of its refinement solves (a failing one takes
 # 335 s near C_r*, the successful ones < 60 s)
 ANCHOR_TIME = 180.0
+# the FEM pore flow builds a cap mesh and its factorisation per refinement pass and does a 3D solve
+# per GMRES iteration: a successful anchor refinement took 195 s (P2, κ̄ = 2.07e-3, level 2)
+ANCHOR_TIME_FEM = 900.0
 
 
 def adaptive_levels(spec: StickSpec, log=print, deadline=None):
@@ -92,13 +95,14 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
             before = levels[-2]["lambda_s"] if k > 1 else None
             m = (ANCHOR_MARGIN if before is None else
                  float(np.clip(3 * abs(lam_s - before) / lam_s, ANCHOR_MIN, ANCHOR_MARGIN)))
-        sv.deadline = time.monotonic() + ANCHOR_TIME
+        budget = ANCHOR_TIME_FEM if sv.pore.engine == "fem" else ANCHOR_TIME
+        sv.deadline = time.monotonic() + budget
         anchor = _anchor(sv, pb, pc, points, spec, (1 + m) * lam_s, rep)
         if anchor is None:
             levels.append(_failed(pb, k, t0, f"no converged anchor state above lambda = {(1 + m) * lam_s:.6g}"))
             break
         state, z = anchor
-        sv.deadline = time.monotonic() + ANCHOR_TIME
+        sv.deadline = time.monotonic() + budget
         out = _refine(sv, pb, pc, z, state, tau, rep)
         sv.deadline = None
         if out is None:
