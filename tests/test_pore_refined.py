@@ -157,6 +157,20 @@ def test_refined_pore_options_are_checked():
         PoreFlowOptions(engine="halfspace", degree=2)
 
 
+def test_stick_spec_pore_flow_is_what_runs():
+    """StickSpec's darcy says the engine a run uses (fem on presets, halfspace on refined films
+    unless fem is asked for); options that would not act are refused."""
+    from fem_slip.workflows.sticking import StickSpec
+    assert StickSpec(kappa=2.07e-3).darcy == "fem"
+    assert StickSpec(kappa=2.07e-3, mesh="adaptive", accuracy=0.01).darcy == "halfspace"
+    fem = StickSpec(kappa=2.07e-3, mesh="adaptive", accuracy=0.01, darcy="fem", degree=2, geometry="sphere")
+    assert fem.pore_options() == PoreFlowOptions(engine="fem", degree=2, geometry="sphere")
+    with pytest.raises(ParameterError, match="darcy='bem'"):
+        StickSpec(kappa=2.07e-3, mesh="adaptive", accuracy=0.01, darcy="bem")
+    with pytest.raises(ParameterError, match="degree=2"):
+        StickSpec(kappa=2.07e-3, mesh="adaptive", accuracy=0.01, degree=2)
+
+
 def test_cli_solve_accuracy_with_the_fem_sphere(tmp_path):
     """`solve --accuracy --darcy fem --geometry sphere --degree 2` acts: result.json records the
     engine, geometry, degree, radius √(R/h0) and mesh size used, and pore.vtu is written."""

@@ -95,8 +95,9 @@ def test_stick_point_command(tmp_path):
 
 @pytest.mark.parametrize("args, names", [
     (["--levels", "coarse", "--accuracy", "0.05"], ("--accuracy", "--levels")),   # ran, then "NOT reached"
-    (["--accuracy", "0.05", "--darcy", "bem"], ("--darcy", "--accuracy")),        # refined films: half-space map
+    (["--accuracy", "0.05", "--darcy", "bem"], ("--darcy", "--accuracy")),        # refined films: fem or halfspace
     (["--accuracy", "0.05", "--degree", "2"], ("--degree", "--accuracy")),
+    (["--accuracy", "0.05", "--darcy", "halfspace", "--geometry", "sphere"], ("--geometry", "--darcy fem")),
     (["--darcy", "bem", "--degree", "2"], ("--degree", "--darcy bem")),
     (["--kappa", "0", "--levels", "coarse", "--darcy", "bem"], ("--levels", "--darcy", "--kappa 0")),
 ])
