@@ -105,13 +105,16 @@ def _child(spec_json):
                                                                         dtype=np.uint8), **arrays)
 
 
+COMPUTE = True          # --cached: tables from the stored tasks only ("not computed" for the rest)
+
+
 def run_tasks(specs, jobs):
     """Each task not in the store computed in a fresh process (`jobs` at a time); their entries."""
     from fem_slip.storage import DiskStore
     store = DiskStore(RUNS, prefix="task")
 
     def one(spec):
-        if store.get(spec["name"]) is None:
+        if COMPUTE and store.get(spec["name"]) is None:
             t0 = time.perf_counter()
             p = subprocess.run([sys.executable, __file__, "--task", json.dumps(spec)], capture_output=True, text=True)
             print(f"  task {spec['name']}: {time.perf_counter() - t0:.0f} s"
@@ -276,10 +279,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="a,b,c,d")
     ap.add_argument("--jobs", type=int, default=1, help="tasks at a time (each a fresh process)")
+    ap.add_argument("--cached", action="store_true", help="tables from the stored tasks only, computing none")
     ap.add_argument("--task", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.task is not None:
         return _child(a.task)
+    global COMPUTE
+    COMPUTE = not a.cached
     from fem_slip.io.stamp import stamp
     from fem_slip.storage import atomic_write
     parts = set(a.parts.split(","))
