@@ -223,6 +223,22 @@ def sticking(kappa):
     return cached(f"stick_k{kappa:g}_acc{STICK_ACCURACY:g}", run)
 
 
+FEM_STICK_ACCURACY = 0.01
+FEM_STICK_RUNS = HERE / "results" / "pore_refined_runs" / "stick"   # shared with bench_pore_refined.py
+
+
+def sticking_fem(kappa):
+    """λ_s by the 3D FEM pore flow (P2 half ball, caps refined with the film) at accuracy
+    FEM_STICK_ACCURACY: the finite-element check of the half-space map's sticking point."""
+    def run():
+        spec = StickSpec(kappa=kappa, mesh="adaptive", accuracy=FEM_STICK_ACCURACY, darcy="fem", degree=2)
+        name = f"stick_{kappa:g}_fem_2_halfspace_10_{FEM_STICK_ACCURACY:g}_0"   # bench_pore_refined's task name
+        d = stick_point(spec, FEM_STICK_RUNS / name, log=lambda *a: None, resume=True)
+        return {k: d[k] for k in ("status", "lambda_s", "lambda_s_error", "beta", "accuracy_reached", "darcy")} | {
+            "levels": len(d["levels"])}
+    return cached(f"stick_fem_k{kappa:g}_acc{FEM_STICK_ACCURACY:g}", run)
+
+
 def _branch_of(out_dir):
     rows = list(csv.DictReader(open(Path(out_dir) / "branch.csv")))
     last = rows[-1]["level"]
@@ -422,6 +438,13 @@ class Study:
                  "presets": ST[k]["presets"], "levels": ST[k]["levels"]} for k in KAPPAS]
 
     @cached_property
+    def sticking_fem(self):
+        """λ_s by the FEM pore flow on refined films beside the half-space map's (claim 4d)."""
+        return [{"kappa": k, "fem": sticking_fem(k), "halfspace": {key: self.stick[k][key] for key in
+                                                                    ("status", "lambda_s", "lambda_s_error")}}
+                for k in KAPPAS]
+
+    @cached_property
     def sticking_exponent(self):
         lam_s = np.array([self.stick[k]["lambda_s"] for k in KAPPAS])
         err_s = np.array([self.stick[k]["lambda_s_error"] for k in KAPPAS])
@@ -484,7 +507,8 @@ class Study:
         return [sensitivity(*x) for x in SENS_STATES]
 
 
-SECTIONS = ("exponent", "plateau", "sticking", "sticking_exponent", "critical", "table4", "sensitivity")
+SECTIONS = ("exponent", "plateau", "sticking", "sticking_fem", "sticking_exponent", "critical", "table4",
+            "sensitivity")
 
 
 # -- the tasks, for computing them concurrently ---------------------------------------------------
@@ -498,6 +522,7 @@ TASK_GROUPS = {
                                                                        for p in PRESET_PAIR],
     "stick": lambda: [(sticking, (k,)) for k in KAPPAS],
     "stick_q": lambda: [(sticking, (2.07e-4,))],          # the inflow states' λ_s
+    "stick_fem": lambda: [(sticking_fem, (k,)) for k in KAPPAS],
     "sensitivity": lambda: [(sensitivity, x) for x in SENS_STATES],
     "table4": lambda: [(accurate_state, (k, *PUBLISHED_CRITICAL[k])) for k in KAPPAS] +
                       _sweeps([(k, PUBLISHED_CRITICAL[k][0]) for k in KAPPAS], ("default",)),
@@ -516,6 +541,7 @@ TASK_GROUPS = {
 CLAIM_GROUPS = {"1a": ("neutral",), "1b": ("neutral", "weak"), "2a": ("plateau",), "2b": ("impermeable", "kappa2"),
                 "3a": ("impermeable", "weak"), "3b": ("impermeable", "weak"), "3c": ("impermeable", "weak"),
                 "4a": ("stick",), "4b": ("stick", "stick_sweeps"), "4c": ("stick", "stick_sweeps"),
+                "4d": ("stick", "stick_fem"),
                 "5a": ("stick_q", "inflow"), "5b": ("stick_q", "inflow"), "6a": ("critical",), "6b": ("critical",),
                 "6c": ("critical",), "7a": ("published", "neutral"), "7b": ("table4",), "8": ("strong", "stick"),
                 "9": ("splits",)}
@@ -531,7 +557,7 @@ def compute_tasks(study, groups, jobs):
     """The tasks of `groups` computed with ``fem_slip.farm`` (`jobs` processes or the MPI ranks),
     each once: the independent ones at once, then the inflow states. They are stored (RUNS);
     the claims read them from there."""
-    dirs = {"RUNS": RUNS, "CRITICAL_RUNS": CRITICAL_RUNS}
+    dirs = {"RUNS": RUNS, "CRITICAL_RUNS": CRITICAL_RUNS, "FEM_STICK_RUNS": FEM_STICK_RUNS}
     order = [g for g in TASK_GROUPS if g in groups]
     waves = [list(dict.fromkeys(t for g in order for t in TASK_GROUPS[g]()))]
     if "inflow" in groups:
@@ -567,6 +593,14 @@ class Claim:
             if text is not None:
                 doc[key] = text(v) if callable(text) else text
         return doc
+
+
+def _fem_apart(r):
+    return abs(r["fem"]["lambda_s"] / r["halfspace"]["lambda_s"] - 1)
+
+
+def _fem_bound(r):
+    return max(0.01, (r["fem"]["lambda_s_error"] + r["halfspace"]["lambda_s_error"]) / r["halfspace"]["lambda_s"])
 
 
 def _exponent(s):
@@ -743,6 +777,15 @@ CLAIMS = [
                     f"difference from 0.65: {e['value'] - PUBLISHED_EXPONENT:+.3f}",
           use=lambda e: f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f} (C_r = 0, L_r = 0.1, R/h0 = 10).",
           cause=lambda e: e["cause"]),
+    Claim("4d", "cross-check: the 3D FEM pore flow (P2, caps refined with the film) gives the half-space "
+          "map's λ_s", lambda s: s.sticking_fem,
+          lambda R: confirmed(all(_fem_apart(r) <= _fem_bound(r) for r in R)),
+          lambda R: "; ".join(f"κ̄={r['kappa']:g}: FEM {r['fem']['lambda_s']:.5g} ± {r['fem']['lambda_s_error']:.1g}"
+                              f" vs half-space {r['halfspace']['lambda_s']:.5g} ± {r['halfspace']['lambda_s_error']:.1g}"
+                              f" ({100 * _fem_apart(r):.2f} % apart)" for r in R) +
+                    "; rule: apart ≤ max(1 %, the two estimates)",
+          cause="Not a published claim: the independent finite-element check of the half-space formulation "
+                "(docs/pore-flow.md, \"Refined films\")."),
     Claim("5a", "near a repulsive wall Q > 0 and decreasing with C_r", lambda s: s.inflow,
           lambda v: confirmed(all(q > 0 for q in v["Q"]) and _descending(v["Q"])),
           lambda v: f"λ = {v['lam']:.5g} (1.05 λ_s): Q = " +

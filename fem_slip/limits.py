@@ -29,8 +29,8 @@ GB = 1e9
 LEVEL_BASE_GB = 0.25
 COUPLED_BASE_GB = 0.25
 LEVEL_GB_PER_NODE = 2.4e-5
-DENSE_BASE_GB = {"bem": 0.25, "fem": 0.55}
-DENSE_GB_PER_N2 = {"bem": 1.6e-7, "fem": 1.6e-8}
+DENSE_BASE_GB = {"bem": 0.25, "fem": 0.55, "halfspace": 0.25}
+DENSE_GB_PER_N2 = {"bem": 1.6e-7, "fem": 1.6e-8, "halfspace": 4e-8}
 MARGIN_GB, MARGIN_FRACTION = 0.5, 0.1     # the default limit leaves this much free
 
 _LIMIT_GB: float | None = None
@@ -137,7 +137,8 @@ def level_gb(nodes: int, coupled: bool = False) -> float:
 
 
 def dense_map_gb(nodes: int, engine: str = "bem") -> float:
-    """Projected peak resident memory [GB] of a solve with a dense "fem"/"bem" pore-flow map on `nodes` film nodes."""
+    """Projected peak resident memory [GB] of a solve with a dense "fem"/"bem"/"halfspace" pore-flow map on
+    `nodes` film nodes."""
     return DENSE_BASE_GB[engine] + DENSE_GB_PER_N2[engine] * nodes**2
 
 
