@@ -78,9 +78,9 @@ def _grid_args(p, default="default", tol=True, permeable=False):
 # the pore flow of a permeable particle (kappa > 0): each command takes the options it uses
 PORE_ARGS = {
     "--darcy": dict(choices=["fem", "bem", "halfspace"], default="fem",
-                    help="pore-flow engine (kappa > 0): 3D FEM on a gmsh cap (refined with the film under "
-                         "--accuracy), half-space BEM (presets only), or the half-space 1/r map (no 3D mesh; "
-                         "the default with --accuracy)"),
+                    help="pore-flow engine (kappa > 0): 3D FEM on a gmsh cap (solve/stick-point --accuracy: a "
+                         "cap refined with the film), half-space BEM (presets only), or the half-space 1/r map "
+                         "(no 3D mesh); with solve/stick-point --accuracy the default is halfspace"),
     "--geometry": dict(choices=["halfspace", "sphere"], default="halfspace",
                        help="fem: the cap is a half ball of the half-space, or the particle itself"),
     "--degree": dict(type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure"),
@@ -584,8 +584,8 @@ def _solve(args) -> int:
         driver.check_accurate_request(state, grid, solver, args.accuracy, pore=pore)
     else:
         grid = driver.resolve_grid(args.preset, state)
-        for note in _notes(args, state, grid):
-            print(f"note     {note}", file=sys.stderr)
+    for note in _notes(args, state, grid):
+        print(f"note     {note}", file=sys.stderr)
     res = driver.solve(state, grid, solver, pore, accuracy=args.accuracy)
     progress.deactivate()
     print(_summary(res))

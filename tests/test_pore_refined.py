@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from fem_slip import PoreFlowOptions, State, solve
 from fem_slip.model.coupled import CoupledProblem
@@ -81,6 +82,26 @@ def test_operator_on_an_unrefined_quadtree_is_the_dense_map():
 
 
 @pytest.mark.parametrize("degree", [1, 2])
+def test_refined_operator_restricts_to_the_root_map(degree):
+    """On one cap mesh the root grid's Q1 space is nested in the quadtree's (R: root → quadtree
+    nodal values, exact), so the trace and the test functions agree: Rᵀ D_fine R = D_root. This
+    checks the refined operator itself, hanging nodes included, against the dense map."""
+    g = corner_grid()
+    root = FilmGrid(g.L, g.n0)
+    spec = FilmCapSpec.from_quadtree(g, **CHEAP)
+    dense = DarcyFEM(root, spec, degree, store=None)
+    op = DarcyFEM(g, spec, degree, near=DarcyHalfSpace(g))
+    R = g.transfer_from(root)
+    rng = np.random.default_rng(5)
+    X, Y = (np.ravel(a) for a in root.XY)
+    for P in (np.exp(-(X**2 + Y**2) / 0.5), rng.standard_normal(root.size)):
+        ref = dense.D @ P
+        err = np.abs(R.T @ (op.D @ (R @ P)) - ref).max() / np.abs(ref).max()
+        assert err < 1e-10, f"P{degree}: Rᵀ D_fine R differs from the root map by {err:.2e}"
+    assert np.abs(R.T @ op.d0 - dense.d0).max() < 1e-10 * np.abs(dense.d0).max()
+
+
+@pytest.mark.parametrize("degree", [1, 2])
 def test_transfer_with_hanging_nodes(degree):
     """The film → base transfer reproduces a linear field exactly (hanging vertices included) and
     the mixed mass integrates the film's partition of unity over the base inside Ω₂."""
@@ -119,7 +140,16 @@ def test_pore_jacobian_block_matches_finite_differences_on_a_refined_mesh():
         fd = (pb.residual(z + eps * v) - pb.residual(z - eps * v)) / (2 * eps)
         mv, _ = pb.jacobian_operator(z)
         err = np.abs(mv(v) - fd).max() / np.abs(fd).max()
-        assert err < 1e-6, f"C_r={Cr}: Jacobian with the FEM pore block off finite differences by {err:.2e}"
+        # the pore block is ~1e-3 of the whole here (dropping it errs by 1e-3): 1e-9 sees it
+        assert err < 1e-9, f"C_r={Cr}: Jacobian with the FEM pore block off finite differences by {err:.2e}"
+        # and the pore block alone: c D_ff v against differences of the pore load (free rows)
+        P = pb.pressure(z[: pb.n_free])
+        e = np.zeros(g.size)
+        e[g.free] = v[: pb.n_free]
+        fd_pore = (pb.pore_load(P + eps * e) - pb.pore_load(P - eps * e))[g.free] / (2 * eps)
+        blk = pb.film_pressure_block(sp.csr_matrix((g.free.size,) * 2)) @ v[: pb.n_free]
+        rel = np.abs(blk - fd_pore / pb.h2).max() / np.abs(fd_pore / pb.h2).max()
+        assert rel < 1e-8, f"C_r={Cr}: pore block off the pore load's differences by {rel:.2e}"
 
 
 def test_operator_needs_a_near_map_for_preconditioners():
@@ -183,3 +213,16 @@ def test_cli_solve_accuracy_with_the_fem_sphere(tmp_path):
     assert (d["engine"], d["geometry"], d["degree"], d["far_bc"]) == ("fem", "sphere", 2, "dirichlet")
     assert d["cap_radius"] == pytest.approx(20**0.5) and d["volume_dofs"] > 0 and d["cap_h_min"] > 0
     assert (out / "pore.vtu").stat().st_size > 0
+
+
+def test_half_space_map_on_a_preset():
+    """`--darcy halfspace` on a uniform preset: the dense 1/r map, within 1 % of the BEM in H_min
+    and Q (both are the half-space formulation) and projected to fit in memory."""
+    from fem_slip import limits
+    s = State(lam=0.3, kappa=2.07e-4)
+    hs = solve(s, "coarse", pore=PoreFlowOptions(engine="halfspace"))
+    bem = solve(s, "coarse", pore=PoreFlowOptions(engine="bem"))
+    assert hs.converged and hs.darcy.engine == "halfspace" and hs.pore_map is None
+    for key in ("H_min", "Q"):
+        assert abs(getattr(hs, key) / getattr(bem, key) - 1) < 0.01, (key, getattr(hs, key), getattr(bem, key))
+    assert limits.dense_map_gb(4753, "halfspace") > 0.84, "under the measured 0.84 GB peak on `fine`"

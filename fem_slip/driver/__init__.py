@@ -178,6 +178,8 @@ def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
     run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
                          deadline=deadline, pore=pore)
     wall = time.perf_counter() - t0
+    if hasattr(run.problem.darcy, "release"):
+        run.problem.darcy.release()    # the Result keeps the map (pore.vtu): not its factorisation
 
     def result(report, **extra):       # with its own error_estimate and accuracy dicts
         acc = {"requested": accuracy, "reached": run.accuracy_reached,

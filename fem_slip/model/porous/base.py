@@ -46,6 +46,7 @@ class DarcyInfo:
     factorizations: int
     setup_s: float
     cap_h_min: float | None = None   # fem: the smallest element size the cap mesh asks for [r0]
+    cap_mesh: str | None = None      # fem: the mesh file's name (its spec's key) and content digest
 
 
 def film_interpolation(grid, x, y) -> tuple[sp.csr_matrix, np.ndarray]:

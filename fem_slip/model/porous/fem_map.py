@@ -35,7 +35,7 @@ from ...fem import backend as fx
 from ...storage import DiskStore
 from ..grid import FilmGrid
 from .base import DarcyInfo, MapOperator, film_interpolation, outer_pressure
-from .meshes import BASE, FAR, mesh_digest, read_cap_mesh
+from .meshes import BASE, FAR, mesh_digest, mesh_name, read_cap_mesh
 
 MAP_VERSION = 1      # bump when the reduction changes: invalidates cached maps
 MAP_STORE = DiskStore(prefix="dtn")
@@ -94,7 +94,7 @@ class DarcyFEM:
             self.D, self.d0 = None, None
         self.info = DarcyInfo("fem", spec.geometry, spec.radius if spec.geometry == "halfspace" else spec.sphere_radius,
                               degree, far_bc, base.size, A.shape[0], self.factorizations,
-                              time.perf_counter() - t0, spec.h_min)
+                              time.perf_counter() - t0, spec.h_min, f"{mesh_name(spec)} {mesh_digest(spec)}")
 
     def map_key(self) -> str:
         g = self.grid
@@ -121,6 +121,10 @@ class DarcyFEM:
         out = self._chol.solve(rhs)
         self.solves += out.shape[1]
         return out
+
+    def release(self):
+        """Drop the factorisation (the largest part of the map); a later solve factorises again."""
+        self._chol = None
 
     def fixed_values(self, p_base: np.ndarray) -> np.ndarray:
         """Values at all Dirichlet dofs: p_base on the base, 0 on a Dirichlet far boundary."""

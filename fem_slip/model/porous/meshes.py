@@ -176,9 +176,13 @@ class FilmCapSpec:
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r} must be finite and > 0")
 
+    VERSION = 1                     # bump when size() or the geometry changes: other meshes, other keys
+
     def key(self) -> str:
+        """Hash of the content the mesh depends on (the radius of the other geometry excluded)."""
         h = hashlib.sha1(np.ascontiguousarray(self.raster, np.float64).tobytes())
-        h.update(json.dumps([self.L, self.h_root, self.geometry, self.radius, self.sphere_radius, self.factor,
+        radius = self.radius if self.geometry == "halfspace" else self.sphere_radius
+        h.update(json.dumps([self.VERSION, self.L, self.h_root, self.geometry, radius, self.factor,
                              self.rate, self.h_far, list(self.raster.shape)]).encode())
         return h.hexdigest()[:12]
 
@@ -238,14 +242,16 @@ def cap_mesh_file(spec: CapMeshSpec) -> Path:
             os.link(tmp, path)
         except FileExistsError:
             pass
+        except OSError:              # a file system without hard links: atomic, the last writer wins
+            tmp.replace(path)
         finally:
-            tmp.unlink()
+            tmp.unlink(missing_ok=True)
     return path
 
 
 def generate(spec, path: Path):
-    """Mesh `spec` (a CapMeshSpec or FilmCapSpec) with gmsh into `path` (deterministic for one
-    gmsh version)."""
+    """Mesh `spec` (a CapMeshSpec or FilmCapSpec) with gmsh into `path`: the same file on every
+    run of one gmsh version for a CapMeshSpec (Delaunay), not for a FilmCapSpec (HXT)."""
     import gmsh
     gmsh.initialize(["-noenv"])
     try:
