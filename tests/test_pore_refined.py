@@ -217,12 +217,13 @@ def test_cli_solve_accuracy_with_the_fem_sphere(tmp_path):
 
 def test_half_space_map_on_a_preset():
     """`--darcy halfspace` on a uniform preset: the dense 1/r map, within 1 % of the BEM in H_min
-    and Q (both are the half-space formulation) and projected to fit in memory."""
+    (both are the half-space formulation; the BEM's Q is 3.5 % low, its flux truncated at its
+    grid's edge: docs/pore-flow.md) and projected to fit in memory."""
     from fem_slip import limits
     s = State(lam=0.3, kappa=2.07e-4)
     hs = solve(s, "coarse", pore=PoreFlowOptions(engine="halfspace"))
     bem = solve(s, "coarse", pore=PoreFlowOptions(engine="bem"))
     assert hs.converged and hs.darcy.engine == "halfspace" and hs.pore_map is None
-    for key in ("H_min", "Q"):
-        assert abs(getattr(hs, key) / getattr(bem, key) - 1) < 0.01, (key, getattr(hs, key), getattr(bem, key))
+    for key, tol in (("H_min", 0.01), ("Q", 0.05)):
+        assert abs(getattr(hs, key) / getattr(bem, key) - 1) < tol, (key, getattr(hs, key), getattr(bem, key))
     assert limits.dense_map_gb(4753, "halfspace") > 0.84, "under the measured 0.84 GB peak on `fine`"
