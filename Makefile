@@ -11,7 +11,7 @@ APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshi
 STAMP    := $(VENV)/.fem_slip-installed
 RENDER   := pyvista==0.49.0 vtk==9.7.2      # off-screen pictures (PyPI), Debian's numpy kept
 
-.PHONY: setup demo test test-trixie demo-trixie bench bench-stacks validate cap-meshes clean
+.PHONY: setup demo test test-trixie demo-trixie bench bench-pore bench-stacks validate cap-meshes clean
 setup: $(STAMP)
 
 # Debian's FEniCSx is built for /usr/bin/python3; install it with apt when missing. The same list
@@ -63,6 +63,10 @@ bench: setup
 	$(PY) benchmarks/bench_accuracy.py | tee benchmarks/results/accuracy.md
 	$(PY) benchmarks/bench_sticking_refined.py | tee benchmarks/results/sticking_refined.md
 	$(PY) benchmarks/update_docs.py
+
+# the FEM pore flow on refined films (hours in all: cached tasks, rerun to resume)
+bench-pore: setup
+	$(PY) benchmarks/bench_pore_refined.py
 
 # bench_presets on `default` on both stacks, with OpenBLAS's default threads and with one:
 # benchmarks/results/stacks-{bookworm,trixie}[-1thread].md
