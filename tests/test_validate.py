@@ -103,9 +103,17 @@ def fake_critical_refined(kappa):
     return _fake_critical(f"fake_critical_refined_{kappa:g}", kappa, True)
 
 
+def fake_sticking_fem(kappa):
+    def make(r):
+        ls = 0.036 * (kappa / 2.07e-4) ** 0.6 * (1 + 0.003 * r.random())
+        return {"status": "contact", "lambda_s": ls, "lambda_s_error": 0.002 * ls, "beta": 1.0,
+                "accuracy_reached": True, "darcy": {"engine": "fem", "degree": 2}, "levels": 4}
+    return _task(f"fake_stick_fem_{kappa:g}", make)
+
+
 FAKES = {"swept": fake_swept, "accurate_state": fake_accurate_state, "deflection_split": fake_deflection_split,
          "sensitivity": fake_sensitivity, "sticking": fake_sticking, "critical": fake_critical,
-         "critical_refined": fake_critical_refined}
+         "critical_refined": fake_critical_refined, "sticking_fem": fake_sticking_fem}
 TIMINGS = ("run_time_s", "wall_s", "from_scratch_s", "jobs", "stamp")
 
 
@@ -120,7 +128,8 @@ def _run(tmp, monkeypatch, jobs):
     """validate.main with --jobs `jobs` into tmp: (validation.json without its timings, the CSVs,
     validation.md without its run-time line)."""
     for name, path in (("RUNS", "runs"), ("FIGS", "figs"), ("OUT_JSON", "validation.json"),
-                       ("OUT_MD", "validation.md"), ("CRITICAL_RUNS", "critical_runs")):
+                       ("OUT_MD", "validation.md"), ("CRITICAL_RUNS", "critical_runs"),
+                       ("FEM_STICK_RUNS", "fem_stick_runs")):
         monkeypatch.setattr(validate, name, tmp / path)
     validate.TASK_TIMES.clear()
     validate.main(["--quiet", "--jobs", str(jobs)])
