@@ -22,6 +22,7 @@ directories there. Output: benchmarks/results/pore_refined.md (stamped) and .jso
 """
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -110,13 +111,16 @@ COMPUTE = True          # --cached: tables from the stored tasks only ("not comp
 
 def run_tasks(specs, jobs):
     """Each task not in the store computed in a fresh process (`jobs` at a time); their entries."""
+    from fem_slip.farm import THREAD_VARS
     from fem_slip.storage import DiskStore
     store = DiskStore(RUNS, prefix="task")
 
     def one(spec):
         if COMPUTE and store.get(spec["name"]) is None:
             t0 = time.perf_counter()
-            p = subprocess.run([sys.executable, __file__, "--task", json.dumps(spec)], capture_output=True, text=True)
+            env = dict(os.environ, **({v: "1" for v in THREAD_VARS} if jobs > 1 else {}))   # no oversubscription
+            p = subprocess.run([sys.executable, __file__, "--task", json.dumps(spec)], capture_output=True, text=True,
+                               env=env)
             print(f"  task {spec['name']}: {time.perf_counter() - t0:.0f} s"
                   + ("" if p.returncode == 0 else f" FAILED ({p.stderr.strip().splitlines()[-1:]})"), flush=True)
         hit = store.get(spec["name"])
