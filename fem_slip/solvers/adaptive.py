@@ -65,6 +65,10 @@ PATH_ADAPT = 1         # re-refinements after each continuation step
 # by far less than the request (docs/refinement.md), and the iteration it saves per solve is the
 # costliest one (its GMRES runs to the forcing floor)
 LEVEL_TOL = 1e-4
+# Krylov space of one GMRES call with the FEM pore flow: its preconditioner holds the half-space
+# map's near field, which near sticking needs more iterations than 60 (every restart would throw
+# the basis away, and each product is a 3D solve)
+GMRES_MAX_FEM = 200
 CAP_OVERRIDES = {}       # (factor, rate, radius) of the refined caps instead of FilmCapSpec.resolution's
 ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count estimate (default 1)
 
@@ -157,7 +161,7 @@ class LevelSolver:
     def newton(self, pb, pc, z0, report, tol=None):
         """Newton to `tol` (default: the solver's)."""
         z, rep = newton(pb, z0, self.tol if tol is None else tol, self.max_iterations, precond=pc,
-                        deadline=self.deadline)
+                        deadline=self.deadline, gmres_max=GMRES_MAX_FEM if self.pore.engine == "fem" else 60)
         report.merge(rep)
         return z, rep
 
