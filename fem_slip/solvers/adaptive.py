@@ -165,13 +165,13 @@ class LevelSolver:
         report.merge(rep)
         return z, rep
 
-    def solve_refined(self, refined, state, report):
+    def solve_refined(self, refined, state, report, tol=None):
         """(problem, preconditioner, z, Newton report) at `state` on the grid
-        of `refined` (``refined_grid``), Newton from its transferred P, H."""
+        of `refined` (``refined_grid``), Newton from its transferred P, H (to `tol`)."""
         gn, P, H = refined
         pn, pcn = self.problem(gn)
         pn.set_state(state)
-        return (pn, pcn, *self.newton(pn, pcn, pn.pack(P, H), report))
+        return (pn, pcn, *self.newton(pn, pcn, pn.pack(P, H), report, tol))
 
 
 def same_load(pb, z, state_from, state_to):

@@ -57,8 +57,10 @@ STEPS_TO_STICK = 10      # arclength steps from the anchor to λ_s (about)
 # 335 s near C_r*, the successful ones < 60 s)
 ANCHOR_TIME = 180.0
 # the FEM pore flow builds a cap mesh and its factorisation per refinement pass and does a 3D solve
-# per GMRES iteration: a successful anchor refinement took 195 s (P2, κ̄ = 2.07e-3, level 2)
-ANCHOR_TIME_FEM = 900.0
+# per GMRES iteration: a successful anchor refinement took 195 s (P2, κ̄ = 2.07e-3, level 2), and
+# one at level 3 did not finish within 900 s on a loaded machine (κ̄ = 2.07e-4)
+ANCHOR_TIME_FEM = 1800.0
+PASS_TOL = 1e-6          # Newton tolerance of an intermediate refinement pass (its grid is not kept)
 
 
 def adaptive_levels(spec: StickSpec, log=print, deadline=None):
@@ -157,18 +159,25 @@ def _anchor(sv, pb, pc, points, spec, lam_a, rep):
 
 def _refine(sv, pb, pc, z, state, tau, rep):
     """Refinement passes at the anchor (module docstring, 2.): (problem, preconditioner, z,
-    τ used), or None when Newton fails on a refined grid."""
+    τ used), or None when Newton fails on a refined grid. A pass only places the next one's
+    leaves: with the FEM pore flow (each Newton iteration 3D solves) it is solved to PASS_TOL
+    only, the grid kept to the solver's tolerance."""
     n0 = pb.grid.size
+    pass_tol = max(sv.tol, PASS_TOL) if sv.pore.engine == "fem" else sv.tol
     while True:
         cur, cur_pc, cur_z = pb, pc, z
         for _ in range(PASSES):
             nxt = adaptive.refined_grid(cur, cur_z, tau, state)
             if nxt is None:
                 break
-            cur, cur_pc, cur_z, r = sv.solve_refined(nxt, state, rep)
+            cur, cur_pc, cur_z, r = sv.solve_refined(nxt, state, rep, tol=pass_tol)
             if not r.converged:
                 return None
         if cur.grid.size >= adaptive.GROWTH * n0 or tau < adaptive.TAU_MIN:
+            if cur is not pb and pass_tol > sv.tol:
+                cur_z, r = sv.newton(cur, cur_pc, cur_z, rep)
+                if not r.converged:
+                    return None
             return cur, cur_pc, cur_z, tau
         pb, pc, z = cur, cur_pc, cur_z
         tau /= 2
