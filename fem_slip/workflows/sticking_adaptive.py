@@ -162,7 +162,7 @@ def _refine(sv, pb, pc, z, state, tau, rep):
     τ used), or None when Newton fails on a refined grid. A pass only places the next one's
     leaves: with the FEM pore flow (each Newton iteration 3D solves) it is solved to PASS_TOL
     only, the grid kept to the solver's tolerance."""
-    n0 = pb.grid.size
+    n0, start = pb.grid.size, pb
     pass_tol = max(sv.tol, PASS_TOL) if sv.pore.engine == "fem" else sv.tol
     while True:
         cur, cur_pc, cur_z = pb, pc, z
@@ -174,7 +174,7 @@ def _refine(sv, pb, pc, z, state, tau, rep):
             if not r.converged:
                 return None
         if cur.grid.size >= adaptive.GROWTH * n0 or tau < adaptive.TAU_MIN:
-            if cur is not pb and pass_tol > sv.tol:
+            if cur is not start and pass_tol > sv.tol:
                 cur_z, r = sv.newton(cur, cur_pc, cur_z, rep)
                 if not r.converged:
                     return None
