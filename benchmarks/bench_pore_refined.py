@@ -175,7 +175,7 @@ def part_a(jobs) -> list[str]:
                 "Newton / GMRES | cap volume dofs | run [s] | peak [GB] |", "|---|---|---|---|---|---|---|---|---|"]
         for (e, d), r in runs.items():
             if r is None:
-                out.append(f"| {e} P{d} | task failed | | | | | | | |")
+                out.append(f"| {e} P{d} | not computed | | | | | | | |")
                 continue
             doc = r[0]
             last, ref = doc["levels"][-1], hs[0]["levels"][-1] if hs else None
@@ -195,24 +195,26 @@ def part_b(jobs) -> list[str]:
     res = run_tasks(specs, jobs)
     out = [f"B. λ_s at C_r = 0, stick-point --accuracy {STICK_ACCURACY:g}: FEM half ball P2 and the half-space map",
            "", "| κ̄ | half-space λ_s ± est | FEM P2 λ_s ± est | apart | max(1 %, estimates) | agree | "
-           "FEM levels, run [s], peak [GB] |", "|---|---|---|---|---|---|---|"]
+           "FEM: accuracy reached, levels, run [s], peak [GB] |", "|---|---|---|---|---|---|---|"]
     for k in KAPPAS:
         h, f = (res[_name("stick", k, e, d)] for e, d in (("halfspace", None), ("fem", 2)))
         if h is None or f is None or h[0]["lambda_s"] is None or f[0]["lambda_s"] is None:
-            out.append(f"| {k:g} | {_f(h and h[0]['lambda_s'])} | {_f(f and f[0]['lambda_s'])} | | | not computed | |")
+            out.append(f"| {k:g} | {_f(h and h[0]['lambda_s'])} | {_f(f and f[0]['lambda_s'])} | | | "
+                       f"{'not computed' if h is None or f is None else 'no λ_s'} | |")
             continue
         h, f = h[0], f[0]
         apart = abs(f["lambda_s"] - h["lambda_s"]) / h["lambda_s"]
         bound = max(0.01, (f["lambda_s_error"] + h["lambda_s_error"]) / h["lambda_s"])
         out.append(f"| {k:g} | {h['lambda_s']:.6f} ± {h['lambda_s_error']:.1e} | {f['lambda_s']:.6f} ± "
                    f"{f['lambda_s_error']:.1e} | {100 * apart:.2f} % | {100 * bound:.2f} % | "
-                   f"{'yes' if apart <= bound else 'NO'} | {f['levels']}, {f['_time_s']:.0f}, {f['_peak_gb']:.2f} |")
+                   f"{'yes' if apart <= bound else 'NO'} | {f['accuracy_reached']}, {f['levels']}, "
+                   f"{f['_time_s']:.0f}, {f['_peak_gb']:.2f} |")
     return out + [""]
 
 
 def part_c(jobs) -> tuple[list[str], dict]:
     sticks = [spec("stick", k, "fem", 2, "sphere", 10.0, SPHERE_ACCURACY) for k in KAPPAS]
-    sticks += [spec("stick", k, "halfspace", None, "halfspace", 10.0, SPHERE_ACCURACY) for k in KAPPAS]
+    sticks += [spec("stick", k, "halfspace", None) for k in KAPPAS]       # part B's (accuracy 0.01)
     sticks += [spec("stick", 2.07e-3, e, d, g, R, SPHERE_ACCURACY) for R in R_SERIES[1:]
                for e, d, g in (("fem", 2, "sphere"), ("halfspace", None, "halfspace"))]
     res = run_tasks(sticks, jobs)
@@ -227,13 +229,15 @@ def part_c(jobs) -> tuple[list[str], dict]:
             lam = round(1.05 * d["lambda_s"], 6)
             qs += [spec("q", k, "fem", 2, "sphere", lam), spec("q", k, "halfspace", None, "halfspace", lam)]
     qres = run_tasks(qs, jobs)
-    out = [f"C. the finite sphere (P2, accuracy {SPHERE_ACCURACY:g})", "",
+    out = [f"C. the finite sphere (P2, accuracy {SPHERE_ACCURACY:g}; the half-space map at R/h0 = 10: part B's, "
+           f"accuracy {STICK_ACCURACY:g})", "",
            "| κ̄ | R/h0 | sphere λ_s ± est | half-space λ_s ± est | apart | sphere run [s], peak [GB] |",
            "|---|---|---|---|---|---|"]
     rows = [(k, 10.0) for k in KAPPAS] + [(2.07e-3, R) for R in R_SERIES[1:]]
     for k, R in rows:
         s = lam_s[_name("stick", k, "fem", 2, "sphere", R, SPHERE_ACCURACY)]
-        h = lam_s[_name("stick", k, "halfspace", None, "halfspace", R, SPHERE_ACCURACY)]
+        h = lam_s[_name("stick", k, "halfspace", None) if R == 10.0 else
+                  _name("stick", k, "halfspace", None, "halfspace", R, SPHERE_ACCURACY)]
         apart = "–"
         if s and h and s["lambda_s"] and h["lambda_s"]:
             apart = f"{100 * abs(s['lambda_s'] / h['lambda_s'] - 1):.2f} %"
@@ -245,8 +249,11 @@ def part_c(jobs) -> tuple[list[str], dict]:
     for i in range(0, len(qs), 2):
         s, h = qres[qs[i]["name"]], qres[qs[i + 1]["name"]]
         k, lam = qs[i]["args"][0], qs[i]["args"][4]
-        if s is None or h is None or not s[0]["converged"] or not h[0]["converged"]:
-            out.append(f"| {k:g} | {lam:g} | not converged | | | | |")
+        if s is None or h is None:
+            out.append(f"| {k:g} | {lam:g} | not computed | | | | |")
+            continue
+        if not s[0]["converged"] or not h[0]["converged"]:
+            out.append(f"| {k:g} | {lam:g} | not converged ({s[0]['status']}, {h[0]['status']}) | | | | |")
             continue
         s, h = s[0], h[0]
         out.append(f"| {k:g} | {lam:g} | {s['Q']:.5g} ± {s['error']['Q'] * s['Q']:.1e} | {h['Q']:.5g} ± "
@@ -268,7 +275,7 @@ def part_d(c) -> list[str]:
            "H_min sphere / half-space there |", "|---|---|---|---|"]
     for k in KAPPAS:
         s = c["lam_s"].get(_name("stick", k, "fem", 2, "sphere", 10.0, SPHERE_ACCURACY))
-        h = c["lam_s"].get(_name("stick", k, "halfspace", None, "halfspace", 10.0, SPHERE_ACCURACY))
+        h = c["lam_s"].get(_name("stick", k, "halfspace", None))
         dl = "–" if not (s and h and s["lambda_s"] and h["lambda_s"]) else f"{s['lambda_s'] / h['lambda_s'] - 1:+.1%}"
         sph, hs = c["q"].get((k, "fem")), c["q"].get((k, "halfspace"))
         qr = hr = "–"
