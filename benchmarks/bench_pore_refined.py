@@ -102,6 +102,8 @@ def _child(spec_json):
     doc, arrays = TASKS[spec["kind"]](*spec["args"])
     doc["_time_s"] = time.perf_counter() - t0
     doc["_peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True)
+    doc["_commit"] = git.stdout.strip() or None
     DiskStore(RUNS, prefix="task").put(spec["name"], json=np.frombuffer(json.dumps(doc, default=float).encode(),
                                                                         dtype=np.uint8), **arrays)
 
@@ -300,7 +302,10 @@ def main(argv=None):
     from fem_slip.io.stamp import stamp
     from fem_slip.storage import atomic_write
     parts = set(a.parts.split(","))
-    lines = [stamp("bench_pore_refined.py"), ""]
+    lines = [stamp("bench_pore_refined.py"), "",
+             "Each task is computed once, in its own process, and stored; its commit is in its stored entry "
+             "(tasks before that field: an earlier commit of the same code path). Times were taken while "
+             "other jobs ran unless said otherwise.", ""]
     c = None
     if "a" in parts:
         lines += part_a(a.jobs)
