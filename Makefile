@@ -79,7 +79,8 @@ bench-stacks: setup
 	OPENBLAS_NUM_THREADS=1 .ci/trixie -- '.venv/bin/python $(STACK_BENCH)' | tee benchmarks/results/stacks-trixie-1thread.md
 
 # docs/validation.md: the published claims checked one by one (benchmarks/validate.py; ~80 min from
-# scratch on two cores, incremental: cached tasks in benchmarks/results/validation_runs/)
+# scratch on two cores plus ~2 h for claim 4d's FEM sticking points, shared with `make bench-pore`;
+# incremental: cached tasks in benchmarks/results/validation_runs/)
 validate: setup
 	cd benchmarks && ../$(PY) validate.py
 

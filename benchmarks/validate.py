@@ -439,10 +439,14 @@ class Study:
 
     @cached_property
     def sticking_fem(self):
-        """λ_s by the FEM pore flow on refined films beside the half-space map's (claim 4d)."""
-        return [{"kappa": k, "fem": sticking_fem(k), "halfspace": {key: self.stick[k][key] for key in
+        """λ_s by the FEM pore flow on refined films beside the half-space map's (claim 4d); None
+        when a FEM run has no λ_s with an estimate (the claim is then left out)."""
+        rows = [{"kappa": k, "fem": sticking_fem(k), "halfspace": {key: self.stick[k][key] for key in
                                                                     ("status", "lambda_s", "lambda_s_error")}}
                 for k in KAPPAS]
+        ok = all(r[e]["lambda_s"] is not None and r[e]["lambda_s_error"] is not None
+                 for r in rows for e in ("fem", "halfspace"))
+        return rows if ok else None
 
     @cached_property
     def sticking_exponent(self):
@@ -782,7 +786,8 @@ CLAIMS = [
           lambda R: confirmed(all(_fem_apart(r) <= _fem_bound(r) for r in R)),
           lambda R: "; ".join(f"κ̄={r['kappa']:g}: FEM {r['fem']['lambda_s']:.5g} ± {r['fem']['lambda_s_error']:.1g}"
                               f" vs half-space {r['halfspace']['lambda_s']:.5g} ± {r['halfspace']['lambda_s_error']:.1g}"
-                              f" ({100 * _fem_apart(r):.2f} % apart)" for r in R) +
+                              f" ({100 * _fem_apart(r):.2f} % apart; FEM accuracy "
+                              f"{'reached' if r['fem']['accuracy_reached'] else 'NOT reached'})" for r in R) +
                     "; rule: apart ≤ max(1 %, the two estimates)",
           cause="Not a published claim: the independent finite-element check of the half-space formulation "
                 "(docs/pore-flow.md, \"Refined films\")."),

@@ -85,16 +85,18 @@ PORE_ARGS = {
                        help="fem: the cap is a half ball of the half-space, or the particle itself"),
     "--degree": dict(type=int, choices=[1, 2], default=1, help="fem: Lagrange degree of the pore pressure"),
     "--far-bc": dict(choices=["robin", "dirichlet"], default="robin",
-                     help="fem, halfspace: far-boundary condition (robin: monopole decay; dirichlet: p = 0)"),
+                     help="fem, half ball: far-boundary condition (robin: monopole decay; dirichlet: p = 0)"),
 }
 
 
 PORE_OPTIONS = tuple(flag[2:].replace("-", "_") for flag in PORE_ARGS)       # their dests
 
 
-def _pore_args(p, *flags):
+def _pore_args(p, *flags, **helps):
+    """The pore-flow options `flags` (all by default); `helps`: a command's own help texts by dest."""
     for flag in flags or PORE_ARGS:
-        p.add_argument(flag, **PORE_ARGS[flag])
+        dest = flag[2:].replace("-", "_")
+        p.add_argument(flag, **{**PORE_ARGS[flag], **({"help": helps[dest]} if dest in helps else {})})
 
 
 def _accuracy_args(p, of, how):
@@ -215,7 +217,9 @@ def _parser():
     _state_args(k, kappa="required", Cr=False, kappa_range="0 < kappa <= 1")
     _lam_range_args(k, "every sweep", lam_min=1e-3, n=16)
     _grid_args(k, default="coarse", tol=False, permeable=True)
-    _pore_args(k, "--darcy")
+    _pore_args(k, "--darcy", darcy="pore-flow engine of the sweeps (kappa > 0): 3D FEM on a gmsh cap or the "
+               "half-space BEM (or halfspace, the 1/r map); with --accuracy the branch ends on refined films use "
+               "the half-space map whatever --darcy says")
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
     _accuracy_args(k, "each branch end's λ_s", "the branch ends on refined films (stick-point --accuracy REL, "
                    "half-space map) instead of the preset; slow: about bisections + 4 branch ends of ~2 min × "

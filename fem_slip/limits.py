@@ -29,6 +29,9 @@ GB = 1e9
 LEVEL_BASE_GB = 0.25
 COUPLED_BASE_GB = 0.25
 LEVEL_GB_PER_NODE = 2.4e-5
+# the FEM pore flow on a refined film adds its cap (mesh, P1/P2 matrices, MUMPS factorisation):
+# measured 1.0 GB over the film's projection at 25.5 k nodes (P2) and 1.5 GB at 43 k (P1)
+FEM_CAP_GB_PER_NODE = 5e-5
 DENSE_BASE_GB = {"bem": 0.25, "fem": 0.55, "halfspace": 0.25}
 DENSE_GB_PER_N2 = {"bem": 1.6e-7, "fem": 1.6e-8, "halfspace": 4e-8}
 MARGIN_GB, MARGIN_FRACTION = 0.5, 0.1     # the default limit leaves this much free
@@ -130,10 +133,11 @@ def limit_gb() -> float | None:
     return _LIMIT_GB
 
 
-def level_gb(nodes: int, coupled: bool = False) -> float:
+def level_gb(nodes: int, coupled: bool = False, fem: bool = False) -> float:
     """Projected peak resident memory [GB] of a refined level of `nodes` film nodes;
-    `coupled`: with repulsion or pore flow."""
-    return LEVEL_BASE_GB + (COUPLED_BASE_GB if coupled else 0.0) + nodes * LEVEL_GB_PER_NODE
+    `coupled`: with repulsion or pore flow; `fem`: with the FEM pore flow's refined cap."""
+    return (LEVEL_BASE_GB + (COUPLED_BASE_GB if coupled else 0.0)
+            + nodes * (LEVEL_GB_PER_NODE + (FEM_CAP_GB_PER_NODE if fem else 0.0)))
 
 
 def dense_map_gb(nodes: int, engine: str = "bem") -> float:
@@ -142,10 +146,10 @@ def dense_map_gb(nodes: int, engine: str = "bem") -> float:
     return DENSE_BASE_GB[engine] + DENSE_GB_PER_N2[engine] * nodes**2
 
 
-def check_level(nodes: int, coupled: bool = False):
+def check_level(nodes: int, coupled: bool = False, fem: bool = False):
     """Refuse (MemoryLimit) a refined level whose projection exceeds the limit."""
     if _LIMIT_GB is not None:
-        need = level_gb(nodes, coupled)
+        need = level_gb(nodes, coupled, fem)
         if need > _LIMIT_GB:
             raise MemoryLimit(f"a refined level of {nodes} nodes", need, _LIMIT_GB)
 

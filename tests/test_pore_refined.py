@@ -174,7 +174,10 @@ def test_refined_fem_state_agrees_with_the_half_space_map():
         a, b = getattr(fem, key), getattr(hs, key)
         tol = max(0.01, 2 * (fem.error_estimate[key] + hs.error_estimate[key]))
         assert abs(a / b - 1) < tol, f"{key}: FEM {a:.6g} vs half-space {b:.6g} (tolerance {tol:.3g})"
-    assert fem.pore_map is not None and fem.pore_map.pore_pressure(fem.P) is not None
+    # the Result keeps the map for pore.vtu, not its factorisation (refactorised on demand)
+    assert fem.pore_map is not None and fem.pore_map._chol is None
+    n = fem.pore_map.factorizations
+    assert fem.pore_map.pore_pressure(fem.P) is not None and fem.pore_map.factorizations == n + 1
 
 
 def test_refined_pore_options_are_checked():

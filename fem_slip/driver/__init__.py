@@ -178,8 +178,6 @@ def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
     run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
                          deadline=deadline, pore=pore)
     wall = time.perf_counter() - t0
-    if hasattr(run.problem.darcy, "release"):
-        run.problem.darcy.release()    # the Result keeps the map (pore.vtu): not its factorisation
 
     def result(report, **extra):       # with its own error_estimate and accuracy dicts
         acc = {"requested": accuracy, "reached": run.accuracy_reached,
@@ -189,10 +187,14 @@ def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
         return _result(run.problem, state, run.z, report, wall, run.problem.darcy, accuracy=acc,
                        error_estimate={k: float(v) for k, v in run.error_estimate.items()}, **extra)
     if run.stopped is None:
-        return result(run.report)
-    # the next level would not fit: the last converged level, with its
-    # estimate, is the last_converged state of a non-converged result
-    return result(run.report, last_converged=result(replace(run.report, converged=True, status="converged")))
+        res = result(run.report)
+    else:
+        # the next level would not fit: the last converged level, with its
+        # estimate, is the last_converged state of a non-converged result
+        res = result(run.report, last_converged=result(replace(run.report, converged=True, status="converged")))
+    if hasattr(run.problem.darcy, "release"):
+        run.problem.darcy.release()    # the Result keeps the map (pore.vtu), not its factorisation
+    return res
 
 
 def _result(problem, state, z, report, wall, dmap, **extra) -> Result:

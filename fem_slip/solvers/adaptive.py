@@ -149,7 +149,8 @@ class LevelSolver:
     def problem(self, grid):
         """(CoupledProblem on `grid`, with its pore-flow map for κ̄ > 0, and its preconditioner);
         a level projected to exceed the memory limit is not built (limits.MemoryLimit)."""
-        limits.check_level(grid.size, coupled=self.permeable or self.repulsive)
+        limits.check_level(grid.size, coupled=self.permeable or self.repulsive,
+                           fem=self.permeable and self.pore.engine == "fem")
         pb = CoupledProblem(grid)
         if self.permeable:
             pb.set_darcy(self.pore_map(pb))

@@ -98,6 +98,16 @@ class StickSpec(ParticleSpec):
         return PoreFlowOptions(engine=self.darcy, degree=self.degree, geometry=self.geometry)
 
 
+def same_engine(doc: dict, spec: StickSpec) -> bool:
+    """Whether a stick.json's pore flow is `spec`'s: its `darcy` object's engine (a file without
+    one: refined films ran the half-space map whatever its spec says, presets their spec's)."""
+    if spec.kappa == 0:
+        return True
+    info = doc.get("darcy") or {}
+    legacy = "halfspace" if doc.get("spec", {}).get("mesh") == "adaptive" else doc.get("spec", {}).get("darcy")
+    return info.get("engine", legacy) == spec.darcy
+
+
 def same_spec(stored: dict, spec: StickSpec) -> bool:
     """Whether a stick.json's "spec" describes `spec`: equal fields, a field the stored spec
     lacks at its default (a new field does not invalidate stored results)."""

@@ -37,7 +37,7 @@ from ..model.grid import FilmGrid
 from ..options import SolverOptions
 from ..storage import atomic_write, json_text
 from .branch_end import (MESHES, StickSpec, approach_exponent, branch_record,  # noqa: F401 (re-exported)
-                         level_line, same_spec)
+                         level_line, same_engine, same_spec)
 from .sticking_adaptive import adaptive_levels
 
 
@@ -92,7 +92,8 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
             doc = json.loads((Path(out_dir) / "stick.json").read_text())
         except ValueError:
             doc = {}                 # unreadable (a run killed while writing it was not: atomic): computed anew
-        if doc and same_spec(doc.get("spec", {}), spec) and doc.get("status", "solver_failed") != "solver_failed":
+        if (doc and same_spec(doc.get("spec", {}), spec) and same_engine(doc, spec)
+                and doc.get("status", "solver_failed") != "solver_failed"):
             return doc
     if spec.kappa == 0.0:
         doc = {"status": "slips", "lambda_s": None, "lambda_s_error": None, "beta": None, "beta_error": None,

@@ -60,7 +60,7 @@ ANCHOR_TIME = 180.0
 # per GMRES iteration: a successful anchor refinement took 195 s (P2, κ̄ = 2.07e-3, level 2), and
 # one at level 3 did not finish within 900 s on a loaded machine (κ̄ = 2.07e-4)
 ANCHOR_TIME_FEM = 1800.0
-PASS_TOL = 1e-6          # Newton tolerance of an intermediate refinement pass (its grid is not kept)
+PASS_TOL = 1e-6          # Newton tolerance of a refinement pass (FEM: the kept grid is polished after)
 
 
 def adaptive_levels(spec: StickSpec, log=print, deadline=None):

@@ -72,7 +72,7 @@ class SweepSpec(ParticleSpec):
         λ values, >= 2
     preset : str
         Film grid preset, or ``auto`` (the grid that resolves lam_min)
-    darcy : {"fem", "bem"}
+    darcy : {"fem", "bem", "halfspace"}
         Pore-flow engine (κ̄ > 0)
     tol : float
         Residual of a converged state (``SolverOptions.tol``)

@@ -237,14 +237,15 @@ def cap_mesh_file(spec: CapMeshSpec) -> Path:
     path = directory / mesh_name(spec)
     if not path.exists():
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.msh")   # per process: no race
-        generate(spec, tmp)
-        try:                         # atomic, and the first writer wins: concurrent runs read one mesh
-            os.link(tmp, path)
-        except FileExistsError:
-            pass
-        except OSError:              # a file system without hard links: atomic, the last writer wins
-            tmp.replace(path)
-        finally:
+        try:
+            generate(spec, tmp)
+            try:                     # atomic, and the first writer wins: concurrent runs read one mesh
+                os.link(tmp, path)
+            except FileExistsError:
+                pass
+            except OSError:          # a file system without hard links: atomic, the last writer wins
+                tmp.replace(path)
+        finally:                     # also when gmsh fails: no half file left behind
             tmp.unlink(missing_ok=True)
     return path
 
