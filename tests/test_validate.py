@@ -126,7 +126,7 @@ def _untimed(x):
 
 def _run(tmp, monkeypatch, jobs):
     """validate.main with --jobs `jobs` into tmp: (validation.json without its timings, the CSVs,
-    validation.md without its run-time line)."""
+    validation.md without its run-time and stamp lines)."""
     for name, path in (("RUNS", "runs"), ("FIGS", "figs"), ("OUT_JSON", "validation.json"),
                        ("OUT_MD", "validation.md"), ("CRITICAL_RUNS", "critical_runs"),
                        ("FEM_STICK_RUNS", "fem_stick_runs")):
@@ -134,7 +134,8 @@ def _run(tmp, monkeypatch, jobs):
     validate.TASK_TIMES.clear()
     validate.main(["--quiet", "--jobs", str(jobs)])
     doc = json.loads((tmp / "validation.json").read_text())
-    md = [ln for ln in (tmp / "validation.md").read_text().splitlines() if not ln.startswith("*Run time:")]
+    md = [ln for ln in (tmp / "validation.md").read_text().splitlines()
+          if not ln.startswith(("*Run time:", "*Generated "))]       # the stamp's minute may differ
     return (_untimed({k: v for k, v in doc.items() if k not in TIMINGS}), doc,
             {p.name: p.read_bytes() for p in sorted((tmp / "figs").glob("*.csv"))}, md)
 
