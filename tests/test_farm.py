@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -21,14 +22,25 @@ def probe(x):
     return x * x, os.getpid(), os.environ.get("OPENBLAS_NUM_THREADS"), limits.current()[0], farm.workers(4)
 
 
+def probe_together(item):
+    """`probe` once two workers are running (each task waits until two worker pids have checked
+    in under `directory`): with two workers each takes a task, however the load delays them."""
+    x, directory = item
+    open(os.path.join(directory, str(os.getpid())), "w").close()
+    t0 = time.monotonic()
+    while len(os.listdir(directory)) < 2 and time.monotonic() - t0 < 120:
+        time.sleep(0.02)
+    return probe(x)
+
+
 def over_memory(x):
     raise limits.MemoryLimit(f"task {x}", 9.0, 1.0)
 
 
-def test_two_workers_return_the_results_in_item_order():
+def test_two_workers_return_the_results_in_item_order(tmp_path):
     limits.configure(4.0, None)
     try:
-        out = farm.map(probe, range(6), jobs=2)
+        out = farm.map(probe_together, [(x, str(tmp_path)) for x in range(6)], jobs=2)
     finally:
         limits.configure(None, None)
     assert [r[0] for r in out] == [x * x for x in range(6)]
@@ -50,7 +62,7 @@ def test_a_session_reuses_its_workers():
 
 
 def test_a_workers_failure_is_raised_in_the_parent():
-    with pytest.raises(limits.MemoryLimit, match="task 0 would need 9.00 GB"):
+    with pytest.raises(limits.MemoryLimit, match="task [01] would need 9.00 GB"):   # whichever ends first
         farm.map(over_memory, range(2), jobs=2)
 
 
