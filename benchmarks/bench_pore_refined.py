@@ -290,7 +290,7 @@ def part_d(c) -> list[str]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", default="a,b,c,d")
+    ap.add_argument("--parts", default="a,b,c,d", help="the parts to compute (all are written, from the store)")
     ap.add_argument("--jobs", type=int, default=1, help="tasks at a time (each a fresh process)")
     ap.add_argument("--cached", action="store_true", help="tables from the stored tasks only, computing none")
     ap.add_argument("--task", default=None, help=argparse.SUPPRESS)
@@ -298,7 +298,6 @@ def main(argv=None):
     if a.task is not None:
         return _child(a.task)
     global COMPUTE
-    COMPUTE = not a.cached
     from fem_slip.io.stamp import stamp
     from fem_slip.storage import atomic_write
     parts = set(a.parts.split(","))
@@ -306,16 +305,14 @@ def main(argv=None):
              "Each task is computed once, in its own process, and stored; its commit is in its stored entry "
              "(tasks before that field: an earlier commit of the same code path). Times were taken while "
              "other jobs ran unless said otherwise.", ""]
-    c = None
-    if "a" in parts:
-        lines += part_a(a.jobs)
-    if "b" in parts:
-        lines += part_b(a.jobs)
-    if "c" in parts or "d" in parts:
-        cl, c = part_c(a.jobs)
-        lines += cl if "c" in parts else []
-    if "d" in parts:
-        lines += part_d(c)
+    # every part is written (the file holds them all); only the parts asked for compute what is missing
+    COMPUTE = "a" in parts and not a.cached
+    lines += part_a(a.jobs)
+    COMPUTE = "b" in parts and not a.cached
+    lines += part_b(a.jobs)
+    COMPUTE = bool({"c", "d"} & parts) and not a.cached
+    cl, c = part_c(a.jobs)
+    lines += cl + part_d(c)
     RUNS.mkdir(parents=True, exist_ok=True)
     atomic_write(OUT_MD, "\n".join(lines) + "\n")
     print("\n".join(lines))
