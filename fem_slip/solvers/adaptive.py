@@ -69,7 +69,6 @@ LEVEL_TOL = 1e-4
 # map's near field, which near sticking needs more iterations than 60 (every restart would throw
 # the basis away, and each product is a 3D solve)
 GMRES_MAX_FEM = 200
-CAP_OVERRIDES = {}       # (factor, rate, radius) of the refined caps instead of FilmCapSpec.resolution's
 ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count estimate (default 1)
 
 
@@ -142,8 +141,7 @@ class LevelSolver:
             return hs
         o = self.pore
         spec = FilmCapSpec.from_quadtree(pb.grid, o.geometry, sphere_radius=float(np.sqrt(self.R_over_h0)),
-                                         **FilmCapSpec.resolution(o.degree, pb.grid.h / self.root.h,
-                                                                  **CAP_OVERRIDES))
+                                         **FilmCapSpec.resolution(o.degree, pb.grid.h / self.root.h))
         return DarcyFEM(pb.grid, spec, o.degree, o.far_bc, near=hs)
 
     def problem(self, grid):
