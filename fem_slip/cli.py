@@ -217,12 +217,14 @@ def _parser():
     _state_args(k, kappa="required", Cr=False, kappa_range="0 < kappa <= 1")
     _lam_range_args(k, "every sweep", lam_min=1e-3, n=16)
     _grid_args(k, default="coarse", tol=False, permeable=True)
-    _pore_args(k, "--darcy", darcy="pore-flow engine of the sweeps (kappa > 0): 3D FEM on a gmsh cap or the "
-               "half-space BEM (or halfspace, the 1/r map); with --accuracy the branch ends on refined films use "
-               "the half-space map whatever --darcy says")
+    _pore_args(k, "--darcy", "--degree", "--geometry",
+               darcy="pore-flow engine of the sweeps and branch ends (kappa > 0): 3D FEM on a gmsh cap, the "
+               "half-space BEM (presets only) or halfspace, the 1/r map; with --accuracy: fem (caps refined with "
+               "the film) or halfspace, and without --darcy the sweeps run fem and the refined branch ends the "
+               "half-space map")
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
     _accuracy_args(k, "each branch end's λ_s", "the branch ends on refined films (stick-point --accuracy REL, "
-                   "half-space map) instead of the preset; slow: about bisections + 4 branch ends of ~2 min × "
+                   "pore flow as --darcy says) instead of the preset; slow: about bisections + 4 branch ends of ~2 min × "
                    "sqrt(0.02/REL) each (11–16 min at 0.02), the estimate printed before the run")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
@@ -891,8 +893,16 @@ def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
     _nonempty_out(args.out)
     jobs = farm.workers(args.jobs)          # a bad --jobs: refused before any work
-    spec = CriticalSpec.of(args.kappa, check_sweeps=not args.no_check_sweeps, **_fields(
-        args, "bisections", "accuracy", "Lr", "R_over_h0", "lam_max", "lam_min", "n", "preset", "darcy"))
+    _check_state_options(args, _given(args))
+    refined = {}
+    if args.accuracy is not None and "darcy" in _given(args):
+        if args.darcy == "bem":
+            _refuse("--darcy", "bem works on the film presets only, and --accuracy traces the branch ends on "
+                    "refined films; valid with --accuracy: --darcy fem or --darcy halfspace")
+        refined = {"refined_darcy": args.darcy}
+    spec = CriticalSpec.of(args.kappa, check_sweeps=not args.no_check_sweeps, **refined, **_fields(
+        args, "bisections", "accuracy", "Lr", "R_over_h0", "lam_max", "lam_min", "n", "preset", "darcy",
+        "degree", "geometry"))
     _writable(args.out)
     if farm.is_root():
         _set_aside(args.out, _outputs_of_others("critical"))

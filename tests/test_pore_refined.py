@@ -230,3 +230,63 @@ def test_half_space_map_on_a_preset():
     for key, tol in (("H_min", 0.01), ("Q", 0.05)):
         assert abs(getattr(hs, key) / getattr(bem, key) - 1) < tol, (key, getattr(hs, key), getattr(bem, key))
     assert limits.dense_map_gb(4753, "halfspace") > 0.84, "under the measured 0.84 GB peak on `fine`"
+
+
+def test_critical_branch_ends_use_the_pore_flow_asked_for():
+    """critical's branch ends: on presets the sweep's pore flow (degree and geometry too), on
+    refined films `refined_darcy` with the sweep's degree and geometry; critical.json says which."""
+    from fem_slip.workflows.critical import CriticalSpec
+    pre = CriticalSpec.of(2.07e-3, darcy="fem", degree=2, geometry="sphere").branch_spec(0.5)
+    assert (pre.mesh, pre.Cr, pre.pore_options()) == (
+        "presets", 0.5, PoreFlowOptions(engine="fem", degree=2, geometry="sphere"))
+    hs = CriticalSpec.of(2.07e-3, accuracy=0.02).branch_spec(0.5)
+    assert (hs.mesh, hs.darcy, hs.accuracy) == ("adaptive", "halfspace", 0.02)
+    fem = CriticalSpec.of(2.07e-3, accuracy=0.02, refined_darcy="fem", degree=2, geometry="sphere").branch_spec(1)
+    assert (fem.mesh, fem.pore_options()) == ("adaptive", PoreFlowOptions(engine="fem", degree=2, geometry="sphere"))
+    with pytest.raises(ParameterError, match="refined_darcy='fem'.*accuracy="):
+        CriticalSpec.of(2.07e-3, refined_darcy="fem")
+    with pytest.raises(ParameterError, match="refined_darcy='bem'"):
+        CriticalSpec.of(2.07e-3, accuracy=0.02, refined_darcy="bem")
+
+
+def test_cli_critical_pore_options_act_or_are_refused(tmp_path, monkeypatch, capsys):
+    """`critical --accuracy --darcy fem --geometry sphere --degree 2` reaches the sweeps and the
+    refined branch ends; 3D options with the half-space map (the --accuracy default) and --darcy
+    bem with --accuracy are refused (exit 2, one line naming the option)."""
+    from fem_slip import cli
+    from fem_slip.workflows import critical
+    seen = []
+
+    def fake(spec, out_dir, **kw):
+        seen.append(spec)
+        raise RuntimeError("stopped by the test")
+
+    monkeypatch.setattr(critical, "critical_repulsion", fake)
+    base = ["critical", "--kappa", "2.07e-4", "--out", str(tmp_path / "c"), "--jobs", "1"]
+    assert cli.main(base + ["--accuracy", "0.02", "--darcy", "fem", "--geometry", "sphere", "--degree", "2"]) == 3
+    s = seen.pop()
+    assert (s.refined_darcy, s.sweep.darcy, s.sweep.degree, s.sweep.geometry) == ("fem", "fem", 2, "sphere")
+    assert s.branch_spec(1.0).pore_options() == s.sweep.pore()
+    assert cli.main(base + ["--accuracy", "0.02"]) == 3
+    s = seen.pop()
+    assert (s.refined_darcy, s.sweep.darcy) == ("halfspace", "fem")
+    capsys.readouterr()
+    for extra, option in ((["--accuracy", "0.02", "--geometry", "sphere"], "--geometry"),
+                          (["--accuracy", "0.02", "--darcy", "bem"], "--darcy"),
+                          (["--darcy", "bem", "--degree", "2"], "--degree")):
+        assert cli.main(base + extra) == 2, extra
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and option in err[0], (extra, err)
+    assert not seen
+
+
+def test_sweep_geometry_reaches_the_pore_flow_and_old_sweeps_resume():
+    """SweepSpec.geometry is the cap's shape; a sweep.json stored before the field existed
+    (its args without `geometry`) still matches a half-ball spec."""
+    from fem_slip.workflows.sweep import SweepSpec
+    s = SweepSpec(kappa=2.07e-3, Cr=0.0, preset="coarse", geometry="sphere")
+    assert s.pore() == PoreFlowOptions(engine="fem", geometry="sphere")
+    assert "geometry" not in SweepSpec(kappa=2.07e-3, Cr=0.0).signature()
+    assert s.signature()["geometry"] == "sphere"
+    with pytest.raises(ParameterError, match="geometry"):
+        SweepSpec(kappa=2.07e-3, Cr=0.0, darcy="bem", geometry="sphere")

@@ -33,7 +33,7 @@ from __future__ import annotations
 __all__ = ["CriticalSpec", "critical_repulsion", "extrapolated_critical"]
 
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -65,12 +65,16 @@ class CriticalSpec:
         Also bracket C_r* by full sweeps (the slow check)
     accuracy : float or None
         Branch ends on refined films to this relative λ_s accuracy, 0 < accuracy < 1 (None: the preset)
+    refined_darcy : {"halfspace", "fem"}
+        With accuracy: the branch ends' pore flow, the half-space 1/r map or the FEM on caps refined
+        with the film (the sweep's degree and geometry); without, the branch ends use the sweep's
     """
     sweep: SweepSpec
     ladder: tuple = LADDER
     bisections: int = 3
     check_sweeps: bool = True       # also bracket C_r* by full sweeps (the slow check)
     accuracy: float | None = None   # branch ends on refined films to this relative λ_s accuracy (None: preset)
+    refined_darcy: str = "halfspace"
 
     def __post_init__(self):
         if not self.sweep.kappa > 0:
@@ -84,12 +88,37 @@ class CriticalSpec:
             raise ParameterError(f"ladder={self.ladder!r} is out of range; valid: two or more C_r values > 0")
         if self.accuracy is not None:
             check_accuracy(self.accuracy)
+        if self.refined_darcy not in ("halfspace", "fem"):
+            raise ParameterError(f"refined_darcy={self.refined_darcy!r} is unknown; valid: 'halfspace' (the 1/r "
+                                 "map) or 'fem' (caps refined with the film)")
+        if self.accuracy is None and self.refined_darcy != "halfspace":
+            raise ParameterError(f"refined_darcy={self.refined_darcy!r} sets the pore flow of refined branch ends; "
+                                 "valid: with accuracy= (without, the branch ends use the sweep's darcy)")
+        if self.sweep.cap is not None:
+            raise ParameterError(f"sweep.cap={self.sweep.cap!r} would not reach the branch ends (each level "
+                                 "takes the cap preset of its film preset); valid: cap=None")
+        self.branch_spec(1.0)        # the branch ends' pore-flow options, validated before any work
+
+    def branch_spec(self, Cr) -> StickSpec:
+        """The sticking-point request of the branch end at repulsion `Cr`: on the sweep's preset
+        with its pore flow, or (accuracy) on refined films with `refined_darcy`."""
+        base = self.sweep
+        darcy = base.darcy if self.accuracy is None else self.refined_darcy
+        fem = {"degree": base.degree, "geometry": base.geometry} if darcy == "fem" else {}
+        # `auto` is the default grid for every state here (each is permeable or repulsive)
+        preset = "default" if base.preset == "auto" else base.preset
+        return StickSpec(kappa=base.kappa, Cr=float(Cr), Lr=base.Lr, R_over_h0=base.R_over_h0,
+                         lam_start=min(1.0, base.lam_max), lam_min=base.lam_min, darcy=darcy, **fem,
+                         levels=(preset,), accuracy=self.accuracy,
+                         mesh="presets" if self.accuracy is None else "adaptive")
 
     @classmethod
-    def of(cls, kappa, ladder=LADDER, bisections=3, check_sweeps=True, accuracy=None, **sweep) -> "CriticalSpec":
+    def of(cls, kappa, ladder=LADDER, bisections=3, check_sweeps=True, accuracy=None, refined_darcy="halfspace",
+           **sweep) -> "CriticalSpec":
         """Defaults: λ 2 → 1e-3 in 16 values on `coarse`; `sweep` overrides any SweepSpec field."""
         args = {"lam_max": 2.0, "lam_min": 1e-3, "n": 16, "preset": "coarse", **sweep}
-        return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections, check_sweeps, accuracy)
+        return cls(SweepSpec(kappa=kappa, Cr=0.0, **args), tuple(ladder), bisections, check_sweeps, accuracy,
+                   refined_darcy)
 
 
 def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print, jobs: int | None = 1) -> dict:
@@ -176,16 +205,10 @@ def _critical_repulsion(spec: CriticalSpec, out: Path, progress, log, jobs) -> d
 
     # 2. the branch ends (pseudo-arclength, ``sticking``): contact/fold curve λ_s(C_r)
     curve = []
-    # `auto` is the default grid for every state here (each is permeable or repulsive)
-    preset = "default" if base.preset == "auto" else base.preset
 
     def branch_task(Cr):
-        st = StickSpec(kappa=kappa, Cr=float(Cr), Lr=base.Lr, R_over_h0=base.R_over_h0,
-                       lam_start=min(1.0, base.lam_max), lam_min=base.lam_min,
-                       darcy=base.darcy if spec.accuracy is None else None,     # refined: the half-space map
-                       levels=(preset,), accuracy=spec.accuracy,
-                       mesh="presets" if spec.accuracy is None else "adaptive")
-        return st, preset, None if spec.accuracy is None else out / f"branch_Cr={Cr:.6g}"
+        st = spec.branch_spec(Cr)
+        return st, st.levels[0], None if spec.accuracy is None else out / f"branch_Cr={Cr:.6g}"
 
     def record_branch(Cr, lev):
         curve.append({"Cr": float(Cr), "status": lev["status"], "lambda_s": lev["lambda_s"],
@@ -227,6 +250,8 @@ def _critical_repulsion(spec: CriticalSpec, out: Path, progress, log, jobs) -> d
     result = {
         "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
         "branch_mesh": "presets" if spec.accuracy is None else f"adaptive (accuracy {spec.accuracy:g})",
+        "branch_darcy": {k: v for k, v in asdict(spec.branch_spec(1.0).pore_options()).items()
+                         if k in ("engine", "degree", "geometry")},
         "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
                      "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
         "branches": {"Cr_stick": b_lo, "Cr_slip": b_hi, "Cr_star": float(np.sqrt(b_lo * b_hi)),

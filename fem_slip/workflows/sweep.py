@@ -57,6 +57,8 @@ REFINE = 3          # extra states between the last swept λ and the sticking po
 
 COLUMNS = ("lam", "H_min", "F_D", "F_L", "Q", "status", "iterations", "residual", "wall_time_s")
 
+LATER = {"geometry": "halfspace"}       # SweepSpec fields added after sweeps were stored: their defaults
+
 
 @dataclass(frozen=True)
 class SweepSpec(ParticleSpec):
@@ -82,6 +84,8 @@ class SweepSpec(ParticleSpec):
         fem: Lagrange degree of the pore pressure
     cap : str or None
         fem: cap preset (None: the film preset's)
+    geometry : {"halfspace", "sphere"}
+        fem: the cap, a half ball or the particle itself (``PoreFlowOptions``)
     """
     Cr: float = field()               # required here (the base gives it a default)
     lam_max: float = 2.0
@@ -93,6 +97,7 @@ class SweepSpec(ParticleSpec):
     segment: tuple | None = None      # (i0, i1): only λ_k for i0 ≤ k < i1 (MPI split)
     degree: int = 1                   # fem pore flow: Lagrange degree
     cap: str | None = None            # fem pore flow: cap preset (None: the film preset's)
+    geometry: str = "halfspace"       # fem pore flow: half ball | sphere
 
     def __post_init__(self):
         self.check_lams("lam_max")
@@ -119,14 +124,17 @@ class SweepSpec(ParticleSpec):
         return SolverOptions(tol=self.tol)
 
     def pore(self) -> PoreFlowOptions:
-        return PoreFlowOptions(engine=self.darcy, degree=self.degree, cap=self.cap)
+        return PoreFlowOptions(engine=self.darcy, degree=self.degree, cap=self.cap, geometry=self.geometry)
 
     def lams(self) -> np.ndarray:
         lam = np.geomspace(self.lam_max, self.lam_min, int(self.n))
         return lam if self.segment is None else lam[self.segment[0]:self.segment[1]]
 
     def signature(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+        """The arguments a stored sweep.json must match to resume; a field added since (`LATER`)
+        is left out at its default, so sweeps stored before it still resume."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()
+                if not (k in LATER and v == LATER[k])}
 
 
 def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False, trace_end: bool = True) -> dict:
@@ -226,7 +234,7 @@ def sweep_branch_end(spec: SweepSpec, doc: dict, start, grid, pore) -> dict:
                                                      f" (estimated at λ={doc['lam_critical']:.4g})")}
     lam0 = float(start.state.lam)
     st = StickSpec(kappa=spec.kappa, Cr=spec.Cr, Lr=spec.Lr, R_over_h0=spec.R_over_h0, lam_start=lam0,
-                   lam_min=spec.lam_min, darcy=spec.darcy, degree=spec.degree)
+                   lam_min=spec.lam_min, darcy=spec.darcy, degree=spec.degree, geometry=spec.geometry)
     problem, precond = driver.branch_setup(grid, start.state, pore)
     z0 = problem.pack(np.asarray(start.P).ravel(), np.asarray(start.H).ravel())
     rec = branch_record(problem, precond, start.state, z0, st, ds=0.02, ds_max=0.1, window=False)
