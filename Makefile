@@ -7,7 +7,7 @@ VENV     := .venv
 PY       := $(VENV)/bin/python
 APT_PKGS := libopenblas0-pthread python3-dolfinx-real python3-gmsh python3-meshio python3-venv \
             python3-pip python3-setuptools python3-wheel python3-scipy python3-matplotlib python3-pytest \
-            python3-mpi4py openmpi-bin libegl1 libegl-mesa0
+            python3-pytest-xdist python3-mpi4py openmpi-bin libegl1 libegl-mesa0
 STAMP    := $(VENV)/.fem_slip-installed
 RENDER   := pyvista==0.49.0 vtk==9.7.2      # off-screen pictures (PyPI), Debian's numpy kept
 
@@ -18,7 +18,7 @@ setup: $(STAMP)
 # serves Debian 12 (dolfinx 0.5.2) and 13 (0.9); libegl* is VTK's off-screen (EGL/Mesa) context.
 .apt-done: Makefile
 	@if ! dpkg -s $(APT_PKGS) >/dev/null 2>&1 \
-	    || ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest, setuptools, ensurepip, mpi4py" 2>/dev/null; then \
+	    || ! $(SYS_PY) -c "import dolfinx, gmsh, meshio, scipy, matplotlib, pytest, xdist, setuptools, ensurepip, mpi4py" 2>/dev/null; then \
 	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(APT_PKGS); \
 	fi
 	@touch $@
@@ -34,8 +34,9 @@ $(STAMP): .apt-done pyproject.toml
 demo: setup
 	$(PY) demos/impermeable_repulsive_wall.py --out out/demo
 
+# two pytest-xdist workers, whole files each (a file's module fixtures computed once)
 test: setup
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n 2 --dist loadfile tests
 
 # the same suite (and the main demo) on Debian 13's dolfinx 0.9, in a debootstrap root that is
 # made on first use (a few minutes) and kept (.ci/trixie; needs root)

@@ -43,6 +43,12 @@ STATE_ACCURACY = 0.01
 STICK_ACCURACY = 0.01
 SPHERE_ACCURACY = 0.02
 R_SERIES = (10.0, 100.0, 1000.0)
+CRITICAL_KAPPA = 2.07e-4
+# C_r*'s branch ends (preset, accuracy, bisections): on the coarse and default presets (P2 sphere
+# cap), 5 bisections (a bracket of ±1–3 %; critical's default 3: ±4–13 %), and refined to 0.02
+# (3 bisections) for the engines in CRITICAL_REFINED (a refined FEM sphere end costs ~30 min)
+CRITICAL_LEVELS = (("coarse", None, 5), ("default", None, 5), ("coarse", SPHERE_ACCURACY, 3))
+CRITICAL_REFINED = ("halfspace",)
 ENGINES = (("halfspace", None), ("fem", 1), ("fem", 2))
 
 
@@ -87,7 +93,23 @@ def task_q(kappa, engine, degree, geometry, lam, R_over_h0=10.0, accuracy=SPHERE
         k: last.get(k) for k in ("H_min", "F_D", "Q", "nodes")}, {}
 
 
-TASKS = {"state": task_state, "stick": task_stick, "q": task_q}
+def task_critical(kappa, engine, degree, geometry, preset, R_over_h0=10.0, accuracy=None, bisections=3):
+    """C_r* by critical's branch ends on the film preset `preset` (its cap, P`degree`), or with
+    `accuracy` on refined films; the sweeps on `preset`, no check sweeps. Resumable in its own
+    directory (named without `bisections`: more bisections reuse the branch ends of fewer)."""
+    from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
+    kw = {} if engine == "halfspace" else {"degree": degree, "geometry": geometry}
+    spec = CriticalSpec.of(kappa, bisections=bisections, check_sweeps=False, preset=preset, darcy=engine, R_over_h0=R_over_h0,
+                           accuracy=accuracy, refined_darcy=engine if accuracy else "halfspace", **kw)
+    d = critical_repulsion(spec, RUNS / "critical" / _name("critical", kappa, engine, degree, geometry, preset,
+                                                           R_over_h0, accuracy), log=lambda *a: None, jobs=1)
+    b = d["branches"]
+    return {"Cr_star": b["Cr_star"], "Cr_star_error": b["Cr_star_error"], "Cr_stick": b["Cr_stick"],
+            "Cr_slip": b["Cr_slip"], "curve": b["curve"], "estimate": d["estimate"]["Cr_star"],
+            "branch_darcy": d["branch_darcy"]}, {}
+
+
+TASKS = {"state": task_state, "stick": task_stick, "q": task_q, "critical": task_critical}
 
 
 def _name(kind, *args) -> str:
@@ -261,7 +283,27 @@ def part_c(jobs) -> tuple[list[str], dict]:
         out.append(f"| {k:g} | {lam:g} | {s['Q']:.5g} ± {s['error']['Q'] * s['Q']:.1e} | {h['Q']:.5g} ± "
                    f"{h['error']['Q'] * h['Q']:.1e} | {s['Q'] / h['Q']:.3f} | {s['H_min']:.5g} | {h['H_min']:.5g} |")
     q = {(s["args"][0], s["args"][1]): (None if qres[s["name"]] is None else qres[s["name"]][0]) for s in qs}
-    return out + [""], {"lam_s": lam_s, "q": q}
+    crit = [spec("critical", CRITICAL_KAPPA, e, d, g, pre, 10.0, acc, nb) for pre, acc, nb in CRITICAL_LEVELS
+            for e, d, g in (("fem", 2, "sphere"), ("halfspace", None, "halfspace"))
+            if acc is None or e in CRITICAL_REFINED]
+    cres = {k: (None if v is None else v[0]) for k, v in run_tasks(crit, jobs).items()}
+    out += ["", f"C_r* at κ̄ = {CRITICAL_KAPPA:g}, R/h0 = 10: critical's branch ends (no check "
+            "sweeps) on each film preset with its cap (sphere: P2), or refined (stick-point --accuracy) "
+            "ends; ± half the bracket", "",
+            "| branch ends | sphere C_r* [C_stick, C_slip] | half-space map C_r* [C_stick, C_slip] | "
+            "sphere run [s] |", "|---|---|---|---|"]
+    for pre, acc, nb in CRITICAL_LEVELS:
+        row = []
+        for e, d, g in (("fem", 2, "sphere"), ("halfspace", None, "halfspace")):
+            r = cres.get(_name("critical", CRITICAL_KAPPA, e, d, g, pre, 10.0, acc, nb))
+            row.append(("not run" if acc is not None and e not in CRITICAL_REFINED else "not computed")
+                       if r is None else
+                       f"{r['Cr_star']:.4f} ± {r['Cr_star_error']:.4f} [{r['Cr_stick']:.4g}, {r['Cr_slip']:.4g}]")
+        r = cres.get(_name("critical", CRITICAL_KAPPA, "fem", 2, "sphere", pre, 10.0, acc, nb))
+        out.append(f"| {pre if acc is None else f'refined {acc:g} (sweeps {pre})'}, {nb} bisections | {row[0]} | "
+                   f"{row[1]} | "
+                   f"{'–' if r is None else format(r['_time_s'], '.0f')} |")
+    return out + [""], {"lam_s": lam_s, "q": q, "critical": cres}
 
 
 def _pm(d):
@@ -272,9 +314,10 @@ def _pm(d):
 
 
 def part_d(c) -> list[str]:
-    out = ["D. what the published half-space assumption changes at R/h0 = 10 (sphere P2 − half-space map, "
-           f"accuracy {SPHERE_ACCURACY:g})", "", "| κ̄ | Δλ_s / λ_s | Q sphere / half-space at 1.05 λ_s | "
-           "H_min sphere / half-space there |", "|---|---|---|---|"]
+    out = ["D. what the published half-space assumption changes at R/h0 = 10 (sphere P2 against the half-space "
+           f"map; λ_s, Q, H_min at accuracy {SPHERE_ACCURACY:g}, C_r* by branch ends on `{CRITICAL_LEVELS[1][0]}`)", "",
+           "| κ̄ | Δλ_s / λ_s | Q sphere / half-space at 1.05 λ_s | H_min sphere / half-space there | "
+           "C_r* sphere / half-space |", "|---|---|---|---|---|"]
     for k in KAPPAS:
         s = c["lam_s"].get(_name("stick", k, "fem", 2, "sphere", 10.0, SPHERE_ACCURACY))
         h = c["lam_s"].get(_name("stick", k, "halfspace", None))
@@ -283,9 +326,14 @@ def part_d(c) -> list[str]:
         qr = hr = "–"
         if sph and hs and sph["converged"] and hs["converged"]:
             qr, hr = f"{sph['Q'] / hs['Q']:.3f}", f"{sph['H_min'] / hs['H_min']:.3f}"
-        out.append(f"| {k:g} | {dl} | {qr} | {hr} |")
-    return out + ["", "C_r* of the sphere (κ̄ = 2.07e-4) is not computed here yet: `critical --accuracy` traces "
-                  "its branch ends with the half-space map only.", ""]
+        cr = "–"
+        pre, acc, nb = CRITICAL_LEVELS[1]          # the finer preset
+        cs, ch = (c["critical"].get(_name("critical", k, e, d, g, pre, 10.0, acc, nb))
+                  for e, d, g in (("fem", 2, "sphere"), ("halfspace", None, "halfspace")))
+        if cs and ch:
+            cr = f"{cs['Cr_star']:.4f} / {ch['Cr_star']:.4f} ({cs['Cr_star'] / ch['Cr_star'] - 1:+.1%})"
+        out.append(f"| {k:g} | {dl} | {qr} | {hr} | {cr} |")
+    return out + [""]
 
 
 def main(argv=None):

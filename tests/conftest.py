@@ -1,6 +1,14 @@
 import logging
+import os
 
-import pytest
+# under pytest-xdist (`make test`: two workers) each worker gets one BLAS/OpenMP thread, set
+# before numpy loads its BLAS, so the workers share the cores without oversubscribing them
+if "PYTEST_XDIST_WORKER" in os.environ:
+    for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
+
 
 logging.getLogger().setLevel(logging.WARNING)
 

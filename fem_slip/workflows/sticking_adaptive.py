@@ -107,8 +107,8 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
         sv.deadline = time.monotonic() + budget
         out = _refine(sv, pb, pc, z, state, tau, rep)
         sv.deadline = None
-        if out is None:
-            levels.append(_failed(pb, k, t0, "refinement at the anchor did not converge"))
+        if out[0] is None:          # the record names the grid Newton failed on
+            levels.append(_failed(out[1], k, t0, "refinement at the anchor did not converge"))
             break
         pb, pc, z, tau = out
         if pb.grid.size > adaptive.MAX_NODES:
@@ -159,7 +159,7 @@ def _anchor(sv, pb, pc, points, spec, lam_a, rep):
 
 def _refine(sv, pb, pc, z, state, tau, rep):
     """Refinement passes at the anchor (module docstring, 2.): (problem, preconditioner, z,
-    τ used), or None when Newton fails on a refined grid. A pass only places the next one's
+    τ used), or (None, the problem Newton failed on) when it fails on a refined grid. A pass only places the next one's
     leaves: with the FEM pore flow (each Newton iteration 3D solves) it is solved to PASS_TOL
     only, the grid kept to the solver's tolerance."""
     n0, start = pb.grid.size, pb
@@ -172,12 +172,12 @@ def _refine(sv, pb, pc, z, state, tau, rep):
                 break
             cur, cur_pc, cur_z, r = sv.solve_refined(nxt, state, rep, tol=pass_tol)
             if not r.converged:
-                return None
+                return None, cur
         if cur.grid.size >= adaptive.GROWTH * n0 or tau < adaptive.TAU_MIN:
             if cur is not start and pass_tol > sv.tol:
                 cur_z, r = sv.newton(cur, cur_pc, cur_z, rep)
                 if not r.converged:
-                    return None
+                    return None, cur
             return cur, cur_pc, cur_z, tau
         pb, pc, z = cur, cur_pc, cur_z
         tau /= 2
