@@ -46,7 +46,7 @@ def _one(lam, Cr, kappa, preset, n=None, picard=False):
     logging.getLogger().setLevel(logging.WARNING)
     t0 = time.perf_counter()
     import fem_slip
-    from fem_slip import FilmGrid, PoreFlowOptions, SolverOptions, State
+    from fem_slip import FilmGrid, PoreFlowOptions, State
     from fem_slip.model.porous.meshes import CapMeshSpec
     s = State(lam=lam, Cr=Cr, kappa=kappa)
     grid = FilmGrid(3.0, n, name=f"n{n}") if n else FilmGrid.preset(preset)

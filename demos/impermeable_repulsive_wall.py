@@ -27,7 +27,6 @@ import matplotlib
 
 matplotlib.use("Agg")            # off-screen
 import matplotlib.pyplot as plt
-import numpy as np
 
 import fem_slip
 from fem_slip.driver import resolve_grid

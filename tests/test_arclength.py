@@ -5,7 +5,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from fem_slip.solvers.arclength import locate_fold, trace
+from fem_slip.solvers.arclength import trace
 
 
 class Quadratic:

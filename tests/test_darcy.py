@@ -1,7 +1,6 @@
 """Pore flow (P): consistent base flux against the point-source solution,
 FEM vs BEM maps, and the coupled permeable state."""
 import numpy as np
-import pytest
 import scipy.sparse.linalg as spla
 import ufl
 

@@ -1,6 +1,5 @@
 """Reynolds film (R): manufactured solution and its convergence order."""
 import numpy as np
-import pytest
 import scipy.sparse.linalg as spla
 
 from fem_slip.model.film import FilmProblem

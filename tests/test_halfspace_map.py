@@ -2,7 +2,6 @@
 against an exact harmonic extension, against the BEM of the same half-space,
 on quadtrees, and in an adaptive solve."""
 import numpy as np
-import pytest
 
 from fem_slip import State, solve
 from fem_slip.model.coupled import CoupledProblem

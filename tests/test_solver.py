@@ -233,7 +233,7 @@ def test_near_jacobian_is_the_jacobian_with_windowed_couplings(state):
     pb.set_state(state)
     z = pb.initial_guess()
     J = pb.jacobian(z)
-    f, n = grid.free, pb.n_free
+    f = grid.free
     i, j = np.divmod(np.arange(grid.size), grid.ny)
     for w in (grid.nx, 1):
         mask = (np.abs(i[:, None] - i[None, :]) <= w) & (np.abs(j[:, None] - j[None, :]) <= w)
