@@ -39,7 +39,7 @@ from ..options import PoreFlowOptions
 from ..params import State
 from .continuation import MIN_STEP
 from .levels import Level, Levels
-from .newton import newton
+from .newton import GMRES_MAX, newton
 from .precond import ReducedLU, TwoLevel, policy
 from .precond.multilevel import quadtree_transfer
 from .report import SolverReport, residual_norm
@@ -160,7 +160,7 @@ class LevelSolver:
     def newton(self, pb, pc, z0, report, tol=None):
         """Newton to `tol` (default: the solver's)."""
         z, rep = newton(pb, z0, self.tol if tol is None else tol, self.max_iterations, precond=pc,
-                        deadline=self.deadline, gmres_max=GMRES_MAX_FEM if self.pore.engine == "fem" else 60)
+                        deadline=self.deadline, gmres_max=GMRES_MAX_FEM if self.pore.engine == "fem" else GMRES_MAX)
         report.merge(rep)
         return z, rep
 

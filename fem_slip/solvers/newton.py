@@ -32,8 +32,11 @@ LINALG_ERRORS = (np.linalg.LinAlgError, RuntimeError, FloatingPointError)
 STOPPED = ("line_search_failed", "linear_solver_failed", "time_limit")
 
 
+GMRES_MAX = 60          # Krylov space of one GMRES call (one cycle, no restart)
+
+
 def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
-           precond: Preconditioner | None = None, gmres_max=60, deadline=None):
+           precond: Preconditioner | None = None, gmres_max=GMRES_MAX, deadline=None):
     """Inexact Newton from z0 on `problem` (its current state). Returns (z, report);
     report.status is converged | max_iterations | line_search_failed |
     linear_solver_failed (report.message says what failed) | time_limit
