@@ -162,9 +162,8 @@ class DarcyFEM:
         D = np.zeros((n, n))
         for k in range(0, cols.size, block):
             c = cols[k:k + block]
-            D[:, c] = self.G @ self._mb_lu.solve(self.base_flux(T[:, c].toarray()))
-        d0 = self.G @ self._mb_lu.solve(self.base_flux(self.p_out[:, None])[:, 0])
-        return D, d0
+            D[:, c] = self._load(T[:, c].toarray())
+        return D, self._load(self.p_out[:, None])[:, 0]
 
     def _load(self, p_base: np.ndarray) -> np.ndarray:
         """G M_B⁻¹ R_B(p_base): the film load of base values (columns), without the factor c."""
