@@ -333,7 +333,7 @@ def part_d(c) -> list[str]:
         if cs and ch:
             cr = f"{cs['Cr_star']:.4f} / {ch['Cr_star']:.4f} ({cs['Cr_star'] / ch['Cr_star'] - 1:+.1%})"
         out.append(f"| {k:g} | {dl} | {qr} | {hr} | {cr} |")
-    return out + [""]
+    return out + ["", f"(C_r* is computed at κ̄ = {CRITICAL_KAPPA:g} only.)", ""]
 
 
 def main(argv=None):

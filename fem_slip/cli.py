@@ -219,12 +219,12 @@ def _parser():
     _grid_args(k, default="coarse", tol=False, permeable=True)
     _pore_args(k, "--darcy", "--degree", "--geometry",
                darcy="pore-flow engine of the sweeps and branch ends (kappa > 0): 3D FEM on a gmsh cap, the "
-               "half-space BEM (presets only) or halfspace, the 1/r map; with --accuracy: fem (caps refined with "
-               "the film) or halfspace, and without --darcy the sweeps run fem and the refined branch ends the "
-               "half-space map")
+               "half-space BEM (presets only) or halfspace, the 1/r map. With --accuracy the refined branch ends "
+               "take fem (caps refined with the film) or else the half-space map (for halfspace; for bem, whose "
+               "formulation it is; without --darcy, when the sweeps run fem)")
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
     _accuracy_args(k, "each branch end's λ_s", "the branch ends on refined films (stick-point --accuracy REL, "
-                   "pore flow as --darcy says) instead of the preset; slow: about bisections + 4 branch ends of ~2 min × "
+                   "pore flow: see --darcy) instead of the preset; slow: about bisections + 4 branch ends of ~2 min × "
                    "sqrt(0.02/REL) each (11–16 min at 0.02), the estimate printed before the run")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
@@ -518,8 +518,10 @@ def _check_state_options(args, given):
         if name in given and args.kappa == 0:
             _refuse(_option(name), "sets the pore flow of a permeable particle; valid: with --kappa > 0")
         if name in given and name != "darcy" and _engine(args) != "fem":
+            default = ("" if "darcy" in given else " (critical --accuracy without --darcy: its refined branch ends "
+                       "use the half-space map)" if args.command == "critical" else " (the default with --accuracy)")
             _refuse(_option(name), f"sets the 3D FEM pore flow; valid: with --darcy fem, not --darcy {_engine(args)}"
-                    + (" (the default with --accuracy)" if "darcy" not in given else ""))
+                    + default)
     if getattr(args, "geometry", None) == "sphere" and "far_bc" in given and args.far_bc != "dirichlet":
         _refuse("--far-bc", f"{args.far_bc} conflicts with --geometry sphere, whose far boundary (the upper "
                 "hemisphere, facing the bulk fluid) is p = 0; valid: --far-bc dirichlet or --geometry halfspace")
@@ -896,10 +898,11 @@ def _critical(args) -> int:
     _check_state_options(args, _given(args))
     refined = {}
     if args.accuracy is not None and "darcy" in _given(args):
-        if args.darcy == "bem":
-            _refuse("--darcy", "bem works on the film presets only, and --accuracy traces the branch ends on "
-                    "refined films; valid with --accuracy: --darcy fem or --darcy halfspace")
-        refined = {"refined_darcy": args.darcy}
+        # the BEM is the half-space formulation on the presets; on refined films that is the 1/r map
+        refined = {"refined_darcy": "halfspace" if args.darcy == "bem" else args.darcy}
+        if args.darcy == "bem" and farm.is_root():
+            print("note     --darcy bem: the sweeps use the BEM, the refined branch ends its formulation on "
+                  "refined films, the half-space map", file=sys.stderr)
     spec = CriticalSpec.of(args.kappa, check_sweeps=not args.no_check_sweeps, **refined, **_fields(
         args, "bisections", "accuracy", "Lr", "R_over_h0", "lam_max", "lam_min", "n", "preset", "darcy",
         "degree", "geometry"))
@@ -907,7 +910,8 @@ def _critical(args) -> int:
     if farm.is_root():
         _set_aside(args.out, _outputs_of_others("critical"))
     if args.accuracy is not None and farm.is_root():
-        print(f"note     {_critical_cost(args.accuracy, args.bisections, jobs)}", file=sys.stderr)
+        print(f"note     {_critical_cost(args.accuracy, args.bisections, jobs, spec.refined_darcy)}",
+              file=sys.stderr)
     r = critical_repulsion(spec, args.out, jobs=args.jobs)
     if not farm.is_root():                  # an MPI rank other than 0: rank 0 reports
         return EXIT_OK
@@ -925,26 +929,29 @@ def _critical(args) -> int:
     return EXIT_OK
 
 
-# measured (docs/workflows.md, critical branches): 11–16 min at --accuracy 0.02 with
-# 6–8 refined branch ends; one branch end's time grows roughly as 1/sqrt(REL)
-# (stick-point: ~2 min at 0.02, 1–5 min at 0.005, 5 min at 0.00125)
-_BRANCH_END_S = 120.0
+# one refined branch end at --accuracy 0.02 on two cores, by its pore flow; its time grows roughly
+# as 1/sqrt(REL). halfspace (docs/workflows.md, critical branches): 11–16 min for 6–8 ends;
+# stick-point ~2 min at 0.02, 1–5 min at 0.005. fem (P2, benchmarks/results/pore_refined.md):
+# stick-points of 7–40 min at 0.01–0.02, the longest at the smallest κ̄
+_BRANCH_END_S = {"halfspace": 120.0, "fem": 900.0}
 
 
-def _critical_cost(accuracy, bisections, jobs=1) -> str:
-    """The up-front estimate of `critical --accuracy REL`'s run time with `jobs` branch ends at once."""
+def _critical_cost(accuracy, bisections, jobs=1, engine="halfspace") -> str:
+    """The up-front estimate of `critical --accuracy REL`'s run time with `jobs` branch ends at
+    once, each traced with the pore flow `engine`."""
+    per_end = _BRANCH_END_S[engine] * (0.02 / accuracy) ** 0.5
+    each = (f"about {per_end / 60:.0f} min each ({engine} pore flow: {_BRANCH_END_S[engine] / 60:.0f} min × "
+            "sqrt(0.02/REL))")
     if jobs > 1:        # the serial run's bisections + 4 ends, floor(log2(J + 1)) of them per round
         from .workflows.critical import bracket_rounds
         rounds = bracket_rounds(bisections + 4, jobs)
-        minutes = rounds * _BRANCH_END_S * (0.02 / accuracy) ** 0.5 / 60
         return (f"--accuracy {accuracy:g}: about {rounds} rounds of up to {jobs} refined branch ends at once "
-                f"(stick-point --accuracy {accuracy:g} each), estimated {minutes:.0f} min if each takes as long "
-                f"as alone (about 2 min × sqrt(0.02/REL) on two cores); rerun with the same --out to resume")
+                f"(stick-point --accuracy {accuracy:g} each), estimated {rounds * per_end / 60:.0f} min if each "
+                f"takes as long as alone, {each} on two cores; rerun with the same --out to resume")
     ends = bisections + 4
-    minutes = ends * _BRANCH_END_S * (0.02 / accuracy) ** 0.5 / 60
     return (f"--accuracy {accuracy:g}: about {ends} refined branch ends (stick-point --accuracy {accuracy:g} "
-            f"each), estimated {minutes:.0f} min on two cores (measured 11–16 min at 0.02; each branch end "
-            f"takes about 2 min × sqrt(0.02/REL)); rerun with the same --out to resume")
+            f"each), estimated {ends * per_end / 60:.0f} min on two cores, {each}; rerun with the same --out "
+            "to resume")
 
 
 def _stick_point(args) -> int:

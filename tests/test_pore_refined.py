@@ -249,6 +249,27 @@ def test_critical_branch_ends_use_the_pore_flow_asked_for():
         CriticalSpec.of(2.07e-3, accuracy=0.02, refined_darcy="bem")
 
 
+def test_critical_records_its_pore_flows_and_keeps_branch_ends_of_another_apart(tmp_path):
+    """critical.json's sweep_darcy/branch_darcy name the engines (degree and geometry with fem
+    only); an --out whose refined branch ends ran another pore flow is refused, not overwritten."""
+    from fem_slip.workflows.critical import CriticalSpec, _check_branch_dirs, _pore_record
+    assert _pore_record(PoreFlowOptions(engine="bem")) == {"engine": "bem"}
+    assert _pore_record(PoreFlowOptions(degree=2, geometry="sphere")) == {
+        "engine": "fem", "degree": 2, "geometry": "sphere"}
+    fem = CriticalSpec.of(2.07e-4, accuracy=0.02, refined_darcy="fem", degree=2, geometry="sphere")
+    d = tmp_path / "branch_Cr=0.18"
+    d.mkdir()
+    stored = {"spec": {"Cr": 0.18, "mesh": "adaptive", "darcy": "halfspace"}, "darcy": {"engine": "halfspace"}}
+    (d / "stick.json").write_text(json.dumps(stored))
+    _check_branch_dirs(CriticalSpec.of(2.07e-4, accuracy=0.02), tmp_path)         # the same: resumes
+    with pytest.raises(ParameterError, match="another pore flow.*branch_Cr=0.18: halfspace"):
+        _check_branch_dirs(fem, tmp_path)
+    stored = {"spec": {"Cr": 0.18, "darcy": "fem", "degree": 1, "geometry": "sphere"}, "darcy": {"engine": "fem"}}
+    (d / "stick.json").write_text(json.dumps(stored))
+    with pytest.raises(ParameterError, match="degree 1"):
+        _check_branch_dirs(fem, tmp_path)
+
+
 def test_cli_critical_pore_options_act_or_are_refused(tmp_path, monkeypatch, capsys):
     """`critical --accuracy --darcy fem --geometry sphere --degree 2` reaches the sweeps and the
     refined branch ends; 3D options with the half-space map (the --accuracy default) and --darcy
@@ -267,12 +288,16 @@ def test_cli_critical_pore_options_act_or_are_refused(tmp_path, monkeypatch, cap
     s = seen.pop()
     assert (s.refined_darcy, s.sweep.darcy, s.sweep.degree, s.sweep.geometry) == ("fem", "fem", 2, "sphere")
     assert s.branch_spec(1.0).pore_options() == s.sweep.pore()
+    assert "about 15 min each (fem pore flow" in capsys.readouterr().err, "the cost note knows the engine"
     assert cli.main(base + ["--accuracy", "0.02"]) == 3
     s = seen.pop()
     assert (s.refined_darcy, s.sweep.darcy) == ("halfspace", "fem")
-    capsys.readouterr()
+    assert cli.main(base + ["--accuracy", "0.02", "--darcy", "bem"]) == 3       # the BEM's own formulation
+    s = seen.pop()
+    assert (s.refined_darcy, s.sweep.darcy) == ("halfspace", "bem")
+    assert "the refined branch ends its formulation on refined films" in capsys.readouterr().err
     for extra, option in ((["--accuracy", "0.02", "--geometry", "sphere"], "--geometry"),
-                          (["--accuracy", "0.02", "--darcy", "bem"], "--darcy"),
+                          (["--accuracy", "0.02", "--darcy", "halfspace", "--degree", "2"], "--degree"),
                           (["--darcy", "bem", "--degree", "2"], "--degree")):
         assert cli.main(base + extra) == 2, extra
         err = capsys.readouterr().err.strip().splitlines()

@@ -12,6 +12,7 @@ import, never by version number:
 | dofmap cell list | ``AdjacencyList.array`` | a 2D array |
 | facet geometry | ``cpp.mesh.entities_to_geometry`` | ``mesh.entities_to_geometry`` |
 | GMRES tolerance keyword | ``tol=`` | ``rtol=`` (``tol`` removed in scipy 1.14) |
+| JIT options of ``fem.form`` | ``jit_params=`` | ``jit_options=`` |
 
 gmsh 4.8 and 4.13 and PETSc 3.18 and 3.22 need nothing here: every gmsh
 option and PETSc call fem_slip uses is spelled the same in both.
@@ -40,6 +41,11 @@ COMM_SELF = MPI.COMM_SELF
 # -- feature detection (see the table above) ---------------------------------------
 _functionspace = getattr(fem, "functionspace", None) or fem.FunctionSpace
 _GMRES_RTOL = "rtol" if "rtol" in inspect.signature(spla.gmres).parameters else "tol"
+_JIT_KEYWORD = "jit_options" if "jit_options" in inspect.signature(fem.form).parameters else "jit_params"
+# how long a process waits for another compiling the same form into the shared cache before
+# ffcx raises TimeoutError (its default, 10 s, is less than a compile takes on a loaded machine:
+# parallel test workers, farm workers and MPI ranks all compile the same forms at start-up)
+JIT_TIMEOUT_S = 600
 
 
 def _quad_coordinate_element():
@@ -146,7 +152,7 @@ def facet_vertex_coordinates(msh, facets):
 # -- forms and assembly ----------------------------------------------------------
 def compile_form(expr):
     """A UFL form compiled by ffcx (seconds at first use, cached on disk by ffcx)."""
-    return fem.form(expr)
+    return fem.form(expr, **{_JIT_KEYWORD: {"timeout": JIT_TIMEOUT_S}})
 
 
 def assemble_vector(form) -> np.ndarray:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 __all__ = ["CriticalSpec", "critical_repulsion", "extrapolated_critical"]
 
+import json
 from collections import deque
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -42,6 +43,7 @@ from .. import farm
 from .. import progress as stages      # (`progress` is critical_repulsion's sweep flag)
 from ..params import ParameterError, check_accuracy, check_integer
 from ..storage import atomic_write, json_text
+from .branch_end import same_engine
 from .sticking import StickSpec, stick_point, trace_level
 from .sweep import SweepSpec, converged_rows, run_sweep
 
@@ -141,7 +143,9 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print, j
     Returns
     -------
     dict
-        The critical.json content: kappa, preset, Lr, R_over_h0, branch_mesh;
+        The critical.json content: kappa, preset, Lr, R_over_h0, branch_mesh, sweep_darcy and
+        branch_darcy (the pore flow of the sweeps and of the branch ends: engine, and with fem
+        degree and geometry);
         ``estimate`` {Cr_star, H_close, alpha, beta, plateaus}; ``branches``
         {Cr_stick, Cr_slip, Cr_star, Cr_star_error, curve, Cr_star_lambda0};
         ``sweeps`` {Cr_stick, Cr_slip, Cr_star, runs} (None without check_sweeps).
@@ -150,7 +154,11 @@ def critical_repulsion(spec: CriticalSpec, out_dir, progress=False, log=print, j
     ------
     RuntimeError
         No critical repulsion to find: fewer than two plateaus, or no sticking at C_r = 0 in the λ range
+    ParameterError
+        `out_dir` holds refined branch ends of another pore flow
     """
+    if spec.accuracy is not None:
+        _check_branch_dirs(spec, Path(out_dir))
     with farm.session(jobs):          # one set of workers (and their caches) for every round
         return _critical_repulsion(spec, Path(out_dir), progress, log, jobs)
 
@@ -250,8 +258,8 @@ def _critical_repulsion(spec: CriticalSpec, out: Path, progress, log, jobs) -> d
     result = {
         "kappa": kappa, "preset": base.preset, "Lr": base.Lr, "R_over_h0": base.R_over_h0,
         "branch_mesh": "presets" if spec.accuracy is None else f"adaptive (accuracy {spec.accuracy:g})",
-        "branch_darcy": {k: v for k, v in asdict(spec.branch_spec(1.0).pore_options()).items()
-                         if k in ("engine", "degree", "geometry")},
+        "sweep_darcy": _pore_record(base.pore()),
+        "branch_darcy": _pore_record(spec.branch_spec(1.0).pore_options()),
         "estimate": {"Cr_star": estimate, "H_close": H_close, "alpha": float(alpha), "beta": float(beta),
                      "plateaus": [{"Cr": float(c), "H_r": float(h), "err": float(e)} for c, h, e in plateaus]},
         "branches": {"Cr_stick": b_lo, "Cr_slip": b_hi, "Cr_star": float(np.sqrt(b_lo * b_hi)),
@@ -265,6 +273,32 @@ def _critical_repulsion(spec: CriticalSpec, out: Path, progress, log, jobs) -> d
     if farm.is_root():
         atomic_write(out / "critical.json", json_text(result))
     return result
+
+
+def _pore_record(pore) -> dict:
+    """The engine of a PoreFlowOptions, with its degree and geometry when they act (fem)."""
+    keys = ("engine", "degree", "geometry") if pore.engine == "fem" else ("engine",)
+    return {k: v for k, v in asdict(pore).items() if k in keys}
+
+
+def _check_branch_dirs(spec: CriticalSpec, out: Path):
+    """Refuse an --out whose refined branch ends were traced with another pore flow (resuming
+    would silently replace them)."""
+    for f in sorted(out.glob("branch_Cr=*/stick.json")):
+        try:
+            doc = json.loads(f.read_text())
+            Cr = float(doc["spec"]["Cr"])
+        except (ValueError, KeyError, TypeError):
+            continue                        # unreadable: stick_point computes that end anew
+        st = spec.branch_spec(Cr)
+        stored = doc.get("spec", {})
+        fem_same = st.darcy != "fem" or all(stored.get(k, getattr(StickSpec, k)) == getattr(st, k)
+                                            for k in ("degree", "geometry"))
+        if not (same_engine(doc, st) and fem_same):
+            engine = (doc.get("darcy") or {}).get("engine", "halfspace")
+            raise ParameterError(f"out={str(out)!r} holds refined branch ends of another pore flow ({f.parent.name}: "
+                                 f"{engine}, degree {stored.get('degree')}, geometry {stored.get('geometry')}); "
+                                 "use a new --out directory (or that pore flow to resume)")
 
 
 def _sweep_task(task) -> dict:
