@@ -10,8 +10,8 @@ Parts:
   b. λ_s (stick-point --accuracy 0.01) at C_r = 0 for the three κ̄ by the FEM half ball (P2)
      and by the half-space map, each with its estimate;
   c. the finite sphere (P2, accuracy 0.02): λ_s for the three κ̄ at R/h0 = 10, Q at 1.05 λ_s
-     (sphere and half-space map), and sphere → half space as R/h0 grows (10, 100, 1000) at
-     κ̄ = 2.07e-3, the sphere's radius √(R/h0) r0;
+     (sphere and half-space map), sphere → half space as R/h0 grows (10 … 10⁴) at κ̄ = 2.07e-3,
+     the sphere's radius √(R/h0) r0, and C_r* at κ̄ = 2.07e-4 by branch ends;
   d. one table: what the half-space assumption changes at R/h0 = 10.
 
 Every task runs in a fresh process (its time is what a user waits, cold; its peak memory its
@@ -42,7 +42,7 @@ STATES = ((2.07e-4, 0.0, 0.06), (2.07e-4, 2.0, 0.06), (2.07e-3, 0.0, 0.2))
 STATE_ACCURACY = 0.01
 STICK_ACCURACY = 0.01
 SPHERE_ACCURACY = 0.02
-R_SERIES = (10.0, 100.0, 1000.0)
+R_SERIES = (10.0, 100.0, 1000.0, 10000.0)
 CRITICAL_KAPPA = 2.07e-4
 # C_r*'s branch ends (preset, accuracy, bisections): on the coarse and default presets (P2 sphere
 # cap), 5 bisections (a bracket of ±1–3 %; critical's default 3: ±4–13 %), and refined to 0.02
@@ -99,8 +99,9 @@ def task_critical(kappa, engine, degree, geometry, preset, R_over_h0=10.0, accur
     directory (named without `bisections`: more bisections reuse the branch ends of fewer)."""
     from fem_slip.workflows.critical import CriticalSpec, critical_repulsion
     kw = {} if engine == "halfspace" else {"degree": degree, "geometry": geometry}
-    spec = CriticalSpec.of(kappa, bisections=bisections, check_sweeps=False, preset=preset, darcy=engine, R_over_h0=R_over_h0,
-                           accuracy=accuracy, refined_darcy=engine if accuracy else "halfspace", **kw)
+    spec = CriticalSpec.of(kappa, bisections=bisections, check_sweeps=False, preset=preset, darcy=engine,
+                           R_over_h0=R_over_h0, accuracy=accuracy,
+                           refined_darcy=engine if accuracy else "halfspace", **kw)
     d = critical_repulsion(spec, RUNS / "critical" / _name("critical", kappa, engine, degree, geometry, preset,
                                                            R_over_h0, accuracy), log=lambda *a: None, jobs=1)
     b = d["branches"]
@@ -246,43 +247,49 @@ def part_c(jobs) -> tuple[list[str], dict]:
     for s in sticks:
         r = res[s["name"]]
         lam_s[s["name"]] = None if r is None else r[0]
+    rows = [(k, 10.0) for k in KAPPAS] + [(2.07e-3, R) for R in R_SERIES[1:]]
     qs = []
-    for k in KAPPAS:
-        d = lam_s[_name("stick", k, "fem", 2, "sphere", 10.0, SPHERE_ACCURACY)]
+    for k, R in rows:
+        d = lam_s[_name("stick", k, "fem", 2, "sphere", R, SPHERE_ACCURACY)]
         if d and d["lambda_s"]:
-            lam = round(1.05 * d["lambda_s"], 6)
-            qs += [spec("q", k, "fem", 2, "sphere", lam), spec("q", k, "halfspace", None, "halfspace", lam)]
+            lam, tail = round(1.05 * d["lambda_s"], 6), (() if R == 10.0 else (R,))
+            qs += [spec("q", k, "fem", 2, "sphere", lam, *tail),
+                   spec("q", k, "halfspace", None, "halfspace", lam, *tail)]
     qres = run_tasks(qs, jobs)
     out = [f"C. the finite sphere (P2, accuracy {SPHERE_ACCURACY:g}; the half-space map at R/h0 = 10: part B's, "
            f"accuracy {STICK_ACCURACY:g})", "",
-           "| κ̄ | R/h0 | sphere λ_s ± est | half-space λ_s ± est | apart | sphere run [s], peak [GB] |",
-           "|---|---|---|---|---|---|"]
-    rows = [(k, 10.0) for k in KAPPAS] + [(2.07e-3, R) for R in R_SERIES[1:]]
+           "| κ̄ | R/h0 | sphere λ_s ± est | half-space λ_s ± est | apart | the two estimates | "
+           "sphere run [s], peak [GB] |", "|---|---|---|---|---|---|---|"]
     for k, R in rows:
         s = lam_s[_name("stick", k, "fem", 2, "sphere", R, SPHERE_ACCURACY)]
         h = lam_s[_name("stick", k, "halfspace", None) if R == 10.0 else
                   _name("stick", k, "halfspace", None, "halfspace", R, SPHERE_ACCURACY)]
-        apart = "–"
+        apart = est = "–"
         if s and h and s["lambda_s"] and h["lambda_s"]:
             apart = f"{100 * abs(s['lambda_s'] / h['lambda_s'] - 1):.2f} %"
+            if s.get("lambda_s_error") is not None and h.get("lambda_s_error") is not None:
+                est = f"{100 * (s['lambda_s_error'] + h['lambda_s_error']) / h['lambda_s']:.2f} %"
         cost = "–" if not s else f"{s['_time_s']:.0f}, {s['_peak_gb']:.2f}"
-        out.append(f"| {k:g} | {R:g} | {_pm(s)} | {_pm(h)} | {apart} | {cost} |")
-    out += ["", "Q at λ = 1.05 λ_s (sphere's λ_s), R/h0 = 10", "",
-            "| κ̄ | λ | sphere Q ± est | half-space Q ± est | sphere / half-space | sphere H_min | half-space H_min |",
-            "|---|---|---|---|---|---|---|"]
+        out.append(f"| {k:g} | {R:g} | {_pm(s)} | {_pm(h)} | {apart} | {est} | {cost} |")
+    out += ["", "Q at λ = 1.05 λ_s (the sphere's λ_s at its R/h0), both at accuracy "
+            f"{SPHERE_ACCURACY:g}", "",
+            "| κ̄ | R/h0 | λ | sphere Q ± est | half-space Q ± est | sphere / half-space | sphere H_min | "
+            "half-space H_min |", "|---|---|---|---|---|---|---|---|"]
     for i in range(0, len(qs), 2):
         s, h = qres[qs[i]["name"]], qres[qs[i + 1]["name"]]
         k, lam = qs[i]["args"][0], qs[i]["args"][4]
+        R = qs[i]["args"][5] if len(qs[i]["args"]) > 5 else 10.0
         if s is None or h is None:
-            out.append(f"| {k:g} | {lam:g} | not computed | | | | |")
+            out.append(f"| {k:g} | {R:g} | {lam:g} | not computed | | | | |")
             continue
         if not s[0]["converged"] or not h[0]["converged"]:
-            out.append(f"| {k:g} | {lam:g} | not converged ({s[0]['status']}, {h[0]['status']}) | | | | |")
+            out.append(f"| {k:g} | {R:g} | {lam:g} | not converged ({s[0]['status']}, {h[0]['status']}) | | | | |")
             continue
         s, h = s[0], h[0]
-        out.append(f"| {k:g} | {lam:g} | {s['Q']:.5g} ± {s['error']['Q'] * s['Q']:.1e} | {h['Q']:.5g} ± "
+        out.append(f"| {k:g} | {R:g} | {lam:g} | {s['Q']:.5g} ± {s['error']['Q'] * s['Q']:.1e} | {h['Q']:.5g} ± "
                    f"{h['error']['Q'] * h['Q']:.1e} | {s['Q'] / h['Q']:.3f} | {s['H_min']:.5g} | {h['H_min']:.5g} |")
-    q = {(s["args"][0], s["args"][1]): (None if qres[s["name"]] is None else qres[s["name"]][0]) for s in qs}
+    q = {(s["args"][0], s["args"][1]): (None if qres[s["name"]] is None else qres[s["name"]][0]) for s in qs
+         if len(s["args"]) == 5}          # R/h0 = 10 (part D)
     crit = [spec("critical", CRITICAL_KAPPA, e, d, g, pre, 10.0, acc, nb) for pre, acc, nb in CRITICAL_LEVELS
             for e, d, g in (("fem", 2, "sphere"), ("halfspace", None, "halfspace"))
             if acc is None or e in CRITICAL_REFINED]
@@ -315,7 +322,8 @@ def _pm(d):
 
 def part_d(c) -> list[str]:
     out = ["D. what the published half-space assumption changes at R/h0 = 10 (sphere P2 against the half-space "
-           f"map; λ_s, Q, H_min at accuracy {SPHERE_ACCURACY:g}, C_r* by branch ends on `{CRITICAL_LEVELS[1][0]}`)", "",
+           f"map; λ_s, Q, H_min at accuracy {SPHERE_ACCURACY:g}, C_r* by branch ends on "
+           f"`{CRITICAL_LEVELS[1][0]}`)", "",
            "| κ̄ | Δλ_s / λ_s | Q sphere / half-space at 1.05 λ_s | H_min sphere / half-space there | "
            "C_r* sphere / half-space |", "|---|---|---|---|---|"]
     for k in KAPPAS:

@@ -64,6 +64,11 @@ def test_cap_resolution_is_refined_with_the_film():
         root, fine = FilmCapSpec.resolution(degree, 1.0), FilmCapSpec.resolution(degree, 1 / 16)
         assert fine["rate"] == pytest.approx(root["rate"] / 2)
         assert fine["factor"] == root["factor"]
+    # the far size: 3 r0, on a sphere beyond 33 r0 0.09 R_s (R/h0 = 1e4: R_s = 100 r0, 9 r0)
+    assert FilmCapSpec.resolution(2, 1.0)["h_far"] == 3.0
+    assert FilmCapSpec.resolution(2, 1.0, "sphere", 1000**0.5)["h_far"] == 3.0
+    assert FilmCapSpec.resolution(2, 1.0, "sphere", 100.0)["h_far"] == pytest.approx(9.0)
+    assert FilmCapSpec.resolution(2, 1.0, "halfspace", 100.0)["h_far"] == 3.0
 
 
 # -- the operator --------------------------------------------------------------------

@@ -140,8 +140,9 @@ class LevelSolver:
         if self.pore.engine == "halfspace":
             return hs
         o = self.pore
-        spec = FilmCapSpec.from_quadtree(pb.grid, o.geometry, sphere_radius=float(np.sqrt(self.R_over_h0)),
-                                         **FilmCapSpec.resolution(o.degree, pb.grid.h / self.root.h))
+        Rs = float(np.sqrt(self.R_over_h0))
+        res = FilmCapSpec.resolution(o.degree, pb.grid.h / self.root.h, o.geometry, Rs)
+        spec = FilmCapSpec.from_quadtree(pb.grid, o.geometry, sphere_radius=Rs, **res)
         return DarcyFEM(pb.grid, spec, o.degree, o.far_bc, near=hs)
 
     def problem(self, grid):

@@ -129,13 +129,22 @@ class FilmCapSpec:
     ALGORITHM_3D = 10
 
     RADIUS = 24.0
+    # the far size: H_FAR, or FAR_PER_RADIUS × R_s on a sphere larger than H_FAR / FAR_PER_RADIUS
+    # (33 r0, R/h0 > 1100): its far part lies ≥ R_s from the contact, where the graded size
+    # (slope ~0.1) is larger still, and a 3 r0 cap would fill a ball of 100 r0 (R/h0 = 1e4)
+    # with ~10⁶ tetrahedra
+    H_FAR = 3.0
+    FAR_PER_RADIUS = 0.09
 
     @classmethod
-    def resolution(cls, degree: int, h_ratio: float = 1.0, **overrides) -> dict:
-        """The (factor, rate, radius) of a refined cap for Lagrange `degree` under a film whose
-        finest leaf is h_ratio × the root spacing."""
+    def resolution(cls, degree: int, h_ratio: float = 1.0, geometry: str = "halfspace",
+                   sphere_radius: float = 10.0**0.5, **overrides) -> dict:
+        """The (factor, rate, radius, h_far) of a refined cap for Lagrange `degree` under a film
+        whose finest leaf is h_ratio × the root spacing (h_far: ``H_FAR``, or on a large sphere of
+        radius `sphere_radius` [r0] ``FAR_PER_RADIUS`` × it)."""
+        h_far = max(cls.H_FAR, cls.FAR_PER_RADIUS * sphere_radius) if geometry == "sphere" else cls.H_FAR
         return {"factor": cls.FACTOR[degree], "rate": cls.RATE[degree] * h_ratio**0.25, "radius": cls.RADIUS,
-                **overrides}
+                "h_far": h_far, **overrides}
 
     @classmethod
     def from_quadtree(cls, grid, geometry="halfspace", *, factor=1.0, rate=0.3, radius=12.0,
