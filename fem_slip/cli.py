@@ -972,8 +972,10 @@ def _stick_point(args) -> int:
         print(f"accuracy {doc['accuracy_requested']:g} {'NOT reached' if not_reached else 'reached'} "
               f"after {len(doc['levels'])} levels")
     _add_si(args, doc, "stick.json", _si_stick)
-    files = ("stick.json", "branch.csv") + (("stick.png",) if doc["levels"] else ())     # no figure without a branch
-    if not doc["levels"]:
+    # no figure without a traced branch (stick.json's levels omit their branch: branch.csv has it)
+    figure = len((Path(args.out) / "branch.csv").read_text().splitlines()) > 1 if args.out else False
+    files = ("stick.json", "branch.csv") + (("stick.png",) if figure else ())
+    if not figure:
         _set_aside(args.out, ("stick.png",))      # an earlier run's figure is not this run's
     print("wrote    " + ", ".join(str(Path(args.out) / f) for f in files))
     if doc["status"] == "solver_failed":

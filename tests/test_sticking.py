@@ -232,3 +232,15 @@ def test_resume_over_an_unreadable_stick_json_computes_anew(tmp_path):
     (tmp_path / "stick.json").write_text('{"status": "contact", "lambda_s": 0.1')
     doc = stick_point(StickSpec(kappa=0.0), tmp_path, log=lambda *a: None, resume=True)
     assert doc["status"] == "slips" and json.loads((tmp_path / "stick.json").read_text())["status"] == "slips"
+
+
+def test_a_branch_that_cannot_start_exits_3_without_a_figure(tmp_path):
+    """At R/h0 = 1e4 (κ̄ = 2.07e-3) the particle sticks above λ = 1 (λ_s ≈ 1.21): the start state
+    does not converge. stick-point says so and how to start higher, exits 3, writes stick.json and
+    branch.csv but no figure (it crashed drawing an empty branch on log axes)."""
+    p = subprocess.run([sys.executable, "-m", "fem_slip", "stick-point", "--kappa", "2.07e-3", "--R-over-h0", "1e4",
+                        "--accuracy", "0.02", "--out", str(tmp_path)], capture_output=True, text=True)
+    assert p.returncode == 3 and "Traceback" not in p.stderr, p.stderr
+    assert "start the branch higher" in p.stderr and "--lam-start" in p.stderr, p.stderr
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["branch.csv", "stick.json"]
+    assert json.loads((tmp_path / "stick.json").read_text())["status"] == "solver_failed"

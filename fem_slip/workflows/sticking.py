@@ -53,7 +53,8 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
            "darcy": None if res.darcy is None else asdict(res.darcy)}
     if not res.converged:
         return {**out, "status": "solver_failed", "lambda_s": None, "H_at_lambda_s": None,
-                "message": f"the start state lam={s0.lam:g} did not converge ({res.report.status})",
+                "message": f"the start state lam={s0.lam:g} did not converge ({res.report.status}); if the "
+                           f"particle sticks above it, start the branch higher (lam_start, on the command line --lam-start, > {s0.lam:g})",
                 "branch": [], "time_s": time.perf_counter() - t0}
     problem, precond = driver.branch_setup(grid, s0, pore, cache)
     rec = branch_record(problem, precond, s0, problem.pack(res.P.ravel(), res.H.ravel()), spec)
@@ -150,14 +151,14 @@ def _write(out_dir, doc, levels):
     rows = ["level,lam,H_min,dp_ds"] + [f"{lev['preset']},{b['lam']:.10g},{b['H_min']:.10g},{b['dp_ds']:.6g}"
                                         for lev in levels for b in lev["branch"]]
     atomic_write(out / "branch.csv", "\n".join(rows) + "\n")
-    if levels:
+    if any(lev.get("branch") for lev in levels):      # (a level failed at its start state has none)
         _figure(out / "stick.png", levels)
 
 
 def _figure(path, levels):
     from .figures import _plt, _save
     fig, ax = _plt().subplots(figsize=(6.5, 4.5))
-    for lev in levels:
+    for lev in (lev for lev in levels if lev.get("branch")):
         lam = [b["lam"] for b in lev["branch"]]
         h = [b["H_min"] for b in lev["branch"]]
         line, = ax.plot(lam, h, ".-", ms=3, label=f"{lev['preset']}: {lev['status']}")

@@ -76,7 +76,8 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     pb.set_state(s0)
     z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
     if not r.converged:
-        return [_failed(pb, 0, t0, f"the start state lam={s0.lam:g} did not converge ({r.status})")], False, None
+        return [_failed(pb, 0, t0, f"the start state lam={s0.lam:g} did not converge ({r.status}); if the "
+                        f"particle sticks above it, start the branch higher (lam_start, on the command line --lam-start, > {s0.lam:g})")], False, None
     rec = branch_record(pb, pc, s0, z, spec)
     levels, points = [_level(pb, 0, None, s0.lam, rec.to_json(), t0)], rec.points
     log(level_line(levels[0]))
