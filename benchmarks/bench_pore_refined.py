@@ -43,6 +43,7 @@ STATE_ACCURACY = 0.01
 STICK_ACCURACY = 0.01
 SPHERE_ACCURACY = 0.02
 R_SERIES = (10.0, 100.0, 1000.0, 10000.0)
+LAM_START = {10000.0: 3.0}      # the branch's start above λ_s (1.21 for the half-space map at 1e4)
 CRITICAL_KAPPA = 2.07e-4
 # C_r*'s branch ends (preset, accuracy, bisections): on the coarse and default presets (P2 sphere
 # cap), 5 bisections (a bracket of ±1–3 %; critical's default 3: ±4–13 %), and refined to 0.02
@@ -76,11 +77,14 @@ def task_state(kappa, Cr, lam, engine, degree, geometry="halfspace", R_over_h0=1
     return doc, arrays
 
 
-def task_stick(kappa, engine, degree, geometry="halfspace", R_over_h0=10.0, accuracy=STICK_ACCURACY, Cr=0.0):
+def task_stick(kappa, engine, degree, geometry="halfspace", R_over_h0=10.0, accuracy=STICK_ACCURACY, Cr=0.0,
+               lam_start=1.0):
     from fem_slip.workflows.sticking import StickSpec, stick_point
     kw = {} if engine == "halfspace" else {"degree": degree, "geometry": geometry}
-    spec = StickSpec(kappa=kappa, Cr=Cr, R_over_h0=R_over_h0, mesh="adaptive", accuracy=accuracy, darcy=engine, **kw)
-    d = stick_point(spec, RUNS / "stick" / _name("stick", kappa, engine, degree, geometry, R_over_h0, accuracy, Cr),
+    spec = StickSpec(kappa=kappa, Cr=Cr, R_over_h0=R_over_h0, mesh="adaptive", accuracy=accuracy, darcy=engine,
+                     lam_start=lam_start, **kw)
+    d = stick_point(spec, RUNS / "stick" / _name("stick", kappa, engine, degree, geometry, R_over_h0, accuracy, Cr,
+                                                 *(() if lam_start == 1.0 else (lam_start,))),
                     log=lambda *a: None, resume=True)
     keep = ("status", "lambda_s", "lambda_s_error", "beta", "beta_error", "accuracy_reached", "darcy")
     return {k: d.get(k) for k in keep} | {"levels": len(d["levels"])}, {}
@@ -237,10 +241,16 @@ def part_b(jobs) -> list[str]:
     return out + [""]
 
 
+def _series_tail(R):
+    """The stick task's arguments after R/h0: the accuracy, and from R/h0 = 1e4 on (λ_s > 1) C_r = 0
+    and the start λ."""
+    return (SPHERE_ACCURACY,) + ((0.0, LAM_START[R]) if R in LAM_START else ())
+
+
 def part_c(jobs) -> tuple[list[str], dict]:
     sticks = [spec("stick", k, "fem", 2, "sphere", 10.0, SPHERE_ACCURACY) for k in KAPPAS]
     sticks += [spec("stick", k, "halfspace", None) for k in KAPPAS]       # part B's (accuracy 0.01)
-    sticks += [spec("stick", 2.07e-3, e, d, g, R, SPHERE_ACCURACY) for R in R_SERIES[1:]
+    sticks += [spec("stick", 2.07e-3, e, d, g, R, *_series_tail(R)) for R in R_SERIES[1:]
                for e, d, g in (("fem", 2, "sphere"), ("halfspace", None, "halfspace"))]
     res = run_tasks(sticks, jobs)
     lam_s = {}
@@ -250,7 +260,7 @@ def part_c(jobs) -> tuple[list[str], dict]:
     rows = [(k, 10.0) for k in KAPPAS] + [(2.07e-3, R) for R in R_SERIES[1:]]
     qs = []
     for k, R in rows:
-        d = lam_s[_name("stick", k, "fem", 2, "sphere", R, SPHERE_ACCURACY)]
+        d = lam_s[_name("stick", k, "fem", 2, "sphere", R, *_series_tail(R))]
         if d and d["lambda_s"]:
             lam, tail = round(1.05 * d["lambda_s"], 6), (() if R == 10.0 else (R,))
             qs += [spec("q", k, "fem", 2, "sphere", lam, *tail),
@@ -261,9 +271,9 @@ def part_c(jobs) -> tuple[list[str], dict]:
            "| κ̄ | R/h0 | sphere λ_s ± est | half-space λ_s ± est | apart | the two estimates | "
            "sphere run [s], peak [GB] |", "|---|---|---|---|---|---|---|"]
     for k, R in rows:
-        s = lam_s[_name("stick", k, "fem", 2, "sphere", R, SPHERE_ACCURACY)]
+        s = lam_s[_name("stick", k, "fem", 2, "sphere", R, *_series_tail(R))]
         h = lam_s[_name("stick", k, "halfspace", None) if R == 10.0 else
-                  _name("stick", k, "halfspace", None, "halfspace", R, SPHERE_ACCURACY)]
+                  _name("stick", k, "halfspace", None, "halfspace", R, *_series_tail(R))]
         apart = est = "–"
         if s and h and s["lambda_s"] and h["lambda_s"]:
             apart = f"{100 * abs(s['lambda_s'] / h['lambda_s'] - 1):.2f} %"
