@@ -32,6 +32,12 @@ LEVEL_GB_PER_NODE = 2.4e-5
 # the FEM pore flow on a refined film adds its cap (mesh, P1/P2 matrices, MUMPS factorisation):
 # measured 1.0 GB over the film's projection at 25.5 k nodes (P2) and 1.5 GB at 43 k (P1)
 FEM_CAP_GB_PER_NODE = 5e-5
+# a refined cap's MUMPS Cholesky factorisation, projected before it is made (the level's own
+# projection cannot see it: near contact the cap's size follows the finest leaves). Measured on
+# P2 caps of refined films, half ball and sphere, n = 4.4 k … 726 k unknowns: 1.9 n^1.456 entries
+# (INFOG(29)), 9 bytes each while factorising (INFOG(22): 5.7 GB at 726 k); with 20 % and 10 % margins
+CAP_FACTOR_ENTRIES = (2.2, 1.456)          # a n^b
+CAP_FACTOR_BYTES_PER_ENTRY = 10.0
 DENSE_BASE_GB = {"bem": 0.25, "fem": 0.55, "halfspace": 0.25}
 DENSE_GB_PER_N2 = {"bem": 1.6e-7, "fem": 1.6e-8, "halfspace": 4e-8}
 MARGIN_GB, MARGIN_FRACTION = 0.5, 0.1     # the default limit leaves this much free
@@ -152,6 +158,21 @@ def check_level(nodes: int, coupled: bool = False, fem: bool = False):
         need = level_gb(nodes, coupled, fem)
         if need > _LIMIT_GB:
             raise MemoryLimit(f"a refined level of {nodes} nodes", need, _LIMIT_GB)
+
+
+def cap_factor_gb(n: int) -> float:
+    """Projected memory [GB] of the MUMPS Cholesky factorisation of a 3D cap with n unknowns."""
+    a, b = CAP_FACTOR_ENTRIES
+    return a * n**b * CAP_FACTOR_BYTES_PER_ENTRY / GB
+
+
+def check_cap(n: int):
+    """Refuse (MemoryLimit) a cap factorisation that would take the process over the limit
+    (what it holds now plus the projection)."""
+    if _LIMIT_GB is not None:
+        need = rss_gb() + cap_factor_gb(n)
+        if need > _LIMIT_GB:
+            raise MemoryLimit(f"the factorisation of a 3D cap of {n} unknowns", need, _LIMIT_GB)
 
 
 def check_time():

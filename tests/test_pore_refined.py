@@ -320,3 +320,26 @@ def test_sweep_geometry_reaches_the_pore_flow_and_old_sweeps_resume():
     assert s.signature()["geometry"] == "sphere"
     with pytest.raises(ParameterError, match="geometry"):
         SweepSpec(kappa=2.07e-3, Cr=0.0, darcy="bem", geometry="sphere")
+
+
+def test_a_cap_factorisation_over_the_memory_limit_is_refused_before_it_is_made():
+    """A near-contact state's refined cap can need more memory than the film's projection says
+    (a sphere at 1.05 λ_s grew to 22.8 GB): the cap's MUMPS factorisation is projected first
+    (2.2 n^1.456 entries of 10 bytes, over the measured 5.7 GB at 726 k unknowns) and refused by
+    MemoryLimit."""
+    from fem_slip import limits
+    q = QuadGrid.uniform(3.0, 8)
+    d = DarcyFEM(q, FilmCapSpec.from_quadtree(q, **CHEAP), 1, "robin")
+    n, made = d.A_II.shape[0], d.factorizations
+    assert 0.0 < limits.cap_factor_gb(n) < 0.1 and limits.cap_factor_gb(8 * n) > 15 * limits.cap_factor_gb(n)
+    assert 5.7 < limits.cap_factor_gb(726_322) < 8.0, "measured 5.7 GB (MUMPS INFOG(22)) at 726 k unknowns"
+    d.release()
+    try:
+        limits.configure(max_memory_gb=limits.rss_gb() + 0.5 * limits.cap_factor_gb(n))
+        with pytest.raises(limits.MemoryLimit, match=f"3D cap of {n} unknowns"):
+            d.apply(np.ones(q.size))
+        assert d.factorizations == made
+        limits.configure(max_memory_gb=limits.rss_gb() + 1.0)
+        assert np.all(np.isfinite(d.apply(np.ones(q.size)))) and d.factorizations == made + 1
+    finally:
+        limits.configure(None)

@@ -31,6 +31,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import ufl
 
+from ... import limits
 from ...fem import backend as fx
 from ...storage import DiskStore
 from ..grid import FilmGrid
@@ -116,6 +117,7 @@ class DarcyFEM:
         """A_II x = rhs for a block of right-hand sides (columns); the MUMPS
         Cholesky factorisation is done on first need and reused afterwards."""
         if self._chol is None:
+            limits.check_cap(self.A_II.shape[0])       # MemoryLimit rather than the OOM killer
             self._chol = fx.CholeskySolver(self.A_II)
             self.factorizations += 1
         out = self._chol.solve(rhs)
