@@ -122,8 +122,11 @@ def _name(kind, *args) -> str:
 
 
 def _child(spec_json):
-    """Run one task (this process is fresh) and store its result with time and peak memory."""
+    """Run one task (this process is fresh) and store its result with time and peak memory; the
+    CLI's default memory limit applies (a level or cap projected over it is not built)."""
+    from fem_slip import limits
     from fem_slip.storage import DiskStore
+    limits.configure(limits.default_limit_gb())
     spec = json.loads(spec_json)
     t0 = time.perf_counter()
     doc, arrays = TASKS[spec["kind"]](*spec["args"])
