@@ -32,11 +32,13 @@ LEVEL_GB_PER_NODE = 2.4e-5
 # the FEM pore flow on a refined film adds its cap (mesh, P1/P2 matrices, MUMPS factorisation):
 # measured 1.0 GB over the film's projection at 25.5 k nodes (P2) and 1.5 GB at 43 k (P1)
 FEM_CAP_GB_PER_NODE = 5e-5
-# a refined cap's MUMPS Cholesky factorisation, projected before it is made (the level's own
+# a cap's MUMPS Cholesky factorisation, projected before it is made (a refined level's own
 # projection cannot see it: near contact the cap's size follows the finest leaves). Measured on
-# P2 caps of refined films, half ball and sphere, n = 4.4 k … 726 k unknowns: 1.9 n^1.456 entries
-# (INFOG(29)), 9 bytes each while factorising (INFOG(22): 5.7 GB at 726 k); with 20 % and 10 % margins
-CAP_FACTOR_ENTRIES = (2.2, 1.456)          # a n^b
+# P2 caps of refined films, half ball and sphere, n = 4.4 k … 726 k unknowns: 1.9–2.0 n^1.456
+# entries (INFOG(29)), 9 bytes each while factorising (INFOG(22): 5.7 GB at 726 k); the presets'
+# caps (graded from a uniform fine region) fill more, 3.2 n^1.456 (568 MB at 97 k, 882 MB at
+# 136 k); a n^b with margins of 10-20 % on a and 10 % on the bytes
+CAP_FACTOR_ENTRIES = {"refined": (2.2, 1.456), "preset": (3.6, 1.456)}
 CAP_FACTOR_BYTES_PER_ENTRY = 10.0
 DENSE_BASE_GB = {"bem": 0.25, "fem": 0.55, "halfspace": 0.25}
 DENSE_GB_PER_N2 = {"bem": 1.6e-7, "fem": 1.6e-8, "halfspace": 4e-8}
@@ -160,17 +162,18 @@ def check_level(nodes: int, coupled: bool = False, fem: bool = False):
             raise MemoryLimit(f"a refined level of {nodes} nodes", need, _LIMIT_GB)
 
 
-def cap_factor_gb(n: int) -> float:
-    """Projected memory [GB] of the MUMPS Cholesky factorisation of a 3D cap with n unknowns."""
-    a, b = CAP_FACTOR_ENTRIES
+def cap_factor_gb(n: int, kind: str = "refined") -> float:
+    """Projected memory [GB] of the MUMPS Cholesky factorisation of a 3D cap with n unknowns
+    (kind: a cap refined with the film, or a preset's)."""
+    a, b = CAP_FACTOR_ENTRIES[kind]
     return a * n**b * CAP_FACTOR_BYTES_PER_ENTRY / GB
 
 
-def check_cap(n: int):
+def check_cap(n: int, kind: str = "refined"):
     """Refuse (MemoryLimit) a cap factorisation that would take the process over the limit
     (what it holds now plus the projection)."""
     if _LIMIT_GB is not None:
-        need = rss_gb() + cap_factor_gb(n)
+        need = rss_gb() + cap_factor_gb(n, kind)
         if need > _LIMIT_GB:
             raise MemoryLimit(f"the factorisation of a 3D cap of {n} unknowns", need, _LIMIT_GB)
 

@@ -333,6 +333,7 @@ def test_a_cap_factorisation_over_the_memory_limit_is_refused_before_it_is_made(
     n, made = d.A_II.shape[0], d.factorizations
     assert 0.0 < limits.cap_factor_gb(n) < 0.1 and limits.cap_factor_gb(8 * n) > 15 * limits.cap_factor_gb(n)
     assert 5.7 < limits.cap_factor_gb(726_322) < 8.0, "measured 5.7 GB (MUMPS INFOG(22)) at 726 k unknowns"
+    assert 0.88 < limits.cap_factor_gb(136_499, "preset") < 1.2, "`fine` sphere P2: measured 882 MB"
     d.release()
     try:
         limits.configure(max_memory_gb=limits.rss_gb() + 0.5 * limits.cap_factor_gb(n))

@@ -244,3 +244,23 @@ def test_a_branch_that_cannot_start_exits_3_without_a_figure(tmp_path):
     assert "start the branch higher" in p.stderr and "--lam-start" in p.stderr, p.stderr
     assert sorted(f.name for f in tmp_path.iterdir()) == ["branch.csv", "stick.json"]
     assert json.loads((tmp_path / "stick.json").read_text())["status"] == "solver_failed"
+
+
+def test_a_refined_level_over_the_memory_limit_leaves_the_last_level_as_the_answer(tmp_path, monkeypatch):
+    """The first refined grid (or its 3D cap) projected over the memory limit: stick-point keeps
+    the root level's λ_s as the answer (accuracy not reached), records the refused level with
+    the limit's message, and writes stick.json and branch.csv, instead of losing the run."""
+    from fem_slip import limits
+    from fem_slip.solvers import adaptive
+    from fem_slip.workflows.sticking import StickSpec, stick_point
+
+    def refuse(self, *a, **k):
+        raise limits.MemoryLimit("the factorisation of a 3D cap of 9999999 unknowns", 99.0, 1.0)
+
+    monkeypatch.setattr(adaptive.LevelSolver, "solve_refined", refuse)
+    d = stick_point(StickSpec(kappa=2.07e-3, lam_start=0.4, mesh="adaptive", accuracy=0.01), tmp_path,
+                    log=lambda *a: None)
+    assert d["status"] == "contact" and d["accuracy_reached"] is False and 0.14 < d["lambda_s"] < 0.17, d
+    assert [L["status"] for L in d["levels"]] == ["contact", "solver_failed"], d["levels"]
+    assert d["levels"][1]["message"].startswith("memory_limit: the factorisation of a 3D cap"), d["levels"][1]
+    assert (tmp_path / "stick.json").exists() and len((tmp_path / "branch.csv").read_text().splitlines()) > 1

@@ -337,7 +337,11 @@ def _path(sv, pb, pc, state, rep, lam_start, run):
             nxt = refined_grid(pb, z, TAU_PATH, pb.state)
             if nxt is None:
                 break
-            pn, pcn, zn, r = sv.solve_refined(nxt, pb.state, rep)
+            try:
+                pn, pcn, zn, r = sv.solve_refined(nxt, pb.state, rep)
+            except MemoryError as e:     # a grid (or its cap) over the limit: the path goes on unrefined
+                LOG.info("path refinement at λ = %.4g not built: %s", cur, e)
+                break
             if not r.converged:
                 break
             pb, pc, z = pn, pcn, zn

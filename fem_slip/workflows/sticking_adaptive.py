@@ -41,6 +41,7 @@ from dataclasses import asdict
 
 import numpy as np
 
+from .. import limits
 from ..model.grid import FilmGrid
 from ..model.quadtree import QuadGrid
 from ..solvers import adaptive
@@ -60,6 +61,7 @@ ANCHOR_TIME = 180.0
 # per GMRES iteration: a successful anchor refinement took 195 s (P2, κ̄ = 2.07e-3, level 2), and
 # one at level 3 did not finish within 900 s on a loaded machine (κ̄ = 2.07e-4)
 ANCHOR_TIME_FEM = 1800.0
+FAILED_REFINEMENT = "refinement at the anchor did not converge"
 PASS_TOL = 1e-6          # Newton tolerance of a refinement pass (FEM: the kept grid is polished after)
 
 
@@ -108,8 +110,8 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
         sv.deadline = time.monotonic() + budget
         out = _refine(sv, pb, pc, z, state, tau, rep)
         sv.deadline = None
-        if out[0] is None:          # the record names the grid Newton failed on
-            levels.append(_failed(out[1], k, t0, "refinement at the anchor did not converge"))
+        if out[0] is None:          # the record names the grid Newton failed on (or the last built)
+            levels.append(_failed(out[1], k, t0, out[2]))
             break
         pb, pc, z, tau = out
         if pb.grid.size > adaptive.MAX_NODES:
@@ -160,7 +162,8 @@ def _anchor(sv, pb, pc, points, spec, lam_a, rep):
 
 def _refine(sv, pb, pc, z, state, tau, rep):
     """Refinement passes at the anchor (module docstring, 2.): (problem, preconditioner, z,
-    τ used), or (None, the problem Newton failed on) when it fails on a refined grid. A pass only places the next one's
+    τ used), or (None, the problem Newton failed on or the last built, why) when Newton fails on a
+    refined grid or the next grid is over the memory limit. A pass only places the next one's
     leaves: with the FEM pore flow (each Newton iteration 3D solves) it is solved to PASS_TOL
     only, the grid kept to the solver's tolerance."""
     n0, start = pb.grid.size, pb
@@ -171,14 +174,17 @@ def _refine(sv, pb, pc, z, state, tau, rep):
             nxt = adaptive.refined_grid(cur, cur_z, tau, state)
             if nxt is None:
                 break
-            cur, cur_pc, cur_z, r = sv.solve_refined(nxt, state, rep, tol=pass_tol)
+            try:
+                cur, cur_pc, cur_z, r = sv.solve_refined(nxt, state, rep, tol=pass_tol)
+            except MemoryError as e:     # the level before this one stays the answer
+                return None, cur, f"memory_limit: {e}" if isinstance(e, limits.MemoryLimit) else "ran out of memory"
             if not r.converged:
-                return None, cur
+                return None, cur, FAILED_REFINEMENT
         if cur.grid.size >= adaptive.GROWTH * n0 or tau < adaptive.TAU_MIN:
             if cur is not start and pass_tol > sv.tol:
                 cur_z, r = sv.newton(cur, cur_pc, cur_z, rep)
                 if not r.converged:
-                    return None, cur
+                    return None, cur, FAILED_REFINEMENT
             return cur, cur_pc, cur_z, tau
         pb, pc, z = cur, cur_pc, cur_z
         tau /= 2

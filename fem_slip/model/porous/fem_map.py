@@ -36,7 +36,7 @@ from ...fem import backend as fx
 from ...storage import DiskStore
 from ..grid import FilmGrid
 from .base import DarcyInfo, MapOperator, film_interpolation, outer_pressure
-from .meshes import BASE, FAR, mesh_digest, mesh_name, read_cap_mesh
+from .meshes import BASE, FAR, FilmCapSpec, mesh_digest, mesh_name, read_cap_mesh
 
 MAP_VERSION = 1      # bump when the reduction changes: invalidates cached maps
 MAP_STORE = DiskStore(prefix="dtn")
@@ -117,7 +117,9 @@ class DarcyFEM:
         """A_II x = rhs for a block of right-hand sides (columns); the MUMPS
         Cholesky factorisation is done on first need and reused afterwards."""
         if self._chol is None:
-            limits.check_cap(self.A_II.shape[0])       # MemoryLimit rather than the OOM killer
+            # MemoryLimit rather than the kernel's OOM killer
+            kind = "refined" if isinstance(self.spec, FilmCapSpec) else "preset"
+            limits.check_cap(self.A_II.shape[0], kind)
             self._chol = fx.CholeskySolver(self.A_II)
             self.factorizations += 1
         out = self._chol.solve(rhs)
