@@ -261,13 +261,15 @@ def part_c(jobs) -> tuple[list[str], dict]:
         r = res[s["name"]]
         lam_s[s["name"]] = None if r is None else r[0]
     rows = [(k, 10.0) for k in KAPPAS] + [(2.07e-3, R) for R in R_SERIES[1:]]
-    qs = []
-    for k, R in rows:
-        d = lam_s[_name("stick", k, "fem", 2, "sphere", R, *_series_tail(R))]
-        if d and d["lambda_s"]:
-            lam, tail = round(1.05 * d["lambda_s"], 6), (() if R == 10.0 else (R,))
-            qs += [spec("q", k, "fem", 2, "sphere", lam, *tail),
-                   spec("q", k, "halfspace", None, "halfspace", lam, *tail)]
+    qs = []            # (sphere, half-space map) pairs, each at 1.05 × its own λ_s (the map sticks above
+    for k, R in rows:  # the sphere's λ_s: a common λ would find it stuck)
+        s = lam_s[_name("stick", k, "fem", 2, "sphere", R, *_series_tail(R))]
+        h = lam_s[_name("stick", k, "halfspace", None) if R == 10.0 else
+                  _name("stick", k, "halfspace", None, "halfspace", R, *_series_tail(R))]
+        if s and s["lambda_s"] and h and h["lambda_s"]:
+            tail = () if R == 10.0 else (R,)
+            qs += [spec("q", k, "fem", 2, "sphere", round(1.05 * s["lambda_s"], 6), *tail),
+                   spec("q", k, "halfspace", None, "halfspace", round(1.05 * h["lambda_s"], 6), *tail)]
     qres = run_tasks(qs, jobs)
     out = [f"C. the finite sphere (P2, accuracy {SPHERE_ACCURACY:g}; the half-space map at R/h0 = 10: part B's, "
            f"accuracy {STICK_ACCURACY:g})", "",
@@ -284,23 +286,24 @@ def part_c(jobs) -> tuple[list[str], dict]:
                 est = f"{100 * (s['lambda_s_error'] + h['lambda_s_error']) / h['lambda_s']:.2f} %"
         cost = "–" if not s else f"{s['_time_s']:.0f}, {s['_peak_gb']:.2f}"
         out.append(f"| {k:g} | {R:g} | {_pm(s)} | {_pm(h)} | {apart} | {est} | {cost} |")
-    out += ["", "Q at λ = 1.05 λ_s (the sphere's λ_s at its R/h0), both at accuracy "
-            f"{SPHERE_ACCURACY:g}", "",
-            "| κ̄ | R/h0 | λ | sphere Q ± est | half-space Q ± est | sphere / half-space | sphere H_min | "
-            "half-space H_min |", "|---|---|---|---|---|---|---|---|"]
+    out += ["", "Q at λ = 1.05 λ_s, each particle at its own λ_s (the half-space map sticks above the "
+            f"sphere's), both at accuracy {SPHERE_ACCURACY:g}", "",
+            "| κ̄ | R/h0 | λ sphere, half-space | sphere Q ± est | half-space Q ± est | sphere / half-space | "
+            "sphere H_min | half-space H_min |", "|---|---|---|---|---|---|---|---|"]
     for i in range(0, len(qs), 2):
         s, h = qres[qs[i]["name"]], qres[qs[i + 1]["name"]]
-        k, lam = qs[i]["args"][0], qs[i]["args"][4]
+        k, lams = qs[i]["args"][0], f"{qs[i]['args'][4]:g}, {qs[i + 1]['args'][4]:g}"
         R = qs[i]["args"][5] if len(qs[i]["args"]) > 5 else 10.0
         if s is None or h is None:
-            out.append(f"| {k:g} | {R:g} | {lam:g} | not computed | | | | |")
-            continue
-        if not s[0]["converged"] or not h[0]["converged"]:
-            out.append(f"| {k:g} | {R:g} | {lam:g} | not converged ({s[0]['status']}, {h[0]['status']}) | | | | |")
+            out.append(f"| {k:g} | {R:g} | {lams} | {'not computed' if s is None else _q(s[0])} | "
+                       f"{'not computed' if h is None else _q(h[0])} | | | |")
             continue
         s, h = s[0], h[0]
-        out.append(f"| {k:g} | {R:g} | {lam:g} | {s['Q']:.5g} ± {s['error']['Q'] * s['Q']:.1e} | {h['Q']:.5g} ± "
-                   f"{h['error']['Q'] * h['Q']:.1e} | {s['Q'] / h['Q']:.3f} | {s['H_min']:.5g} | {h['H_min']:.5g} |")
+        if not s["converged"] or not h["converged"]:
+            out.append(f"| {k:g} | {R:g} | {lams} | {_q(s)} | {_q(h)} | | | |")
+            continue
+        out.append(f"| {k:g} | {R:g} | {lams} | {_q(s)} | {_q(h)} | {s['Q'] / h['Q']:.3f} | {s['H_min']:.5g} | "
+                   f"{h['H_min']:.5g} |")
     q = {(s["args"][0], s["args"][1]): (None if qres[s["name"]] is None else qres[s["name"]][0]) for s in qs
          if len(s["args"]) == 5}          # R/h0 = 10 (part D)
     crit = [spec("critical", CRITICAL_KAPPA, e, d, g, pre, 10.0, acc, nb) for pre, acc, nb in CRITICAL_LEVELS
@@ -324,6 +327,13 @@ def part_c(jobs) -> tuple[list[str], dict]:
                    f"{row[1]} | "
                    f"{'–' if r is None else format(r['_time_s'], '.0f')} |")
     return out + [""], {"lam_s": lam_s, "q": q, "critical": cres}
+
+
+def _q(d):
+    """Q ± its estimate of a state task, or its status when it did not converge."""
+    if not d["converged"]:
+        return f"not converged ({d['status']})"
+    return f"{d['Q']:.5g} ± {d['error']['Q'] * d['Q']:.1e}" + ("" if d["reached"] else " (accuracy not reached)")
 
 
 def _pm(d):
