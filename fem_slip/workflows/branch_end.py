@@ -100,12 +100,16 @@ class StickSpec(ParticleSpec):
 
 def same_engine(doc: dict, spec: StickSpec) -> bool:
     """Whether a stick.json's pore flow is `spec`'s: its `darcy` object's engine (a file without
-    one: refined films ran the half-space map whatever its spec says, presets their spec's)."""
+    one: refined films ran the half-space map whatever its spec says, presets their spec's), and
+    with fem its spec's degree and geometry."""
     if spec.kappa == 0:
         return True
-    info = doc.get("darcy") or {}
-    legacy = "halfspace" if doc.get("spec", {}).get("mesh") == "adaptive" else doc.get("spec", {}).get("darcy")
-    return info.get("engine", legacy) == spec.darcy
+    info, stored = doc.get("darcy") or {}, doc.get("spec", {})
+    legacy = "halfspace" if stored.get("mesh") == "adaptive" else stored.get("darcy")
+    if info.get("engine", legacy) != spec.darcy:
+        return False
+    return spec.darcy != "fem" or all(stored.get(k, getattr(StickSpec, k)) == getattr(spec, k)
+                                      for k in ("degree", "geometry"))
 
 
 def same_spec(stored: dict, spec: StickSpec) -> bool:

@@ -290,12 +290,8 @@ def _check_branch_dirs(spec: CriticalSpec, out: Path):
             Cr = float(doc["spec"]["Cr"])
         except (ValueError, KeyError, TypeError):
             continue                        # unreadable: stick_point computes that end anew
-        st = spec.branch_spec(Cr)
-        stored = doc.get("spec", {})
-        fem_same = st.darcy != "fem" or all(stored.get(k, getattr(StickSpec, k)) == getattr(st, k)
-                                            for k in ("degree", "geometry"))
-        if not (same_engine(doc, st) and fem_same):
-            engine = (doc.get("darcy") or {}).get("engine", "halfspace")
+        if not same_engine(doc, spec.branch_spec(Cr)):
+            engine, stored = (doc.get("darcy") or {}).get("engine", "halfspace"), doc.get("spec", {})
             raise ParameterError(f"out={str(out)!r} holds refined branch ends of another pore flow ({f.parent.name}: "
                                  f"{engine}, degree {stored.get('degree')}, geometry {stored.get('geometry')}); "
                                  "use a new --out directory (or that pore flow to resume)")
