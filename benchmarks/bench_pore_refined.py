@@ -299,7 +299,7 @@ def part_c(jobs) -> tuple[list[str], dict]:
                        f"{'not computed' if h is None else _q(h[0])} | | | |")
             continue
         s, h = s[0], h[0]
-        if not s["converged"] or not h["converged"]:
+        if not _answered(s) or not _answered(h):
             out.append(f"| {k:g} | {R:g} | {lams} | {_q(s)} | {_q(h)} | | | |")
             continue
         out.append(f"| {k:g} | {R:g} | {lams} | {_q(s)} | {_q(h)} | {s['Q'] / h['Q']:.3f} | {s['H_min']:.5g} | "
@@ -329,11 +329,19 @@ def part_c(jobs) -> tuple[list[str], dict]:
     return out + [""], {"lam_s": lam_s, "q": q, "critical": cres}
 
 
+def _answered(d):
+    """A state task with an answer: converged, or its last level converged before the memory limit."""
+    return d["converged"] or d["status"] == "memory_limit"
+
+
 def _q(d):
     """Q ± its estimate of a state task, or its status when it did not converge."""
-    if not d["converged"]:
+    if not _answered(d):
         return f"not converged ({d['status']})"
-    return f"{d['Q']:.5g} ± {d['error']['Q'] * d['Q']:.1e}" + ("" if d["reached"] else " (accuracy not reached)")
+    # memory_limit: the last level that fitted, converged, is the answer with its estimate
+    return f"{d['Q']:.5g} ± {d['error']['Q'] * d['Q']:.1e}" + (
+        "" if d["reached"] else " (memory limit: accuracy not reached)" if not d["converged"]
+        else " (accuracy not reached)")
 
 
 def _pm(d):
@@ -355,8 +363,9 @@ def part_d(c) -> list[str]:
         dl = "–" if not (s and h and s["lambda_s"] and h["lambda_s"]) else f"{s['lambda_s'] / h['lambda_s'] - 1:+.1%}"
         sph, hs = c["q"].get((k, "fem")), c["q"].get((k, "halfspace"))
         qr = hr = "–"
-        if sph and hs and sph["converged"] and hs["converged"]:
-            qr, hr = f"{sph['Q'] / hs['Q']:.3f}", f"{sph['H_min'] / hs['H_min']:.3f}"
+        if sph and hs and _answered(sph) and _answered(hs):
+            mark = "" if sph["converged"] and hs["converged"] else " (memory limit)"
+            qr, hr = f"{sph['Q'] / hs['Q']:.3f}{mark}", f"{sph['H_min'] / hs['H_min']:.3f}{mark}"
         cr = "–"
         pre, acc, nb = CRITICAL_LEVELS[1]          # the finer preset
         cs, ch = (c["critical"].get(_name("critical", k, e, d, g, pre, 10.0, acc, nb))

@@ -895,6 +895,8 @@ def _critical(args) -> int:
     from .workflows.critical import CriticalSpec, critical_repulsion
     _nonempty_out(args.out)
     jobs = farm.workers(args.jobs)          # a bad --jobs: refused before any work
+    if not args.kappa > 0:                  # before the pore options, which would otherwise name --darcy
+        _refuse("--kappa", f"{args.kappa!r} is out of range; valid range for critical: 0 < kappa <= 1")
     _check_state_options(args, _given(args))
     refined = {}
     if args.accuracy is not None and "darcy" in _given(args):
@@ -1106,7 +1108,7 @@ def _os_error(e: OSError) -> str:
 
 def main(argv=None) -> int:
     from . import progress
-    from .limits import MemoryLimit, TimeLimit
+    from .limits import TimeLimit, memory_error_text
     args = _parser().parse_args(argv)
     args._given = _given_dests(argv)
     logging.getLogger().setLevel(logging.WARNING)    # ffcx's compiler chatter
@@ -1128,8 +1130,7 @@ def main(argv=None) -> int:
     except RuntimeError as e:                        # a workflow that found no answer
         code, why = EXIT_NOT_CONVERGED, str(e)
     except MemoryError as e:                         # projected over --max-memory, or an allocation failed
-        what = str(e) if isinstance(e, MemoryLimit) else "ran out of memory" + (f" ({e})" if str(e) else "")
-        code, why = EXIT_NOT_CONVERGED, (f"memory_limit: {what}; raise --max-memory or ask for less (a coarser "
+        code, why = EXIT_NOT_CONVERGED, (f"memory_limit: {memory_error_text(e)}; raise --max-memory or ask for less (a coarser "
                                          "--accuracy, --preset or fewer --levels)")
     except TimeLimit as e:                           # a workflow's --max-time
         code, why = EXIT_NOT_CONVERGED, f"{e}; raise --max-time"

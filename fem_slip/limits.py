@@ -61,6 +61,12 @@ class MemoryLimit(MemoryError):
         return MemoryLimit, (self.what, self.projected_gb, self.limit_gb)
 
 
+def memory_error_text(e: MemoryError) -> str:
+    """What a MemoryError says in a record or message: the projection of a MemoryLimit, else
+    that an allocation failed."""
+    return str(e) if isinstance(e, MemoryLimit) else "ran out of memory" + (f" ({e})" if str(e) else "")
+
+
 class TimeLimit(Exception):
     """The time budget ran out (not a RuntimeError: the solvers catch those as linear-algebra failures)."""
 

@@ -76,6 +76,44 @@ def test_bratu_fold_location_converges_quadratically_with_a_null_vector():
     assert b.points[-1].p < f.p and b.points[-1].z.max() > f.z.max()
 
 
+class ScaledBratu(Bratu):
+    """Bratu scaled by h² (J = O(1), as the coupled system's scaled unknowns), with an incomplete
+    LU as preconditioner: GMRES takes tens of iterations, as on the coupled system."""
+
+    def residual(self, u, p):
+        return self.h**2 * super().residual(u, p)
+
+    def _J(self, u, p):
+        return (self.h**2 * super()._J(u, p)).tocsc()
+
+    def preconditioner(self, u, p):
+        return spla.spilu(self._J(u, p), drop_tol=0.1, fill_factor=1).solve
+
+
+@pytest.mark.parametrize("rtol", [1e-9, 1e-6])
+def test_tangent_from_the_previous_one_solves_the_same_bordered_system(rtol):
+    """The tangent solved for its correction from the previous tangent (``warm``) meets the
+    bordered system to the same residual as the solve from zero, and lies within that tolerance
+    of the exact tangent."""
+    from fem_slip.solvers.arclength import _dF_dp, _norm_w, tangent
+    prob = ScaledBratu(100)
+    b = trace(prob, np.zeros(100), 0.0, ds=0.05, direction=1.0, max_steps=6)
+    q0, q1 = b.points[-2], b.points[-1]             # consecutive points below the fold
+    n = q1.z.size
+    J, Fp = prob.jacobian(q1.z, q1.p), _dF_dp(prob, q1.z, q1.p)
+    r0 = np.linalg.norm(J(q0.tangent[:-1]) + Fp * q0.tangent[-1])
+    assert r0 < 1e-3, f"the previous tangent leaves {r0:.1e}: the warm start would not be taken"
+    exact = tangent(prob, q1.z, q1.p, q0.tangent, rtol=1e-12, warm=False)
+    for warm in (False, True):
+        t = tangent(prob, q1.z, q1.p, q0.tangent, rtol=rtol, warm=warm)
+        assert abs(_norm_w(t[:-1], t[-1], n) - 1) < 1e-12 and t[-1] > 0
+        s = t / (q0.tangent[:-1] @ t[:-1] / n + q0.tangent[-1] * t[-1])     # the unnormalised solution
+        res = np.linalg.norm(J(s[:-1]) + Fp * s[-1])
+        assert res <= 1.01 * rtol, f"warm={warm}: bordered residual {res:.2e} above rtol {rtol:g}"
+        err = _norm_w(t[:-1] - exact[:-1], t[-1] - exact[-1], n)
+        assert err < 10 * rtol, f"warm={warm}: {err:.1e} from the exact tangent at rtol {rtol:g}"
+
+
 def test_fold_agrees_with_where_natural_continuation_fails():
     """Natural continuation in p (Newton from the last solution) fails just
     past the fold; the located fold lies inside its last step."""

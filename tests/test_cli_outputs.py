@@ -275,6 +275,8 @@ def test_a_reference_inside_what_out_replaces_is_refused(tmp_path):
       "--n", "3"], ("--preset 'xfine'", "impermeable particles only")),
     (["stick-point", "--kappa", "1e-3", "--levels", "coarse,xfine"], ("--levels 'xfine'",)),
     (["critical", "--kappa", "1e-3", "--preset", "xfine"], ("--preset 'xfine'",)),
+    # critical has no impermeable case: the range of --kappa, not the pore option that follows it
+    (["critical", "--kappa", "0", "--darcy", "fem"], ("--kappa 0.0", "0 < kappa <= 1")),
 ])
 def test_options_that_would_not_act_in_the_workflows(tmp_path, argv, words):
     _one_line_refusal(_cli(*argv, "--out", str(tmp_path / "o")), *words)

@@ -269,8 +269,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 pn, pcn, zn, rn = sv.solve_refined(nxt, state, rep)
             except MemoryError as e:    # projected over the limit, or an allocation failed: the last level stays
                 stopped = "memory_limit"
-                rep.message = (f"level {k} ({gn.size} nodes) not built: {e}" if isinstance(e, limits.MemoryLimit)
-                               else f"level {k} ({gn.size} nodes) ran out of memory")
+                rep.message = f"level {k} ({gn.size} nodes) not built: {limits.memory_error_text(e)}"
                 break
             if not rn.converged:        # keep the last converged level as the result
                 rep.message = f"level {k} ({gn.size} nodes) did not converge: {rn.status}"

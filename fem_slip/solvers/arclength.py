@@ -43,6 +43,14 @@ FD_EPS = 1e-6           # relative step of the central differences (F_p, second 
 # the tangent-root fold: |dp/ds| at which it counts as located. Near a quadratic fold
 # p(s) ≈ p_f + c (s − s*)², |dp/ds| = ε leaves ε²/(4c) in p_f: 1e-12/c, far below the discretisation's
 TANGENT_ROOT_TOL = 1e-6
+# the bordered tangent solve's residual: tight where the tangent's p-component is what is measured
+# (the start, the fold's bracket and root: |dp/ds| ≤ TANGENT_ROOT_TOL must be resolved), looser on
+# a step away from a fold, where the tangent only points the predictor and the arclength row.
+# Measured on refined levels (stick-point, half-space map): at 1e-6 from the previous tangent its
+# dp/ds differs from the 1e-9 solve's by ≤ 2e-8, at 35 % fewer GMRES iterations (52 against 81)
+TANGENT_RTOL = 1e-9
+TANGENT_RTOL_STEP = 1e-6
+STEP_TP_MIN = 1e-3      # |dp/ds| of the previous tangent above which a step's tangent is the looser one
 FOLD_METHODS = ("moore-spence", "tangent-root")
 
 
@@ -122,16 +130,29 @@ def _bordered_solve(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, rtol, maxiter=150):
     return None if sol is None else (sol[:-1], float(sol[-1]))
 
 
-def tangent(prob, z, p, previous=None, direction=-1.0, rtol=1e-9, maxiter=150):
+def tangent(prob, z, p, previous=None, direction=-1.0, rtol=TANGENT_RTOL, maxiter=150, warm=True):
     """Unit tangent at a solution (z, p), oriented along `previous` (a unit tangent), or with
-    sign(dp) = `direction` when there is none."""
+    sign(dp) = `direction` when there is none. The bordered system [[J, F_p], [t0ᵀ/n, t0_p]] t =
+    (0, 1) is solved to the residual `rtol` (its right-hand side has norm 1); with `warm`, GMRES
+    solves for the correction from `previous`, which satisfies the border row exactly (‖t0‖_w = 1)
+    and leaves the residual −(J t0_z + F_p t0_p), the change of the branch over one step."""
     n = z.size
     J, M, Fp = prob.jacobian(z, p), prob.preconditioner(z, p), _dF_dp(prob, z, p)
     c_z, c_p = (np.zeros(n), float(direction)) if previous is None else (previous[:-1], float(previous[-1]))
-    sol = _bordered_solve(J, M, Fp, c_z, c_p, np.zeros(n), 1.0, n, rtol, maxiter)
+    base, rhs, rn = None, np.zeros(n), 1.0
+    if previous is not None and warm:
+        r0 = -(J(previous[:-1]) + Fp * previous[-1])
+        if np.linalg.norm(r0) < 1.0:          # else the start from zero is the nearer one
+            base, rhs, rn = previous, r0, float(np.linalg.norm(r0))
+    if base is not None and rn <= rtol:
+        sol = (np.zeros(n), 0.0)
+    else:
+        sol = _bordered_solve(J, M, Fp, c_z, c_p, rhs, 0.0 if base is not None else 1.0, n, rtol / rn, maxiter)
     if sol is None:
         raise RuntimeError("tangent: the bordered system did not converge")
     t = np.concatenate([sol[0], [sol[1]]])
+    if base is not None:
+        t += base
     t /= _norm_w(t[:-1], t[-1], n)
     ref = previous if previous is not None else np.concatenate([np.zeros(n), [direction]])
     if (t[:-1] @ ref[:-1] / n + t[-1] * ref[-1]) < 0:
@@ -191,7 +212,8 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
                 return Branch(pts, folds, "corrector_failed", f"step below {ds_min:g} at p={last.p:.8g}")
             continue
         z, p, its = out
-        t = _robust_tangent(prob, z, p, last.tangent)
+        loose = abs(last.tangent[-1]) >= STEP_TP_MIN
+        t = _robust_tangent(prob, z, p, last.tangent, rtol=TANGENT_RTOL_STEP if loose else TANGENT_RTOL)
         if t is None:
             return Branch(pts, folds, "corrector_failed", f"tangent: the bordered system did not converge "
                                                           f"at p={p:.8g}")
@@ -211,11 +233,13 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
     return Branch(pts, folds, "max_steps")
 
 
-def _robust_tangent(prob, z, p, previous, direction=-1.0):
-    """The tangent, retried where GMRES did not converge: a larger Krylov budget at a looser
-    tolerance with the same lagged preconditioner (near a fold one built at a nearby regular
-    point is the better one), only then a fresh preconditioner. None if all fail."""
-    for rtol, maxiter, fresh in ((1e-9, 150, False), (1e-7, 400, False), (1e-7, 400, True)):
+def _robust_tangent(prob, z, p, previous, direction=-1.0, rtol=TANGENT_RTOL):
+    """The tangent to the residual `rtol`, retried where GMRES did not converge: a larger Krylov
+    budget at a looser tolerance (at least 1e-7) with the same lagged preconditioner (near a fold
+    one built at a nearby regular point is the better one), only then a fresh preconditioner.
+    None if all fail."""
+    retry = max(rtol, 1e-7)
+    for rtol, maxiter, fresh in ((rtol, 150, False), (retry, 400, False), (retry, 400, True)):
         if fresh:
             if not hasattr(prob, "invalidate"):
                 return None

@@ -177,7 +177,7 @@ def _refine(sv, pb, pc, z, state, tau, rep):
             try:
                 cur, cur_pc, cur_z, r = sv.solve_refined(nxt, state, rep, tol=pass_tol)
             except MemoryError as e:     # the level before this one stays the answer
-                return None, cur, f"memory_limit: {e}" if isinstance(e, limits.MemoryLimit) else "ran out of memory"
+                return None, cur, f"memory_limit: {limits.memory_error_text(e)}"
             if not r.converged:
                 return None, cur, FAILED_REFINEMENT
         if cur.grid.size >= adaptive.GROWTH * n0 or tau < adaptive.TAU_MIN:
