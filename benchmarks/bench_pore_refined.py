@@ -12,7 +12,11 @@ Parts:
   c. the finite sphere (P2, accuracy 0.02): λ_s for the three κ̄ at R/h0 = 10, Q at 1.05 λ_s
      (sphere and half-space map), sphere → half space as R/h0 grows (10 … 10⁴) at κ̄ = 2.07e-3,
      the sphere's radius √(R/h0) r0, and C_r* at κ̄ = 2.07e-4 by branch ends;
-  d. one table: what the half-space assumption changes at R/h0 = 10.
+  d. one table: what the half-space assumption changes at R/h0 = 10;
+  t. (only when asked: --parts t) the run-time target of part b: `fem-slip stick-point --darcy fem
+     --degree 2 --accuracy 0.01` for the slowest κ̄ as a user runs it: the command in a fresh
+     process with the default threads, a cold cap-mesh cache (its own FEM_SLIP_CACHE), nothing else
+     running (the load average before and after is recorded); wall time, CPU time, peak memory.
 
 Every task runs in a fresh process (its time is what a user waits, cold; its peak memory its
 own) and its result is an entry of a DiskStore in benchmarks/results/pore_refined_runs/
@@ -119,6 +123,73 @@ TASKS = {"state": task_state, "stick": task_stick, "q": task_q, "critical": task
 
 def _name(kind, *args) -> str:
     return kind + "_" + "_".join("-" if a is None else f"{a:g}" if isinstance(a, float) else str(a) for a in args)
+
+
+TIMED_KAPPAS = (2.07e-4,)      # the slowest FEM stick-point of part b (the others took less under load)
+TARGET_S, TARGET_GB = 45 * 60, 8.0
+
+
+def time_stick(kappa):
+    """Part t: the FEM stick-point of part b as a user runs it (module docstring), stored as a task."""
+    import shutil
+    import tempfile
+    from fem_slip.storage import DiskStore
+    cli = Path(sys.executable).with_name("fem-slip")
+    cmd = ([str(cli)] if cli.exists() else [sys.executable, "-m", "fem_slip"]) + [
+        "stick-point", "--kappa", f"{kappa:g}", "--darcy", "fem", "--degree", "2", "--accuracy", f"{STICK_ACCURACY:g}",
+        "--quiet"]
+    tmp = Path(tempfile.mkdtemp(prefix="timed_stick_"))
+    try:
+        env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+        env["FEM_SLIP_CACHE"] = str(tmp / "cache")
+        load0 = os.getloadavg()
+        t0 = time.perf_counter()
+        with open(tmp / "log.txt", "w") as log:
+            proc = subprocess.Popen(cmd + ["--out", str(tmp / "out")], env=env, stdout=log, stderr=subprocess.STDOUT)
+            _, status, ru = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        code = os.waitstatus_to_exitcode(status)
+        d = json.loads((tmp / "out" / "stick.json").read_text()) if code == 0 else {}
+        git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True)
+        doc = {"command": " ".join(["fem-slip"] + cmd[-10:]), "exit": code, "wall_s": wall,
+               "cpu_s": ru.ru_utime + ru.ru_stime, "peak_gb": ru.ru_maxrss / 2**20, "load_before": load0[0],
+               "load_after": os.getloadavg()[0], "cores": os.cpu_count(), "_commit": git.stdout.strip() or None,
+               **{k: d.get(k) for k in ("status", "lambda_s", "lambda_s_error", "accuracy_reached")},
+               "level_s": [L["time_s"] for L in d.get("levels", [])],
+               "log": "" if code == 0 else (tmp / "log.txt").read_text()[-2000:]}
+        DiskStore(RUNS, prefix="task").put(_name("timed_stick", kappa), json=np.frombuffer(
+            json.dumps(doc, default=float).encode(), dtype=np.uint8))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def part_t(compute) -> list[str]:
+    from fem_slip.storage import DiskStore
+    store = DiskStore(RUNS, prefix="task")
+    out = [f"T. the run-time target of B (≤ {TARGET_S / 60:.0f} min, ≤ {TARGET_GB:g} GB): `fem-slip stick-point --darcy "
+           f"fem --degree 2 --accuracy {STICK_ACCURACY:g}` in a fresh process, default threads, cold cap-mesh cache, "
+           "nothing else running (`--parts t`)", "",
+           "| κ̄ | λ_s ± est | accuracy reached | wall [min] | CPU [min] | peak [GB] | level times [s] | "
+           "load before / after | target met | commit |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for k in TIMED_KAPPAS:
+        if compute:
+            print(f"  timing stick-point at kappa = {k:g} (load average {os.getloadavg()[0]:.2f})", flush=True)
+            time_stick(k)
+        hit = store.get(_name("timed_stick", k))
+        if hit is None:
+            out.append(f"| {k:g} | not run | | | | | | | | |")
+            continue
+        d = json.loads(hit["json"].tobytes())
+        if d["exit"] != 0 or d["lambda_s"] is None:
+            out.append(f"| {k:g} | exit {d['exit']}, {d.get('status')} | | {d['wall_s'] / 60:.1f} | | | | | NO | "
+                       f"{d['_commit']} |")
+            continue
+        met = d["wall_s"] <= TARGET_S and d["peak_gb"] <= TARGET_GB
+        out.append(f"| {k:g} | {d['lambda_s']:.6f} ± {d['lambda_s_error']:.1e} | {d['accuracy_reached']} | "
+                   f"{d['wall_s'] / 60:.1f} | {d['cpu_s'] / 60:.1f} | {d['peak_gb']:.2f} | "
+                   f"{' / '.join(f'{t:.0f}' for t in d['level_s'])} | {d['load_before']:.2f} / {d['load_after']:.2f} | "
+                   f"{'yes' if met else 'NO'} | {d['_commit']} |")
+    return out + [""]
 
 
 def _child(spec_json):
@@ -378,7 +449,8 @@ def part_d(c) -> list[str]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", default="a,b,c,d", help="the parts to compute (all are written, from the store)")
+    ap.add_argument("--parts", default="a,b,c,d", help="the parts to compute (all are written, from the store; "
+                    "t, the timed run, only when named)")
     ap.add_argument("--jobs", type=int, default=1, help="tasks at a time (each a fresh process)")
     ap.add_argument("--cached", action="store_true", help="tables from the stored tasks only, computing none")
     ap.add_argument("--task", default=None, help=argparse.SUPPRESS)
@@ -398,6 +470,7 @@ def main(argv=None):
     lines += part_a(a.jobs)
     COMPUTE = "b" in parts and not a.cached
     lines += part_b(a.jobs)
+    lines += part_t("t" in parts and not a.cached)
     COMPUTE = bool({"c", "d"} & parts) and not a.cached
     cl, c = part_c(a.jobs)
     lines += cl + part_d(c)
