@@ -76,8 +76,8 @@ def test_auto_grid_in_the_library_and_in_sweeps():
     assert spec.grid() == weak, "a sweep's auto grid resolves its weakest flow"
     levels = hierarchy(default)
     assert [L.grid.n for L in levels] == [16, 32]
-    rows = [r.split() for r in repr(levels).splitlines()]       # the table: level, nodes, unknowns, time, estimate
-    assert rows[0][:3] == ["level", "nodes", "unknowns"] and rows[2] == ["1", str(default.size), "–", "–", "–"]
+    rows = [r.split() for r in repr(levels).splitlines()]       # level, nodes, unknowns, time, estimate, iterations
+    assert rows[0][:3] == ["level", "nodes", "unknowns"] and rows[2] == ["1", str(default.size)] + ["–"] * 5
 
 
 def test_grid_range_is_checked_before_any_work():

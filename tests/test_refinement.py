@@ -283,6 +283,11 @@ def test_accuracy_solve_writes_the_refined_result(tmp_path):
     assert res.mesh["levels"] >= 2 and res.mesh["h_min"] < res.mesh["h_max"]
     hs = [L["H_min"] for L in res.accuracy["levels"]]
     assert len(hs) >= 2 and abs(hs[-1] - res.H_min) < 1e-14
+    # each level's Newton and GMRES iterations: together the whole solve's
+    levels = res.accuracy["levels"]
+    assert all(L["newton"] >= 1 and L["gmres"] >= L["newton"] for L in levels[1:]), levels
+    assert sum(L["newton"] for L in levels) == res.report.iterations, (levels, res.report)
+    assert sum(L["gmres"] for L in levels) == res.report.linear_iterations, (levels, res.report)
     res.save(tmp_path)
     d = json.loads((tmp_path / "result.json").read_text())
     assert set(d["error_estimate"]) == {"H_min", "F_D", "F_L", "Q"} and d["mesh"]["nodes"] == res.grid.size

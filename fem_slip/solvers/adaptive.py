@@ -222,6 +222,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     accuracy_reached whether the estimate met the request)."""
     run = AdaptiveRun()
     rep = run.report
+    t0 = time.monotonic()     # level 0's time and iterations include the root's solve and path
     sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable,
                      repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
@@ -241,7 +242,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             return run
         r = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(z)))
     # -- refinement levels at the state ------------------------------------------
-    t0 = time.monotonic()
+    counts = (0, 0)           # the report's Newton and GMRES iterations when the level began
     tau = TAU0
     stopped = None            # memory_limit: the last converged level is the (non-converged) answer
     for k in range(MAX_LEVELS):
@@ -261,7 +262,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             if gn.size > max_nodes:
                 rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
                 break
-            t0 = time.monotonic()
+            t0, counts = time.monotonic(), (rep.iterations, rep.linear_iterations)
             last = run.levels[-1]
             progress.report(f"accuracy level {k}: {gn.size} nodes", done=k, eta_s=last.time_s * gn.size
                             / max(last.grid.size, 1), nodes=gn.size, error_estimate=dict(run.error_estimate))
@@ -276,7 +277,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 break
             pb, pc, z, r = pn, pcn, zn, rn
         obs, V = _observables(pb, z, state)
-        lev = Level(pb.grid, tau=tau, observables=obs, time_s=time.monotonic() - t0, unknowns=pb.n_unknowns())
+        lev = Level(pb.grid, tau=tau, observables=obs, time_s=time.monotonic() - t0, unknowns=pb.n_unknowns(),
+                    newton=rep.iterations - counts[0], gmres=rep.linear_iterations - counts[1])
         if state.permeable:
             lev.V = V
             if run.levels:
@@ -296,10 +298,13 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             rep.message = "time limit reached before the requested accuracy"
             break
     if r.converged and r.residual > tol:
-        # polish the answer to the solver's tolerance; its observables replace the level's
+        # polish the answer to the solver's tolerance; its observables (and iterations) join the level's
+        counts = (rep.iterations, rep.linear_iterations)
         z, r = sv.newton(pb, pc, z, rep, tol=tol)
+        lev = run.levels[-1]
+        lev.newton += rep.iterations - counts[0]
+        lev.gmres += rep.linear_iterations - counts[1]
         if r.converged:
-            lev = run.levels[-1]
             lev.observables, V = _observables(pb, z, state)
             if state.permeable:
                 lev.V = V

@@ -21,6 +21,8 @@ class Level:
     observables: dict = field(default_factory=dict)   # H_min, F_D, F_L, Q at the solved state
     V: object = None                 # [V_c] nodal pore inflow, an ndarray (κ̄ > 0)
     V_change: float | None = None    # relative L2 change of V from the previous level
+    newton: int | None = None        # Newton iterations of its solve (adaptive level 0: the root's and path's too)
+    gmres: int | None = None         # GMRES iterations of those Newton steps
 
     @property
     def nodes(self) -> int:
@@ -32,7 +34,7 @@ class Levels(list):
 
     def __repr__(self) -> str:
         f = (lambda v, spec: "–" if v is None else format(v, spec))
-        rows = [f"{'level':>5} {'nodes':>8} {'unknowns':>9} {'time [s]':>9} {'estimate':>9}"]
-        rows += [f"{k:>5} {L.nodes:>8} {f(L.unknowns, 'd'):>9} {f(L.time_s, '.2f'):>9} {f(L.estimate, '.2e'):>9}"
-                 for k, L in enumerate(self)]
+        rows = [f"{'level':>5} {'nodes':>8} {'unknowns':>9} {'time [s]':>9} {'estimate':>9} {'Newton':>6} {'GMRES':>6}"]
+        rows += [f"{k:>5} {L.nodes:>8} {f(L.unknowns, 'd'):>9} {f(L.time_s, '.2f'):>9} {f(L.estimate, '.2e'):>9} "
+                 f"{f(L.newton, 'd'):>6} {f(L.gmres, 'd'):>6}" for k, L in enumerate(self)]
         return "\n".join(rows)
