@@ -146,10 +146,16 @@ def time_stick(kappa):
         t0 = time.perf_counter()
         with open(tmp / "log.txt", "w") as log:
             proc = subprocess.Popen(cmd + ["--out", str(tmp / "out")], env=env, stdout=log, stderr=subprocess.STDOUT)
-            _, status, ru = os.wait4(proc.pid, 0)
+            try:
+                _, status, ru = os.wait4(proc.pid, 0)        # its own rusage: peak memory and CPU time
+            except BaseException:
+                proc.kill()
+                proc.wait()
+                raise
         wall = time.perf_counter() - t0
-        code = os.waitstatus_to_exitcode(status)
-        d = json.loads((tmp / "out" / "stick.json").read_text()) if code == 0 else {}
+        code = proc.returncode = os.waitstatus_to_exitcode(status)
+        # exit 3 (accuracy not reached, a failed level) still writes stick.json
+        d = json.loads((tmp / "out" / "stick.json").read_text()) if (tmp / "out" / "stick.json").exists() else {}
         git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True)
         doc = {"command": " ".join(["fem-slip"] + cmd[-10:]), "exit": code, "wall_s": wall,
                "cpu_s": ru.ru_utime + ru.ru_stime, "peak_gb": ru.ru_maxrss / 2**20, "load_before": load0[0],
@@ -180,12 +186,9 @@ def part_t(compute) -> list[str]:
             out.append(f"| {k:g} | not run | | | | | | | | |")
             continue
         d = json.loads(hit["json"].tobytes())
-        if d["exit"] != 0 or d["lambda_s"] is None:
-            out.append(f"| {k:g} | exit {d['exit']}, {d.get('status')} | | {d['wall_s'] / 60:.1f} | | | | | NO | "
-                       f"{d['_commit']} |")
-            continue
-        met = d["wall_s"] <= TARGET_S and d["peak_gb"] <= TARGET_GB
-        out.append(f"| {k:g} | {d['lambda_s']:.6f} ± {d['lambda_s_error']:.1e} | {d['accuracy_reached']} | "
+        met = d["exit"] == 0 and d["wall_s"] <= TARGET_S and d["peak_gb"] <= TARGET_GB
+        answer = _pm(d) if d["exit"] == 0 else f"exit {d['exit']}: {_pm(d)}"
+        out.append(f"| {k:g} | {answer} | {d['accuracy_reached']} | "
                    f"{d['wall_s'] / 60:.1f} | {d['cpu_s'] / 60:.1f} | {d['peak_gb']:.2f} | "
                    f"{' / '.join(f'{t:.0f}' for t in d['level_s'])} | {d['load_before']:.2f} / {d['load_after']:.2f} | "
                    f"{'yes' if met else 'NO'} | {d['_commit']} |")

@@ -104,6 +104,20 @@ def test_tangent_from_the_previous_one_solves_the_same_bordered_system(rtol):
     r0 = np.linalg.norm(J(q0.tangent[:-1]) + Fp * q0.tangent[-1])
     assert r0 < 1e-3, f"the previous tangent leaves {r0:.1e}: the warm start would not be taken"
     exact = tangent(prob, q1.z, q1.p, q0.tangent, rtol=1e-12, warm=False)
+    import fem_slip.solvers.arclength as al
+    calls = []
+    solve = al._bordered_solve
+
+    def spy(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, tol, maxiter=150):
+        calls.append((rhs_p, tol))
+        return solve(J, M, Fp, c_z, c_p, rhs_z, rhs_p, n, tol, maxiter)
+    al._bordered_solve = spy
+    try:
+        tangent(prob, q1.z, q1.p, q0.tangent, rtol=rtol, warm=True)
+    finally:
+        al._bordered_solve = solve
+    # the warm solve is for the correction: no border right-hand side, the tolerance relative to r0
+    assert calls == [(0.0, pytest.approx(rtol / r0, rel=1e-6))], calls
     for warm in (False, True):
         t = tangent(prob, q1.z, q1.p, q0.tangent, rtol=rtol, warm=warm)
         assert abs(_norm_w(t[:-1], t[-1], n) - 1) < 1e-12 and t[-1] > 0
@@ -112,6 +126,20 @@ def test_tangent_from_the_previous_one_solves_the_same_bordered_system(rtol):
         assert res <= 1.01 * rtol, f"warm={warm}: bordered residual {res:.2e} above rtol {rtol:g}"
         err = _norm_w(t[:-1] - exact[:-1], t[-1] - exact[-1], n)
         assert err < 10 * rtol, f"warm={warm}: {err:.1e} from the exact tangent at rtol {rtol:g}"
+
+
+def test_the_looser_step_tangents_leave_the_fold_where_tight_ones_put_it(monkeypatch):
+    """Steps away from the fold solve their tangents to TANGENT_RTOL_STEP; the fold (its bracket and
+    root at TANGENT_RTOL) is where a trace with every tangent at TANGENT_RTOL locates it."""
+    import fem_slip.solvers.arclength as al
+    prob = ScaledBratu(100)
+    folds = []
+    for step_rtol in (al.TANGENT_RTOL_STEP, al.TANGENT_RTOL):
+        monkeypatch.setattr(al, "TANGENT_RTOL_STEP", step_rtol)
+        b = trace(prob, np.zeros(100), 0.0, ds=0.2, direction=1.0, max_steps=300, steps_after_fold=2)
+        assert b.folds and b.folds[0].converged, b.status
+        folds.append(b.folds[0].p)
+    assert abs(folds[0] - folds[1]) < 1e-10, folds
 
 
 def test_fold_agrees_with_where_natural_continuation_fails():

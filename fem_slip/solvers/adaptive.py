@@ -243,6 +243,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         r = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(z)))
     # -- refinement levels at the state ------------------------------------------
     counts = (0, 0)           # the report's Newton and GMRES iterations when the level began
+    t_own = time.monotonic()  # when the level's own solve began (level 0: after the root and path)
+    solve_s = None            # [s] the last level's own solve (the next one's time estimate)
     tau = TAU0
     stopped = None            # memory_limit: the last converged level is the (non-converged) answer
     for k in range(MAX_LEVELS):
@@ -263,14 +265,16 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
                 break
             t0, counts = time.monotonic(), (rep.iterations, rep.linear_iterations)
-            last = run.levels[-1]
-            progress.report(f"accuracy level {k}: {gn.size} nodes", done=k, eta_s=last.time_s * gn.size
+            t_own, last = t0, run.levels[-1]
+            progress.report(f"accuracy level {k}: {gn.size} nodes", done=k, eta_s=solve_s * gn.size
                             / max(last.grid.size, 1), nodes=gn.size, error_estimate=dict(run.error_estimate))
             try:
                 pn, pcn, zn, rn = sv.solve_refined(nxt, state, rep)
             except MemoryError as e:    # projected over the limit, or an allocation failed: the last level stays
                 stopped = "memory_limit"
-                rep.message = f"level {k} ({gn.size} nodes) not built: {limits.memory_error_text(e)}"
+                rep.message = (f"level {k} ({gn.size} nodes) "
+                               f"{'not built' if isinstance(e, limits.MemoryLimit) else 'stopped'}: "
+                               f"{limits.memory_error_text(e)}")
                 break
             if not rn.converged:        # keep the last converged level as the result
                 rep.message = f"level {k} ({gn.size} nodes) did not converge: {rn.status}"
@@ -279,6 +283,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         obs, V = _observables(pb, z, state)
         lev = Level(pb.grid, tau=tau, observables=obs, time_s=time.monotonic() - t0, unknowns=pb.n_unknowns(),
                     newton=rep.iterations - counts[0], gmres=rep.linear_iterations - counts[1])
+        solve_s = time.monotonic() - t_own
         if state.permeable:
             lev.V = V
             if run.levels:
@@ -299,11 +304,12 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             break
     if r.converged and r.residual > tol:
         # polish the answer to the solver's tolerance; its observables (and iterations) join the level's
-        counts = (rep.iterations, rep.linear_iterations)
+        counts, t1 = (rep.iterations, rep.linear_iterations), time.monotonic()
         z, r = sv.newton(pb, pc, z, rep, tol=tol)
         lev = run.levels[-1]
         lev.newton += rep.iterations - counts[0]
         lev.gmres += rep.linear_iterations - counts[1]
+        lev.time_s += time.monotonic() - t1
         if r.converged:
             lev.observables, V = _observables(pb, z, state)
             if state.permeable:

@@ -44,13 +44,14 @@ FD_EPS = 1e-6           # relative step of the central differences (F_p, second 
 # p(s) ≈ p_f + c (s − s*)², |dp/ds| = ε leaves ε²/(4c) in p_f: 1e-12/c, far below the discretisation's
 TANGENT_ROOT_TOL = 1e-6
 # the bordered tangent solve's residual: tight where the tangent's p-component is what is measured
-# (the start, the fold's bracket and root: |dp/ds| ≤ TANGENT_ROOT_TOL must be resolved), looser on
-# a step away from a fold, where the tangent only points the predictor and the arclength row.
+# (the start, |dp/ds| < STEP_TP_MIN before or after the step, a sign change: the fold's bracket,
+# and its root, where |dp/ds| ≤ TANGENT_ROOT_TOL must be resolved), looser on a step away from a
+# fold, where the tangent only points the predictor and the arclength row.
 # Measured on refined levels (stick-point, half-space map): at 1e-6 from the previous tangent its
 # dp/ds differs from the 1e-9 solve's by ≤ 2e-8, at 35 % fewer GMRES iterations (52 against 81)
 TANGENT_RTOL = 1e-9
 TANGENT_RTOL_STEP = 1e-6
-STEP_TP_MIN = 1e-3      # |dp/ds| of the previous tangent above which a step's tangent is the looser one
+STEP_TP_MIN = 1e-3      # |dp/ds| of both tangents of a step above which its new one is the looser one
 FOLD_METHODS = ("moore-spence", "tangent-root")
 
 
@@ -214,6 +215,8 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
         z, p, its = out
         loose = abs(last.tangent[-1]) >= STEP_TP_MIN
         t = _robust_tangent(prob, z, p, last.tangent, rtol=TANGENT_RTOL_STEP if loose else TANGENT_RTOL)
+        if loose and t is not None and (t[-1] * last.tangent[-1] < 0 or abs(t[-1]) < STEP_TP_MIN):
+            t = _robust_tangent(prob, z, p, last.tangent)     # a fold's bracket or its approach: tight
         if t is None:
             return Branch(pts, folds, "corrector_failed", f"tangent: the bordered system did not converge "
                                                           f"at p={p:.8g}")

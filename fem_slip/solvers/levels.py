@@ -21,8 +21,10 @@ class Level:
     observables: dict = field(default_factory=dict)   # H_min, F_D, F_L, Q at the solved state
     V: object = None                 # [V_c] nodal pore inflow, an ndarray (κ̄ > 0)
     V_change: float | None = None    # relative L2 change of V from the previous level
-    newton: int | None = None        # Newton iterations of its solve (adaptive level 0: the root's and path's too)
-    gmres: int | None = None         # GMRES iterations of those Newton steps
+    # Newton and GMRES iterations of its solve (adaptive: level 0 with the root's and the path's, the last
+    # level with the final polish; a level that did not converge is no Level, its work only in the report)
+    newton: int | None = None
+    gmres: int | None = None
 
     @property
     def nodes(self) -> int:
