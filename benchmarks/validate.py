@@ -283,6 +283,13 @@ def _stored_branch_times():
     return t
 
 
+def _fem_stick_times():
+    """[s] Level times of the FEM stick-points claim 4d reads (computed by bench_pore_refined.py)."""
+    return float(sum(lev["time_s"] for f in FEM_STICK_RUNS.glob(f"stick_*_fem_2_halfspace_10_{FEM_STICK_ACCURACY:g}_0/"
+                                                                "stick.json")
+                     for lev in json.loads(f.read_text())["levels"]))
+
+
 def critical(kappa, preset):
     def run():
         spec = CriticalSpec.of(kappa, check_sweeps=False, preset=preset, darcy="bem")
@@ -901,6 +908,7 @@ def main(argv=None):
     # from scratch: every task's own compute time (the refined C_r* and sticking tasks resume
     # branch ends computed by the benchmarks: their stored level times are added)
     out["from_scratch_s"] = float(sum(TASK_TIMES.values()) + _stored_branch_times())
+    out["fem_stick_s"] = _fem_stick_times()    # apart: hours, run by bench_pore_refined.py and shared
     out["stamp"] = stamp("validate.py")
     figures(study, out)
     out["wall_s"] = time.perf_counter() - t_start        # the whole run: tasks, claims, figures
@@ -1079,8 +1087,10 @@ def write_markdown(out):
          "# Validation: what the finite-element check says about the published BEM study", "",
          out["stamp"].splitlines()[-1], "",
          f"*Run time: from scratch (the sum of every task's compute time) {out['from_scratch_s'] / 60:.0f} min on "
-         f"this machine; this run {out['wall_s']:.0f} s wall time, {out['jobs']} task(s) at once (cached tasks "
-         "reused from benchmarks/results/validation_runs/ and results/critical_runs/).*", "",
+         f"this machine, and {out.get('fem_stick_s', 0.0) / 60:.0f} min for the FEM stick-points of claim 4d "
+         f"(computed by bench_pore_refined.py, whose runs it reads); this run {out['wall_s']:.0f} s wall time, "
+         f"{out['jobs']} task(s) at once (cached tasks reused from benchmarks/results/validation_runs/, "
+         "results/critical_runs/ and results/pore_refined_runs/).*", "",
          "L_r = 0.1, R/h0 = 10 throughout. Errors: see the docstring of benchmarks/validate.py — "
          "a curve value's error is its change from `coarse` to `default` (BEM pore flow); sticking points "
          "come from `stick-point --accuracy 0.005` (refined films, half-space map) with their estimated error; "

@@ -114,7 +114,7 @@ def fake_sticking_fem(kappa):
 FAKES = {"swept": fake_swept, "accurate_state": fake_accurate_state, "deflection_split": fake_deflection_split,
          "sensitivity": fake_sensitivity, "sticking": fake_sticking, "critical": fake_critical,
          "critical_refined": fake_critical_refined, "sticking_fem": fake_sticking_fem}
-TIMINGS = ("run_time_s", "wall_s", "from_scratch_s", "jobs", "stamp")
+TIMINGS = ("run_time_s", "wall_s", "from_scratch_s", "fem_stick_s", "jobs", "stamp")
 
 
 def _untimed(x):
