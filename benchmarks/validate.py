@@ -1111,8 +1111,22 @@ def write_markdown(out):
                  f"{fmt(p['coarse BEM'])} | {fmt(p['default BEM'])} | "
                  f"{'–' if not lf else format(lf['beta'], '.2f')} |")
     e = out["sticking_exponent"]
-    L += ["", f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f}.", "",
-          "## Critical repulsion (claim 6)", "",
+    L += ["", f"λ_s ∝ κ̄^{e['value']:.3f} ± {e['error']:.3f}.", ""]
+    if out.get("sticking_fem"):
+        L += ["## The FEM pore flow on refined films (claim 4d)", "",
+              f"`stick-point --darcy fem --degree 2 --accuracy {FEM_STICK_ACCURACY:g}`: the 3D Darcy problem by P2 "
+              "finite elements on half-ball caps refined with each level's film, against the half-space map "
+              f"(`stick-point --accuracy {STICK_ACCURACY:g}`); the finite sphere and the single states are in "
+              "docs/pore-flow.md (benchmarks/results/pore_refined.md).", "",
+              "| κ̄ | FEM P2 λ_s | ± | half-space λ_s | ± | apart | max(1 %, the two estimates) | FEM levels, "
+              "accuracy reached |", "|---|---|---|---|---|---|---|---|"]
+        for r in out["sticking_fem"]:
+            f, h = r["fem"], r["halfspace"]
+            L.append(f"| {r['kappa']:g} | {f['lambda_s']:.6f} | {f['lambda_s_error']:.1e} | {h['lambda_s']:.6f} | "
+                     f"{h['lambda_s_error']:.1e} | {100 * _fem_apart(r):.2f} % | {100 * _fem_bound(r):.2f} % | "
+                     f"{f['levels']}, {'yes' if f['accuracy_reached'] else 'NO'} |")
+        L.append("")
+    L += ["## Critical repulsion (claim 6)", "",
           "| κ̄ | C_r* (refined branch ends) | ± | bracket | coarse / default BEM branch ends | "
           "published route (coarse, default) | published |",
           "|---|---|---|---|---|---|---|"]
