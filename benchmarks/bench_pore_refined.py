@@ -51,9 +51,9 @@ LAM_START = {10000.0: 3.0}      # the branch's start above λ_s (1.21 for the ha
 CRITICAL_KAPPA = 2.07e-4
 # C_r*'s branch ends (preset, accuracy, bisections): on the coarse and default presets (P2 sphere
 # cap), 5 bisections (a bracket of ±1–3 %; critical's default 3: ±4–13 %), and refined to 0.02
-# (3 bisections) for both engines (a refined FEM sphere end took 15–30 min before the tangents'
-# warm start; the task resumes its branch ends, so it can be spread over several runs)
-CRITICAL_LEVELS = (("coarse", None, 5), ("default", None, 5), ("coarse", SPHERE_ACCURACY, 3))
+# for both engines (the FEM sphere's 3-bisection ends took 469 s in all; the task resumes its
+# branch ends, so more bisections add only theirs)
+CRITICAL_LEVELS = (("coarse", None, 5), ("default", None, 5), ("coarse", SPHERE_ACCURACY, 5))
 CRITICAL_REFINED = ("halfspace", "fem")
 ENGINES = (("halfspace", None), ("fem", 1), ("fem", 2))
 
