@@ -10,7 +10,7 @@ Parts:
   b. λ_s (stick-point --accuracy 0.01) at C_r = 0 for the three κ̄ by the FEM half ball (P2)
      and by the half-space map, each with its estimate;
   c. the finite sphere (P2, accuracy 0.02): λ_s for the three κ̄ at R/h0 = 10, Q at 1.05 λ_s
-     (sphere and half-space map), sphere → half space as R/h0 grows (10 … 10⁴) at κ̄ = 2.07e-3,
+     (sphere and half-space map), sphere → half space as R/h0 grows (10 … 10⁵) at κ̄ = 2.07e-3,
      the sphere's radius √(R/h0) r0, and C_r* at κ̄ = 2.07e-4 by branch ends;
   d. one table: what the half-space assumption changes at R/h0 = 10;
   t. (only when asked: --parts t) the run-time target of part b: `fem-slip stick-point --darcy fem
@@ -46,8 +46,10 @@ STATES = ((2.07e-4, 0.0, 0.06), (2.07e-4, 2.0, 0.06), (2.07e-3, 0.0, 0.2))
 STATE_ACCURACY = 0.01
 STICK_ACCURACY = 0.01
 SPHERE_ACCURACY = 0.02
-R_SERIES = (10.0, 100.0, 1000.0, 10000.0)
-LAM_START = {10000.0: 3.0}      # the branch's start above λ_s (1.21 for the half-space map at 1e4)
+R_SERIES = (10.0, 100.0, 1000.0, 10000.0, 100000.0)
+# the branch's start above λ_s (the half-space map's: 1.21 at 1e4, 2.31 at 1e5; a start at λ = 6
+# does not converge on the root grid)
+LAM_START = {10000.0: 3.0, 100000.0: 4.0}
 CRITICAL_KAPPA = 2.07e-4
 # C_r*'s branch ends (preset, accuracy, bisections): on the coarse and default presets (P2 sphere
 # cap), 5 bisections (a bracket of ±1–3 %; critical's default 3: ±4–13 %), and refined to 0.02
