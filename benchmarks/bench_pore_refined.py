@@ -136,7 +136,6 @@ def time_stick(kappa):
     """Part t: the FEM stick-point of part b as a user runs it (module docstring), stored as a task."""
     import shutil
     import tempfile
-    from fem_slip.storage import DiskStore
     cli = Path(sys.executable).with_name("fem-slip")
     cmd = ([str(cli)] if cli.exists() else [sys.executable, "-m", "fem_slip"]) + [
         "stick-point", "--kappa", f"{kappa:g}", "--darcy", "fem", "--degree", "2", "--accuracy", f"{STICK_ACCURACY:g}",
@@ -159,15 +158,13 @@ def time_stick(kappa):
         code = proc.returncode = os.waitstatus_to_exitcode(status)
         # exit 3 (accuracy not reached, a failed level) still writes stick.json
         d = json.loads((tmp / "out" / "stick.json").read_text()) if (tmp / "out" / "stick.json").exists() else {}
-        git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True)
         doc = {"command": " ".join(["fem-slip"] + cmd[-10:]), "exit": code, "wall_s": wall,
                "cpu_s": ru.ru_utime + ru.ru_stime, "peak_gb": ru.ru_maxrss / 2**20, "load_before": load0[0],
-               "load_after": os.getloadavg()[0], "cores": os.cpu_count(), "_commit": git.stdout.strip() or None,
+               "load_after": os.getloadavg()[0], "cores": os.cpu_count(),
                **{k: d.get(k) for k in ("status", "lambda_s", "lambda_s_error", "accuracy_reached")},
                "level_s": [L["time_s"] for L in d.get("levels", [])],
                "log": "" if code == 0 else (tmp / "log.txt").read_text()[-2000:]}
-        DiskStore(RUNS, prefix="task").put(_name("timed_stick", kappa), json=np.frombuffer(
-            json.dumps(doc, default=float).encode(), dtype=np.uint8))
+        _store(_name("timed_stick", kappa), doc)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -202,17 +199,22 @@ def _child(spec_json):
     """Run one task (this process is fresh) and store its result with time and peak memory; the
     CLI's default memory limit applies (a level or cap projected over it is not built)."""
     from fem_slip import limits
-    from fem_slip.storage import DiskStore
     limits.configure(limits.default_limit_gb())
     spec = json.loads(spec_json)
     t0 = time.perf_counter()
     doc, arrays = TASKS[spec["kind"]](*spec["args"])
     doc["_time_s"] = time.perf_counter() - t0
     doc["_peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    _store(spec["name"], doc, **arrays)
+
+
+def _store(name, doc, **arrays):
+    """A task's document (with the commit that computed it) and arrays as an entry of the store."""
+    from fem_slip.storage import DiskStore
     git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True)
     doc["_commit"] = git.stdout.strip() or None
-    DiskStore(RUNS, prefix="task").put(spec["name"], json=np.frombuffer(json.dumps(doc, default=float).encode(),
-                                                                        dtype=np.uint8), **arrays)
+    DiskStore(RUNS, prefix="task").put(name, json=np.frombuffer(json.dumps(doc, default=float).encode(),
+                                                                dtype=np.uint8), **arrays)
 
 
 COMPUTE = True          # --cached: tables from the stored tasks only ("not computed" for the rest)

@@ -274,20 +274,19 @@ def critical_refined(kappa):
     return cached(f"critical_k{kappa:g}_refined{CRITICAL_ACCURACY:g}", run)
 
 
+def _level_times(files):
+    """[s] The summed level times of these stick.json files."""
+    return float(sum(lev["time_s"] for f in files for lev in json.loads(f.read_text())["levels"]))
+
+
 def _stored_branch_times():
     """Level times of the stick-point runs the refined tasks resumed (computed by a benchmark)."""
-    t = 0.0
-    for f in list(CRITICAL_RUNS.glob("*/branch_Cr=*/stick.json")) + \
-            list(RUNS.glob("stick_k*/stick.json")):
-        t += sum(lev["time_s"] for lev in json.loads(f.read_text())["levels"])
-    return t
+    return _level_times(list(CRITICAL_RUNS.glob("*/branch_Cr=*/stick.json")) + list(RUNS.glob("stick_k*/stick.json")))
 
 
 def _fem_stick_times():
     """[s] Level times of the FEM stick-points claim 4d reads (computed by bench_pore_refined.py)."""
-    return float(sum(lev["time_s"] for f in FEM_STICK_RUNS.glob(f"stick_*_fem_2_halfspace_10_{FEM_STICK_ACCURACY:g}_0/"
-                                                                "stick.json")
-                     for lev in json.loads(f.read_text())["levels"]))
+    return _level_times(FEM_STICK_RUNS.glob(f"stick_*_fem_2_halfspace_10_{FEM_STICK_ACCURACY:g}_0/stick.json"))
 
 
 def critical(kappa, preset):
