@@ -136,34 +136,20 @@ def time_stick(kappa):
     """Part t: the FEM stick-point of part b as a user runs it (module docstring), stored as a task."""
     import shutil
     import tempfile
-    cli = Path(sys.executable).with_name("fem-slip")
-    cmd = ([str(cli)] if cli.exists() else [sys.executable, "-m", "fem_slip"]) + [
-        "stick-point", "--kappa", f"{kappa:g}", "--darcy", "fem", "--degree", "2", "--accuracy", f"{STICK_ACCURACY:g}",
-        "--quiet"]
+    from fresh import cli_command, run_fresh
+    cmd = cli_command("stick-point", "--kappa", f"{kappa:g}", "--darcy", "fem", "--degree", "2", "--accuracy",
+                      f"{STICK_ACCURACY:g}", "--quiet")
     tmp = Path(tempfile.mkdtemp(prefix="timed_stick_"))
     try:
-        env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
-        env["FEM_SLIP_CACHE"] = str(tmp / "cache")
-        load0 = os.getloadavg()
-        t0 = time.perf_counter()
-        with open(tmp / "log.txt", "w") as log:
-            proc = subprocess.Popen(cmd + ["--out", str(tmp / "out")], env=env, stdout=log, stderr=subprocess.STDOUT)
-            try:
-                _, status, ru = os.wait4(proc.pid, 0)        # its own rusage: peak memory and CPU time
-            except BaseException:
-                proc.kill()
-                proc.wait()
-                raise
-        wall = time.perf_counter() - t0
-        code = proc.returncode = os.waitstatus_to_exitcode(status)
+        run = run_fresh(cmd + ["--out", str(tmp / "out")], tmp / "log.txt", cache=tmp / "cache")
         # exit 3 (accuracy not reached, a failed level) still writes stick.json
         d = json.loads((tmp / "out" / "stick.json").read_text()) if (tmp / "out" / "stick.json").exists() else {}
-        doc = {"command": " ".join(["fem-slip"] + cmd[-10:]), "exit": code, "wall_s": wall,
-               "cpu_s": ru.ru_utime + ru.ru_stime, "peak_gb": ru.ru_maxrss / 2**20, "load_before": load0[0],
-               "load_after": os.getloadavg()[0], "cores": os.cpu_count(),
+        doc = {"command": " ".join(["fem-slip"] + cmd[-10:]), "exit": run.exit, "wall_s": run.wall_s,
+               "cpu_s": run.cpu_s, "peak_gb": run.peak_gb, "load_before": run.load_before,
+               "load_after": run.load_after, "cores": os.cpu_count(),
                **{k: d.get(k) for k in ("status", "lambda_s", "lambda_s_error", "accuracy_reached")},
                "level_s": [L["time_s"] for L in d.get("levels", [])],
-               "log": "" if code == 0 else (tmp / "log.txt").read_text()[-2000:]}
+               "log": "" if run.exit == 0 else (tmp / "log.txt").read_text()[-2000:]}
         _store(_name("timed_stick", kappa), doc)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -172,6 +172,11 @@ def _parser():
                    "preset) until their estimated error is <= REL; not with --preset or --solver picard "
                    "(kappa > 0: pore flow by --darcy halfspace, the default, or fem on caps refined with the film)")
     _solver_args(s)
+    s.add_argument("--precond", choices=("auto", "near", "cycle"), default="auto",
+                   help="Newton's preconditioner on refined films (with --accuracy): near (the near-field LU), "
+                        "cycle (Cr = 0: multilevel on the film's coarser quadtrees; GMRES iterations independent "
+                        "of the depth away from contact, ~3x the work per iteration), or auto (cycle with "
+                        "--darcy fem, else near)")
     _pore_args(s)
     _out_args(s, "result.json, fields.npz", required=False,
               vtk="film.vtu (and pore.vtu for the FEM pore flow); needs --out")
@@ -417,6 +422,8 @@ def _solver_options(args, picard=True):
     if picard and args.solver == "picard":
         extra["picard_max_iterations"] = (args.max_iterations if "max_iterations" in _given(args)
                                           else PICARD_ITERATIONS)
+    if getattr(args, "precond", "auto") != "auto":
+        extra["precond"] = args.precond
     return SolverOptions(tol=args.tol, max_iterations=args.max_iterations,
                          max_time=getattr(args, "max_time", None), **extra)
 

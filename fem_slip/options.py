@@ -16,6 +16,7 @@ from .params import ParameterError, _check, check_integer
 
 SOLVERS = ("newton", "picard")
 PICARD_RULES = ("residual", "published")
+PRECONDS = ("auto", "near", "cycle")
 ENGINES = ("fem", "bem", "halfspace")
 GEOMETRIES = ("halfspace", "sphere")
 FAR_BCS = ("robin", "dirichlet")
@@ -53,6 +54,12 @@ class SolverOptions:
     max_time : float or None
         Wall-clock budget of one solve [s] (None: none); past it, checked before every Newton
         iteration, the solve stops with status ``time_limit`` and its last converged state
+    precond : {"auto", "near", "cycle"}
+        Newton's preconditioner on refined films (accuracy= only): the near-field LU
+        (``multilevel.TwoLevel``), or at C_r = 0 the multilevel cycle on the film's coarser
+        quadtrees (``quadtree_cycle``: GMRES iterations independent of the depth where the film
+        carries the load, ~3× the work per iteration); auto: the cycle where a Jacobian product
+        is a 3D solve (the FEM pore flow), else the near-field LU (``precond.policy``)
     """
     solver: str = "newton"
     tol: float = 1e-8
@@ -63,9 +70,11 @@ class SolverOptions:
     sequence: bool = True
     continuation: bool = True
     max_time: float | None = None
+    precond: str = "auto"
 
     def __post_init__(self):
         _choice("solver", self.solver, SOLVERS)
+        _choice("precond", self.precond, PRECONDS)
         _choice("picard_rule", self.picard_rule, PICARD_RULES)
         object.__setattr__(self, "tol", _check("tol", self.tol, lambda v: 0 < v < 1, "0 < tol < 1"))
         object.__setattr__(self, "picard_omega", _check("picard_omega", self.picard_omega,

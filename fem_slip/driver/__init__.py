@@ -110,6 +110,9 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
     cache = CACHE if cache is None else cache
     if accuracy is not None:
         return _solve_accurate(state, grid, solver, accuracy, start, pore)
+    if solver.precond != "auto":
+        raise ParameterError(f"precond={solver.precond!r} acts on refined films only; valid: with accuracy=, "
+                             "or precond='auto'")
     grid = resolve_grid("default" if grid is None else grid, state)
     needs_map = state.permeable or (start is not None and start.state.permeable)
     if needs_map:
@@ -166,6 +169,9 @@ def check_accurate_request(state, grid, solver, accuracy, start=None, pore=None)
                              "give either a grid (preset) or accuracy, not both")
     if solver.solver != "newton" or start is not None:
         raise ParameterError("accuracy= needs solver='newton' and no start= (it sequences its own grids)")
+    if solver.precond == "cycle" and state.repulsive:
+        raise ParameterError(f"precond='cycle' needs Cr = 0 (the gap eliminated), got Cr={state.Cr:g}; "
+                             "valid with Cr > 0: precond='auto'")
     return accuracy
 
 
@@ -176,7 +182,7 @@ def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
     deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
     t0 = time.perf_counter()
     run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
-                         deadline=deadline, pore=pore)
+                         deadline=deadline, pore=pore, precond=solver.precond)
     wall = time.perf_counter() - t0
 
     def result(report, **extra):       # with its own error_estimate and accuracy dicts

@@ -141,6 +141,11 @@ class CoupledProblem:
         self._need_map()
         return _SumOperator(A, self._D_ff, self.pore_scale)
 
+    def pore_proxy_map(self):
+        """The pore-flow map a preconditioner applies: the map itself, or for a map whose
+        products are 3D solves (``DarcyFEM``) its half-space ``proxy``; None when impermeable."""
+        return None if self.darcy is None else getattr(self.darcy, "proxy", self.darcy)
+
     def pore_inflow(self, P):
         """Nodal pore inflow V for film pressure P (the load by the lumped mass,
         ``FilmProblem.flux_field``; zeros for κ̄ = 0)."""

@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import logging
 import time
+import weakref
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,6 +44,7 @@ from .levels import Level, Levels
 from .newton import GMRES_MAX, newton
 from .precond import ReducedLU, TwoLevel, policy
 from .precond.multilevel import quadtree_transfer
+from .precond.quadtree_cycle import CycleLevel, QuadtreeCycle, chain
 from .report import SolverReport, residual_norm
 
 LOG = logging.getLogger(__name__)
@@ -123,8 +126,11 @@ class LevelSolver:
     of the preconditioner always uses the half-space map on the root grid."""
 
     def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False, full_smoother=False,
-                 repulsive=None, pore: PoreFlowOptions | None = None, R_over_h0: float = 10.0):
-        self.root, self.full_smoother = root, full_smoother
+                 repulsive=None, pore: PoreFlowOptions | None = None, R_over_h0: float = 10.0,
+                 precond: str = "auto"):
+        """precond: Newton's preconditioner on the refined grids, ``SolverOptions.precond``
+        (``policy.uses_quadtree_cycle``)."""
+        self.root, self.full_smoother, self.precond = root, full_smoother, precond
         self.repulsive = full_smoother if repulsive is None else repulsive   # for the memory projection
         self.coarse = CoupledProblem(root)
         self.permeable = permeable
@@ -133,6 +139,10 @@ class LevelSolver:
         if permeable:
             self.coarse.set_darcy(DarcyHalfSpace(root, film=self.coarse.film))
         self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
+        # the quadtree cycle's levels of each live problem (a refined grid's cycle extends its
+        # parent's); the root's level, with its dense K, on first need
+        self._levels = weakref.WeakKeyDictionary()
+        self._root_level = None
 
     def pore_map(self, pb):
         """The pore-flow map of problem `pb`'s quadtree (``pore``)."""
@@ -145,9 +155,10 @@ class LevelSolver:
         spec = FilmCapSpec.from_quadtree(pb.grid, o.geometry, sphere_radius=Rs, **res)
         return DarcyFEM(pb.grid, spec, o.degree, o.far_bc, near=hs)
 
-    def problem(self, grid):
+    def problem(self, grid, parent=None):
         """(CoupledProblem on `grid`, with its pore-flow map for κ̄ > 0, and its preconditioner);
-        a level projected to exceed the memory limit is not built (limits.MemoryLimit)."""
+        `parent`: the problem whose grid `grid` refines (its coarser levels are the cycle's); a
+        level projected to exceed the memory limit is not built (limits.MemoryLimit)."""
         limits.check_level(grid.size, coupled=self.permeable or self.repulsive,
                            fem=self.permeable and self.pore.engine == "fem")
         pb = CoupledProblem(grid)
@@ -155,8 +166,19 @@ class LevelSolver:
             pb.set_darcy(self.pore_map(pb))
         if not policy.uses_two_level(grid, self.repulsive):
             return pb, ReducedLU()
-        return pb, TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
-                            full_smoother=self.full_smoother)
+        near = TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
+                        full_smoother=self.full_smoother)
+        # the unrefined quadtree (no parent) has no coarser level: the near-field LU
+        if parent is not None and policy.uses_quadtree_cycle(
+                grid, self.repulsive, self.permeable and self.pore.engine == "fem", self.precond):
+            if self._root_level is None:
+                self._root_level = CycleLevel.of(self.coarse, dense=True)
+            below = self._levels.get(parent)
+            levels = [self._root_level] if below is None else chain(below, parent)
+            self._levels[pb] = levels
+            # where GMRES fails even with a fresh cycle, Newton takes that step with the near-field LU
+            return pb, QuadtreeCycle(levels, dtype=np.float64, fallback=near)
+        return pb, near
 
     def newton(self, pb, pc, z0, report, tol=None):
         """Newton to `tol` (default: the solver's)."""
@@ -168,8 +190,8 @@ class LevelSolver:
     def solve_refined(self, refined, state, report, tol=None):
         """(problem, preconditioner, z, Newton report) at `state` on the grid
         of `refined` (``refined_grid``), Newton from its transferred P, H (to `tol`)."""
-        gn, P, H = refined
-        pn, pcn = self.problem(gn)
+        pn, pcn = self.problem(refined.grid, refined.parent)
+        P, H = refined.P, refined.H
         pn.set_state(state)
         return (pn, pcn, *self.newton(pn, pcn, pn.pack(P, H), report, tol))
 
@@ -200,8 +222,16 @@ def _l2_change(pb, V, prev: Level) -> float:
     return float(np.sqrt(max(d @ (M @ d), 0.0) / max(V @ (M @ V), 1e-300)))
 
 
+class Refined(NamedTuple):
+    """A grid refined from `parent`'s, with the parent's solution transferred to it."""
+    grid: QuadGrid
+    P: np.ndarray
+    H: np.ndarray
+    parent: CoupledProblem
+
+
 def refined_grid(pb, z, tau, state):
-    """(new grid, P, H transferred) refined where the indicator exceeds tau,
+    """``Refined`` (new grid, P, H transferred, pb) where the indicator exceeds tau,
     or None if nothing is marked."""
     g = pb.grid
     P, H = pb.fields(z)
@@ -211,20 +241,21 @@ def refined_grid(pb, z, tau, state):
         return None
     gn = g.refine(mark)
     M = gn.transfer_from(g)
-    return gn, M @ P, M @ H
+    return Refined(gn, M @ P, M @ H, pb)
 
 
 def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, max_iterations=40,
-                   lam_start=0.01, deadline=None, max_nodes=MAX_NODES, pore=None) -> AdaptiveRun:
+                   lam_start=0.01, deadline=None, max_nodes=MAX_NODES, pore=None, precond="auto") -> AdaptiveRun:
     """Solve `state` to relative `accuracy` on quadtrees over `root` (κ̄ > 0: pore flow by
-    `pore`'s engine, ``LevelSolver``; default the half-space DtN map, ``model.porous.halfspace_map``).
+    `pore`'s engine, ``LevelSolver``; default the half-space DtN map, ``model.porous.halfspace_map``;
+    `precond`: Newton's preconditioner, ``SolverOptions.precond``).
     Returns an AdaptiveRun (its report says whether the last level converged;
     accuracy_reached whether the estimate met the request)."""
     run = AdaptiveRun()
     rep = run.report
     t0 = time.monotonic()     # level 0's time and iterations include the root's solve and path
     sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable,
-                     repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0)
+                     repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0, precond=precond)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
     pb, pc = sv.problem(g)
     pb.set_state(state)

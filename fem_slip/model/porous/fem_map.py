@@ -177,6 +177,14 @@ class DarcyFEM:
         """D P (nodal film pressure → the map's load without the factor c): one 3D solve."""
         return self._load((self.T @ np.ravel(P))[:, None])[:, 0]
 
+    @property
+    def proxy(self):
+        """The map preconditioners apply instead of this one (a product here is a 3D solve): the
+        `near` map of the constructor, the half-space map on the same grid."""
+        if self._near is None:
+            raise RuntimeError("DarcyFEM.proxy needs the near= map given at construction")
+        return self._near
+
     def near(self, w: int = 1) -> sp.csr_matrix:
         """A sparse approximation of D for preconditioners: the `near` map's (constructor)."""
         if self._near is None:
