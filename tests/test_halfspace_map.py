@@ -96,3 +96,22 @@ def test_permeable_state_with_accuracy():
     assert res.converged and res.accuracy["reached"], res.accuracy
     assert res.Q > 0 and 0 < res.error_estimate["Q"] <= 0.02
     assert res.darcy.engine == "halfspace"
+
+
+def test_shared_convolution_gives_the_same_residual_and_jacobian():
+    """With the map on the problem's own elastic operator, residual and Jacobian products take
+    the deflection and D P from one pass; they equal those with a map of its own operator."""
+    g = QuadGrid.uniform(3.0, 16)
+    g = g.refine(np.hypot(-3.0 + (g.ii + 0.5) * g.cell_size, (g.jj + 0.5) * g.cell_size) < 1.2)
+    st = State(lam=0.1, kappa=2.07e-3)
+    out = []
+    for shared in (True, False):
+        pb = CoupledProblem(g)
+        pb.set_darcy(DarcyHalfSpace(g, film=pb.film, elastic=pb.elastic if shared else None))
+        pb.set_state(st)
+        assert pb._shares_convolution() is shared
+        z = pb.initial_guess()
+        v = np.random.default_rng(0).standard_normal(z.size)
+        out.append((pb.residual(z), pb.jacobian_operator(z)[0](v)))
+    for a, b in zip(*out):
+        assert np.abs(a - b).max() < 1e-10 * np.abs(b).max()

@@ -141,3 +141,24 @@ def test_tiles_of_the_finest_level(monkeypatch):
         # the vertices' assignment (pore flow) covers every vertex once
         v = tiled.apply(q, at="vertices")
         assert v.shape == (g.vertex_xy.shape[0],) and np.isfinite(v).all()
+
+
+@pytest.mark.parametrize("kind", ["nested", "tiled", "lattice"])
+def test_one_pass_gives_deflection_and_vertex_potential(kind, monkeypatch):
+    """apply(q, at="both") is the pair (nodes with the strip subtracted, vertices without it)
+    of two separate products, to rounding: the strip's share is interpolated down apart."""
+    import fem_slip.model.elastic_nested as en
+    g = ring_grid(3)
+    if kind == "tiled":
+        monkeypatch.setattr(en, "TILE_GAIN", 100.0)
+    E = {"nested": lambda: NestedElastic(g), "tiled": lambda: NestedElastic(g, tile=32),
+         "lattice": lambda: LatticeElastic(g)}[kind]()
+    assert kind != "tiled" or len(E._tiles) > 5
+    X, Y = g.XY
+    q = np.sqrt(np.clip(1 - X**2 - Y**2, 0, None)) + np.exp(-((np.hypot(X + 0.8, Y) - 0.6) / 0.05) ** 2)
+    q[g.boundary] = 1.0                                  # the strip acts: boundary loads
+    n, v = E.apply(q, at="both")
+    a, b = E.apply(q), E.apply(q, strip=False, at="vertices")
+    assert np.abs(n - a).max() < 1e-13 * np.abs(a).max(), "nodes differ from apply(q)"
+    assert np.abs(v - b).max() < 1e-13 * np.abs(b).max(), "vertices differ from apply(q, strip=False)"
+    assert np.abs(a - E.apply(q, strip=False)).max() > 1e-6 * np.abs(a).max(), "the strip did not act"

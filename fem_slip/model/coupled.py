@@ -21,7 +21,8 @@ Exact Jacobian
 
 Accessors for solvers (nothing outside reads a private attribute): ``film_blocks(z)``,
 ``pore_scale``, ``pore_block()``, ``pore_block_entries(rows, cols)``,
-``film_pressure_block(A)``, ``K``, ``K_near(w)``.
+``film_pressure_block(A)``, ``pore_proxy_map()``, ``K``, ``K_near(w)``; with ``elastic``, ``h2``,
+``pore_factor``.
 """
 from __future__ import annotations
 
@@ -196,19 +197,31 @@ class CoupledProblem:
     def deflection(self, P, H=None):
         return self.elastic_apply(self.state.lam * P + self.repulsive_load(H))
 
+    def _shares_convolution(self) -> bool:
+        """C_r = 0 with a half-space map on this quadtree's own elastic operator: the deflection
+        λ K P and the pore map's D P are of one load, so one nested-box pass gives both."""
+        d, s = self.darcy, self.state
+        return (s.permeable and not s.repulsive and d is not None
+                and getattr(d, "shares_convolution", lambda e: False)(self.elastic))
+
     def fields(self, z):
         """(P, H) nodal arrays for the unknown vector z. The last result is kept: Newton asks for
         an accepted line-search iterate's fields again (its Jacobian blocks): one elastic product
-        at C_r = 0."""
+        at C_r = 0 (with the pore map's D P of the same pass where it shares the convolution)."""
         c = self._fields
         if c is not None and c[0] == self.state and np.array_equal(c[1], z):
             return c[2].copy(), c[3].copy()
         P = self.pressure(z)
+        DP = None
         if self.state.repulsive:
             H = z[self.n_free:].copy()
+        elif self._shares_convolution():
+            u_n, u_v = self.elastic.apply(P, at="both")
+            H = self.H_rigid + self.state.lam * u_n
+            DP = self.darcy.load_of_potential(u_v)
         else:
             H = self.H_rigid + self.deflection(P)
-        self._fields = (self.state, z.copy(), P.copy(), H.copy())
+        self._fields = (self.state, z.copy(), P.copy(), H.copy(), DP)
         return P, H
 
     def pack(self, P, H):
@@ -221,7 +234,8 @@ class CoupledProblem:
         self.film.set_fields(P, H)
         r = self.film.residual()
         if self.state.permeable:
-            r += self.pore_load(P)
+            DP = self._fields[4]          # fields(z) just set it: D P of its pass, if shared
+            r += self.pore_load(P) if DP is None else self.pore_factor * (DP + self.darcy.d0)
         r_P = r[self.grid.free] / self.h2
         if not self.state.repulsive:
             return r_P
@@ -280,6 +294,13 @@ class CoupledProblem:
             e[f] = v
             return e
 
+        if not s.repulsive and self._shares_convolution():
+            A_film, scale, darcy = self.film_blocks(z).A, self.pore_scale, self.darcy
+
+            def matvec(v):              # the elastic and the pore-flow product of one pass
+                u_n, u_v = self.elastic.apply(embed(v), at="both")
+                return A_film @ v + scale * darcy.load_of_potential(u_v)[f] + B @ (s.lam * u_n)
+            return matvec, n
         if not s.repulsive:
             def matvec(v):
                 return A @ v + B @ (s.lam * self.elastic_apply(embed(v)))

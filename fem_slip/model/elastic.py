@@ -305,14 +305,18 @@ class LatticeElastic:
     def apply(self, q, strip: bool = True, at: str = "nodes") -> np.ndarray:
         """Deflection at the nodes for nodal loads q (flat, node order); strip=False keeps the
         boundary hats' outside strip (the lattice hats' integral, as on the uniform presets);
-        at="vertices" (with strip=False): at every vertex, hanging ones included."""
+        at="vertices" (with strip=False): at every vertex, hanging ones included; at="both": the
+        pair (nodes with the strip, vertices without) of one FFT pair."""
         q = np.ravel(q)
         ql = (self._Pi @ q).reshape(self._shape)
         if at == "vertices":
             if strip:
                 raise ValueError("at='vertices' is available with strip=False only")
             return self.op.apply(ql).ravel()[self.grid.vertex_lattice_index]
-        out = self.op.apply(ql).ravel()[self._S]
+        u = self.op.apply(ql).ravel()
+        out = u[self._S]
+        if at == "both":          # (nodes with the strip, vertices without): NestedElastic.apply
+            return out - self._strip(q[self._bnodes]), u[self.grid.vertex_lattice_index]
         return out - self._strip(q[self._bnodes]) if strip else out
 
     def _strip_field(self, width=None):

@@ -446,16 +446,26 @@ class NestedElastic(LatticeElastic):
         return out
 
     # -- the product ---------------------------------------------------------------
-    def apply(self, q, strip: bool = True, at: str = "nodes") -> np.ndarray:
+    def apply(self, q, strip: bool = True, at: str = "nodes"):
         """Deflection at the nodes (at="vertices": at every vertex, hanging ones included, exact
-        there too) for nodal loads q (flat, node order); strip=False keeps the outside strip."""
+        there too) for nodal loads q (flat, node order); strip=False keeps the outside strip.
+        at="both": (at the nodes with the strip subtracted, at the vertices without it) from one
+        pass — the film's deflection and the half-space pore map's potential of one load (the
+        strip enters only through the root field, so its share is interpolated down apart: no
+        second convolution)."""
         q = np.ravel(q)
-        if at == "vertices":
+        both = at == "both"
+        if at in ("vertices", "both"):
             if self._out_vertices is None:
                 self._out_vertices = self._assign(self.grid._vertices[0], self.grid.n0, self._X, self._tiles)
-            assign = self._out_vertices
-        else:
-            assign = self._out
+        if both:
+            if not strip:
+                raise ValueError("at='both' subtracts the strip at the nodes; strip=False has no meaning there")
+            outs = [(self._out_vertices, np.empty(self.grid.vertex_xy.shape[0]), False),
+                    (self._out, np.empty(q.size), True)]
+        else:     # (assignment, output, whether the strip's own field is subtracted from it)
+            outs = [(self._out_vertices if at == "vertices" else self._out,
+                     np.empty(self.grid.vertex_xy.shape[0] if at == "vertices" else q.size), False)]
         D, G, S, X, N, Db = self.depth, self._G, self._S, self._X, self._N, self._data
         tiles = self._tiles
         I = [None if b is None else _lattice_values(Pi, b, q) for Pi, b in zip(self._Pi, Db)]
@@ -477,33 +487,44 @@ class NestedElastic(LatticeElastic):
                 g += G[l].embed(c[l + 1], G[l + 1].coarse().grow(CPAD))
             c[l] = restrict(g, G[l])
             r[l] = S[l].embed(g, G[l]) - prolong(c[l])
-        out = np.empty(self.grid.vertex_xy.shape[0] if at == "vertices" else q.size)   # each point assigned once
         lam = Db[0].sub(I[0], self._root_box) + self._root_box.embed(c[1], G[1].coarse().grow(CPAD))
         W = self.op0.apply(lam)
-        if strip:
-            W = W - (self._C0 @ q[self._bnodes]).reshape(lam.shape)
+        Ws = (self._C0 @ q[self._bnodes]).reshape(lam.shape) if strip else None   # the strip's root field
+        if strip and not both:
+            W, Ws = W - Ws, None
+
+        def put(level, field, strip_field, tile=None):
+            for assign, out, minus_strip in outs:
+                ids, k = assign[level] if tile is None else assign[level][tile]
+                out[ids] = field.ravel()[k]
+                if minus_strip:
+                    out[ids] -= strip_field.ravel()[k]
+
         Xp = self._root_box
-        ids, k = assign[0]
-        out[ids] = W.ravel()[k]
+        put(0, W, Ws)
         for l in range(1, D + 1):                                  # fields, coarse to fine
             near = Db[l - 1].sub(I[l - 1], N[l]) + N[l].embed(c[l], G[l].coarse().grow(CPAD))
             if l == D and tiles:
-                for t, (ids, k) in zip(tiles, assign[D]):
+                for ti, t in enumerate(tiles):
                     nt = N[D].sub(near, t.N)
-                    F = Xp.sub(W, t.X.coarse().grow(3)) - t.A(nt)
+                    T = t.X.coarse().grow(3)
+                    F = Xp.sub(W, T) - t.A(nt)
                     Ng = t.N.grow(1)
                     src = t.src.embed(prolong(Ng.embed(nt, t.N)), Ng.fine())
                     for u in t.nb:
                         t.src.sub(src, tiles[u].S)[...] += r[D][u]
                     Wt = interp6(F, t.X.coarse().shape, t.X.axis) + t.B(src)
-                    out[ids] = Wt.ravel()[k]
+                    put(D, Wt, None if Ws is None else interp6(Xp.sub(Ws, T), t.X.coarse().shape, t.X.axis), ti)
                 break
             T = X[l].coarse().grow(3)
             F = Xp.sub(W, T) - self._A[l](near)
             Ng = N[l].grow(1)
             src = prolong(Ng.embed(near, N[l])) + Ng.fine().embed(r[l], S[l])
             W = interp6(F, X[l].coarse().shape) + self._B[l](src)
+            if Ws is not None:
+                Ws = interp6(Xp.sub(Ws, T), X[l].coarse().shape)
             Xp = X[l]
-            ids, k = assign[l]
-            out[ids] = W.ravel()[k]
-        return out
+            put(l, W, Ws)
+        if both:
+            return outs[1][1], outs[0][1]
+        return outs[0][1]

@@ -89,6 +89,16 @@ class DarcyHalfSpace:
             return self.D @ np.ravel(P)
         return self._vertex_load(self._elastic.apply(np.ravel(P), strip=False, at="vertices"))
 
+    def shares_convolution(self, elastic) -> bool:
+        """Whether D's convolution is `elastic`'s (an operator map built with elastic=): then
+        ``elastic.apply(P, at="both")`` gives the deflection and, through
+        ``load_of_potential``, D P of one load in one pass."""
+        return not isinstance(self.D, np.ndarray) and self._elastic is elastic
+
+    def load_of_potential(self, u_v) -> np.ndarray:
+        """D P from the potential u_v of P at every vertex (``elastic.apply(P, strip=False, at="vertices")``)."""
+        return self._vertex_load(u_v)
+
     def near(self, w: int = 1) -> sp.csr_matrix:
         """A sparse approximation of D for preconditioners: S times K's near field."""
         if isinstance(self.D, np.ndarray):

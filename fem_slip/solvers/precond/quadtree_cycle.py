@@ -100,15 +100,21 @@ class _Operator:
     the level's own grid: v ↦ A v + (c/h²) D v + λ B K v (free nodes)."""
 
     def __init__(self, grid, elastic, pore, c, h2, A, B, lam):
-        self.grid, self.elastic, self.pore, self.A, self.B, self.lam = grid, elastic, pore, A, B, lam
+        self.grid, self.elastic, self.A, self.B, self.lam = grid, elastic, A, B, lam
+        self.pore = pore if c else None
         self.scale = c / h2 if c else 0.0
+        # a half-space map on the level's own elastic operator: both products from one pass
+        self.shared = self.pore is not None and getattr(pore, "shares_convolution", lambda e: False)(elastic)
 
     def __call__(self, v):
         g = self.grid
         e = np.zeros(g.size)
         e[g.free] = v
+        if self.shared:
+            u_n, u_v = self.elastic.apply(e, at="both")
+            return self.A @ v + self.B @ (self.lam * u_n) + self.scale * self.pore.load_of_potential(u_v)[g.free]
         out = self.A @ v + self.B @ (self.lam * self.elastic.apply(e.reshape(g.shape)).ravel())
-        if self.pore is not None and np.any(self.scale):
+        if self.pore is not None:
             out += self.scale * (self.pore.D @ e)[g.free]
         return out
 
