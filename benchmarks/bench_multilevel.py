@@ -154,10 +154,11 @@ def main():
     ap.add_argument("--parts", default="ab", help="a: the preconditioners at each level; b: whole runs")
     args = ap.parse_args()
     out = [stamp(Path(__file__).name), "", "# The quadtree cycle against the near-field LU", ""]
-    if "a" in args.parts:
-        out += part_a()
-    if "b" in args.parts:
-        out += part_b()
+    # B first: a forked child's peak memory (ru_maxrss) counts the parent's pages before its exec,
+    # and part A's solves grow this process
+    b = part_b() if "b" in args.parts else []
+    a = part_a() if "a" in args.parts else []
+    out += a + b
     OUT.write_text("\n".join(out) + "\n")
     print(f"wrote {OUT}")
 

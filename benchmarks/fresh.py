@@ -30,7 +30,9 @@ def cli_command(*args: str) -> list[str]:
 
 
 def run_fresh(cmd: list[str], log: Path, cache: Path | None = None) -> Fresh:
-    """Run `cmd` (output to `log`); `cache`: FEM_SLIP_CACHE of the run (None: the user's)."""
+    """Run `cmd` (output to `log`); `cache`: FEM_SLIP_CACHE of the run (None: the user's). The
+    peak counts this process's resident pages at the fork (Linux carries them over the exec): call
+    it from a small process."""
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
     if cache is not None:
         env["FEM_SLIP_CACHE"] = str(cache)

@@ -62,10 +62,11 @@ def test_bratu_fold_location_converges_quadratically_with_a_null_vector():
     assert b.status == "past-fold" and len(b.folds) == 1, b.status
     f = b.folds[0]
     assert f.converged and f.residual <= 1e-9, f.history
-    # quadratic convergence in the basin (r < 1e-2), above the noise floor of the
-    # central-difference second derivatives (~1e-10; measured 1.6e-3 → 7.5e-9 → 1.9e-12)
+    # quadratic convergence in the basin (r < 0.1), above the noise floor of the central-difference
+    # second derivatives (~1e-12 here; measured from the secant-traced bracket 7.2e-2 → 2.3e-5 →
+    # 8.5e-12, from the all-tangent one 1.6e-3 → 7.5e-9 → 1.9e-12)
     h = f.history
-    rates = [np.log(h[i + 1]) / np.log(h[i]) for i in range(len(h) - 1) if h[i] < 1e-2 and h[i + 1] > 1e-10]
+    rates = [np.log(h[i + 1]) / np.log(h[i]) for i in range(len(h) - 1) if h[i] < 0.1 and h[i + 1] > 1e-13]
     assert rates and min(rates) > 1.8, f"orders {rates} from residuals {f.history}"
     # J φ ≈ 0 with ‖φ‖ = O(1)
     Jphi = prob.jacobian(f.z, f.p)(f.phi)
@@ -140,6 +141,44 @@ def test_the_looser_step_tangents_leave_the_fold_where_tight_ones_put_it(monkeyp
         assert b.folds and b.folds[0].converged, b.status
         folds.append(b.folds[0].p)
     assert abs(folds[0] - folds[1]) < 1e-10, folds
+
+
+@pytest.mark.parametrize("tp_min,ds,hidden", [(0.3, 0.2, False), (1e-12, 0.3, True)])
+def test_secant_steps_find_the_fold_the_tangent_steps_find(monkeypatch, tp_min, ds, hidden):
+    """Away from a fold the step's secant replaces the tangent solve; the fold found is the one a
+    trace with a tangent at every point finds (SECANT_TP_MIN = ∞), with fewer tangent solves.
+    `hidden`: secants kept up to the step whose secant turns, and that step's last point lies past
+    the fold (its exact tangent turns against its secant): the fold between the two points before
+    is bracketed by exact tangents and located all the same."""
+    import fem_slip.solvers.arclength as al
+    prob = ScaledBratu(100)
+    calls, turned = [0], []
+    real_tangent, real_exact = al.tangent, al._make_exact
+
+    def counted(*a, **k):
+        calls[0] += 1
+        return real_tangent(*a, **k)
+
+    def spy(prob, q):
+        turned.append(real_exact(prob, q))
+        return turned[-1]
+
+    monkeypatch.setattr(al, "tangent", counted)
+    monkeypatch.setattr(al, "_make_exact", spy)
+    out = {}
+    for m in (np.inf, tp_min):
+        monkeypatch.setattr(al, "SECANT_TP_MIN", m)
+        calls[0] = 0
+        turned.clear()
+        b = trace(prob, np.zeros(100), 0.0, ds=ds, direction=1.0, max_steps=300, steps_after_fold=2)
+        assert len(b.folds) == 1 and b.folds[0].converged, (m, b.status, len(b.folds))
+        assert all(q.exact for q in b.points) == (m == np.inf)
+        out[m] = (b.folds[0].p, calls[0], sum(not q.exact for q in b.points), True in turned)
+    (p_all, n_all, _, _), (p_sec, n_sec, secants, was_hidden) = out[np.inf], out[tp_min]
+    assert was_hidden == hidden, "the hidden-fold path was not the one taken" if hidden else "a fold was hidden"
+    # both located to the solver's tolerance (1e-9) from different brackets: measured ≤ 1.7e-9 apart
+    assert abs(p_sec - p_all) < 1e-8, f"fold at p = {p_sec} with secants, {p_all} with tangents"
+    assert secants > 0 and n_sec < n_all, f"tangent solves {n_sec} with secants, {n_all} without"
 
 
 def test_fold_agrees_with_where_natural_continuation_fails():

@@ -52,6 +52,12 @@ TANGENT_ROOT_TOL = 1e-6
 TANGENT_RTOL = 1e-9
 TANGENT_RTOL_STEP = 1e-6
 STEP_TP_MIN = 1e-3      # |dp/ds| of both tangents of a step above which its new one is the looser one
+# a step's secant (its two points' difference, unit in the arclength norm) stands in for the new
+# point's tangent — the next predictor and arclength row — while its |dp/ds| is at least this and
+# keeps the sign of the step's own direction: away from a fold that saves every tangent solve (64 %
+# of a FEM stick-point's time). Nearer a fold, and where the sign turns, the tangents are exact (a
+# fold's bracket and root need them), the previous point's too if it had a secant
+SECANT_TP_MIN = 0.05
 FOLD_METHODS = ("moore-spence", "tangent-root")
 
 
@@ -61,6 +67,7 @@ class BranchPoint:
     p: float
     tangent: np.ndarray            # unit tangent (z-part, p-part), oriented along the path
     iterations: int = 0            # corrector iterations
+    exact: bool = True             # tangent solved for; False: the secant from the previous point
 
 
 @dataclass
@@ -213,15 +220,31 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
                 return Branch(pts, folds, "corrector_failed", f"step below {ds_min:g} at p={last.p:.8g}")
             continue
         z, p, its = out
-        loose = abs(last.tangent[-1]) >= STEP_TP_MIN
-        t = _robust_tangent(prob, z, p, last.tangent, rtol=TANGENT_RTOL_STEP if loose else TANGENT_RTOL)
-        if loose and t is not None and (t[-1] * last.tangent[-1] < 0 or abs(t[-1]) < STEP_TP_MIN):
-            t = _robust_tangent(prob, z, p, last.tangent)     # a fold's bracket or its approach: tight
-        if t is None:
-            return Branch(pts, folds, "corrector_failed", f"tangent: the bordered system did not converge "
-                                                          f"at p={p:.8g}")
-        pts.append(BranchPoint(z, float(p), t, its))
-        if t[-1] * last.tangent[-1] < 0:
+        sec = np.concatenate([z - last.z, [p - last.p]])
+        sec /= _norm_w(sec[:-1], sec[-1], z.size)
+        if abs(sec[-1]) >= SECANT_TP_MIN and sec[-1] * last.tangent[-1] > 0:
+            pts.append(BranchPoint(z, float(p), sec, its, exact=False))
+        else:
+            # near a fold: exact tangents here and at the last point (one past the fold, if its
+            # secant hid it: its exact tangent turns against its secant)
+            turned = _make_exact(prob, last)
+            if turned is None:
+                return Branch(pts, folds, "corrector_failed", f"tangent: the bordered system did not converge "
+                                                              f"at p={last.p:.8g}")
+            if turned and len(pts) >= 2 and _make_exact(prob, pts[-2]) is not None \
+                    and pts[-2].tangent[-1] * last.tangent[-1] < 0:
+                folds.append(locate_fold(prob, pts[-2], last, tol=tol, admissible=admissible))
+                after = steps_after_fold
+            loose = abs(last.tangent[-1]) >= STEP_TP_MIN
+            t = _robust_tangent(prob, z, p, last.tangent, rtol=TANGENT_RTOL_STEP if loose else TANGENT_RTOL)
+            if loose and t is not None and (t[-1] * last.tangent[-1] < 0 or abs(t[-1]) < STEP_TP_MIN):
+                t = _robust_tangent(prob, z, p, last.tangent)     # a fold's bracket or its approach: tight
+            if t is None:
+                return Branch(pts, folds, "corrector_failed", f"tangent: the bordered system did not converge "
+                                                              f"at p={p:.8g}")
+            pts.append(BranchPoint(z, float(p), t, its))
+        t = pts[-1].tangent
+        if pts[-1].exact and last.exact and t[-1] * last.tangent[-1] < 0:
             folds.append(locate_fold(prob, last, pts[-1], tol=tol, admissible=admissible))
             after = steps_after_fold              # show the branch beyond each fold
         elif after is not None:
@@ -234,6 +257,20 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
             return Branch(pts, folds, "reached")
         ds = min(ds_max, ds * (1.5 if its <= 3 else (0.7 if its >= 6 else 1.0)))
     return Branch(pts, folds, "max_steps")
+
+
+def _make_exact(prob, q: BranchPoint):
+    """Give q its exact tangent (tight, from its secant) if it had a secant: None if the solve
+    failed, else whether the exact tangent's dp/ds has the other sign than the secant's (the
+    branch turned between the point before q and q)."""
+    if q.exact:
+        return False
+    t = _robust_tangent(prob, q.z, q.p, q.tangent)
+    if t is None:
+        return None
+    turned = t[-1] * q.tangent[-1] < 0
+    q.tangent, q.exact = t, True
+    return turned
 
 
 def _robust_tangent(prob, z, p, previous, direction=-1.0, rtol=TANGENT_RTOL):
