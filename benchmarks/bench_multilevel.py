@@ -9,7 +9,9 @@ GMRES from zero on a random right-hand side to relative residuals 1e-2, 1e-4,
 Part B, the runs: ``fem-slip solve --accuracy 0.01 --precond near|cycle`` in
 fresh processes (``fresh.run_fresh``; the FEM rows with their own empty cache,
 so both build their cap meshes), wall and CPU time, peak memory, Newton and
-GMRES iterations per level, and the answer's difference between the two.
+GMRES iterations per level, and the answer's difference between the two
+(FEM: each run meshes its own caps, and HXT meshes are not repeatable run to
+run, so its Δ is the meshes' too).
 
 Usage: python benchmarks/bench_multilevel.py [--parts ab]
 Output: benchmarks/results/multilevel.md (stamped).
@@ -64,7 +66,7 @@ def part_a() -> list[str]:
     lines = ["## A. GMRES iterations at each level's state (random right-hand side)", "",
              f"`solve --accuracy {ACCURACY:g}`'s levels; iterations to a relative residual of "
              + " / ".join(f"{r:g}" for r in RTOLS) + "; build [s]; time per iteration [ms]. The cycle's "
-             "levels: the root and the coarser quadtrees with ≤ 1/1.7 of the nodes.", "",
+             "levels: the root and the coarser quadtrees, each with ≥ 1.7× the nodes of the one below.", "",
              "| λ | κ̄ | nodes | near-field LU | build | ms/it | cycle | levels | build | ms/it |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for lam, kappa in QUALITY_STATES:
@@ -122,7 +124,8 @@ def part_b() -> list[str]:
     lines = ["## B. Whole runs in fresh processes", "",
              f"`fem-slip solve --lam L --kappa K --accuracy {ACCURACY:g} --precond P` (FEM: `--darcy fem`, each with "
              "its own empty cache). Newton / GMRES iterations per level; max |Δ| relative of H_min, F_D, F_L, Q "
-             "between the two.", "",
+             "between the two (FEM: each run meshes its own caps, and HXT meshes are not repeatable run to run, "
+             "so its Δ is the meshes' too).", "",
              "| λ | κ̄ | pore flow | P | wall [s] | CPU [s] | peak [GB] | Newton / GMRES per level | Δ answer |",
              "|---|---|---|---|---|---|---|---|---|"]
     tmp = Path(tempfile.mkdtemp(prefix="bench_multilevel_"))

@@ -181,6 +181,20 @@ def test_secant_steps_find_the_fold_the_tangent_steps_find(monkeypatch, tp_min, 
     assert secants > 0 and n_sec < n_all, f"tangent solves {n_sec} with secants, {n_all} without"
 
 
+def test_a_fold_hidden_in_the_last_step_is_found_when_the_trace_stops(monkeypatch):
+    """A trace that ends (here: stop) at a point past a fold whose secant still rises settles that
+    point first: its exact tangent turns, and the fold within the last step is located."""
+    import fem_slip.solvers.arclength as al
+    monkeypatch.setattr(al, "SECANT_TP_MIN", 1e-12)
+    prob = ScaledBratu(100)
+    ref = trace(prob, np.zeros(100), 0.0, ds=0.3, direction=1.0, max_steps=300, steps_after_fold=2).folds[0].p
+    b = trace(prob, np.zeros(100), 0.0, ds=0.3, direction=1.0, max_steps=300, stop=lambda q: q.p > ref - 0.01)
+    assert b.status == "stopped" and len(b.folds) == 1, (b.status, len(b.folds))
+    last = b.points[-1]
+    assert last.exact and last.tangent[-1] < 0 and last.p < ref, "the last point is not past the fold"
+    assert abs(b.folds[0].p - ref) < 1e-8
+
+
 def test_fold_agrees_with_where_natural_continuation_fails():
     """Natural continuation in p (Newton from the last solution) fails just
     past the fold; the located fold lies inside its last step."""

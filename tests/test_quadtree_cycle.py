@@ -50,7 +50,7 @@ def hierarchy():
         tau /= 2
         if nxt is None or nxt.grid.size < adaptive.GROWTH * pb.grid.size:
             continue
-        pb, pc = sv.problem(nxt.grid, nxt.parent)
+        pb, pc = sv.problem(nxt.grid, nxt.parent())
         pb.set_state(LUBRICATED)
         z, rep = newton(pb, pb.pack(nxt.P, nxt.H), 1e-8, 40, precond=pc)
         assert rep.converged, f"level {len(out)}: {rep.status}"

@@ -157,7 +157,7 @@ class Result:
         out = self._out(out_dir, "save")
         native = self.node_fields() if self.refined else {}
         # uncompressed, as the sweeps' states: deflating float64 fields halves the file (a refined
-        # state's 42 MB) at 0.9 s, a tenth of a 10 s solve; writing it takes 0.1 s
+        # state's 43 MB) at 0.9 s, a tenth of a 10 s solve; writing it takes 0.1 s
         atomic_write(out / "fields.npz", lambda f: np.savez(
             f, **self.full_fields(), **native, **{k: np.float64(v) for k, v in self.observable_dict().items()}))
         atomic_write(out / "result.json", self.to_json())

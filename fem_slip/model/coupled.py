@@ -79,7 +79,7 @@ class CoupledProblem:
         self._D_ff = None
         self._D_near = None              # near field of an operator pore-flow map (preconditioners)
         self._blocks = None              # (state, z, blocks) of the last film_blocks call
-        self._fields = None              # (state, z, P, H) of the last fields call
+        self._fields = None              # (state, z, P, H, D P or None) of the last fields call
 
     def set_darcy(self, darcy):
         """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0: a dense D, or an
@@ -88,6 +88,7 @@ class CoupledProblem:
             return
         self.darcy = darcy
         self._D_near = None
+        self._fields = None              # its D P belonged to the old map
         f = self.grid.free
         if darcy is None:
             self._D_ff = None
@@ -235,7 +236,8 @@ class CoupledProblem:
         r = self.film.residual()
         if self.state.permeable:
             DP = self._fields[4]          # fields(z) just set it: D P of its pass, if shared
-            r += self.pore_load(P) if DP is None else self.pore_factor * (DP + self.darcy.d0)
+            shared = DP is not None and self._shares_convolution()
+            r += self.pore_factor * (DP + self.darcy.d0) if shared else self.pore_load(P)
         r_P = r[self.grid.free] / self.h2
         if not self.state.repulsive:
             return r_P

@@ -316,6 +316,8 @@ class LatticeElastic:
         u = self.op.apply(ql).ravel()
         out = u[self._S]
         if at == "both":          # (nodes with the strip, vertices without): NestedElastic.apply
+            if not strip:
+                raise ValueError("at='both' subtracts the strip at the nodes; strip=False has no meaning there")
             return out - self._strip(q[self._bnodes]), u[self.grid.vertex_lattice_index]
         return out - self._strip(q[self._bnodes]) if strip else out
 

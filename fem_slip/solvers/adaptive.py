@@ -190,7 +190,7 @@ class LevelSolver:
     def solve_refined(self, refined, state, report, tol=None):
         """(problem, preconditioner, z, Newton report) at `state` on the grid
         of `refined` (``refined_grid``), Newton from its transferred P, H (to `tol`)."""
-        pn, pcn = self.problem(refined.grid, refined.parent)
+        pn, pcn = self.problem(refined.grid, refined.parent())
         P, H = refined.P, refined.H
         pn.set_state(state)
         return (pn, pcn, *self.newton(pn, pcn, pn.pack(P, H), report, tol))
@@ -223,15 +223,17 @@ def _l2_change(pb, V, prev: Level) -> float:
 
 
 class Refined(NamedTuple):
-    """A grid refined from `parent`'s, with the parent's solution transferred to it."""
+    """A grid refined from `parent`'s, with the parent's solution transferred to it. The parent is
+    held weakly: a caller that moves on to the new level frees the old problem (with the FEM
+    pore flow, its factorisation) as before."""
     grid: QuadGrid
     P: np.ndarray
     H: np.ndarray
-    parent: CoupledProblem
+    parent: weakref.ref
 
 
 def refined_grid(pb, z, tau, state):
-    """``Refined`` (new grid, P, H transferred, pb) where the indicator exceeds tau,
+    """``Refined`` (new grid, P, H transferred, pb weakly) where the indicator exceeds tau,
     or None if nothing is marked."""
     g = pb.grid
     P, H = pb.fields(z)
@@ -241,7 +243,7 @@ def refined_grid(pb, z, tau, state):
         return None
     gn = g.refine(mark)
     M = gn.transfer_from(g)
-    return Refined(gn, M @ P, M @ H, pb)
+    return Refined(gn, M @ P, M @ H, weakref.ref(pb))
 
 
 def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, max_iterations=40,

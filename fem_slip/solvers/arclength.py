@@ -227,13 +227,11 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
         else:
             # near a fold: exact tangents here and at the last point (one past the fold, if its
             # secant hid it: its exact tangent turns against its secant)
-            turned = _make_exact(prob, last)
-            if turned is None:
-                return Branch(pts, folds, "corrector_failed", f"tangent: the bordered system did not converge "
-                                                              f"at p={last.p:.8g}")
-            if turned and len(pts) >= 2 and _make_exact(prob, pts[-2]) is not None \
-                    and pts[-2].tangent[-1] * last.tangent[-1] < 0:
-                folds.append(locate_fold(prob, pts[-2], last, tol=tol, admissible=admissible))
+            n_folds = len(folds)
+            failed = _settle(prob, pts, folds, tol, admissible)
+            if failed:
+                return Branch(pts, folds, "corrector_failed", failed)
+            if len(folds) > n_folds:
                 after = steps_after_fold
             loose = abs(last.tangent[-1]) >= STEP_TP_MIN
             t = _robust_tangent(prob, z, p, last.tangent, rtol=TANGENT_RTOL_STEP if loose else TANGENT_RTOL)
@@ -250,13 +248,35 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
         elif after is not None:
             after -= 1
             if after <= 0 and len(folds) >= 1:
-                return Branch(pts, folds, "fold-limit" if len(folds) >= max_folds else "past-fold")
+                return _ended(prob, pts, folds, tol, admissible,
+                              lambda: "fold-limit" if len(folds) >= max_folds else "past-fold")
         if stop is not None and stop(pts[-1]):
-            return Branch(pts, folds, "stopped")
+            return _ended(prob, pts, folds, tol, admissible, lambda: "stopped")
         if p_stop is not None and ((last.p - p_stop) * (p - p_stop) < 0 or p == p_stop):
-            return Branch(pts, folds, "reached")
+            return _ended(prob, pts, folds, tol, admissible, lambda: "reached")
         ds = min(ds_max, ds * (1.5 if its <= 3 else (0.7 if its >= 6 else 1.0)))
-    return Branch(pts, folds, "max_steps")
+    return _ended(prob, pts, folds, tol, admissible, lambda: "max_steps")
+
+
+def _settle(prob, pts, folds, tol, admissible) -> str | None:
+    """The last point's exact tangent (if it had a secant); where it turns against that secant
+    the branch folded within the last step: the point before gets its exact tangent too and the
+    fold between them is located (appended to `folds`). None, or why a tangent solve failed."""
+    turned = _make_exact(prob, pts[-1])
+    if turned and len(pts) >= 2:
+        turned = _make_exact(prob, pts[-2])
+        if turned is not None and pts[-2].tangent[-1] * pts[-1].tangent[-1] < 0:
+            folds.append(locate_fold(prob, pts[-2], pts[-1], tol=tol, admissible=admissible))
+    if turned is None:
+        return f"tangent: the bordered system did not converge at p={pts[-1].p:.8g}"
+    return None
+
+
+def _ended(prob, pts, folds, tol, admissible, status) -> Branch:
+    """The Branch a trace returns: its last point settled first (a fold its secant hid is found
+    there); `status()` read after that (it may count the folds)."""
+    failed = _settle(prob, pts, folds, tol, admissible)
+    return Branch(pts, folds, "corrector_failed", failed) if failed else Branch(pts, folds, status())
 
 
 def _make_exact(prob, q: BranchPoint):

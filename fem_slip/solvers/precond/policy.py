@@ -21,16 +21,15 @@ def uses_two_level(grid, repulsive: bool = False, bordered: bool = False) -> boo
     return grid.size > DENSE_MAX if bordered else repulsive or grid.size >= TWO_LEVEL_MIN
 
 
-
 def uses_quadtree_cycle(grid, repulsive: bool, fem: bool, choice: str = "auto") -> bool:
     """Newton on a refined grid preconditioned by the multilevel cycle on its coarser quadtrees
     (``quadtree_cycle``) rather than the near-field LU, at C_r = 0 (with repulsion the gap is an
     unknown the cycle does not handle). `choice` (``SolverOptions.precond``): "cycle", "near", or
-    "auto" — the cycle where a Jacobian product is a 3D solve (`fem`: the FEM pore flow), as its
-    GMRES iterations are a third (λ = 0.05, κ̄ = 2.07e-4, accuracy 0.01: 209 → 118 s); not on the
-    half-space path, where a cycle costs ~3× a near-field iteration and the run takes as long or
-    longer (near contact the cycle's iterations are not fewer: λ = 1e-3, κ̄ = 0: 12 → 31 s).
-    Measured: benchmarks/results/multilevel.md."""
+    "auto" — the cycle where a Jacobian product is a 3D solve (`fem`: the FEM pore flow), whose
+    GMRES iterations it halves (λ = 0.05, κ̄ = 2.07e-4, accuracy 0.01: 338 → 216, 168 → 137 s); not
+    on the half-space path, where a cycle costs 2.3× a near-field iteration and the run takes
+    longer (7 % at λ = 0.05; near contact the cycle's iterations are not fewer: λ = 1e-3, κ̄ = 0:
+    11 → 26 s). Measured: benchmarks/results/multilevel.md."""
     if not isinstance(grid, QuadGrid) or repulsive:
         return False
     return choice == "cycle" or (choice == "auto" and fem)

@@ -26,11 +26,12 @@ one below, so the Q1 spaces are nested), down to the root grid:
 
 One application costs, per level, one elastic and one pore product and one
 sparse solve: about 2× the top level's, against one sparse solve for the
-near-field LU alone. Measured (benchmarks/results/multilevel.md): iterations
-per decade of residual independent of the depth where the film block carries
-the pressure (λ = 0.05: 6–7 to 1e-6 at every level); in a dry contact at a
-neutral wall (λ = 1e-3) they still grow, 1.4× slower than with the near
-field alone.
+near-field LU alone (2.3× its time per GMRES iteration at 27 k nodes).
+Measured (benchmarks/results/multilevel.md): iterations independent of the
+depth where the film block carries the pressure (λ = 0.05: 7–9 to 1e-6 at
+every level, against 17 → 40); in a dry contact at a neutral wall
+(λ = 1e-3) and on the approach to sticking they are not fewer in Newton's
+solves, so a run takes longer.
 """
 from __future__ import annotations
 
@@ -44,8 +45,9 @@ from ...model.film import sparse_lu
 from .multilevel import near_jacobian, quadtree_transfer
 from .protocol import Preconditioner
 
-# a coarser quadtree joins the cycle when it has at most 1/RATIO of the nodes of the level above
-# it (path steps refine by 1.1–1.3× in nodes: every one a level would double the cost of a cycle)
+# a solved grid joins the cycles of the grids refined from it when it has ≥ RATIO × the nodes of
+# the last level (path steps refine by 1.1–1.3× in nodes: every one a level would double the cost
+# of a cycle); the grid being solved is ≥ adaptive.GROWTH (1.3) × its parent, path steps 1.1×
 RATIO = 1.7
 
 
