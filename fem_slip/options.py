@@ -58,7 +58,7 @@ class SolverOptions:
         Newton's preconditioner on refined films (accuracy= only): the near-field LU
         (``multilevel.TwoLevel``), or at C_r = 0 the multilevel cycle on the film's coarser
         quadtrees (``quadtree_cycle``: GMRES iterations independent of the depth where the film
-        carries the load, ~3× the work per iteration); auto: the cycle where a Jacobian product
+        carries the load, 2.3× the work per iteration); auto: the cycle where a Jacobian product
         is a 3D solve (the FEM pore flow), else the near-field LU (``precond.policy``)
     """
     solver: str = "newton"

@@ -70,8 +70,8 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     root = FilmGrid.preset("default")
     # the bordered solves near contact need the whole near-field LU as smoother with repulsion;
     # the near-field LU, not the quadtree cycle: at the contact a cycle takes as many iterations
-    # at 3× the work (κ̄ = 2.07e-4, accuracy 0.02: 474 s against 192 s, and a level-3 anchor
-    # that did not converge)
+    # at 2–3× the work (κ̄ = 2.07e-4, accuracy 0.02, all-tangent traces: 474 s against 192 s,
+    # and a level-3 anchor that did not converge)
     sv = adaptive.LevelSolver(root, 1e-9, 40, None, permeable=spec.kappa > 0, full_smoother=spec.Cr > 0,
                               pore=spec.pore_options(), R_over_h0=spec.R_over_h0, precond="near")
     rep = SolverReport()
