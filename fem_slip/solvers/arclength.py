@@ -168,11 +168,12 @@ def tangent(prob, z, p, previous=None, direction=-1.0, rtol=TANGENT_RTOL, maxite
     return t
 
 
-def correct(prob, z0, p0, t0, ds, tol=1e-9, max_iterations=8, admissible=None):
-    """Pseudo-arclength corrector from the predictor x0 + ds t0: (z, p, iterations), or None when
-    Newton does not converge (or leaves the admissible set: admissible(z, p) False)."""
+def correct(prob, z0, p0, t0, ds, tol=1e-9, max_iterations=8, admissible=None, guess=None):
+    """Pseudo-arclength corrector from the predictor x0 + ds t0 (or `guess`, a point (z, p) near
+    the branch one step on): (z, p, iterations), or None when Newton does not converge (or leaves
+    the admissible set: admissible(z, p) False)."""
     n = z0.size
-    z, p = z0 + ds * t0[:-1], p0 + ds * t0[-1]
+    z, p = (z0 + ds * t0[:-1], p0 + ds * t0[-1]) if guess is None else (guess[0].copy(), float(guess[1]))
     for k in range(max_iterations + 1):
         if admissible is not None and not admissible(z, p):
             return None
@@ -208,22 +209,25 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
         return Branch([], [], "corrector_failed", f"tangent: the bordered system did not converge at the start "
                                                   f"p={p0:.8g}")
     pts, folds = [BranchPoint(z0.copy(), float(p0), t)], []
+    arc = [0.0]                  # the points' arclength: the sum of their chords (weighted norm)
     after = None
     for n_step in range(max_steps):
         limits.check_time()
         progress.report(f"branch step {n_step + 1}, p = {pts[-1].p:.5g}", p=pts[-1].p)
         last = pts[-1]
-        out = correct(prob, last.z, last.p, last.tangent, ds, tol, admissible=admissible)
+        guess = _extrapolate(pts, arc, ds) if not last.exact and len(pts) >= 3 else None
+        out = correct(prob, last.z, last.p, last.tangent, ds, tol, admissible=admissible, guess=guess)
         if out is None:
             ds *= 0.5
             if ds < ds_min:
                 return Branch(pts, folds, "corrector_failed", f"step below {ds_min:g} at p={last.p:.8g}")
             continue
         z, p, its = out
-        sec = np.concatenate([z - last.z, [p - last.p]])
-        sec /= _norm_w(sec[:-1], sec[-1], z.size)
+        chord = _norm_w(z - last.z, p - last.p, z.size)
+        sec = _direction(pts, arc, z, p, chord)
         if abs(sec[-1]) >= SECANT_TP_MIN and sec[-1] * last.tangent[-1] > 0:
             pts.append(BranchPoint(z, float(p), sec, its, exact=False))
+            arc.append(arc[-1] + chord)
         else:
             # near a fold: exact tangents here and at the last point (one past the fold, if its
             # secant hid it: its exact tangent turns against its secant)
@@ -241,6 +245,7 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
                 return Branch(pts, folds, "corrector_failed", f"tangent: the bordered system did not converge "
                                                               f"at p={p:.8g}")
             pts.append(BranchPoint(z, float(p), t, its))
+            arc.append(arc[-1] + chord)
         t = pts[-1].tangent
         if pts[-1].exact and last.exact and t[-1] * last.tangent[-1] < 0:
             folds.append(locate_fold(prob, last, pts[-1], tol=tol, admissible=admissible))
@@ -256,6 +261,38 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
             return _ended(prob, pts, folds, tol, admissible, lambda: "reached")
         ds = min(ds_max, ds * (1.5 if its <= 3 else (0.7 if its >= 6 else 1.0)))
     return _ended(prob, pts, folds, tol, admissible, lambda: "max_steps")
+
+
+def _direction(pts, arc, z, p, chord):
+    """The unit direction at a new point (z, p), `chord` from the last one, without a tangent
+    solve: the derivative of the quadratic through it and the last two points (in arclength;
+    error O(ds²)), or with only one point before, the secant (error O(ds))."""
+    last = pts[-1]
+    n = z.size
+    if len(pts) < 2:
+        d = np.concatenate([z - last.z, [p - last.p]])
+    else:
+        s0, s1, s2 = arc[-2], arc[-1], arc[-1] + chord
+        a, b = pts[-2], last
+        # derivative at s2 of the Lagrange quadratic through (s0, a), (s1, b), (s2, new)
+        w0 = (s2 - s1) / ((s0 - s1) * (s0 - s2))
+        w1 = (s2 - s0) / ((s1 - s0) * (s1 - s2))
+        w2 = (2 * s2 - s0 - s1) / ((s2 - s0) * (s2 - s1))
+        d = np.concatenate([w0 * a.z + w1 * b.z + w2 * z, [w0 * a.p + w1 * b.p + w2 * p]])
+    return d / _norm_w(d[:-1], d[-1], n)
+
+
+def _extrapolate(pts, arc, ds):
+    """The predictor one step ds on from the last point: the quadratic through the last three
+    points in arclength, evaluated at s + ds (error O(ds³), against the tangent line's O(ds²):
+    near contact, where the steps are short and the tolerance tight, it saves the corrector
+    iteration a secant's direction costs)."""
+    (a, b, c), (s0, s1, s2) = pts[-3:], arc[-3:]
+    s = s2 + ds
+    l0 = (s - s1) * (s - s2) / ((s0 - s1) * (s0 - s2))
+    l1 = (s - s0) * (s - s2) / ((s1 - s0) * (s1 - s2))
+    l2 = (s - s0) * (s - s1) / ((s2 - s0) * (s2 - s1))
+    return l0 * a.z + l1 * b.z + l2 * c.z, l0 * a.p + l1 * b.p + l2 * c.p
 
 
 def _settle(prob, pts, folds, tol, admissible) -> str | None:
