@@ -52,11 +52,12 @@ TANGENT_ROOT_TOL = 1e-6
 TANGENT_RTOL = 1e-9
 TANGENT_RTOL_STEP = 1e-6
 STEP_TP_MIN = 1e-3      # |dp/ds| of both tangents of a step above which its new one is the looser one
-# a step's secant (its two points' difference, unit in the arclength norm) stands in for the new
-# point's tangent — the next predictor and arclength row — while its |dp/ds| is at least this and
-# keeps the sign of the step's own direction: away from a fold that saves every tangent solve (64 %
-# of a FEM stick-point's time). Nearer a fold, and where the sign turns, the tangents are exact (a
-# fold's bracket and root need them), the previous point's too if it had a secant
+# away from a fold no tangent is solved (they were 64 % of a FEM stick-point's time): the new
+# point's direction is the derivative of the quadratic through it and the last two points (the
+# secant after the first step; ``_direction``), the predictor the quadratic through the last three
+# (``_extrapolate``), while that direction's |dp/ds| is at least this and keeps the sign of the
+# step's own. Nearer a fold, and where the sign turns, the tangents are exact (a fold's bracket and
+# root need them), the previous point's too if it had none
 SECANT_TP_MIN = 0.05
 FOLD_METHODS = ("moore-spence", "tangent-root")
 
@@ -67,7 +68,7 @@ class BranchPoint:
     p: float
     tangent: np.ndarray            # unit tangent (z-part, p-part), oriented along the path
     iterations: int = 0            # corrector iterations
-    exact: bool = True             # tangent solved for; False: the secant from the previous point
+    exact: bool = True             # tangent solved for; False: ``_direction``'s, from the points before
 
 
 @dataclass
@@ -230,7 +231,7 @@ def trace(prob, z0, p0, ds=0.05, direction=-1.0, p_stop=None, max_steps=200, max
             arc.append(arc[-1] + chord)
         else:
             # near a fold: exact tangents here and at the last point (one past the fold, if its
-            # secant hid it: its exact tangent turns against its secant)
+            # direction hid it: its exact tangent turns against that direction)
             n_folds = len(folds)
             failed = _settle(prob, pts, folds, tol, admissible)
             if failed:
@@ -296,7 +297,7 @@ def _extrapolate(pts, arc, ds):
 
 
 def _settle(prob, pts, folds, tol, admissible) -> str | None:
-    """The last point's exact tangent (if it had a secant); where it turns against that secant
+    """The last point's exact tangent (if it had none); where it turns against its direction
     the branch folded within the last step: the point before gets its exact tangent too and the
     fold between them is located (appended to `folds`). None, or why a tangent solve failed."""
     turned = _make_exact(prob, pts[-1])
@@ -310,15 +311,15 @@ def _settle(prob, pts, folds, tol, admissible) -> str | None:
 
 
 def _ended(prob, pts, folds, tol, admissible, status) -> Branch:
-    """The Branch a trace returns: its last point settled first (a fold its secant hid is found
+    """The Branch a trace returns: its last point settled first (a fold its direction hid is found
     there); `status()` read after that (it may count the folds)."""
     failed = _settle(prob, pts, folds, tol, admissible)
     return Branch(pts, folds, "corrector_failed", failed) if failed else Branch(pts, folds, status())
 
 
 def _make_exact(prob, q: BranchPoint):
-    """Give q its exact tangent (tight, from its secant) if it had a secant: None if the solve
-    failed, else whether the exact tangent's dp/ds has the other sign than the secant's (the
+    """Give q its exact tangent (tight, from its direction) if it had none: None if the solve
+    failed, else whether the exact tangent's dp/ds has the other sign than the direction's (the
     branch turned between the point before q and q)."""
     if q.exact:
         return False

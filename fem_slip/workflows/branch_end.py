@@ -182,7 +182,7 @@ class BranchRecord:
     (``to_json``): status (a branch end of ``solvers.report``), λ_s and H_min there [h0], what
     lies beyond a fold (only with folds), β ± its error from `beta_points` stable points, the
     located folds, the trace's status and message, the branch rows {lam, H_min, dp_ds} (dp_ds: the
-    point's direction, its exact tangent near a fold, else the secant from the point before);
+    point's direction, its exact tangent near a fold, else from the points before it);
     `points` (the BranchPoints, to continue from) is not written."""
     status: str
     lambda_s: float | None
