@@ -324,7 +324,9 @@ def test_outer_band_is_never_refined():
     g = QuadGrid.uniform(3.0, 16)
     X, Y = g.XY
     H = 1.0 + np.abs(np.sin(7 * X) * np.sin(7 * Y))          # curved at every scale
-    pb = SimpleNamespace(grid=g, fields=lambda z: (np.zeros(g.size), H), repulsive_load=lambda H: 0 * H)
+    class Problem(SimpleNamespace):     # refined_grid holds its problem weakly (a weakref-able class)
+        pass
+    pb = Problem(grid=g, fields=lambda z: (np.zeros(g.size), H), repulsive_load=lambda H: 0 * H)
     gn = adaptive.refined_grid(pb, None, 1e-6, State(lam=0.1)).grid
     d = gn.leaf_boundary_distance
     assert (gn.depths[d < adaptive.OUTER_BAND - g.h0] == 0).all(), "leaves refined in the outer band"
