@@ -44,6 +44,7 @@ RTOLS = (1e-2, 1e-4, 1e-6)
 
 
 def _gmres(pb, z, pc, b, rtol):
+    from fem_slip.fem import backend as fx     # scipy's GMRES tolerance keyword by version
     matvec, n = pb.jacobian_operator(z)
     count = [0]
 
@@ -52,8 +53,7 @@ def _gmres(pb, z, pc, b, rtol):
         return matvec(pc.apply(v))
 
     t0 = time.perf_counter()
-    _, info = spla.gmres(spla.LinearOperator((n, n), matvec=op, dtype=float), b, tol=rtol, restart=400,
-                         maxiter=1, atol=0.0)
+    _, info = fx.gmres(spla.LinearOperator((n, n), matvec=op, dtype=float), b, rtol, restart=400)
     return (count[0] if info == 0 else None), time.perf_counter() - t0
 
 

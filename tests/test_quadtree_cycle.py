@@ -5,6 +5,7 @@ import pytest
 import scipy.sparse.linalg as spla
 
 from fem_slip import State, solve
+from fem_slip.fem import backend as fx
 from fem_slip.model.grid import FilmGrid
 from fem_slip.model.quadtree import QuadGrid
 from fem_slip.options import SolverOptions
@@ -28,8 +29,7 @@ def gmres_iterations(pb, z, pc, rtol=1e-6, seed=0):
         return matvec(pc.apply(v))
 
     b = np.random.default_rng(seed).standard_normal(n)
-    _, info = spla.gmres(spla.LinearOperator((n, n), matvec=op, dtype=float), b, tol=rtol, restart=300,
-                         maxiter=1, atol=0.0)
+    _, info = fx.gmres(spla.LinearOperator((n, n), matvec=op, dtype=float), b, rtol, restart=300)
     assert info == 0, "GMRES did not converge within 300 iterations"
     return count[0]
 
