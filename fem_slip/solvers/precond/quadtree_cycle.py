@@ -20,7 +20,7 @@ one below, so the Q1 spaces are nested), down to the root grid:
   rediscretised cycle takes 36 iterations at λ = 1e-3 where this one takes 18).
 * The smooth operators are rediscretised on each level: the elastic product
   (nested boxes) and the pore-flow map. With the FEM pore flow that is the
-  half-space map (``CoupledProblem.pore_proxy``): no 3D solve inside the
+  half-space map (``CoupledProblem.pore_proxy_map``): no 3D solve inside the
   cycle; GMRES on the exact Jacobian corrects the difference.
 * S_k the sparse LU of level k's near-field Jacobian (as ``near_jacobian``).
 
