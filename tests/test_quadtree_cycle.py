@@ -156,6 +156,10 @@ def test_cycle_solve_gives_the_same_answer():
     lv = b.accuracy["levels"]
     assert [L["nodes"] for L in lv] == [L["nodes"] for L in a.accuracy["levels"]]
     assert sum(L["gmres"] for L in lv[1:]) < sum(L["gmres"] for L in a.accuracy["levels"][1:])
+    # result.json says which preconditioner ran on each level: the unrefined root has no coarser quadtree
+    assert [L["precond"] for L in a.accuracy["levels"]] == ["near_lu"] * len(lv)
+    assert [L["precond"] for L in lv] == ["near_lu"] + ["cycle"] * (len(lv) - 1)
+    assert all(L["fallback_steps"] == 0 for L in lv), lv
 
 
 def test_policy_takes_the_cycle_where_products_are_3d_solves():

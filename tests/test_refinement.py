@@ -295,6 +295,11 @@ def test_accuracy_solve_writes_the_refined_result(tmp_path):
         assert f["P"].shape == (f["X"].size, f["Y"].size) and f["nodes_P"].size == res.grid.size
         # the resampling is the Q1 field: the minimum of H is not below H_min
         assert f["H"].min() >= res.H_min - 1e-12
+        # ... evaluated on Y ≥ 0 and mirrored: both halves are the Q1 field at their |Y|
+        X, Y, H = f["X"], f["Y"], f["H"]
+        i, j = np.meshgrid(np.arange(0, X.size, 37), np.arange(0, Y.size, 29), indexing="ij")
+        ref = res.grid.interpolation(X[i].ravel(), np.abs(Y[j]).ravel()) @ res.H
+        assert np.abs(H[i, j].ravel() - ref).max() < 1e-13, np.abs(H[i, j].ravel() - ref).max()
     m = meshio.read(res.write_vtk(tmp_path))
     assert m.cells_dict["quad"].shape[0] == 2 * res.grid.n_cells
     assert np.isclose(m.point_data["H"].min(), res.H_min)

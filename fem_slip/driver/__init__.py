@@ -190,6 +190,7 @@ def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
                "levels": [{"tau": L.tau, "nodes": L.nodes, "h_min": L.grid.h, **L.observables, "time_s": L.time_s,
                            "newton": L.newton, "gmres": L.gmres,
                            "gmres_per_newton": L.gmres / L.newton if L.newton else None,
+                           "precond": L.preconditioner, "fallback_steps": L.fallback_steps,
                            **({} if L.V_change is None else {"V_change": L.V_change})} for L in run.levels],
                "path_steps": run.path_steps}
         return _result(run.problem, state, run.z, report, wall, run.problem.darcy, accuracy=acc,

@@ -88,10 +88,13 @@ class Result:
         g = self.grid
         n = min(g.n0 * 2**g.depth, RESAMPLE_N)
         X = np.linspace(-g.L, g.L, 2 * n + 1)
-        Y = X.copy()                       # the whole Ω₂ (the half mirrored)
-        XX, YY = np.meshgrid(X, Y, indexing="ij")
-        M = g.interpolation(XX.ravel(), np.abs(YY.ravel()) if g.symmetric else YY.ravel())
-        return {"X": X, "Y": Y, **{f: (M @ np.ravel(getattr(self, f))).reshape(XX.shape) for f in FIELDS}}
+        Y = X.copy()                       # the whole Ω₂
+        # symmetric: evaluated on Y ≥ 0 and mirrored (half the point location)
+        Ye = Y[n:] if g.symmetric else Y
+        XX, YY = np.meshgrid(X, Ye, indexing="ij")
+        M = g.interpolation(XX.ravel(), YY.ravel())
+        whole = (lambda a: np.concatenate([a[:, :0:-1], a], axis=1)) if g.symmetric else (lambda a: a)
+        return {"X": X, "Y": Y, **{f: whole((M @ np.ravel(getattr(self, f))).reshape(XX.shape)) for f in FIELDS}}
 
     def node_fields(self) -> dict[str, np.ndarray]:
         """The native nodal values (flat, node order) with node coordinates

@@ -239,6 +239,21 @@ def _unit_cell_integrals(dx, dy) -> np.ndarray:
     return cell_vertex_integrals(t[:, 0], t[:, 1], z, o, z, o)[np.ravel(inv)]
 
 
+def _rect_vertex_integrals(xt, yt, R) -> np.ndarray:
+    """``cell_vertex_integrals`` at targets (xt, yt) over rectangles R = (x0, x1, y0, y1) rows.
+    Squares of one side s whose offsets to the targets are whole multiples of s / 2^MAX_DEPTH
+    (the root grid's strip at the root nodes) are s times the unit cell's at offset / s,
+    evaluated once per distinct offset: ~100× fewer closed forms (0.4 s per process at n0 = 64)."""
+    s = R[0, 1] - R[0, 0]
+    if np.all(np.abs(R[:, 1] - R[:, 0] - s) <= 1e-12 * s) and np.all(np.abs(R[:, 3] - R[:, 2] - s) <= 1e-12 * s):
+        scale = 2.0**MAX_DEPTH / s
+        dx, dy = (xt - R[:, 0]) * scale, (yt - R[:, 2]) * scale
+        ix, iy = np.rint(dx), np.rint(dy)
+        if np.all(np.abs(dx - ix) < 1e-6) and np.all(np.abs(dy - iy) < 1e-6):
+            return s * _unit_cell_integrals(ix.astype(np.int64), iy.astype(np.int64))
+    return cell_vertex_integrals(xt, yt, *R.T)
+
+
 STRIP_EXACT = 4     # root cells from ∂Ω₂ within which the strip correction is exact
 
 
@@ -392,9 +407,9 @@ class LatticeElastic:
             rows = slice(start, min(start + 2048, X.size))
             xt = np.repeat(X[rows], len(r)); yt = np.repeat(Y[rows], len(r))
             R = np.tile(r, (X[rows].size, 1))
-            I = cell_vertex_integrals(xt, yt, *R.T)
+            I = _rect_vertex_integrals(xt, yt, R)
             if g.symmetric:
-                I += cell_vertex_integrals(xt, -yt, *R.T)
+                I += _rect_vertex_integrals(xt, -yt, R)
             I = I.reshape(X[rows].size, len(r), 4)
             for slot in range(4):
                 ok = vid[:, slot] >= 0

@@ -315,7 +315,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             pb, pc, z, r = pn, pcn, zn, rn
         obs, V = _observables(pb, z, state)
         lev = Level(pb.grid, tau=tau, observables=obs, time_s=time.monotonic() - t0, unknowns=pb.n_unknowns(),
-                    newton=rep.iterations - counts[0], gmres=rep.linear_iterations - counts[1])
+                    newton=rep.iterations - counts[0], gmres=rep.linear_iterations - counts[1],
+                    preconditioner=pc.name, fallback_steps=pc.fallback_steps)
         solve_s = time.monotonic() - t_own
         if state.permeable:
             lev.V = V
@@ -343,6 +344,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         lev.newton += rep.iterations - counts[0]
         lev.gmres += rep.linear_iterations - counts[1]
         lev.time_s += time.monotonic() - t1
+        lev.fallback_steps = pc.fallback_steps
         if r.converged:
             lev.observables, V = _observables(pb, z, state)
             if state.permeable:

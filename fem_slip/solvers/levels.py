@@ -25,6 +25,8 @@ class Level:
     # level with the final polish; a level that did not converge is no Level, its work only in the report)
     newton: int | None = None
     gmres: int | None = None
+    preconditioner: str | None = None   # adaptive: the name of Newton's preconditioner on it
+    fallback_steps: int = 0             # adaptive: Newton steps that took its fallback (near folds)
 
     @property
     def nodes(self) -> int:

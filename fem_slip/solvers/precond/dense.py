@@ -28,6 +28,8 @@ from .protocol import Preconditioner
 class ReducedLU(Preconditioner):
     """LU of the reduced Jacobian at some iterate, applied as J⁻¹ (see module doc)."""
 
+    name = "dense_lu"
+
     def __init__(self, dtype=np.float32):
         super().__init__()
         self.dtype = dtype

@@ -75,6 +75,13 @@ class TwoLevel(Preconditioner):
             self.Pi, self.W, self.inject = transfer
         self._fallback = fallback
         self._lu_c = coarse_solver or ReducedLU(dtype=np.float64)
+        self._one_level = None          # set by _build
+
+    @property
+    def name(self) -> str:
+        """near_lu (the near-field LU alone: cycle "near" at C_r = 0 or with full_smoother), else
+        two_level (known once built: it depends on the state's repulsion)."""
+        return {True: "near_lu", False: "two_level", None: "two_level (not built)"}[self._one_level]
 
     def fallback(self):
         return self._fallback

@@ -17,7 +17,9 @@ A preconditioner approximates J(z)⁻¹ for the Jacobian J of a
   (an operation count of Krylov work against one factorisation);
 * ``fallback()`` — a stronger, more expensive preconditioner for a step
   where GMRES failed even right after a refresh (near folds), or None. Newton
-  refreshes it, uses it for that step only and adds one to ``factorizations``.
+  refreshes it, uses it for that step only and adds one to ``factorizations``
+  and to ``fallback_steps``;
+* ``name`` — what it is, for the reports (result.json's accuracy levels).
 
 ``Preconditioner`` implements the bookkeeping; a subclass writes ``_build``
 (returning its cost) and ``apply``.
@@ -33,8 +35,11 @@ class Preconditioner(abc.ABC):
     """Base class: the protocol's refresh bookkeeping; a subclass implements ``_build`` and
     ``apply`` (abstract: it cannot be instantiated without them)."""
 
+    name = "preconditioner"
+
     def __init__(self):
         self.factorizations = 0
+        self.fallback_steps = 0      # Newton steps taken with fallback() instead
         self.cost = 0
         self._valid = False
         self._size = None            # number of unknowns at the last refresh

@@ -125,6 +125,8 @@ class QuadtreeCycle(Preconditioner):
     """V(0, 1) cycle over `levels` (coarsest first: the root, then coarser quadtrees of the grid
     being solved, each nested in the next; module docstring)."""
 
+    name = "cycle"
+
     def __init__(self, levels: list[CycleLevel], dtype=np.float32, fallback: Preconditioner | None = None):
         """dtype: of the root's dense LU (single: half the time, enough for Newton; double for
         the bordered solves of pseudo-arclength, which single precision caps at ~1e-7)."""
