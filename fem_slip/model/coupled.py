@@ -39,6 +39,7 @@ from .elastic_nested import quadtree_elastic
 from .film import FilmProblem, boundary_pressure, rigid_gap
 from .grid import FilmGrid
 from .observables import ObservableForms
+from .porous.base import shares_convolution
 
 
 class FilmBlocks(NamedTuple):
@@ -202,8 +203,7 @@ class CoupledProblem:
         """C_r = 0 with a half-space map on this quadtree's own elastic operator: the deflection
         λ K P and the pore map's D P are of one load, so one nested-box pass gives both."""
         d, s = self.darcy, self.state
-        return (s.permeable and not s.repulsive and d is not None
-                and getattr(d, "shares_convolution", lambda e: False)(self.elastic))
+        return s.permeable and not s.repulsive and shares_convolution(d, self.elastic)
 
     def fields(self, z):
         """(P, H) nodal arrays for the unknown vector z. The last result is kept: Newton asks for

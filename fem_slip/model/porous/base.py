@@ -10,7 +10,8 @@ D (grid.size²) dense on a uniform film grid, an operator (``MapOperator``, one
 3D solve or convolution per product) on a quadtree, d0 (grid.size); the map
 depends on the meshes only, never on λ, κ̄ or C_r. Every engine exposes ``D``,
 ``d0``, ``info``; on a quadtree also ``apply`` and ``near(w)`` (a sparse
-approximation for preconditioners).
+approximation for preconditioners). A map may apply D through the film's own
+convolution (``shares_convolution``: one pass for the deflection and D P).
 """
 from __future__ import annotations
 
@@ -63,6 +64,14 @@ def film_interpolation(grid, x, y) -> tuple[sp.csr_matrix, np.ndarray]:
     Ti = grid.interpolation(np.clip(x[rows], -grid.L, grid.L), np.clip(y[rows], -grid.L, grid.L)).tocoo()
     T = sp.csr_matrix((Ti.data, (rows[Ti.row], Ti.col)), shape=(x.size, grid.size))
     return T, inside
+
+
+def shares_convolution(darcy, elastic) -> bool:
+    """Whether pore-flow map `darcy` applies D through `elastic`'s own convolution
+    (``DarcyHalfSpace.shares_convolution``): then one ``elastic.apply(P, at="both")`` gives the
+    deflection and, by ``darcy.load_of_potential``, D P. Maps without the method (FEM, BEM) do not."""
+    test = getattr(darcy, "shares_convolution", None)
+    return test is not None and test(elastic)
 
 
 class MapOperator:

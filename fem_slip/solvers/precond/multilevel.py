@@ -153,16 +153,22 @@ class TwoLevel(Preconditioner):
         return e + self._smooth(r - self._matvec(e))
 
 
-def quadtree_transfer(coarse_grid, fine_grid):
-    """(Π, W, injection) between a uniform grid and a quadtree refined from it (every coarse
-    node is a quadtree node): Π the exact Q1 interpolation, W its transpose with rows averaged."""
+def quadtree_prolongation(coarse_grid, fine_grid):
+    """(Π, W) between a grid and a quadtree refined from it: Π the exact Q1 interpolation
+    (fine nodes × coarse nodes), W its transpose with rows averaged."""
     Pi = fine_grid.transfer_from(coarse_grid)
     W = Pi.T.tocsr()
     W = sp.diags(1.0 / np.asarray(W.sum(axis=1)).ravel()) @ W
+    return Pi.tocsr(), W.tocsr()
+
+
+def quadtree_transfer(coarse_grid, fine_grid):
+    """(Π, W, injection) between a uniform grid and a quadtree refined from it (every coarse
+    node is a quadtree node; ``quadtree_prolongation``): injection[k] the fine node at coarse node k."""
     X, Y = coarse_grid.XY
     pts = fine_grid.interpolation(X.ravel(), Y.ravel())
     inject = np.asarray(pts.argmax(axis=1)).ravel()
-    return Pi.tocsr(), W.tocsr(), inject
+    return (*quadtree_prolongation(coarse_grid, fine_grid), inject)
 
 
 def near_jacobian(problem, z, w):
@@ -173,13 +179,21 @@ def near_jacobian(problem, z, w):
     f = g.free
     H, A, B = problem.film_blocks(z)
     Kn = problem.K_near(w)
-    App = A
+    pore = None
     if s.permeable:
         pattern = Kn[f][:, f].tocoo()
-        App = App + sp.csr_matrix((problem.pore_block_entries(pattern.row, pattern.col),
-                                   (pattern.row, pattern.col)), shape=pattern.shape)
+        pore = sp.csr_matrix((problem.pore_block_entries(pattern.row, pattern.col),
+                              (pattern.row, pattern.col)), shape=pattern.shape)
     if not s.repulsive:
-        return (App + s.lam * (B @ Kn[:, f])).tocsr()
+        return film_near_jacobian(A, B, Kn, s.lam, f, pore)
     d = repulsion.derivative(H, s.Cr, s.Lr)
     gap = sp.identity(g.size, format="csr") - Kn @ sp.diags(d)
-    return sp.bmat([[App, B], [-s.lam * Kn[:, f], gap]], format="csr")
+    return sp.bmat([[A if pore is None else A + pore, B], [-s.lam * Kn[:, f], gap]], format="csr")
+
+
+def film_near_jacobian(A, B, K_near, lam, free, pore=None) -> sp.csr_matrix:
+    """The C_r = 0 near-field Jacobian from film blocks (free × free A, free × all B, as
+    ``CoupledProblem.film_blocks`` or Galerkin ones): A + λ B K_near[:, free] (+ `pore`, the
+    pore-flow block's near field, free × free, already scaled by c/h²)."""
+    J = A + lam * (B @ K_near[:, free])
+    return (J if pore is None else J + pore).tocsr()

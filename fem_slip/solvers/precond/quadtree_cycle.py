@@ -42,7 +42,8 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ...model.film import sparse_lu
-from .multilevel import near_jacobian, quadtree_transfer
+from ...model.porous.base import shares_convolution
+from .multilevel import film_near_jacobian, near_jacobian, quadtree_prolongation
 from .protocol import Preconditioner
 
 # a solved grid joins the cycles of the grids refined from it when it has ≥ RATIO × the nodes of
@@ -78,7 +79,7 @@ class Transfer:
     the free nodes (the corrections vanish on the Dirichlet boundary), Π on all nodes (the gap)."""
 
     def __init__(self, coarse, fine):
-        Pi, W, _ = quadtree_transfer(coarse, fine)
+        Pi, W = quadtree_prolongation(coarse, fine)
         self.Pi = Pi
         self.Pi_ff = Pi[fine.free][:, coarse.free].tocsr()
         self.W_ff = W[coarse.free][:, fine.free].tocsr()
@@ -106,7 +107,7 @@ class _Operator:
         self.pore = pore if c else None
         self.scale = c / h2 if c else 0.0
         # a half-space map on the level's own elastic operator: both products from one pass
-        self.shared = self.pore is not None and getattr(pore, "shares_convolution", lambda e: False)(elastic)
+        self.shared = self.pore is not None and shares_convolution(pore, elastic)
 
     def __call__(self, v):
         g = self.grid
@@ -156,11 +157,9 @@ class QuadtreeCycle(Preconditioner):
             L = self.levels[k]
             A, B = self._T[-1].galerkin(A, B)
             f = L.grid.free
-            Jn = A + lam * (B @ L.K_near[:, f])
-            if c:
-                Jn = Jn + sp.diags(np.broadcast_to(c / L.h2, (f.size,))) @ L.pore_near
+            pore = sp.diags(np.broadcast_to(c / L.h2, (f.size,))) @ L.pore_near if c else None
             self._J.append(_Operator(L.grid, L.elastic, L.pore, c, L.h2, A, B, lam))
-            self._S.append(sparse_lu(Jn.tocsr()))
+            self._S.append(sparse_lu(film_near_jacobian(A, B, L.K_near, lam, f, pore)))
             self._T.append(L.transfer)
         R = self.levels[0]
         A, B = self._T[-1].galerkin(A, B)
