@@ -25,16 +25,37 @@ states, not over meshes.
 from __future__ import annotations
 
 import inspect
+import os
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from mpi4py import MPI
-from petsc4py import PETSc
 
-import dolfinx
-import dolfinx.fem.petsc          # a submodule dolfinx 0.9 does not import with dolfinx.fem
-from dolfinx import fem, mesh as dmesh
+
+def _init_mpi():
+    """Import mpi4py (MPI_Init). A process no MPI launcher started is a singleton on COMM_SELF:
+    there Open MPI's default point-to-point layer (UCX) probes the network devices, 0.2 s of
+    every command (0.33 → 0.11 s), for messages a singleton never sends, so it gets ob1 unless
+    the user chose. Under mpirun (the task farm, ``farm.py``) MPI's own choice stands; child
+    processes inherit the environment as it was."""
+    launched = any(v in os.environ for v in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE"))
+    ours = not launched and "OMPI_MCA_pml" not in os.environ
+    if ours:
+        os.environ["OMPI_MCA_pml"] = "ob1"
+    try:
+        from mpi4py import MPI
+    finally:
+        if ours:
+            del os.environ["OMPI_MCA_pml"]
+    return MPI
+
+
+MPI = _init_mpi()
+from petsc4py import PETSc  # noqa: E402  (after MPI_Init above)
+
+import dolfinx  # noqa: E402
+import dolfinx.fem.petsc  # noqa: E402  (a submodule dolfinx 0.9 does not import with dolfinx.fem)
+from dolfinx import fem, mesh as dmesh  # noqa: E402
 
 COMM_SELF = MPI.COMM_SELF
 

@@ -76,18 +76,34 @@ class CoupledProblem:
         self._K = None
         self._K_near = {}
         self.state: State | None = None
-        self.darcy = None                # a DarcyFEM/DarcyBEM map (dense D, d0) for κ̄ > 0
+        self._darcy = None               # the pore-flow map for κ̄ > 0 (``darcy``)
+        self._darcy_factory = None       # set_darcy(lazy=True): builds it on first use
         self._D_ff = None
         self._D_near = None              # near field of an operator pore-flow map (preconditioners)
         self._blocks = None              # (state, z, blocks) of the last film_blocks call
         self._fields = None              # (state, z, P, H, D P or None) of the last fields call
 
-    def set_darcy(self, darcy):
+    @property
+    def darcy(self):
+        """The pore-flow map (None: none); one given lazily is built on this first access."""
+        if self._darcy_factory is not None:
+            factory, self._darcy_factory = self._darcy_factory, None
+            self.set_darcy(factory())
+        return self._darcy
+
+    def set_darcy(self, darcy, lazy: bool = False):
         """Use pore-flow map `darcy` (``model.porous``; None: none) for κ̄ > 0: a dense D, or an
-        operator D with ``near(w)`` (``DarcyHalfSpace`` on a quadtree)."""
-        if darcy is self.darcy:          # _D_ff is set with the map: nothing to redo
+        operator D with ``near(w)`` (``DarcyHalfSpace`` on a quadtree). lazy=True: `darcy` is a
+        zero-argument factory, called when the map is first needed (a preconditioner's coarse
+        problem that may never be solved: the root's dense D costs 0.2–0.4 s)."""
+        if lazy:
+            self.set_darcy(None)
+            self._darcy_factory = darcy
             return
-        self.darcy = darcy
+        self._darcy_factory = None
+        if darcy is self._darcy:         # _D_ff is set with the map: nothing to redo
+            return
+        self._darcy = darcy
         self._D_near = None
         self._fields = None              # its D P belonged to the old map
         f = self.grid.free

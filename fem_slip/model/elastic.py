@@ -456,7 +456,14 @@ class LatticeElastic:
 
     def near(self, w: int = 1) -> sp.csr_matrix:
         """Exact entries K_ij for the nodes i, j whose basis functions share a
-        leaf (w = 0: the diagonal only); other entries are dropped."""
+        leaf (w = 0: the diagonal only); other entries are dropped. Kept per w: the problem's
+        preconditioner and the half-space pore map on this operator both ask for it."""
+        cache = self.__dict__.setdefault("_near_cache", {})
+        if w not in cache:
+            cache[w] = self._near(w)
+        return cache[w]
+
+    def _near(self, w: int) -> sp.csr_matrix:
         g = self.grid
         C = g.cell_node_incidence                       # cells × nodes
         pattern = sp.identity(g.size, format="csr") if w == 0 else (C.T @ C).tocsr()

@@ -136,8 +136,8 @@ class LevelSolver:
         self.permeable = permeable
         self.pore = PoreFlowOptions(engine="halfspace") if pore is None else pore
         self.R_over_h0 = R_over_h0
-        if permeable:
-            self.coarse.set_darcy(DarcyHalfSpace(root, film=self.coarse.film))
+        if permeable:       # built when a coarse correction or the cycle's root needs it
+            self.coarse.set_darcy(lambda: DarcyHalfSpace(root, film=self.coarse.film), lazy=True)
         self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
         # the quadtree cycle's levels of each live problem (a refined grid's cycle extends its
         # parent's); the root's level, with its dense K, on first need
