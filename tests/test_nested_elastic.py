@@ -162,3 +162,21 @@ def test_one_pass_gives_deflection_and_vertex_potential(kind, monkeypatch):
     assert np.abs(n - a).max() < 1e-13 * np.abs(a).max(), "nodes differ from apply(q)"
     assert np.abs(v - b).max() < 1e-13 * np.abs(b).max(), "vertices differ from apply(q, strip=False)"
     assert np.abs(a - E.apply(q, strip=False)).max() > 1e-6 * np.abs(a).max(), "the strip did not act"
+
+
+def test_kernel_table_is_unit_kernel():
+    """The boxes read their kernels from one growing table: the same numbers as unit_kernel,
+    bit for bit, for offset ranges on both sides of zero, before and after the table grows."""
+    from fem_slip.model.elastic import unit_kernel
+    from fem_slip.model.elastic_nested import _KernelTable
+    table = _KernelTable()
+    rng = np.random.default_rng(3)
+    shapes = []
+    for _ in range(12):
+        a = np.arange(rng.integers(1, 200)) - rng.integers(0, 300)
+        b = np.arange(rng.integers(1, 200)) + rng.integers(-50, 150)
+        assert np.array_equal(table(a, b), unit_kernel(a[:, None], b[None, :]))
+        shapes.append(table.T.shape)
+    assert len(set(shapes)) > 1, "the table never grew: the test did not exercise growth"
+    big = np.arange(_KernelTable.MAX + 2)
+    assert np.array_equal(table(big[:3], big), unit_kernel(big[:3, None], big[None, :]))

@@ -125,6 +125,33 @@ class Box:
         return out
 
 
+class _KernelTable:
+    """``unit_kernel`` at the integer offsets |m| < rows, |n| < cols, kept for the process: every
+    box of every level and grid reads its kernel from it (the kernels cost 0.4 s of building a
+    24 k-node level at λ = 1e-3); grown by half again when a box reaches beyond it. The values
+    are unit_kernel's own (an elementwise function of |m|, |n|)."""
+
+    MAX = 4096          # offsets beyond this (a whole-lattice operator) are evaluated directly
+
+    def __init__(self):
+        self.T = np.zeros((0, 0))
+
+    def __call__(self, m, n) -> np.ndarray:
+        """unit_kernel(m[:, None], n[None, :]) for 1D integer arrays m, n."""
+        m, n = np.abs(np.asarray(m)), np.abs(np.asarray(n))
+        rows, cols = int(m.max()) + 1, int(n.max()) + 1
+        if max(rows, cols) > self.MAX:
+            return unit_kernel(m[:, None], n[None, :])
+        if rows > self.T.shape[0] or cols > self.T.shape[1]:
+            grow = (lambda need, have: min(self.MAX, max(need, have + have // 2)))
+            r, c = grow(rows, self.T.shape[0]), grow(cols, self.T.shape[1])
+            self.T = unit_kernel(np.arange(r)[:, None], np.arange(c)[None, :])
+        return self.T[m[:, None], n[None, :]]
+
+
+_unit_kernel_table = _KernelTable()
+
+
 class BoxConvolution:
     """u(t) = Σ_s k_h(t − s) f(s) over the source box and its mirror image in
     Y = 0, at the nodes of a target box of the same lattice (spacing h).
@@ -148,7 +175,7 @@ class BoxConvolution:
             a = np.arange(nis + nit - 1) - (nis - 1) + (tgt.i0 - src.i0)
             b = np.arange(njs + njt - 1) - (njs - 1) + (tgt.j0 - src.j0)
             self._shape = (next_fast_len(a.size, real=True), next_fast_len(b.size, real=True))
-            self._khat = rfft2(h * unit_kernel(a[:, None], b[None, :]), s=self._shape, workers=FFT_WORKERS)
+            self._khat = rfft2(h * _unit_kernel_table(a, b), s=self._shape, workers=FFT_WORKERS)
             self._cut = (slice(nis - 1, nis - 1 + nit), slice(njs - 1, njs - 1 + njt))
             return
         assert tgt.axis, "mirrored sources need targets from the axis"
@@ -157,7 +184,7 @@ class BoxConvolution:
         mx = next_fast_len(a.size, real=True)
         my = next_fast_len(njs + njt - 1, real=True)
         self._shape = (mx, my)
-        k = h * unit_kernel(a[:, None], np.arange(njs + njt - 1)[None, :])   # even in the j offset
+        k = h * _unit_kernel_table(a, np.arange(njs + njt - 1))   # even in the j offset
         k1 = np.zeros((a.size, my))                 # offsets t_j − s_j ∈ [−(njs−1), njt−1], circular in j
         k1[:, :njt] = k[:, :njt]
         if njs > 1:
