@@ -175,3 +175,23 @@ def test_a_jobs_that_would_not_act_or_is_out_of_range_is_refused(tmp_path, argv,
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and all(w in lines[0] for w in words), p.stderr
     assert not (tmp_path / "o").exists()         # refused before any work
+
+
+def test_a_singleton_gets_ob1_and_children_inherit_the_users_environment():
+    """fem.backend's MPI_Init: a process no launcher started gets Open MPI's ob1 (UCX's device
+    probe costs 0.2 s of every command); a user's choice, or a launcher's rank, keeps MPI's own;
+    the environment children inherit is the one the process started with."""
+    from fem_slip.fem.backend import mpi_init_environment
+    assert mpi_init_environment({"PATH": "/bin"}) == {"OMPI_MCA_pml": "ob1"}
+    assert mpi_init_environment({"OMPI_MCA_pml": "ucx"}) == {}
+    for launcher in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK"):
+        assert mpi_init_environment({launcher: "2"}) == {}, launcher
+    code = ("import os, json\n"
+            "import fem_slip.fem.backend as fx\n"
+            "print(json.dumps([os.environ.get('OMPI_MCA_pml'), fx.MPI.COMM_WORLD.size]))\n")
+    clean = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PMI_"))}
+    for env in ({}, {"OMPI_MCA_pml": "ob1"}):
+        p = subprocess.run([sys.executable, "-c", code], env={**clean, **env}, capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr
+        after, size = json.loads(p.stdout.splitlines()[-1])
+        assert size == 1 and after == env.get("OMPI_MCA_pml"), (env, after, size)

@@ -32,21 +32,26 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 
+def mpi_init_environment(environ) -> dict:
+    """The variables MPI_Init sees beyond `environ`. A process no MPI launcher started is a
+    singleton on COMM_SELF: there Open MPI 4's default point-to-point layer (UCX) probes the
+    network devices, 0.2 s of every command (0.33 → 0.11 s; Open MPI 5 is unaffected), for
+    messages a singleton never sends, so it gets ob1 unless the user chose. Under a launcher
+    (mpirun and the task farm, ``farm.py``) MPI's own choice stands."""
+    launched = any(v in environ for v in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE"))
+    return {} if launched or "OMPI_MCA_pml" in environ else {"OMPI_MCA_pml": "ob1"}
+
+
 def _init_mpi():
-    """Import mpi4py (MPI_Init). A process no MPI launcher started is a singleton on COMM_SELF:
-    there Open MPI's default point-to-point layer (UCX) probes the network devices, 0.2 s of
-    every command (0.33 → 0.11 s), for messages a singleton never sends, so it gets ob1 unless
-    the user chose. Under mpirun (the task farm, ``farm.py``) MPI's own choice stands; child
-    processes inherit the environment as it was."""
-    launched = any(v in os.environ for v in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE"))
-    ours = not launched and "OMPI_MCA_pml" not in os.environ
-    if ours:
-        os.environ["OMPI_MCA_pml"] = "ob1"
+    """Import mpi4py (MPI_Init) with ``mpi_init_environment``; child processes inherit the
+    environment as it was."""
+    extra = mpi_init_environment(os.environ)
+    os.environ.update(extra)
     try:
         from mpi4py import MPI
     finally:
-        if ours:
-            del os.environ["OMPI_MCA_pml"]
+        for k in extra:
+            del os.environ[k]
     return MPI
 
 
