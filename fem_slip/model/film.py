@@ -162,25 +162,11 @@ class FilmProblem:
         return np.asarray(load, float) / self._lumped
 
 
-def sparse_lu(A, dtype=np.float64):
+def sparse_lu(A):
     """Sparse LU of a film-grid matrix (structurally symmetric): minimum degree on Aᵀ + A gives
     1.5–2× less fill and time than SuperLU's default COLAMD (the presets); SuperLU's symmetric
     mode (diagonal pivots preferred, threshold 0.1) another 1.6× less fill and 2× less time (the
     near-field Jacobian of a 16 k-node quadtree at λ = 1e-3: 3.7 M against 5.8 M factor
-    entries, solve residual 5e-12). dtype=float32 (a preconditioner for Newton, whose GMRES
-    stops at ≥ 1e-5): 0.6 → 0.37 s and 11 → 8 ms a solve at 27 k unknowns, relative error
-    ~3e-7; `solve` takes and returns float64 either way."""
-    lu = spla.splu(sp.csc_matrix(A, dtype=dtype), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                   options=dict(SymmetricMode=True))
-    return lu if dtype == np.float64 else _CastLU(lu, dtype)
-
-
-class _CastLU:
-    """A reduced-precision SuperLU factor behind a float64 ``solve``."""
-
-    def __init__(self, lu, dtype):
-        self._lu, self._dtype = lu, dtype
-        self.shape = lu.shape
-
-    def solve(self, b):
-        return self._lu.solve(np.asarray(b, self._dtype)).astype(np.float64)
+    entries, solve residual 5e-12)."""
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                     options=dict(SymmetricMode=True))

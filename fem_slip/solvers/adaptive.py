@@ -127,12 +127,10 @@ class LevelSolver:
 
     def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False, full_smoother=False,
                  repulsive=None, pore: PoreFlowOptions | None = None, R_over_h0: float = 10.0,
-                 precond: str = "auto", near_dtype=np.float64):
+                 precond: str = "auto"):
         """precond: Newton's preconditioner on the refined grids, ``SolverOptions.precond``
-        (``policy.uses_quadtree_cycle``); near_dtype: of the near-field LU (``TwoLevel``'s dtype:
-        float32 where only Newton uses it, float64 for pseudo-arclength's bordered solves)."""
+        (``policy.uses_quadtree_cycle``)."""
         self.root, self.full_smoother, self.precond = root, full_smoother, precond
-        self.near_dtype = near_dtype
         self.repulsive = full_smoother if repulsive is None else repulsive   # for the memory projection
         self.coarse = CoupledProblem(root)
         self.permeable = permeable
@@ -169,7 +167,7 @@ class LevelSolver:
         if not policy.uses_two_level(grid, self.repulsive):
             return pb, ReducedLU()
         near = TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
-                        full_smoother=self.full_smoother, dtype=self.near_dtype)
+                        full_smoother=self.full_smoother)
         # the unrefined quadtree (no parent) has no coarser level: the near-field LU
         if parent is not None and policy.uses_quadtree_cycle(
                 grid, self.repulsive, self.permeable and self.pore.engine == "fem", self.precond):
@@ -259,8 +257,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     rep = run.report
     t0 = time.monotonic()     # level 0's time and iterations include the root's solve and path
     sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable,
-                     repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0, precond=precond,
-                     near_dtype=np.float32)          # Newton only (the path is natural continuation)
+                     repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0, precond=precond)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
     pb, pc = sv.problem(g)
     pb.set_state(state)

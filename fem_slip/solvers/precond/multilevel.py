@@ -46,7 +46,7 @@ class TwoLevel(Preconditioner):
 
     def __init__(self, coarse_problem, coarse_solver: Preconditioner | None = None,
                  fallback: Preconditioner | None = None, transfer=None, cycle: str = "exact",
-                 full_smoother: bool = False, dtype=np.float64):
+                 full_smoother: bool = False):
         """coarse_problem: the CoupledProblem of the nested grid of half the resolution (its
         pore-flow map set when permeable); coarse_solver: the coarse Jacobian's inverse — by
         default its dense reduced LU in double precision, or another TwoLevel (one cycle of it:
@@ -59,11 +59,9 @@ class TwoLevel(Preconditioner):
         as smoother — C_r = 0 or full_smoother — the cycle is that LU alone, no coarse level);
         full_smoother: with repulsion too, smooth by the LU of the whole near-field Jacobian
         (pseudo-arclength's bordered solves near contact need it: with the film block alone the
-        tangent's GMRES fails at H_min = 0.007, κ̄ = 2.07e-4, C_r = 0.15); dtype: of the smoother's
-        sparse LU (``film.sparse_lu``: float32 for Newton, float64 for bordered solves, which
-        single precision caps at ~1e-7)."""
+        tangent's GMRES fails at H_min = 0.007, κ̄ = 2.07e-4, C_r = 0.15)."""
         super().__init__()
-        self.full_smoother, self.dtype = full_smoother, dtype
+        self.full_smoother = full_smoother
         if cycle not in ("exact", "near"):
             raise ValueError(f"cycle={cycle!r}; valid: 'exact', 'near'")
         self.cycle = cycle
@@ -108,13 +106,13 @@ class TwoLevel(Preconditioner):
         if self._split:
             # film block and the gap block's diagonal: the near-field (n + m)² LU would halve the
             # GMRES iterations but cost more than it saves
-            self._S_lu = sparse_lu(A, self.dtype)
+            self._S_lu = sparse_lu(A)
             self._B = B
             self._dH = 1.0 - problem.K_near(0).diagonal() * repulsion.derivative(H, s.Cr, s.Lr)
             Jn = near_jacobian(problem, z, NEAR_WIDTH) if self.cycle == "near" else None
         else:
             Jn = near_jacobian(problem, z, NEAR_WIDTH)
-            self._S_lu = sparse_lu(Jn, self.dtype)
+            self._S_lu = sparse_lu(Jn)
         self._matvec = (Jn.__matmul__ if self.cycle == "near"
                         else problem.jacobian_operator(z)[0])
         self._g, self._n = g, problem.n_free
