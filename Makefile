@@ -63,6 +63,7 @@ bench: setup
 	$(PY) benchmarks/bench_critical_branches.py | tee benchmarks/results/critical_branches.md
 	$(PY) benchmarks/bench_accuracy.py | tee benchmarks/results/accuracy.md
 	$(PY) benchmarks/bench_sticking_refined.py | tee benchmarks/results/sticking_refined.md
+	$(PY) benchmarks/bench_interactive.py
 	$(PY) benchmarks/update_docs.py
 
 # the FEM pore flow on refined films (hours in all: cached tasks, rerun to resume)
