@@ -471,10 +471,11 @@ def _summary(res) -> str:
             lines.append(f"accuracy requested {res.accuracy['requested']:g}, reached={res.accuracy['reached']}: "
                          f"estimated relative error H_min {e['H_min']:.2g}, F_D {e['F_D']:.2g}, "
                          f"F_L {e['F_L']:.2g}, Q {e['Q']:.2g} ({len(res.accuracy['levels'])} levels)")
-            pcs = [L.get("precond") or "?" for L in res.accuracy["levels"]]
+            pcs = [L.get("precond") or "none" for L in res.accuracy["levels"]]
             fb = sum(L.get("fallback_steps", 0) for L in res.accuracy["levels"])
             lines.append("precond  " + " → ".join(f"{p} ×{len(list(g))}" for p, g in itertools.groupby(pcs))
-                         + " (levels, coarsest first)" + (f"; {fb} Newton steps by the fallback" if fb else ""))
+                         + " (levels, coarsest first; none: no Newton step)"
+                         + (f"; {fb} Newton steps by the fallback" if fb else ""))
         lines += [f"warning  {w}" for w in res.warnings]
     return "\n".join(lines)
 

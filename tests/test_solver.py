@@ -255,3 +255,73 @@ def test_near_jacobian_is_the_jacobian_with_windowed_couplings(state):
         else:
             dropped = np.abs(J - near) > 1e-12 * np.abs(J).max()
             assert dropped.sum() > J.size / 4, f"w=1 must cut the dense blocks ({dropped.sum()} of {J.size} dropped)"
+
+
+# -- Newton's fallback, on a problem small enough to see every step ---------------------
+class _Cubic:
+    """F(z) = A z + z³ − b with A symmetric positive definite of condition 1e5: Newton's problem
+    protocol (residual, fields, Jacobian product) with the exact Jacobian A + 3 diag(z²)."""
+
+    def __init__(self, n=30):
+        rng = np.random.default_rng(0)
+        Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        self.A = Q @ np.diag(np.logspace(0, 5, n)) @ Q.T
+        self.b = rng.standard_normal(n)
+
+    def residual(self, z):
+        return self.A @ z + z**3 - self.b
+
+    def fields(self, z):
+        return z, np.ones_like(z)          # no gap: the line search's H > 0 holds
+
+    def jacobian(self, z):
+        return self.A + np.diag(3 * z**2)
+
+    def jacobian_operator(self, z):
+        return self.jacobian(z).__matmul__, z.size
+
+    def n_unknowns(self):
+        return self.b.size
+
+
+def test_newton_counts_the_steps_its_fallback_takes():
+    """A preconditioner with which GMRES cannot converge in its Krylov space (the identity, on
+    a spectrum of five decades, two iterations) hands every step to its fallback (the exact
+    inverse): Newton converges, and the report counts those steps — none when the exact
+    inverse is the preconditioner itself."""
+    from fem_slip.solvers.newton import newton
+    from fem_slip.solvers.precond.protocol import Preconditioner
+
+    class Exact(Preconditioner):
+        name = "exact"
+
+        def _build(self, problem, z):
+            self._inv = np.linalg.inv(problem.jacobian(z))
+            return problem.n_unknowns()
+
+        def apply(self, r):
+            return self._inv @ r
+
+    class Identity(Preconditioner):
+        name = "identity"
+
+        def __init__(self, fallback):
+            super().__init__()
+            self._fb = fallback
+
+        def _build(self, problem, z):
+            return 0
+
+        def apply(self, r):
+            return np.array(r, float)
+
+        def fallback(self):
+            return self._fb
+
+    pb = _Cubic()
+    z, rep = newton(pb, np.zeros(30), 1e-10, 30, precond=Identity(Exact()), gmres_max=2)
+    assert rep.converged, rep
+    assert rep.iterations >= 2 and rep.fallback_steps == rep.iterations, rep
+    z2, rep2 = newton(pb, np.zeros(30), 1e-10, 30, precond=Exact(), gmres_max=2)
+    assert rep2.converged and rep2.fallback_steps == 0, rep2
+    assert np.abs(z - z2).max() < 1e-9

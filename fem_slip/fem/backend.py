@@ -36,8 +36,9 @@ def mpi_init_environment(environ) -> dict:
     """The variables MPI_Init sees beyond `environ`. A process no MPI launcher started is a
     singleton on COMM_SELF: there Open MPI 4's default point-to-point layer (UCX) probes the
     network devices, 0.2 s of every command (0.33 → 0.11 s; Open MPI 5 is unaffected), for
-    messages a singleton never sends, so it gets ob1 unless the user chose. Under a launcher
-    (mpirun and the task farm, ``farm.py``) MPI's own choice stands."""
+    messages a singleton never sends, so it gets ob1 unless the user chose in the environment
+    (the variable outranks a pml set in mca-params.conf, which only a singleton ignores here).
+    Under a launcher (mpirun and the task farm, ``farm.py``) MPI's own choice stands."""
     launched = any(v in environ for v in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE"))
     return {} if launched or "OMPI_MCA_pml" in environ else {"OMPI_MCA_pml": "ob1"}
 

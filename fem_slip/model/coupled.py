@@ -87,8 +87,7 @@ class CoupledProblem:
     def darcy(self):
         """The pore-flow map (None: none); one given lazily is built on this first access."""
         if self._darcy_factory is not None:
-            factory, self._darcy_factory = self._darcy_factory, None
-            self.set_darcy(factory())
+            self.set_darcy(self._darcy_factory())      # (a factory that raises stays for the next access)
         return self._darcy
 
     def set_darcy(self, darcy, lazy: bool = False):
@@ -218,8 +217,8 @@ class CoupledProblem:
     def _shares_convolution(self) -> bool:
         """C_r = 0 with a half-space map on this quadtree's own elastic operator: the deflection
         λ K P and the pore map's D P are of one load, so one nested-box pass gives both."""
-        d, s = self.darcy, self.state
-        return s.permeable and not s.repulsive and shares_convolution(d, self.elastic)
+        s = self.state
+        return s.permeable and not s.repulsive and shares_convolution(self.darcy, self.elastic)
 
     def fields(self, z):
         """(P, H) nodal arrays for the unknown vector z. The last result is kept: Newton asks for

@@ -128,10 +128,10 @@ class Box:
 class _KernelTable:
     """``unit_kernel`` at the integer offsets |m| < rows, |n| < cols, kept for the process: every
     box of every level and grid reads its kernel from it (the kernels cost 0.4 s of building a
-    24 k-node level at λ = 1e-3); grown by half again when a box reaches beyond it. The values
+    24 k-node level at λ = 1e-3); an axis grows by half again when a box reaches beyond it. The values
     are unit_kernel's own (an elementwise function of |m|, |n|)."""
 
-    MAX = 4096          # offsets beyond this (a whole-lattice operator) are evaluated directly
+    MAX = 2048          # offsets beyond this are evaluated directly (the table ≤ 32 MiB)
 
     def __init__(self):
         self.T = np.zeros((0, 0))
@@ -143,7 +143,7 @@ class _KernelTable:
         if max(rows, cols) > self.MAX:
             return unit_kernel(m[:, None], n[None, :])
         if rows > self.T.shape[0] or cols > self.T.shape[1]:
-            grow = (lambda need, have: min(self.MAX, max(need, have + have // 2)))
+            grow = (lambda need, have: have if need <= have else min(self.MAX, max(need, have + have // 2)))
             r, c = grow(rows, self.T.shape[0]), grow(cols, self.T.shape[1])
             self.T = unit_kernel(np.arange(r)[:, None], np.arange(c)[None, :])
         return self.T[m[:, None], n[None, :]]

@@ -137,7 +137,8 @@ class LevelSolver:
         self.pore = PoreFlowOptions(engine="halfspace") if pore is None else pore
         self.R_over_h0 = R_over_h0
         if permeable:       # built when a coarse correction or the cycle's root needs it
-            self.coarse.set_darcy(lambda: DarcyHalfSpace(root, film=self.coarse.film), lazy=True)
+            coarse = self.coarse        # (the factory holds the problem, not this solver)
+            coarse.set_darcy(lambda: DarcyHalfSpace(root, film=coarse.film), lazy=True)
         self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
         # the quadtree cycle's levels of each live problem (a refined grid's cycle extends its
         # parent's); the root's level, with its dense K, on first need
@@ -275,7 +276,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             return run
         r = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(z)))
     # -- refinement levels at the state ------------------------------------------
-    counts = (0, 0)           # the report's Newton and GMRES iterations when the level began
+    counts = (0, 0, 0)        # the report's Newton, GMRES and fallback steps when the level began
     t_own = time.monotonic()  # when the level's own solve began (level 0: after the root and path)
     solve_s = None            # [s] the last level's own solve (the next one's time estimate)
     tau = TAU0
@@ -297,7 +298,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             if gn.size > max_nodes:
                 rep.message = f"refinement stopped: the next grid has {gn.size} nodes > {max_nodes}"
                 break
-            t0, counts = time.monotonic(), (rep.iterations, rep.linear_iterations)
+            t0, counts = time.monotonic(), (rep.iterations, rep.linear_iterations, rep.fallback_steps)
             t_own, last = t0, run.levels[-1]
             progress.report(f"accuracy level {k}: {gn.size} nodes", done=k, eta_s=solve_s * gn.size
                             / max(last.grid.size, 1), nodes=gn.size, error_estimate=dict(run.error_estimate))
@@ -316,7 +317,9 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         obs, V = _observables(pb, z, state)
         lev = Level(pb.grid, tau=tau, observables=obs, time_s=time.monotonic() - t0, unknowns=pb.n_unknowns(),
                     newton=rep.iterations - counts[0], gmres=rep.linear_iterations - counts[1],
-                    preconditioner=pc.name, fallback_steps=pc.fallback_steps)
+                    # None: no Newton step needed one on this level (its start was converged)
+                    preconditioner=pc.name if pc.factorizations else None,
+                    fallback_steps=rep.fallback_steps - counts[2])
         solve_s = time.monotonic() - t_own
         if state.permeable:
             lev.V = V
@@ -338,13 +341,14 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             break
     if r.converged and r.residual > tol:
         # polish the answer to the solver's tolerance; its observables (and iterations) join the level's
-        counts, t1 = (rep.iterations, rep.linear_iterations), time.monotonic()
+        counts, t1 = (rep.iterations, rep.linear_iterations, rep.fallback_steps), time.monotonic()
         z, r = sv.newton(pb, pc, z, rep, tol=tol)
         lev = run.levels[-1]
         lev.newton += rep.iterations - counts[0]
         lev.gmres += rep.linear_iterations - counts[1]
         lev.time_s += time.monotonic() - t1
-        lev.fallback_steps = pc.fallback_steps
+        lev.fallback_steps += rep.fallback_steps - counts[2]
+        lev.preconditioner = lev.preconditioner or (pc.name if pc.factorizations else None)
         if r.converged:
             lev.observables, V = _observables(pb, z, state)
             if state.permeable:

@@ -119,7 +119,7 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
         # dense reduced LU (its fallback) for this step
         fb.refresh(problem, z)
         precond.factorizations += 1
-        precond.fallback_steps += 1
+        report.fallback_steps += 1
         dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
         report.linear_iterations += nit
     if dz is None:

@@ -49,6 +49,7 @@ class SolverReport:
     continuation_steps: int = 0
     factorizations: int = 0
     linear_iterations: int = 0         # GMRES iterations (Newton)
+    fallback_steps: int = 0            # Newton steps taken with the preconditioner's fallback
     coarse_iterations: int = 0         # Newton iterations on the grid-sequencing levels
     lam_reached: float | None = None   # last λ with a converged state on the path
     lam_critical: float | None = None  # sticking/fold λ estimated from the path (stick, fold)
@@ -61,6 +62,7 @@ class SolverReport:
         self.iterations += part.iterations
         self.linear_iterations += part.linear_iterations
         self.factorizations += part.factorizations
+        self.fallback_steps += part.fallback_steps
         self.history.extend(part.history)
         self.message = part.message or self.message
 

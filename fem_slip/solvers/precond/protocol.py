@@ -17,8 +17,8 @@ A preconditioner approximates J(z)⁻¹ for the Jacobian J of a
   (an operation count of Krylov work against one factorisation);
 * ``fallback()`` — a stronger, more expensive preconditioner for a step
   where GMRES failed even right after a refresh (near folds), or None. Newton
-  refreshes it, uses it for that step only and adds one to ``factorizations``
-  and to ``fallback_steps``;
+  refreshes it, uses it for that step only, adds one to ``factorizations``
+  and counts the step in its report (``SolverReport.fallback_steps``);
 * ``name`` — what it is, for the reports (result.json's accuracy levels).
 
 ``Preconditioner`` implements the bookkeeping; a subclass writes ``_build``
@@ -39,7 +39,6 @@ class Preconditioner(abc.ABC):
 
     def __init__(self):
         self.factorizations = 0
-        self.fallback_steps = 0      # Newton steps taken with fallback() instead
         self.cost = 0
         self._valid = False
         self._size = None            # number of unknowns at the last refresh
