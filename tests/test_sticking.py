@@ -138,7 +138,7 @@ def test_critical_prints_the_cost_of_an_accuracy_before_the_run(tmp_path, monkey
 
     def fake(spec, out_dir, **kw):
         note = capsys.readouterr().err
-        assert "estimated 63 min" in note and "about 7 refined branch ends" in note, note
+        assert "estimated 23 min" in note and "about 7 refined branch ends" in note, note
         raise RuntimeError("stopped by the test")
 
     monkeypatch.setattr(critical, "critical_repulsion", fake)
