@@ -909,6 +909,9 @@ def _critical(args) -> int:
     _nonempty_out(args.out)
     jobs = farm.workers(args.jobs)          # a bad --jobs: refused before any work
     if not args.kappa > 0:                  # before the pore options, which would otherwise name --darcy
+        if getattr(args, "_case", None) is not None:    # κ̄ came from the case file, not from --kappa
+            _refuse(f"--si {args.si}:", "kappa = 0 m² (an impermeable particle) has no critical repulsion; "
+                    "valid for critical: 0 < kappa <= 1e-4 m²")
         _refuse("--kappa", f"{args.kappa!r} is out of range; valid range for critical: 0 < kappa <= 1")
     _check_state_options(args, _given(args))
     refined = {}

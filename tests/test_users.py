@@ -202,6 +202,11 @@ def test_si_refuses_a_dimensionless_option_beside_it_and_needs_one_of_them(tmp_p
     no_lr = _toml(tmp_path / "n.toml", {**MICROGEL, "c_r": 0.0, "l_r": None} | {})
     no_lr.write_text("\n".join(ln for ln in no_lr.read_text().splitlines() if not ln.startswith("l_r")))
     _one_line_refusal(_cli("critical", "--si", str(no_lr), "--out", str(tmp_path / "o")), "missing key l_r")
+    # an impermeable case: the refusal names the case file's kappa, not the --kappa nobody typed
+    dry = _toml(tmp_path / "dry.toml", {k: v for k, v in {**MICROGEL, "kappa": 0.0}.items() if k != "U"})
+    line = _one_line_refusal(_cli("critical", "--si", str(dry), "--out", str(tmp_path / "o")),
+                             "dry.toml", "kappa = 0", "0 < kappa <= 1e-4 m²")
+    assert "--kappa" not in line, line
 
 
 def test_solve_si_writes_si_beside_the_dimensionless_result(tmp_path):
