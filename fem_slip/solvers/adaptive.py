@@ -197,6 +197,12 @@ class LevelSolver:
         return (pn, pcn, *self.newton(pn, pcn, pn.pack(P, H), report, tol))
 
 
+def _used(pc) -> str | None:
+    """The name of preconditioner `pc` if Newton built it, None if no step needed one (a level
+    whose start was already converged)."""
+    return pc.name if pc.factorizations else None
+
+
 def same_load(pb, z, state_from, state_to):
     """Solution z of `pb` at state_from as a start at state_to (pb is left there):
     the pressure rescaled by λ_from/λ_to keeps the elastic load λP, so the gap."""
@@ -317,8 +323,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         obs, V = _observables(pb, z, state)
         lev = Level(pb.grid, tau=tau, observables=obs, time_s=time.monotonic() - t0, unknowns=pb.n_unknowns(),
                     newton=rep.iterations - counts[0], gmres=rep.linear_iterations - counts[1],
-                    # None: no Newton step needed one on this level (its start was converged)
-                    preconditioner=pc.name if pc.factorizations else None,
+                    preconditioner=_used(pc),
                     fallback_steps=rep.fallback_steps - counts[2])
         solve_s = time.monotonic() - t_own
         if state.permeable:
@@ -348,7 +353,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
         lev.gmres += rep.linear_iterations - counts[1]
         lev.time_s += time.monotonic() - t1
         lev.fallback_steps += rep.fallback_steps - counts[2]
-        lev.preconditioner = lev.preconditioner or (pc.name if pc.factorizations else None)
+        lev.preconditioner = lev.preconditioner or _used(pc)
         if r.converged:
             lev.observables, V = _observables(pb, z, state)
             if state.permeable:
