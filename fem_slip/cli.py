@@ -174,7 +174,7 @@ def _parser():
                    "(kappa > 0: pore flow by --darcy halfspace, the default, or fem on caps refined with the film)")
     _solver_args(s)
     s.add_argument("--precond", choices=("auto", "near", "cycle"), default="auto",
-                   help="Newton's preconditioner on refined films (with --accuracy): near (the near-field LU), "
+                   help="Newton's preconditioner on refined films (with --accuracy): near (the near-field incomplete LU), "
                         "cycle (Cr = 0: multilevel on the film's coarser quadtrees; GMRES iterations independent "
                         "of the depth away from contact, 2.3x the work per iteration), or auto (cycle with "
                         "--darcy fem, else near)")

@@ -55,8 +55,8 @@ class SolverOptions:
         Wall-clock budget of one solve [s] (None: none); past it, checked before every Newton
         iteration, the solve stops with status ``time_limit`` and its last converged state
     precond : {"auto", "near", "cycle"}
-        Newton's preconditioner on refined films (accuracy= only): the near-field LU
-        (``multilevel.TwoLevel``), or at C_r = 0 the multilevel cycle on the film's coarser
+        Newton's preconditioner on refined films (accuracy= only): the near-field incomplete LU
+        (``multilevel.TwoLevel``, the exact LU where it fails), or at C_r = 0 the multilevel cycle on the film's coarser
         quadtrees (``quadtree_cycle``: GMRES iterations independent of the depth where the film
         carries the load, 2.3× the work per iteration); auto: the cycle where a Jacobian product
         is a 3D solve (the FEM pore flow), else the near-field LU (``precond.policy``)

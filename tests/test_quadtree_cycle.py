@@ -73,6 +73,24 @@ def test_the_root_cycle_is_the_exact_inverse(hierarchy):
     assert err < 1e-8, f"M⁻¹ J v differs from v by {err:.1e} (tolerance 1e-8: the exact Jacobian, double LU)"
 
 
+def test_the_incomplete_near_field_lu_takes_as_many_iterations(hierarchy):
+    """Newton's near-field preconditioner on a quadtree is an incomplete LU (``near_ilu``,
+    ``film.sparse_ilu``): on the finest level of the hierarchy (~12 k nodes) GMRES to 1e-6 takes
+    at most two iterations more with it than with the exact LU (measured: the same), and to
+    1e-10 it still converges (no floor: the factors are double)."""
+    sv, levels = hierarchy
+    pb, z, _ = levels[-1]
+    transfer = quadtree_transfer(sv.root, pb.grid)
+    lu = TwoLevel(sv.coarse, transfer=transfer, cycle="near")
+    ilu = TwoLevel(sv.coarse, transfer=transfer, cycle="near", incomplete=True, fallback=lu)
+    for pc in (lu, ilu):
+        pc.refresh(pb, z)
+    assert (lu.name, ilu.name) == ("near_lu", "near_ilu")
+    a, b = gmres_iterations(pb, z, lu), gmres_iterations(pb, z, ilu)
+    assert b <= a + 2, f"GMRES to 1e-6: {b} iterations with the incomplete LU, {a} with the exact one"
+    gmres_iterations(pb, z, ilu, rtol=1e-10)
+
+
 def test_galerkin_blocks_are_the_triple_products(hierarchy):
     """Transfer.galerkin is W A Π on the free nodes and W B Π with the gap on all nodes, and a
     constant restricts to itself (W's rows average)."""
@@ -157,8 +175,8 @@ def test_cycle_solve_gives_the_same_answer():
     assert [L["nodes"] for L in lv] == [L["nodes"] for L in a.accuracy["levels"]]
     assert sum(L["gmres"] for L in lv[1:]) < sum(L["gmres"] for L in a.accuracy["levels"][1:])
     # result.json says which preconditioner ran on each level: the unrefined root has no coarser quadtree
-    assert [L["precond"] for L in a.accuracy["levels"]] == ["near_lu"] * len(lv)
-    assert [L["precond"] for L in lv] == ["near_lu"] + ["cycle"] * (len(lv) - 1)
+    assert [L["precond"] for L in a.accuracy["levels"]] == ["near_ilu"] * len(lv)
+    assert [L["precond"] for L in lv] == ["near_ilu"] + ["cycle"] * (len(lv) - 1)
     assert all(L["fallback_steps"] == 0 for L in lv), lv
 
 

@@ -27,6 +27,14 @@ from .quadtree import MAX_DEPTH
 # FFT threads: the 2D transforms split their 1D transforms over threads with
 # the same arithmetic per transform (results do not depend on it)
 FFT_WORKERS = max(1, min(4, os.cpu_count() or 1))
+# below this many points a 2D transform runs on one thread: starting the others costs more than
+# they save (a 90 × 120 tile's pair: 0.14 ms on one thread, 0.27 ms on two)
+SMALL_FFT = 40_000
+
+
+def fft_workers(shape) -> int:
+    """Threads for a real 2D transform of `shape` (the result does not depend on them)."""
+    return FFT_WORKERS if shape[0] * shape[1] >= SMALL_FFT else 1
 
 
 def _xlog(a, b):
@@ -134,9 +142,10 @@ class ElasticOperator:
 
     def apply(self, q: np.ndarray) -> np.ndarray:
         """Deflection at all nodes for nodal loads q of shape (nx, ny)."""
-        qhat = rfft2(q, s=self._shape, workers=FFT_WORKERS)
+        w = fft_workers(self._shape)
+        qhat = rfft2(q, s=self._shape, workers=w)
         qhat *= self._khat
-        return irfft2(qhat, s=self._shape, workers=FFT_WORKERS)[: self.nx, : self.ny]
+        return irfft2(qhat, s=self._shape, workers=w)[: self.nx, : self.ny]
 
     def direct(self, q: np.ndarray) -> np.ndarray:
         """Direct O(N²) summation of the same convolution (reference)."""

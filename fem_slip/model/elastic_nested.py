@@ -51,7 +51,7 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.fft import irfft2, next_fast_len, rfft2
 
-from .elastic import FFT_WORKERS, LatticeElastic, lattice_operator, unit_kernel
+from .elastic import FFT_WORKERS, LatticeElastic, fft_workers, lattice_operator, unit_kernel
 from .quadtree import MAX_DEPTH, QuadGrid
 
 MARGIN = 4          # target box beyond a level's sources, coarse cells
@@ -194,13 +194,14 @@ class BoxConvolution:
         self._cut = (slice(nis - 1, nis - 1 + nit), slice(0, njt))
 
     def __call__(self, f: np.ndarray) -> np.ndarray:
+        w = fft_workers(self._shape)
         if self._plain:
-            fh = rfft2(f, s=self._shape, workers=FFT_WORKERS)
+            fh = rfft2(f, s=self._shape, workers=w)
             fh *= self._khat
-            return irfft2(fh, s=self._shape, workers=FFT_WORKERS)[self._cut]
+            return irfft2(fh, s=self._shape, workers=w)[self._cut]
         f = f.copy()
         f[:, 0] *= 0.5
-        fh = rfft2(f, s=self._shape, workers=FFT_WORKERS)
+        fh = rfft2(f, s=self._shape, workers=w)
         if self._buf is None:
             self._buf = np.empty_like(fh)
         b = self._buf                       # conj(F(−k_x, k_y)), in place: these arrays are large
@@ -209,7 +210,7 @@ class BoxConvolution:
         b *= self._k2
         fh *= self._k1
         fh += b
-        return irfft2(fh, s=self._shape, workers=FFT_WORKERS)[self._cut]
+        return irfft2(fh, s=self._shape, workers=w)[self._cut]
 
 
 def prolong(c: np.ndarray) -> np.ndarray:

@@ -167,9 +167,13 @@ class LevelSolver:
             pb.set_darcy(self.pore_map(pb))
         if not policy.uses_two_level(grid, self.repulsive):
             return pb, ReducedLU()
-        near = TwoLevel(self.coarse, transfer=quadtree_transfer(self.root, grid), cycle="near",
-                        full_smoother=self.full_smoother)
-        # the unrefined quadtree (no parent) has no coarser level: the near-field LU
+        transfer = quadtree_transfer(self.root, grid)
+        near = TwoLevel(self.coarse, transfer=transfer, cycle="near", full_smoother=self.full_smoother)
+        if not self.full_smoother:
+            # Newton's steps: the incomplete near-field LU, the exact one where GMRES fails even
+            # with it fresh (pseudo-arclength's bordered solves keep the exact one)
+            near = TwoLevel(self.coarse, transfer=transfer, cycle="near", incomplete=True, fallback=near)
+        # the unrefined quadtree (no parent) has no coarser level: the near-field (incomplete) LU
         if parent is not None and policy.uses_quadtree_cycle(
                 grid, self.repulsive, self.permeable and self.pore.engine == "fem", self.precond):
             if self._root_level is None:
@@ -177,7 +181,7 @@ class LevelSolver:
             below = self._levels.get(parent)
             levels = [self._root_level] if below is None else chain(below, parent)
             self._levels[pb] = levels
-            # where GMRES fails even with a fresh cycle, Newton takes that step with the near-field LU
+            # where GMRES fails even with a fresh cycle, Newton takes that step with the near-field ILU
             return pb, QuadtreeCycle(levels, dtype=np.float64, fallback=near)
         return pb, near
 

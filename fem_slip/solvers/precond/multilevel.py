@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ...model import repulsion
-from ...model.film import sparse_lu
+from ...model.film import sparse_ilu, sparse_lu
 from ...model.transfer import injection, prolongation, restriction
 from .dense import ReducedLU
 from .protocol import Preconditioner
@@ -46,7 +46,7 @@ class TwoLevel(Preconditioner):
 
     def __init__(self, coarse_problem, coarse_solver: Preconditioner | None = None,
                  fallback: Preconditioner | None = None, transfer=None, cycle: str = "exact",
-                 full_smoother: bool = False):
+                 full_smoother: bool = False, incomplete: bool = False):
         """coarse_problem: the CoupledProblem of the nested grid of half the resolution (its
         pore-flow map set when permeable); coarse_solver: the coarse Jacobian's inverse — by
         default its dense reduced LU in double precision, or another TwoLevel (one cycle of it:
@@ -59,9 +59,12 @@ class TwoLevel(Preconditioner):
         as smoother — C_r = 0 or full_smoother — the cycle is that LU alone, no coarse level);
         full_smoother: with repulsion too, smooth by the LU of the whole near-field Jacobian
         (pseudo-arclength's bordered solves near contact need it: with the film block alone the
-        tangent's GMRES fails at H_min = 0.007, κ̄ = 2.07e-4, C_r = 0.15)."""
+        tangent's GMRES fails at H_min = 0.007, κ̄ = 2.07e-4, C_r = 0.15); incomplete: where the
+        cycle is the near-field LU alone, an incomplete LU of the near-field Jacobian instead
+        (``film.sparse_ilu``: as many GMRES iterations for half the build and a third of the
+        solve; give an exact one as the `fallback`)."""
         super().__init__()
-        self.full_smoother = full_smoother
+        self.full_smoother, self.incomplete = full_smoother, incomplete
         if cycle not in ("exact", "near"):
             raise ValueError(f"cycle={cycle!r}; valid: 'exact', 'near'")
         self.cycle = cycle
@@ -79,9 +82,10 @@ class TwoLevel(Preconditioner):
 
     @property
     def name(self) -> str:
-        """near_lu (the near-field LU alone: cycle "near" at C_r = 0 or with full_smoother), else
-        two_level (known once built: it depends on the state's repulsion)."""
-        return {True: "near_lu", False: "two_level", None: "two_level (not built)"}[self._one_level]
+        """near_lu (the near-field LU alone: cycle "near" at C_r = 0 or with full_smoother; near_ilu
+        its incomplete LU), else two_level (known once built: it depends on the state's repulsion)."""
+        near = "near_ilu" if self.incomplete else "near_lu"
+        return {True: near, False: "two_level", None: "two_level (not built)"}[self._one_level]
 
     def fallback(self):
         return self._fallback
@@ -112,7 +116,7 @@ class TwoLevel(Preconditioner):
             Jn = near_jacobian(problem, z, NEAR_WIDTH) if self.cycle == "near" else None
         else:
             Jn = near_jacobian(problem, z, NEAR_WIDTH)
-            self._S_lu = sparse_lu(Jn)
+            self._S_lu = (sparse_ilu if self.incomplete and self._one_level else sparse_lu)(Jn)
         self._matvec = (Jn.__matmul__ if self.cycle == "near"
                         else problem.jacobian_operator(z)[0])
         self._g, self._n = g, problem.n_free
