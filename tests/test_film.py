@@ -62,3 +62,24 @@ def test_jacobian_H_matches_finite_difference():
     rm = film.residual()
     fd = (rp - rm) / (2 * eps)
     assert np.abs(B @ dH - fd).max() < 1e-7 * np.abs(fd).max()
+
+
+def test_incomplete_lu_is_exact_without_fill_and_converges_with_levels():
+    """``sparse_ilu`` (PETSc's ILU(k), the matrix's order): exact where elimination makes no fill
+    (a tridiagonal matrix, ILU(0)); on the 5-point Laplacian of a 40 × 40 grid its error
+    ‖I − M⁻¹A‖ falls with the level of fill, and the full level (the bandwidth) is the LU."""
+    import scipy.sparse as sp
+    from fem_slip.model.film import sparse_ilu
+    rng = np.random.default_rng(0)
+    n = 200
+    T = sp.diags([rng.uniform(-1, 0, n - 1), rng.uniform(3, 4, n), rng.uniform(-1, 0, n - 1)], [-1, 0, 1], format="csr")
+    b = rng.standard_normal(n)
+    x = sparse_ilu(T, 0).solve(b)
+    assert np.abs(T @ x - b).max() < 1e-12 * np.abs(b).max(), "ILU(0) of a tridiagonal matrix is its LU"
+    m = 40
+    L1 = sp.diags([-1, 2, -1], [-1, 0, 1], shape=(m, m))
+    A = (sp.kron(L1, sp.identity(m)) + sp.kron(sp.identity(m), L1)).tocsr()
+    b = rng.standard_normal(m * m)
+    err = [np.linalg.norm(A @ sparse_ilu(A, k).solve(b) - b) / np.linalg.norm(b) for k in (0, 1, 3, m)]
+    assert err[0] > err[1] > err[2] > 1e3 * err[3], f"residuals of one ILU(k) solve, k = 0, 1, 3, {m}: {err}"
+    assert err[3] < 1e-12, f"ILU({m}) of a bandwidth-{m} matrix is its LU: residual {err[3]:.1e}"

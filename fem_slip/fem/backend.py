@@ -250,6 +250,32 @@ class CholeskySolver:
         return out
 
 
+class IncompleteLU:
+    """PETSc's ILU(k) of a CSR matrix (level-of-fill k, the matrix's own order, no pivoting: a
+    zero pivot is shifted), built on construction; `solve` applies it. One application is a
+    forward and a backward sweep (1–2 ms at 27 k film nodes)."""
+
+    def __init__(self, A: sp.csr_matrix, levels: int):
+        A = sp.csr_matrix(A)
+        M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType),
+                                                     A.indices.astype(PETSc.IntType), A.data), comm=COMM_SELF)
+        M.assemble()
+        pc = PETSc.PC().create(COMM_SELF)
+        pc.setType("ilu")
+        pc.setOperators(M)
+        pc.setFactorLevels(levels)
+        pc.setFactorOrdering("natural")
+        pc.setFactorShift(PETSc.Mat.FactorShiftType.NONZERO)
+        pc.setUp()
+        self._pc, self._mat = pc, M
+        self._x, self._b = M.createVecs()
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        self._b.setArray(np.asarray(b, float))
+        self._pc.apply(self._b, self._x)
+        return self._x.getArray().copy()
+
+
 # -- Krylov ------------------------------------------------------------------------
 def gmres(A, b, rtol, restart):
     """One cycle of scipy's GMRES with `restart` inner iterations, relative tolerance `rtol` and

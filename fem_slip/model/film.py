@@ -172,15 +172,13 @@ def sparse_lu(A):
                      options=dict(SymmetricMode=True))
 
 
-ILU_DROP = 3e-4     # drop tolerance of ``sparse_ilu``
+ILU_LEVELS = 3      # level of fill of ``sparse_ilu``
 
 
-def sparse_ilu(A, drop_tol: float = ILU_DROP):
-    """Incomplete LU of a film-grid matrix (SuperLU's ILUTP, the ordering and pivoting of
-    ``sparse_lu``): entries below drop_tol relative to their column are dropped. On the
-    near-field Jacobian of a 27 k-node quadtree (λ = 0.05, κ̄ = 2.07e-4) it keeps 1.9 M factor
-    entries against the LU's 8.0 M, builds in half the time and solves in a third, and GMRES
-    takes the same iterations with it as with the LU (27 to 1e-4; 14 in the dry contact at
-    λ = 1e-3, 15 at drop_tol 1e-3)."""
-    return spla.spilu(sp.csc_matrix(A), drop_tol=drop_tol, fill_factor=10, permc_spec="MMD_AT_PLUS_A",
-                      diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
+def sparse_ilu(A, levels: int = ILU_LEVELS):
+    """Incomplete LU of a film-grid matrix, ILU(k) in the grid's node order (``fx.IncompleteLU``).
+    On the near-field Jacobian of a 27 k-node quadtree (λ = 0.05, κ̄ = 2.07e-4) ILU(3) builds in
+    0.15 s and applies in 2 ms, against 0.67 s and 12 ms for ``sparse_lu``, and GMRES takes the
+    same 27 iterations to 1e-4; in the dry contact at λ = 1e-3 (24 k nodes) 15 against 14 (ILU(2):
+    16, ILU(1): 18, ILU(0): 24; SuperLU's threshold ILUTP at drop 3e-4, 14, builds in 0.32 s)."""
+    return fx.IncompleteLU(A, levels)

@@ -61,7 +61,7 @@ class TwoLevel(Preconditioner):
         (pseudo-arclength's bordered solves near contact need it: with the film block alone the
         tangent's GMRES fails at H_min = 0.007, κ̄ = 2.07e-4, C_r = 0.15); incomplete: where the
         cycle is the near-field LU alone, an incomplete LU of the near-field Jacobian instead
-        (``film.sparse_ilu``: as many GMRES iterations for half the build and a third of the
+        (``film.sparse_ilu``: as many GMRES iterations for a fifth of the build and of the
         solve; give an exact one as the `fallback`)."""
         super().__init__()
         self.full_smoother, self.incomplete = full_smoother, incomplete
