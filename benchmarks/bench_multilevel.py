@@ -3,10 +3,12 @@
 Part A, the preconditioners themselves: at each adaptive level's converged state
 (``solve --accuracy 0.01``; the levels the loop builds), right-preconditioned
 GMRES from zero on a random right-hand side to relative residuals 1e-2, 1e-4,
-1e-6 with each preconditioner, its build time and the time per iteration
+1e-6 with each preconditioner (the exact near-field LU, its incomplete LU that
+Newton uses, the cycle), its build time and the time per iteration
 (product + preconditioner). Independent of the depth means a flat column.
 
-Part B, the runs: ``fem-slip solve --accuracy 0.01 --precond near|cycle`` in
+Part B, the runs: ``fem-slip solve --accuracy 0.01 --precond near|cycle`` (near:
+the incomplete LU) in
 fresh processes (``fresh.run_fresh``; the FEM rows with their own empty cache,
 so both build their cap meshes), wall and CPU time, peak memory, Newton and
 GMRES iterations per level, and the answer's difference between the two
@@ -67,8 +69,9 @@ def part_a() -> list[str]:
              f"`solve --accuracy {ACCURACY:g}`'s levels; iterations to a relative residual of "
              + " / ".join(f"{r:g}" for r in RTOLS) + "; build [s]; time per iteration [ms]. The cycle's "
              "levels: the root and the coarser quadtrees, each with ≥ 1.7× the nodes of the one below.", "",
-             "| λ | κ̄ | nodes | near-field LU | build | ms/it | cycle | levels | build | ms/it |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| λ | κ̄ | nodes | near-field LU | build | ms/it | near-field ILU (Newton's) | build | ms/it "
+             "| cycle | levels | build | ms/it |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lam, kappa in QUALITY_STATES:
         state = State(lam=lam, kappa=kappa)
         seen = []
@@ -92,9 +95,11 @@ def part_a() -> list[str]:
             done.add(pb.grid.size)
             rng = np.random.default_rng(0)
             b = rng.standard_normal(z.size)
-            near = TwoLevel(sv.coarse, transfer=quadtree_transfer(sv.root, pb.grid), cycle="near")
+            transfer = quadtree_transfer(sv.root, pb.grid)
+            near = TwoLevel(sv.coarse, transfer=transfer, cycle="near")
+            ilu = TwoLevel(sv.coarse, transfer=transfer, cycle="near", incomplete=True)
             row = [f"{lam:g}", f"{kappa:g}", str(pb.grid.size)]
-            for p in (near, pc):
+            for p in (near, ilu, pc):
                 t0 = time.perf_counter()
                 p.refresh(pb, z)
                 build = time.perf_counter() - t0

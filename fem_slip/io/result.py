@@ -92,9 +92,9 @@ class Result:
         # symmetric: evaluated on Y ≥ 0 and mirrored (half the point location)
         Ye = Y[n:] if g.symmetric else Y
         XX, YY = np.meshgrid(X, Ye, indexing="ij")
-        M = g.interpolation(XX.ravel(), YY.ravel())
+        values = g.evaluate(XX.ravel(), YY.ravel(), [getattr(self, f) for f in FIELDS])
         whole = (lambda a: np.concatenate([a[:, :0:-1], a], axis=1)) if g.symmetric else (lambda a: a)
-        return {"X": X, "Y": Y, **{f: whole((M @ np.ravel(getattr(self, f))).reshape(XX.shape)) for f in FIELDS}}
+        return {"X": X, "Y": Y, **{f: whole(v.reshape(XX.shape)) for f, v in zip(FIELDS, values)}}
 
     def node_fields(self) -> dict[str, np.ndarray]:
         """The native nodal values (flat, node order) with node coordinates
