@@ -241,6 +241,18 @@ class QuadGrid:
                 "L": float(self.L), "n0": int(self.n0)}
 
     # -- transfer ----------------------------------------------------------------
+    @cached_property
+    def _leaf_keys(self) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """Per leaf level: (lattice step in units h0 / 2^MAX_DEPTH, the leaves' sorted keys, their
+        leaf indices), for ``locate`` (a nested-box operator locates ~30 point sets per grid)."""
+        out = []
+        for lev in np.unique(self.depths):
+            sel = self.depths == lev
+            keys = _key(self.ii[sel], self.jj[sel])
+            order = np.argsort(keys)
+            out.append((2 ** (MAX_DEPTH - int(lev)), keys[order], np.flatnonzero(sel)[order]))
+        return out
+
     def locate(self, x, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(leaf index, local s, local t ∈ [0, 1]) of points (x, y) in the domain."""
         x = np.asarray(x, float); y = np.asarray(y, float)
@@ -248,12 +260,7 @@ class QuadGrid:
         kx = np.clip(np.floor((x + self.L) / u).astype(np.int64), 0, 2 * self.n0 * 2**MAX_DEPTH - 1)
         ky = np.clip(np.floor((y - self.y0) / u).astype(np.int64), 0, (self.root.ny - 1) * 2**MAX_DEPTH - 1)
         leaf = -np.ones(x.shape, int)
-        for lev in np.unique(self.depths):
-            s = 2 ** (MAX_DEPTH - int(lev))
-            sel = self.depths == lev
-            keys = _key(self.ii[sel], self.jj[sel])
-            order = np.argsort(keys)
-            keys, idx = keys[order], np.flatnonzero(sel)[order]
+        for s, keys, idx in self._leaf_keys:
             q = _key(kx // s, ky // s)
             pos = np.minimum(np.searchsorted(keys, q), keys.size - 1)
             hit = (keys[pos] == q) & (leaf < 0)
