@@ -176,7 +176,7 @@ def _parser():
     s.add_argument("--precond", choices=("auto", "near", "cycle"), default="auto",
                    help="Newton's preconditioner on refined films (with --accuracy): near (the near-field incomplete LU), "
                         "cycle (Cr = 0: multilevel on the film's coarser quadtrees; GMRES iterations independent "
-                        "of the depth away from contact, 2.3x the work per iteration), or auto (cycle with "
+                        "of the depth away from contact, ~3x the work per iteration), or auto (cycle with "
                         "--darcy fem, else near)")
     _pore_args(s)
     _out_args(s, "result.json, fields.npz", required=False,

@@ -55,11 +55,12 @@ class SolverOptions:
         Wall-clock budget of one solve [s] (None: none); past it, checked before every Newton
         iteration, the solve stops with status ``time_limit`` and its last converged state
     precond : {"auto", "near", "cycle"}
-        Newton's preconditioner on refined films (accuracy= only): the near-field incomplete LU
-        (``multilevel.TwoLevel``, the exact LU where it fails), or at C_r = 0 the multilevel cycle on the film's coarser
-        quadtrees (``quadtree_cycle``: GMRES iterations independent of the depth where the film
-        carries the load, 2.3× the work per iteration); auto: the cycle where a Jacobian product
-        is a 3D solve (the FEM pore flow), else the near-field LU (``precond.policy``)
+        Newton's preconditioner on refined films (accuracy= only): "near", the near-field
+        incomplete LU (``multilevel.TwoLevel``; the exact LU for a step where it fails), or
+        "cycle", at C_r = 0 the multilevel cycle on the film's coarser quadtrees
+        (``quadtree_cycle``: GMRES iterations independent of the depth where the film carries the
+        load, several times the work per iteration); auto: the cycle where a Jacobian product is a
+        3D solve (the FEM pore flow), else near (``precond.policy``)
     """
     solver: str = "newton"
     tol: float = 1e-8

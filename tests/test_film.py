@@ -81,5 +81,20 @@ def test_incomplete_lu_is_exact_without_fill_and_converges_with_levels():
     A = (sp.kron(L1, sp.identity(m)) + sp.kron(sp.identity(m), L1)).tocsr()
     b = rng.standard_normal(m * m)
     err = [np.linalg.norm(A @ sparse_ilu(A, k).solve(b) - b) / np.linalg.norm(b) for k in (0, 1, 3, m)]
-    assert err[0] > err[1] > err[2] > 1e3 * err[3], f"residuals of one ILU(k) solve, k = 0, 1, 3, {m}: {err}"
+    assert err[0] > err[1] > err[2] > 1e-3, f"residuals of one ILU(k) solve, k = 0, 1, 3: {err[:3]}"
     assert err[3] < 1e-12, f"ILU({m}) of a bandwidth-{m} matrix is its LU: residual {err[3]:.1e}"
+
+
+def test_incomplete_lu_adds_duplicates_and_refuses_a_missing_diagonal():
+    """A CSR matrix with a duplicate entry means their sum (PETSc would keep one); a row without a
+    stored diagonal is a structural zero pivot: a RuntimeError (``TwoLevel`` then factorises
+    exactly), not a silent wrong factor."""
+    import pytest
+    import scipy.sparse as sp
+    from fem_slip.model.film import sparse_ilu
+    dup = sp.csr_matrix((np.array([1.0, 1.0, 1.0]), np.array([0, 0, 1]), np.array([0, 2, 3])), shape=(2, 2))
+    x = sparse_ilu(dup, 0).solve(np.array([1.0, 1.0]))
+    assert np.allclose(x, [0.5, 1.0], rtol=0, atol=1e-14), f"diag(1 + 1, 1) x = 1 gives {x}"
+    hole = sp.csr_matrix(np.array([[0.0, 1.0], [1.0, 1.0]]))       # (0, 0) not stored
+    with pytest.raises(RuntimeError):
+        sparse_ilu(hole, 0)

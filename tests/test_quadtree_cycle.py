@@ -91,6 +91,27 @@ def test_the_incomplete_near_field_lu_takes_as_many_iterations(hierarchy):
     gmres_iterations(pb, z, ilu, rtol=1e-10)
 
 
+def test_the_exact_near_field_lu_backs_up_the_incomplete_one_and_the_cycle(hierarchy):
+    """Where GMRES fails even with a fresh preconditioner Newton takes the step with its fallback:
+    the exact near-field LU behind both the incomplete one (the unrefined level) and the cycle (the
+    refined ones), never one approximation behind another; with repulsion the split two-level cycle
+    is exact already and has none."""
+    sv, levels = hierarchy
+    for pb, z, pc in levels:
+        pc.refresh(pb, z)
+        fb = pc.fallback()
+        assert fb is not None and isinstance(fb, TwoLevel) and not fb.incomplete, (pc.name, fb)
+        fb.refresh(pb, z)
+        assert fb.name == "near_lu"
+    assert [pc.name for _, _, pc in levels] == ["near_ilu"] + ["cycle"] * (len(levels) - 1)
+    pb, z, _ = levels[0]
+    rep = adaptive.LevelSolver(FilmGrid.preset("default"), 1e-8, 40, None, permeable=True)
+    pr, pcr = rep.problem(pb.grid)
+    pr.set_state(State(lam=0.05, kappa=2.07e-4, Cr=2.0))
+    pcr.refresh(pr, pr.initial_guess())
+    assert pcr.name == "two_level" and pcr.fallback() is None
+
+
 def test_galerkin_blocks_are_the_triple_products(hierarchy):
     """Transfer.galerkin is W A Π on the free nodes and W B Π with the gap on all nodes, and a
     constant restricts to itself (W's rows average)."""

@@ -257,6 +257,7 @@ class IncompleteLU:
 
     def __init__(self, A: sp.csr_matrix, levels: int):
         A = sp.csr_matrix(A)
+        A.sum_duplicates()              # PETSc inserts a CSR's entries: a duplicate would replace, not add
         M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType),
                                                      A.indices.astype(PETSc.IntType), A.data), comm=COMM_SELF)
         M.assemble()

@@ -285,7 +285,7 @@ class QuadGrid:
 
     def evaluate(self, x, y, fields) -> list[np.ndarray]:
         """The Q1 fields (nodal, flat) at points (x, y), one point location for all and no matrix
-        (``interpolation``'s rows applied directly: a 1025 × 513 resampling in 0.1 s, not 0.25)."""
+        (``interpolation``'s rows applied directly: a 1025 × 513 resampling in 0.14 s, not 0.28)."""
         cv, w = self._bilinear(x, y)
         return [np.einsum("ij,ij->i", w, (self.T @ np.ravel(f))[cv]) for f in fields]
 

@@ -168,11 +168,12 @@ class LevelSolver:
         if not policy.uses_two_level(grid, self.repulsive):
             return pb, ReducedLU()
         transfer = quadtree_transfer(self.root, grid)
-        near = TwoLevel(self.coarse, transfer=transfer, cycle="near", full_smoother=self.full_smoother)
-        if not self.full_smoother:
-            # Newton's steps: the incomplete near-field LU, the exact one where GMRES fails even
-            # with it fresh (pseudo-arclength's bordered solves keep the exact one)
-            near = TwoLevel(self.coarse, transfer=transfer, cycle="near", incomplete=True, fallback=near)
+        exact = TwoLevel(self.coarse, transfer=transfer, cycle="near", full_smoother=self.full_smoother)
+        # at C_r = 0 (or with full_smoother off) the incomplete near-field LU, the exact one where
+        # GMRES fails even with it fresh; the bordered solves with repulsion (full_smoother) keep
+        # the exact one
+        near = exact if self.full_smoother else TwoLevel(self.coarse, transfer=transfer, cycle="near",
+                                                         incomplete=True, fallback=exact)
         # the unrefined quadtree (no parent) has no coarser level: the near-field (incomplete) LU
         if parent is not None and policy.uses_quadtree_cycle(
                 grid, self.repulsive, self.permeable and self.pore.engine == "fem", self.precond):
@@ -181,8 +182,9 @@ class LevelSolver:
             below = self._levels.get(parent)
             levels = [self._root_level] if below is None else chain(below, parent)
             self._levels[pb] = levels
-            # where GMRES fails even with a fresh cycle, Newton takes that step with the near-field ILU
-            return pb, QuadtreeCycle(levels, dtype=np.float64, fallback=near)
+            # where GMRES fails even with a fresh cycle, Newton takes that step with the exact
+            # near-field LU
+            return pb, QuadtreeCycle(levels, dtype=np.float64, fallback=exact)
         return pb, near
 
     def newton(self, pb, pc, z0, report, tol=None):

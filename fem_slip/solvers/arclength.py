@@ -190,6 +190,8 @@ def correct(prob, z0, p0, t0, ds, tol=1e-9, max_iterations=8, admissible=None, g
         if sol is None and hasattr(prob, "invalidate"):
             prob.invalidate()                  # a lagged preconditioner: once more with a fresh one
             sol = _bordered_solve(J, prob.preconditioner(z, p), Fp, t0[:-1], t0[-1], -r, -g, n, rtol, 300)
+        if sol is None and _escalate(prob):     # and with its exact fallback
+            sol = _bordered_solve(J, prob.preconditioner(z, p), Fp, t0[:-1], t0[-1], -r, -g, n, rtol, 300)
         if sol is None:
             return None
         z, p = z + sol[0], p + sol[1]
@@ -337,8 +339,10 @@ def _robust_tangent(prob, z, p, previous, direction=-1.0, rtol=TANGENT_RTOL):
     one built at a nearby regular point is the better one), only then a fresh preconditioner.
     None if all fail."""
     retry = max(rtol, 1e-7)
-    for rtol, maxiter, fresh in ((rtol, 150, False), (retry, 400, False), (retry, 400, True)):
-        if fresh:
+    for rtol, maxiter, fresh in ((rtol, 150, False), (retry, 400, False), (retry, 400, True), (retry, 400, "exact")):
+        if fresh == "exact" and not _escalate(prob):
+            return None
+        if fresh is True:
             if not hasattr(prob, "invalidate"):
                 return None
             prob.invalidate()
@@ -347,6 +351,12 @@ def _robust_tangent(prob, z, p, previous, direction=-1.0, rtol=TANGENT_RTOL):
         except RuntimeError:
             continue
     return None
+
+
+def _escalate(prob) -> bool:
+    """Switch `prob` to its preconditioner's exact fallback for the rest of the branch (an
+    incomplete near-field LU's exact one, ``CoupledBranch.escalate``); False if there is none."""
+    return bool(getattr(prob, "escalate", lambda: False)())
 
 
 def locate_fold(prob, a: BranchPoint, b: BranchPoint, tol=1e-9, admissible=None):
@@ -498,6 +508,17 @@ class CoupledBranch:
     def invalidate(self):
         """The next preconditioner call refreshes."""
         self._p_ref = None
+
+    def escalate(self) -> bool:
+        """Replace the preconditioner by its fallback (the exact near-field LU behind the incomplete
+        one, ``precond.TwoLevel``) for the rest of the branch, refreshed at the next call; False if
+        it has none (a bordered solve that failed with it fresh has nothing better to try)."""
+        fb = getattr(self.pc, "fallback", lambda: None)()
+        if fb is None:
+            return False
+        self.pc = fb
+        self.invalidate()
+        return True
 
     def p_of(self, state) -> float:
         """The branch parameter of a state."""

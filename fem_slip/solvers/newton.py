@@ -123,7 +123,7 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
         dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
         report.linear_iterations += nit
     if dz is None:
-        dz = -(fb or precond).apply(r)  # fresh LU: the (single-precision) Newton step
+        dz = -(fb or precond).apply(r)  # a fresh (fallback) preconditioner's step, as an approximate Newton step
     return dz, fresh
 
 

@@ -68,10 +68,11 @@ PASS_TOL = 1e-6          # Newton tolerance of a refinement pass (FEM: the kept 
 def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     """(levels, accuracy reached, λ_s error estimate) on refined quadtrees."""
     root = FilmGrid.preset("default")
-    # the bordered solves near contact need the whole near-field LU as smoother with repulsion;
-    # the near-field LU, not the quadtree cycle: at the contact a cycle takes as many iterations
-    # at 2–3× the work (κ̄ = 2.07e-4, accuracy 0.02, all-tangent traces: 474 s against 192 s,
-    # and a level-3 anchor that did not converge)
+    # the bordered solves near contact need the whole near-field LU as smoother with repulsion
+    # (at C_r = 0 the incomplete one, the exact one where a bordered solve fails with it fresh:
+    # CoupledBranch.escalate); the near-field LU, not the quadtree cycle: at the contact a cycle
+    # takes as many iterations at 2–3× the work (κ̄ = 2.07e-4, accuracy 0.02, all-tangent traces:
+    # 474 s against 192 s, and a level-3 anchor that did not converge)
     sv = adaptive.LevelSolver(root, 1e-9, 40, None, permeable=spec.kappa > 0, full_smoother=spec.Cr > 0,
                               pore=spec.pore_options(), R_over_h0=spec.R_over_h0, precond="near")
     rep = SolverReport()

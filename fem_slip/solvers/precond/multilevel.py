@@ -8,8 +8,8 @@ thousand nodes; on larger grids the Jacobian is split by scale:
   of half the resolution, where ``ReducedLU`` factorises the full coupled
   Jacobian (the coarse state is the fine state injected at the coarse nodes);
 * oscillatory components see only nearby nodes: they are smoothed by an exact
-  sparse LU of the Jacobian with K and D cut to their near field (|Δi|, |Δj|
-  ≤ 1, ``near_jacobian``) — at C_r = 0 λ B K outweighs the film block
+  sparse LU (or, ``incomplete``, an ILU) of the Jacobian with K and D cut to their
+  near field (|Δi|, |Δj| ≤ 1, ``near_jacobian``) — at C_r = 0 λ B K outweighs the film block
   A = ∂r_P/∂P in the contact (H³ is tiny) at every resolved wavenumber, and a
   smoother with A alone makes the cycle amplify the residual. With repulsion
   the film block with the gap block's diagonal (I − K_ii d_i) is enough.
@@ -79,16 +79,19 @@ class TwoLevel(Preconditioner):
         self._fallback = fallback
         self._lu_c = coarse_solver or ReducedLU(dtype=np.float64)
         self._one_level = None          # set by _build
+        self._incomplete_now = False    # the last build's smoother is the incomplete LU
 
     @property
     def name(self) -> str:
         """near_lu (the near-field LU alone: cycle "near" at C_r = 0 or with full_smoother; near_ilu
         its incomplete LU), else two_level (known once built: it depends on the state's repulsion)."""
-        near = "near_ilu" if self.incomplete else "near_lu"
+        near = "near_ilu" if self._incomplete_now else "near_lu"
         return {True: near, False: "two_level", None: "two_level (not built)"}[self._one_level]
 
     def fallback(self):
-        return self._fallback
+        """The `fallback` given, where the incomplete LU is what failed (with repulsion the split
+        cycle is exact already: its fallback would be itself)."""
+        return self._fallback if self._incomplete_now or not self.incomplete else None
 
     def _build(self, problem, z) -> int:
         g = problem.grid
@@ -116,7 +119,14 @@ class TwoLevel(Preconditioner):
             Jn = near_jacobian(problem, z, NEAR_WIDTH) if self.cycle == "near" else None
         else:
             Jn = near_jacobian(problem, z, NEAR_WIDTH)
-            self._S_lu = (sparse_ilu if self.incomplete and self._one_level else sparse_lu)(Jn)
+            self._S_lu, self._incomplete_now = None, self.incomplete and self._one_level
+            if self._incomplete_now:
+                try:
+                    self._S_lu = sparse_ilu(Jn)
+                except RuntimeError:        # PETSc's factorisation failed (e.g. a structural zero pivot)
+                    self._incomplete_now = False
+            if self._S_lu is None:
+                self._S_lu = sparse_lu(Jn)
         self._matvec = (Jn.__matmul__ if self.cycle == "near"
                         else problem.jacobian_operator(z)[0])
         self._g, self._n = g, problem.n_free

@@ -26,10 +26,11 @@ def uses_quadtree_cycle(grid, repulsive: bool, fem: bool, choice: str = "auto") 
     (``quadtree_cycle``) rather than the near-field LU, at C_r = 0 (with repulsion the gap is an
     unknown the cycle does not handle). `choice` (``SolverOptions.precond``): "cycle", "near", or
     "auto" — the cycle where a Jacobian product is a 3D solve (`fem`: the FEM pore flow), whose
-    GMRES iterations it halves (λ = 0.05, κ̄ = 2.07e-4, accuracy 0.01: 338 → 216, 168 → 137 s); not
-    on the half-space path, where a cycle costs 2.3× a near-field iteration and the run takes
-    longer (7 % at λ = 0.05; near contact the cycle's iterations are not fewer: λ = 1e-3, κ̄ = 0:
-    11 → 26 s). Measured: benchmarks/results/multilevel.md."""
+    GMRES iterations it halves (λ = 0.05, κ̄ = 2.07e-4, accuracy 0.01: 338 → 216, 168 → 137 s with the
+    exact near-field LU; with its incomplete LU one run each took 140 s near, 157 s cycle); not
+    on the half-space path, where a cycle costs 3.3× a near-field ILU iteration and the run takes
+    longer (8.2 → 10.1 s at λ = 0.05; near contact the cycle's iterations are not fewer: λ = 1e-3,
+    κ̄ = 0: 8.9 → 24.8 s). Measured: benchmarks/results/multilevel.md."""
     if not isinstance(grid, QuadGrid) or repulsive:
         return False
     return choice == "cycle" or (choice == "auto" and fem)

@@ -26,7 +26,8 @@ one below, so the Q1 spaces are nested), down to the root grid:
 
 One application costs, per level, one elastic and one pore product and one
 sparse solve: about 2× the top level's, against one sparse solve for the
-near-field LU alone (2.3× its time per GMRES iteration at 27 k nodes).
+near-field LU alone (2.1× its time per GMRES iteration at 27 k nodes, 3.3× the
+incomplete one's that Newton uses).
 Measured (benchmarks/results/multilevel.md): iterations independent of the
 depth where the film block carries the pressure (λ = 0.05: 7–9 to 1e-6 at
 every level, against 17 → 40); in a dry contact at a neutral wall
