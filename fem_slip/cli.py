@@ -231,7 +231,7 @@ def _parser():
     k.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* brackets (>= 0)")
     _accuracy_args(k, "each branch end's λ_s", "the branch ends on refined films (stick-point --accuracy REL, "
                    "pore flow: see --darcy) instead of the preset: about bisections + 4 branch ends of ~45 s × "
-                   "sqrt(0.02/REL) each (2–5 min at 0.02 on two cores), the estimate printed before the run")
+                   "sqrt(0.02/REL) each (2–3 min at 0.02 on two cores), the estimate printed before the run")
     k.add_argument("--no-check-sweeps", action="store_true",
                    help="skip the (slow) check of C_r* by full sweeps: branch ends and the published route only")
     _jobs_arg(k, "C_r values at once, each in its own process: each round of a bracket evaluates N points of "
@@ -949,8 +949,9 @@ def _critical(args) -> int:
 
 # one refined branch end at --accuracy 0.02 on two cores, by its pore flow, on average over the
 # ends a bisection visits; its time grows roughly as 1/sqrt(REL). halfspace: at κ̄ = 2.07e-4 an end
-# in contact takes ~70 s and a slipping one ~10 s, and the whole run 2.3 min (κ̄ = 2.07e-3: 4.3 min;
-# benchmarks/results/interactive.md), so the estimate is an upper bound within ~2×. fem (P2,
+# in contact took ~70 s and a slipping one ~10 s with the exact near-field LU (the whole run 2.3 min;
+# with its incomplete LU 1.8 min, κ̄ = 2.07e-3: 3.2 min; benchmarks/results/interactive.md), so the
+# estimate is an upper bound within ~2–3×. fem (P2,
 # benchmarks/results/pore_refined.md): stick-points of 7–40 min at 0.01–0.02, the longest at the smallest κ̄
 _BRANCH_END_S = {"halfspace": 45.0, "fem": 900.0}
 
