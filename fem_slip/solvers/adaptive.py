@@ -169,9 +169,9 @@ class LevelSolver:
             return pb, ReducedLU()
         transfer = quadtree_transfer(self.root, grid)
         exact = TwoLevel(self.coarse, transfer=transfer, cycle="near", full_smoother=self.full_smoother)
-        # at C_r = 0 (or with full_smoother off) the incomplete near-field LU, the exact one where
-        # GMRES fails even with it fresh; the bordered solves with repulsion (full_smoother) keep
-        # the exact one
+        # the incomplete near-field LU, the exact one for a step where GMRES fails even with it
+        # fresh (with repulsion the split two-level cycle acts instead); pseudo-arclength's
+        # bordered solves with repulsion (full_smoother) keep the exact one
         near = exact if self.full_smoother else TwoLevel(self.coarse, transfer=transfer, cycle="near",
                                                          incomplete=True, fallback=exact)
         # the unrefined quadtree (no parent) has no coarser level: the near-field (incomplete) LU
