@@ -951,8 +951,8 @@ def _critical(args) -> int:
 # ends a bisection visits; its time grows roughly as 1/sqrt(REL). halfspace: at κ̄ = 2.07e-4 an end
 # in contact took ~70 s and a slipping one ~10 s with the exact near-field LU (the whole run 2.3 min;
 # with its incomplete LU 1.8 min, κ̄ = 2.07e-3: 3.2 min; benchmarks/results/interactive.md), so the
-# estimate is an upper bound within ~2–3×. fem (P2,
-# benchmarks/results/pore_refined.md): stick-points of 7–40 min at 0.01–0.02, the longest at the smallest κ̄
+# estimate is an upper bound within ~2–3×. fem (P2, benchmarks/results/pore_refined.md):
+# stick-points of 7–40 min at 0.01–0.02, the longest at the smallest κ̄
 _BRANCH_END_S = {"halfspace": 45.0, "fem": 900.0}
 
 

@@ -219,14 +219,23 @@ def assemble_csr(form) -> sp.csr_matrix:
     return MatrixAssembler(form).csr()
 
 
-# -- a sparse direct solver -------------------------------------------------------
+# -- sparse factorisations ---------------------------------------------------------
+def _aij(A) -> "PETSc.Mat":
+    """A scipy sparse matrix as an assembled sequential PETSc AIJ matrix (its duplicates summed:
+    PETSc inserts a CSR's entries, so a duplicate would replace the other, not add)."""
+    A = sp.csr_matrix(A)
+    A.sum_duplicates()
+    M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType), A.indices.astype(PETSc.IntType),
+                                                 A.data), comm=COMM_SELF)
+    return M
+
+
 class CholeskySolver:
     """MUMPS Cholesky factorisation of an SPD CSR matrix (once, on construction), solving blocks
     of right-hand sides in one multi-RHS call (4× faster than column by column)."""
 
     def __init__(self, A: sp.csr_matrix):
-        A = sp.csr_matrix(A)
-        M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr, A.indices, A.data), comm=COMM_SELF)
+        M = _aij(A)
         M.setOption(PETSc.Mat.Option.SPD, True)
         M.assemble()
         ksp = PETSc.KSP().create(COMM_SELF)
@@ -256,10 +265,7 @@ class IncompleteLU:
     forward and a backward sweep (1–2 ms at 27 k film nodes)."""
 
     def __init__(self, A: sp.csr_matrix, levels: int):
-        A = sp.csr_matrix(A)
-        A.sum_duplicates()              # PETSc inserts a CSR's entries: a duplicate would replace, not add
-        M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType),
-                                                     A.indices.astype(PETSc.IntType), A.data), comm=COMM_SELF)
+        M = _aij(A)
         M.assemble()
         pc = PETSc.PC().create(COMM_SELF)
         pc.setType("ilu")
