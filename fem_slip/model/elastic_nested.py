@@ -50,6 +50,7 @@ from types import SimpleNamespace
 
 import numpy as np
 from scipy.fft import irfft2, next_fast_len, rfft2
+from scipy.ndimage import correlate1d
 
 from .elastic import FFT_WORKERS, LatticeElastic, fft_workers, lattice_operator, unit_kernel
 from .quadtree import MAX_DEPTH, QuadGrid
@@ -247,7 +248,9 @@ def _mid6(F: np.ndarray, m: int) -> np.ndarray:
     """Along axis 0: the m coarse points (from index 3) and their 6-point midpoints."""
     out = np.empty((2 * m - 1,) + F.shape[1:])
     out[::2] = F[3:3 + m]
-    out[1::2] = sum(w * F[1 + k: m + k] for k, w in enumerate(_W6))
+    # midpoint i: Σ_k w_k F[1 + k + i], one pass in C (a sum of six scaled slices allocates
+    # twelve temporaries: 6× slower on a 260 × 200 box)
+    out[1::2] = correlate1d(F, _W6, axis=0, mode="constant")[4:3 + m]
     return out
 
 
