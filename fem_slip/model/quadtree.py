@@ -389,15 +389,16 @@ def _unkey(k):
 def _balance(lev, i, j):
     """Refine leaves until no leaf has a same-level neighbour (edge or corner) with a refined
     child (2:1 balance). Vectorised per level: a neighbour's child is refined iff a leaf two or
-    more levels finer lies in it."""
+    more levels finer lies in it, i.e. iff the neighbour is the level-L ancestor of such a leaf."""
     while True:
         mark = np.zeros(lev.size, bool)
         for L in np.unique(lev):
             deep = lev >= L + 2
             if not deep.any():
                 continue
-            u = lev[deep] - (L + 1)
-            refined = np.unique(_key(i[deep] >> u, j[deep] >> u))   # refined cells of level L + 1
+            u = lev[deep] - L
+            # level-L cells with a refined child (sorted, unique)
+            parents = np.unique(_key(i[deep] >> u, j[deep] >> u))
             sel = np.flatnonzero(lev == L)
             a, b = i[sel], j[sel]
             hit = np.zeros(sel.size, bool)
@@ -405,10 +406,10 @@ def _balance(lev, i, j):
                 for db in (-1, 0, 1):
                     if da == 0 and db == 0:
                         continue
-                    for ca in (0, 1):
-                        for cb in (0, 1):
-                            x, y = 2 * (a + da) + ca, 2 * (b + db) + cb
-                            hit |= (x >= 0) & (y >= 0) & np.isin(_key(x, y), refined)
+                    x, y = a + da, b + db
+                    k = _key(x, y)
+                    pos = np.minimum(np.searchsorted(parents, k), parents.size - 1)
+                    hit |= (x >= 0) & (y >= 0) & (parents[pos] == k)
             mark[sel] = hit
         if not mark.any():
             return lev, i, j
