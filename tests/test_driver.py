@@ -80,6 +80,21 @@ def test_auto_grid_in_the_library_and_in_sweeps():
     assert rows[0][:3] == ["level", "nodes", "unknowns"] and rows[2] == ["1", str(default.size)] + ["–"] * 5
 
 
+def test_grid_sequencing_levels_count_their_iterations():
+    # every level of the Levels table reports its own Newton and GMRES iterations: the finest the
+    # report's, the coarser ones its coarse_iterations
+    from fem_slip.driver.sequence import _sequence
+    levels = hierarchy(FilmGrid.preset("default"))
+    level, z, report = _sequence(State(lam=0.1), levels, SolverOptions(), PoreFlowOptions(), False,
+                                 Cache(store=None), False)
+    assert report.converged and level is levels[-1]
+    assert levels[-1].newton == report.iterations and levels[-1].gmres == report.linear_iterations
+    assert sum(L.newton for L in levels[:-1]) == report.coarse_iterations > 0
+    assert all(L.gmres > 0 for L in levels), [L.gmres for L in levels]
+    rows = [r.split() for r in repr(levels).splitlines()[1:]]
+    assert [r[5:] for r in rows] == [[str(L.newton), str(L.gmres)] for L in levels], repr(levels)
+
+
 def test_grid_range_is_checked_before_any_work():
     with pytest.raises(ParameterError, match="lam=0.5 is out of range"):
         fem_slip.solve(State(lam=0.5), "weak")

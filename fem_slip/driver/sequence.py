@@ -139,6 +139,7 @@ def _sequence(state, levels, solver: SolverOptions, pore, needs_map, cache, cont
                                 continuation=continuation and top, precond=level.precond,
                                 deadline=deadline)
         level.time_s, level.unknowns = time.perf_counter() - t0, problem.n_unknowns()
+        level.newton, level.gmres = report.iterations, report.linear_iterations
         if report.status == "time_limit":
             break
         if not top:
