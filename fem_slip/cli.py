@@ -271,7 +271,9 @@ def _parser():
 
     h = _sub(sub, "cache", "show or empty the on-disk cache (gmsh cap meshes, pore-flow maps)",
              "fem-slip cache info")
-    h.add_argument("action", choices=["info", "clear"], help="info: where it is and what it holds; clear: empty it")
+    h.add_argument("action", choices=["info", "clear"],
+                   help="info: where it is, what it holds and its bound (FEM_SLIP_CACHE_MAX_GB, default 10 GB: "
+                   "the least recently used entries go first); clear: empty it")
     return p
 
 
@@ -1050,7 +1052,7 @@ def _stick_line(doc) -> str:
 def _cache(args) -> int:
     import os
 
-    from .storage import cache_dir, cache_entries
+    from .storage import cache_dir, cache_entries, cache_limit_bytes
     d = cache_dir()                                  # FEM_SLIP_CACHE naming a file: refused by name
     files = cache_entries(d)                         # fem_slip's entries only: nothing else is touched
     if args.action == "clear":
@@ -1067,6 +1069,8 @@ def _cache(args) -> int:
     print(f"cache    {d} ({where}{state})")
     for name, ps in kinds.items():
         print(f"         {name}: {len(ps)} files, {sum(p.stat().st_size for p in ps) / 1e6:.1f} MB")
+    bound = "FEM_SLIP_CACHE_MAX_GB" if os.environ.get("FEM_SLIP_CACHE_MAX_GB", "").strip() else "the default"
+    print(f"         bound: {cache_limit_bytes() / 1e9:g} GB ({bound}; the least recently used entries go first)")
     if foreign:
         print(f"         not fem_slip's (left alone by cache clear): {len(foreign)} files")
     return EXIT_OK
@@ -1133,9 +1137,13 @@ def main(argv=None) -> int:
     commands = {"solve": _solve, "compare-bem": _compare, "sweep": _sweep, "critical": _critical,
                 "cache": _cache, "stick-point": _stick_point, "scales": _scales}
     try:
-        from .storage import cache_dir, usable_cache_dir
-        # a FEM_SLIP_CACHE that cannot be used: refused before any work
+        from .storage import cache_dir, cache_limit_bytes, usable_cache_dir
+        # a FEM_SLIP_CACHE that cannot be used, or a bound that is no size: refused before any work
         cache_dir() if args.command in ("cache", "scales") else usable_cache_dir()
+        try:
+            cache_limit_bytes()
+        except ValueError as e:
+            raise ParameterError(str(e)) from None
         if args.command in SI_COMMANDS:
             _apply_si(args)
         if hasattr(args, "max_memory"):

@@ -17,6 +17,7 @@ import os
 import shutil
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -109,6 +110,75 @@ def cache_entries(directory: Path) -> list[Path]:
     return sorted({p for pat in CACHE_ENTRIES for p in d.glob(pat) if p.is_file()}) if d.is_dir() else []
 
 
+CACHE_MAX_GB = 10.0        # default bound of the cache's entries (FEM_SLIP_CACHE_MAX_GB)
+# an entry used this recently is never removed: a running process may be about to read it
+# (a cap mesh is read seconds after cap_mesh_file returns it; a map when its level is built)
+CACHE_GRACE_S = 3600.0
+
+
+def cache_limit_bytes() -> float:
+    """The cache's bound: $FEM_SLIP_CACHE_MAX_GB (in GB, > 0), else CACHE_MAX_GB; a ValueError
+    naming the variable and its valid range otherwise."""
+    env = os.environ.get("FEM_SLIP_CACHE_MAX_GB")
+    if env is None or env.strip() == "":
+        return CACHE_MAX_GB * 1e9
+    try:
+        gb = float(env)
+    except ValueError:
+        gb = float("nan")
+    if not (gb > 0 and np.isfinite(gb)):
+        raise ValueError(f"FEM_SLIP_CACHE_MAX_GB={env!r}: the cache's bound in GB must be a number > 0 "
+                         f"(default {CACHE_MAX_GB:g})")
+    return gb * 1e9
+
+
+def touch(path: Path) -> None:
+    """Mark a cache entry as used now (its mtime: ``prune_cache`` removes the least recently used
+    first); a read-only cache is left as it is."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def prune_cache(directory: Path | None = None, keep=(), limit: float | None = None,
+                now: float | None = None) -> list[Path]:
+    """Keep fem_slip's entries in the cache directory under `limit` bytes (default
+    ``cache_limit_bytes()``): the least recently used go first, never those in `keep`, one used
+    within CACHE_GRACE_S, or a temporary being written. Returns the removed files. A removed
+    cap mesh is meshed again when next needed: HXT makes other tetrahedra (answers within the
+    mesh's error), so a bound that is reached often is worth raising."""
+    d = Path(directory) if directory is not None else cache_dir()
+    limit = cache_limit_bytes() if limit is None else limit
+    now = time.time() if now is None else now
+    entries = []
+    for p in cache_entries(d):
+        if p.name.endswith("tmp") or p.name.endswith(".tmp.msh"):
+            continue
+        try:
+            st = p.stat()
+        except OSError:                 # removed meanwhile by another process
+            continue
+        entries.append((st.st_mtime, st.st_size, p))
+    total = sum(e[1] for e in entries)
+    if total <= limit:
+        return []
+    keep = {Path(k).resolve() for k in keep}
+    removed = []
+    for mtime, size, p in sorted(entries, key=lambda e: e[0]):
+        if total <= limit:
+            break
+        if now - mtime < CACHE_GRACE_S or p.resolve() in keep:
+            continue
+        p.unlink(missing_ok=True)
+        removed.append(p)
+        total -= size
+    if removed:
+        log.warning("cache %s: removed %d least recently used entries to stay under %.3g GB "
+                    "(FEM_SLIP_CACHE_MAX_GB)", d, len(removed), limit / 1e9)
+    return removed
+
+
 def usable_cache_dir() -> Path:
     """cache_dir(), created if missing; an OSError names FEM_SLIP_CACHE when it is set."""
     d = cache_dir()
@@ -161,7 +231,9 @@ class DiskStore:
             with np.load(path) as f:
                 if str(f["key"]) != key:
                     return None
-                return {k: f[k] for k in f.files if k != "key"}
+                out = {k: f[k] for k in f.files if k != "key"}
+            touch(path)
+            return out
         except Exception as e:          # truncated or corrupt: rebuild, never crash a run
             log.warning("cache entry %s is unreadable (%s); rebuilding it", path, e)
             return None
@@ -171,7 +243,9 @@ class DiskStore:
             return None
         path = self.path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
-        return atomic_write(path, lambda f: np.savez(f, key=np.array(key), **arrays))
+        atomic_write(path, lambda f: np.savez(f, key=np.array(key), **arrays))
+        prune_cache(path.parent, keep=(path,))
+        return path
 
     def entries(self) -> list[Path]:
         return sorted(self.directory.glob(f"{self.prefix}-*.npz")) if self.directory.exists() else []

@@ -240,6 +240,39 @@ def test_cache_clear_removes_only_fem_slips_entries(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["thesis.tex"]
 
 
+def test_the_cache_stays_under_its_bound_least_recently_used_first(tmp_path):
+    from fem_slip.storage import CACHE_GRACE_S, DiskStore, prune_cache
+    now = time.time()
+    old = now - 2 * CACHE_GRACE_S
+    sizes = {"halfspace-a.msh": 400, "dtn-b.npz": 300, "sphere-c.msh": 200, "dtn-d.npz": 100}
+    for k, (name, size) in enumerate(sizes.items()):      # a the least recently used, d the most
+        (tmp_path / name).write_bytes(b"x" * size)
+        os.utime(tmp_path / name, (old + k, old + k))
+    (tmp_path / "thesis.tex").write_bytes(b"x" * 5000)    # not fem_slip's: never counted or removed
+    (tmp_path / "halfspace-e.1234.tmp.msh").write_bytes(b"x" * 5000)   # being written: kept
+    assert prune_cache(tmp_path, limit=1000, now=now) == [], "1000 bytes of entries fit a 1000-byte bound"
+    removed = prune_cache(tmp_path, limit=350, keep=[tmp_path / "halfspace-a.msh"], now=now)
+    # a is the caller's (kept): b, c and d go, oldest first; only a stays over the bound
+    assert [p.name for p in removed] == ["dtn-b.npz", "sphere-c.msh", "dtn-d.npz"], removed
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["halfspace-a.msh", "halfspace-e.1234.tmp.msh",
+                                                           "thesis.tex"]
+    os.utime(tmp_path / "halfspace-a.msh", (now - 10, now - 10))
+    assert prune_cache(tmp_path, limit=1, now=now) == [], "an entry used within the grace time stays"
+    # a store prunes after writing and marks what it reads as used
+    store = DiskStore(tmp_path, prefix="dtn")
+    first = store.put("k1", a=np.zeros(10))
+    os.utime(first, (old, old))
+    assert store.get("k1") is not None and os.stat(first).st_mtime > now - 60, "read: used now"
+
+
+@pytest.mark.parametrize("value", ["abc", "-1", "0", "nan"])
+def test_a_cache_bound_that_is_no_size_is_refused(tmp_path, value):
+    env = {**os.environ, "FEM_SLIP_CACHE": str(tmp_path), "FEM_SLIP_CACHE_MAX_GB": value}
+    _one_line_refusal(_cli("solve", "--lam", "0.1", "--preset", "coarse", env=env), "FEM_SLIP_CACHE_MAX_GB",
+                      "number > 0")
+    assert "bound: 2.5 GB (FEM_SLIP_CACHE_MAX_GB" in _cli("cache", "info", env={**env, "FEM_SLIP_CACHE_MAX_GB": "2.5"}).stdout
+
+
 def test_a_cache_that_cannot_be_created_is_named(tmp_path):
     (tmp_path / "f").write_text("a file")
     env = {**os.environ, "FEM_SLIP_CACHE": str(tmp_path / "f" / "cache")}

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ...fem import backend as fx
-from ...storage import cache_dir, preset_dir
+from ...storage import cache_dir, preset_dir, prune_cache, touch
 
 BASE, FAR, SYMMETRY = 1, 2, 3
 log = logging.getLogger(__name__)
@@ -256,6 +256,9 @@ def cap_mesh_file(spec: CapMeshSpec) -> Path:
                 tmp.replace(path)
         finally:                     # also when gmsh fails: no half file left behind
             tmp.unlink(missing_ok=True)
+        prune_cache(directory, keep=(path,))    # the cache stays under its bound
+    else:
+        touch(path)                  # used now: the last the bound removes
     return path
 
 
