@@ -94,12 +94,18 @@ def test_the_incomplete_near_field_lu_takes_as_many_iterations(hierarchy):
 def test_the_exact_near_field_lu_backs_up_the_incomplete_one_and_the_cycle(hierarchy):
     """Where GMRES fails even with a fresh preconditioner Newton takes the step with its fallback:
     the exact near-field LU behind both the incomplete one (the unrefined level) and the cycle (the
-    refined ones), never one approximation behind another; with repulsion the split two-level cycle
-    is exact already and has none."""
+    refined ones); the incomplete one on the whole pore block first falls back on itself, for good,
+    with the pore block on K_near's pattern; with repulsion the split two-level cycle is exact
+    already and has none."""
     sv, levels = hierarchy
-    for pb, z, pc in levels:
+    for k, (pb, z, pc) in enumerate(levels):
         pc.refresh(pb, z)
         fb = pc.fallback()
+        if k == 0:                      # the near-field ILU at a permeable state
+            assert fb is pc and not pc.whole_pore, "first: itself, with the narrow pore block"
+            fb.refresh(pb, z)
+            assert fb.name == "near_ilu" and not fb._whole_now
+            fb = pc.fallback()
         assert fb is not None and isinstance(fb, TwoLevel) and not fb.incomplete, (pc.name, fb)
         fb.refresh(pb, z)
         assert fb.name == "near_lu"

@@ -113,12 +113,13 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
         fresh = True
         dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
         report.linear_iterations += nit
-    fb = precond.fallback()
-    if dz is None and fb is not None:
+    fb = precond.fallback() if dz is None else None     # (asked only on a failure: it may change precond)
+    if fb is not None:
         # an approximate preconditioner failed even fresh (near a fold or sticking point): the
         # dense reduced LU (its fallback) for this step
         fb.refresh(problem, z)
-        precond.factorizations += 1
+        if fb is not precond:           # (a preconditioner that falls back on itself, changed, counts its own)
+            precond.factorizations += 1
         report.fallback_steps += 1
         dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
         report.linear_iterations += nit

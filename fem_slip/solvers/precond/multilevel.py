@@ -80,6 +80,12 @@ class TwoLevel(Preconditioner):
         self._lu_c = coarse_solver or ReducedLU(dtype=np.float64)
         self._one_level = None          # set by _build
         self._incomplete_now = False    # the last build's smoother is the incomplete LU
+        # the incomplete LU factorises the pore block on the whole near-field pattern (26 GMRES
+        # iterations to 1e-6 instead of 41 at λ = 0.05, κ̄ = 2.07e-4, 27 k nodes) until that fails
+        # once (near sticking at κ̄ = 2.07e-3 GMRES does not converge with it even exactly
+        # factorised): then on K_near's, as the exact LU always does
+        self.whole_pore = incomplete
+        self._whole_now = False         # the last build used the whole pore block
 
     @property
     def name(self) -> str:
@@ -89,8 +95,14 @@ class TwoLevel(Preconditioner):
         return {True: near, False: "two_level", None: "two_level (not built)"}[self._one_level]
 
     def fallback(self):
-        """The `fallback` given, where the incomplete LU is what failed (with repulsion the split
-        cycle is exact already: its fallback would be itself)."""
+        """Where the incomplete LU on the whole pore block failed: itself, switched for good to the
+        pore block on K_near's pattern (refreshed by the caller; ``near_jacobian``); where that
+        failed, the `fallback` given (with repulsion the split cycle is exact already: its fallback
+        would be itself)."""
+        if self._whole_now:
+            self.whole_pore = False
+            self.invalidate()
+            return self
         return self._fallback if self._incomplete_now or not self.incomplete else None
 
     def _build(self, problem, z) -> int:
@@ -118,13 +130,15 @@ class TwoLevel(Preconditioner):
             self._dH = 1.0 - problem.K_near(0).diagonal() * repulsion.derivative(H, s.Cr, s.Lr)
             Jn = near_jacobian(problem, z, NEAR_WIDTH) if self.cycle == "near" else None
         else:
-            Jn = near_jacobian(problem, z, NEAR_WIDTH)
             self._S_lu, self._incomplete_now = None, self.incomplete and self._one_level
+            self._whole_now = self._incomplete_now and self.whole_pore and s.permeable
+            Jn = near_jacobian(problem, z, NEAR_WIDTH, whole_pore=self._whole_now)
             if self._incomplete_now:
                 try:
                     self._S_lu = sparse_ilu(Jn)
                 except RuntimeError:        # PETSc's factorisation failed (e.g. a structural zero pivot)
-                    self._incomplete_now = False
+                    self._incomplete_now = self._whole_now = False
+                    Jn = near_jacobian(problem, z, NEAR_WIDTH, whole_pore=False)
             if self._S_lu is None:
                 self._S_lu = sparse_lu(Jn)
         self._matvec = (Jn.__matmul__ if self.cycle == "near"
@@ -185,21 +199,27 @@ def quadtree_transfer(coarse_grid, fine_grid):
     return (*quadtree_prolongation(coarse_grid, fine_grid), inject)
 
 
-def near_jacobian(problem, z, w):
+def near_jacobian(problem, z, w, whole_pore: bool = False):
     """The Jacobian at z with the dense couplings (elastic K, pore-flow D) cut to their near
     field |Δi|, |Δj| ≤ w: sparse, exact for the oscillatory error components (they see only
-    nearby nodes)."""
+    nearby nodes). `whole_pore` (C_r = 0): the pore-flow block on the whole pattern of
+    A + λ B K_near (nodes two leaves apart; the half-space map's near field S K_near has it)
+    rather than on K_near's."""
     s, g = problem.state, problem.grid
     f = g.free
     H, A, B = problem.film_blocks(z)
     Kn = problem.K_near(w)
-    pore = None
-    if s.permeable:
-        pattern = Kn[f][:, f].tocoo()
-        pore = sp.csr_matrix((problem.pore_block_entries(pattern.row, pattern.col),
+
+    def pore_on(pattern):
+        pattern = pattern.tocoo()
+        return sp.csr_matrix((problem.pore_block_entries(pattern.row, pattern.col),
                               (pattern.row, pattern.col)), shape=pattern.shape)
     if not s.repulsive:
-        return film_near_jacobian(A, B, Kn, s.lam, f, pore)
+        J = film_near_jacobian(A, B, Kn, s.lam, f)
+        if not s.permeable:
+            return J
+        return (J + pore_on(J if whole_pore else Kn[f][:, f])).tocsr()
+    pore = pore_on(Kn[f][:, f]) if s.permeable else None
     d = repulsion.derivative(H, s.Cr, s.Lr)
     gap = sp.identity(g.size, format="csr") - Kn @ sp.diags(d)
     return sp.bmat([[A if pore is None else A + pore, B], [-s.lam * Kn[:, f], gap]], format="csr")
