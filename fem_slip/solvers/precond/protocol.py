@@ -16,9 +16,11 @@ A preconditioner approximates J(z)⁻¹ for the Jacobian J of a
   preconditioner while a step's GMRES iterations stay below max(8, cost/60)
   (an operation count of Krylov work against one factorisation);
 * ``fallback()`` — a stronger, more expensive preconditioner for a step
-  where GMRES failed even right after a refresh (near folds), or None. Newton
-  refreshes it, uses it for that step only, adds one to ``factorizations``
-  and counts the step in its report (``SolverReport.fallback_steps``);
+  where GMRES failed even right after a refresh (near folds), or None; asked
+  only then, so it may change itself and return itself (``TwoLevel``'s ILU
+  drops the whole pore block for good). Newton refreshes it, uses it for that
+  step only, adds one to ``factorizations`` (unless it is itself) and counts
+  the step in its report (``SolverReport.fallback_steps``);
 * ``name`` — what it is, for the reports (result.json's accuracy levels).
 
 ``Preconditioner`` implements the bookkeeping; a subclass writes ``_build``
