@@ -27,7 +27,8 @@ def uses_quadtree_cycle(grid, repulsive: bool, fem: bool, choice: str = "auto") 
     unknown the cycle does not handle). `choice` (``SolverOptions.precond``): "cycle", "near", or
     "auto" — the cycle where a Jacobian product is a 3D solve (`fem`: the FEM pore flow), whose
     GMRES iterations it halves (λ = 0.05, κ̄ = 2.07e-4, accuracy 0.01: 338 → 216, 168 → 137 s with the
-    exact near-field LU; with its incomplete LU one run each took 140 s near, 157 s cycle); not
+    exact near-field LU; with its incomplete LU, the pore block on the whole near-field pattern,
+    282 → 212 GMRES, 207 → 189 s, one run each); not
     on the half-space path, where a cycle costs 3.3× a near-field ILU iteration and the run takes
     longer (8.2 → 10.1 s at λ = 0.05; near contact the cycle's iterations are not fewer: λ = 1e-3,
     κ̄ = 0: 8.9 → 24.8 s). Measured: benchmarks/results/multilevel.md."""
