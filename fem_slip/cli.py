@@ -1070,7 +1070,10 @@ def _cache(args) -> int:
     for name, ps in kinds.items():
         print(f"         {name}: {len(ps)} files, {sum(p.stat().st_size for p in ps) / 1e6:.1f} MB")
     bound = "FEM_SLIP_CACHE_MAX_GB" if os.environ.get("FEM_SLIP_CACHE_MAX_GB", "").strip() else "the default"
-    print(f"         bound: {cache_limit_bytes() / 1e9:g} GB ({bound}; the least recently used entries go first)")
+    try:
+        print(f"         bound: {cache_limit_bytes() / 1e9:g} GB ({bound}; the least recently used entries go first)")
+    except ValueError as e:
+        print(f"         bound: none ({e}: runs refuse it)")
     if foreign:
         print(f"         not fem_slip's (left alone by cache clear): {len(foreign)} files")
     return EXIT_OK
@@ -1141,7 +1144,8 @@ def main(argv=None) -> int:
         # a FEM_SLIP_CACHE that cannot be used, or a bound that is no size: refused before any work
         cache_dir() if args.command in ("cache", "scales") else usable_cache_dir()
         try:
-            cache_limit_bytes()
+            if args.command != "cache":              # (cache clear needs no bound; info names a bad one)
+                cache_limit_bytes()
         except ValueError as e:
             raise ParameterError(str(e)) from None
         if args.command in SI_COMMANDS:

@@ -132,13 +132,19 @@ def cache_limit_bytes() -> float:
     return gb * 1e9
 
 
-def touch(path: Path) -> None:
+CACHE_TEMP_AGE_S = 86400.0  # a temporary this old is a killed run's: removed by the next prune
+
+
+def touch(path: Path) -> bool:
     """Mark a cache entry as used now (its mtime: ``prune_cache`` removes the least recently used
-    first); a read-only cache is left as it is."""
+    first); False if it is gone (another process pruned it). A read-only cache is left as it is."""
     try:
         os.utime(path)
+    except FileNotFoundError:
+        return False
     except OSError:
         pass
+    return True
 
 
 def prune_cache(directory: Path | None = None, keep=(), limit: float | None = None,
@@ -149,34 +155,47 @@ def prune_cache(directory: Path | None = None, keep=(), limit: float | None = No
     cap mesh is meshed again when next needed: HXT makes other tetrahedra (answers within the
     mesh's error), so a bound that is reached often is worth raising."""
     d = Path(directory) if directory is not None else cache_dir()
-    limit = cache_limit_bytes() if limit is None else limit
+    if limit is None:
+        try:
+            limit = cache_limit_bytes()
+        except ValueError as e:         # the CLI refuses it up front; a library run keeps its result
+            log.warning("%s; the cache is not pruned", e)
+            return []
     now = time.time() if now is None else now
-    entries = []
+    entries, removed = [], []
     for p in cache_entries(d):
-        if p.name.endswith("tmp") or p.name.endswith(".tmp.msh"):
-            continue
         try:
             st = p.stat()
         except OSError:                 # removed meanwhile by another process
             continue
+        if p.name.endswith("tmp") or p.name.endswith(".tmp.msh"):
+            if now - st.st_mtime > CACHE_TEMP_AGE_S and _unlink(p):    # a killed run's
+                removed.append(p)
+            continue
         entries.append((st.st_mtime, st.st_size, p))
     total = sum(e[1] for e in entries)
-    if total <= limit:
-        return []
     keep = {Path(k).resolve() for k in keep}
-    removed = []
     for mtime, size, p in sorted(entries, key=lambda e: e[0]):
         if total <= limit:
             break
         if now - mtime < CACHE_GRACE_S or p.resolve() in keep:
             continue
-        p.unlink(missing_ok=True)
-        removed.append(p)
-        total -= size
+        if _unlink(p):
+            removed.append(p)
+            total -= size
     if removed:
         log.warning("cache %s: removed %d least recently used entries to stay under %.3g GB "
                     "(FEM_SLIP_CACHE_MAX_GB)", d, len(removed), limit / 1e9)
     return removed
+
+
+def _unlink(p: Path) -> bool:
+    """Remove p; False where this process may not (a shared cache): left to its owner."""
+    try:
+        p.unlink(missing_ok=True)
+    except OSError:
+        return False
+    return True
 
 
 def usable_cache_dir() -> Path:

@@ -250,7 +250,10 @@ def test_the_cache_stays_under_its_bound_least_recently_used_first(tmp_path):
         os.utime(tmp_path / name, (old + k, old + k))
     (tmp_path / "thesis.tex").write_bytes(b"x" * 5000)    # not fem_slip's: never counted or removed
     (tmp_path / "halfspace-e.1234.tmp.msh").write_bytes(b"x" * 5000)   # being written: kept
-    assert prune_cache(tmp_path, limit=1000, now=now) == [], "1000 bytes of entries fit a 1000-byte bound"
+    (tmp_path / "dtn-f.npz1234.tmp").write_bytes(b"x")                  # a killed run's, two days old: removed
+    os.utime(tmp_path / "dtn-f.npz1234.tmp", (now - 2 * 86400, now - 2 * 86400))
+    assert prune_cache(tmp_path, limit=1000, now=now) == [tmp_path / "dtn-f.npz1234.tmp"], \
+        "1000 bytes of entries fit a 1000-byte bound; only the killed run's temporary goes"
     removed = prune_cache(tmp_path, limit=350, keep=[tmp_path / "halfspace-a.msh"], now=now)
     # a is the caller's (kept): b, c and d go, oldest first; only a stays over the bound
     assert [p.name for p in removed] == ["dtn-b.npz", "sphere-c.msh", "dtn-d.npz"], removed
@@ -271,6 +274,16 @@ def test_a_cache_bound_that_is_no_size_is_refused(tmp_path, value):
     _one_line_refusal(_cli("solve", "--lam", "0.1", "--preset", "coarse", env=env), "FEM_SLIP_CACHE_MAX_GB",
                       "number > 0")
     assert "bound: 2.5 GB (FEM_SLIP_CACHE_MAX_GB" in _cli("cache", "info", env={**env, "FEM_SLIP_CACHE_MAX_GB": "2.5"}).stdout
+    info = _cli("cache", "info", env=env)           # cache info names a bad bound; clear needs none
+    assert info.returncode == 0 and "bound: none (FEM_SLIP_CACHE_MAX_GB" in info.stdout, info.stdout + info.stderr
+    assert _cli("cache", "clear", env=env).returncode == 0
+    # a library run keeps its result: the store writes and skips the pruning, with a warning
+    from fem_slip.storage import DiskStore
+    os.environ["FEM_SLIP_CACHE_MAX_GB"] = value
+    try:
+        assert DiskStore(tmp_path, prefix="dtn").put("k", a=np.zeros(3)).exists()
+    finally:
+        del os.environ["FEM_SLIP_CACHE_MAX_GB"]
 
 
 def test_a_cache_that_cannot_be_created_is_named(tmp_path):

@@ -103,9 +103,12 @@ def test_the_exact_near_field_lu_backs_up_the_incomplete_one_and_the_cycle(hiera
         fb = pc.fallback()
         if k == 0:                      # the near-field ILU at a permeable state
             assert fb is pc and not pc.whole_pore, "first: itself, with the narrow pore block"
+            assert pc.fallback() is not pc, "asked again before a refresh: on to the exact LU"
             fb.refresh(pb, z)
             assert fb.name == "near_ilu" and not fb._whole_now
             fb = pc.fallback()
+            pc.whole_pore = True        # (the module's fixture: as the loop built it)
+            pc.refresh(pb, z)
         assert fb is not None and isinstance(fb, TwoLevel) and not fb.incomplete, (pc.name, fb)
         fb.refresh(pb, z)
         assert fb.name == "near_lu"

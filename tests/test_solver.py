@@ -325,3 +325,60 @@ def test_newton_counts_the_steps_its_fallback_takes():
     z2, rep2 = newton(pb, np.zeros(30), 1e-10, 30, precond=Exact(), gmres_max=2)
     assert rep2.converged and rep2.fallback_steps == 0, rep2
     assert np.abs(z - z2).max() < 1e-9
+
+
+def test_newton_follows_a_fallback_that_changes_itself_to_the_exact_one():
+    """A preconditioner whose first fallback is itself, changed for good (``TwoLevel``'s ILU
+    dropping the whole pore block), and whose next is the exact inverse: where both it and its
+    changed self fail, Newton goes on to the exact one within the same step (two fallback steps
+    on the first iteration, one on each later); a preconditioner that succeeds is never asked
+    for a fallback (asking may change it)."""
+    from fem_slip.solvers.newton import newton
+    from fem_slip.solvers.precond.protocol import Preconditioner
+
+    class Exact(Preconditioner):
+        name = "exact"
+
+        def __init__(self):
+            super().__init__()
+            self.asked = 0
+
+        def _build(self, problem, z):
+            self._inv = np.linalg.inv(problem.jacobian(z))
+            return problem.n_unknowns()
+
+        def apply(self, r):
+            return self._inv @ r
+
+        def fallback(self):
+            self.asked += 1
+            return None
+
+    class Switching(Preconditioner):
+        name = "switching"
+
+        def __init__(self, exact):
+            super().__init__()
+            self.exact, self.switched = exact, False
+
+        def _build(self, problem, z):
+            return 0
+
+        def apply(self, r):
+            return np.array(r, float)          # the identity: fails on this spectrum, switched or not
+
+        def fallback(self):
+            if not self.switched:
+                self.switched = True
+                self.invalidate()
+                return self
+            return self.exact
+
+    pb, exact = _Cubic(), Exact()
+    pc = Switching(exact)
+    z, rep = newton(pb, np.zeros(30), 1e-10, 30, precond=pc, gmres_max=2)
+    assert rep.converged and pc.switched, rep
+    assert rep.fallback_steps == rep.iterations + 1, rep
+    assert exact.asked == 0, "the exact inverse succeeded every time: never asked"
+    solo = Exact()
+    assert newton(pb, np.zeros(30), 1e-10, 30, precond=solo, gmres_max=2)[1].converged and solo.asked == 0

@@ -514,6 +514,8 @@ class CoupledBranch:
         one, ``precond.TwoLevel``) for the rest of the branch, refreshed at the next call; False if
         it has none (a bordered solve that failed with it fresh has nothing better to try)."""
         fb = getattr(self.pc, "fallback", lambda: None)()
+        if fb is self.pc:       # one that changed itself (TwoLevel's whole pore block): on to its exact one
+            fb = fb.fallback()
         if fb is None:
             return False
         self.pc = fb

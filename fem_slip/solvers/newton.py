@@ -33,6 +33,7 @@ STOPPED = ("line_search_failed", "linear_solver_failed", "time_limit")
 
 
 GMRES_MAX = 60          # Krylov space of one GMRES call (one cycle, no restart)
+FALLBACK_CHAIN = 3      # fallbacks a failed step may try in turn
 
 
 def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
@@ -113,12 +114,19 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
         fresh = True
         dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
         report.linear_iterations += nit
-    fb = precond.fallback() if dz is None else None     # (asked only on a failure: it may change precond)
-    if fb is not None:
-        # an approximate preconditioner failed even fresh (near a fold or sticking point): the
-        # dense reduced LU (its fallback) for this step
+    # an approximate preconditioner failed even fresh (near a fold or sticking point): its fallbacks
+    # in turn for this step (asked only on a failure: a fallback may be the preconditioner itself,
+    # changed for good; the chain ends at an exact one, e.g. the near-field or dense reduced LU)
+    fb = None
+    for _ in range(FALLBACK_CHAIN):
+        if dz is not None:
+            break
+        nxt = (fb or precond).fallback()
+        if nxt is None:
+            break
+        fb = nxt
         fb.refresh(problem, z)
-        if fb is not precond:           # (a preconditioner that falls back on itself, changed, counts its own)
+        if fb is not precond:           # (a preconditioner that falls back on itself counts its own refresh)
             precond.factorizations += 1
         report.fallback_steps += 1
         dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)

@@ -257,8 +257,8 @@ def cap_mesh_file(spec: CapMeshSpec) -> Path:
         finally:                     # also when gmsh fails: no half file left behind
             tmp.unlink(missing_ok=True)
         prune_cache(directory, keep=(path,))    # the cache stays under its bound
-    else:
-        touch(path)                  # used now: the last the bound removes
+    elif not touch(path):            # used now: the last the bound removes; pruned meanwhile: again
+        return cap_mesh_file(spec)
     return path
 
 

@@ -100,13 +100,14 @@ class TwoLevel(Preconditioner):
         failed, the `fallback` given (with repulsion the split cycle is exact already: its fallback
         would be itself)."""
         if self._whole_now:
-            self.whole_pore = False
+            self.whole_pore = self._whole_now = False      # a second call goes on to the exact LU
             self.invalidate()
             return self
         return self._fallback if self._incomplete_now or not self.incomplete else None
 
     def _build(self, problem, z) -> int:
         g = problem.grid
+        self._incomplete_now = self._whole_now = False
         if self.inject is None:
             self.inject = injection(self.coarse.grid, g)
         s = problem.state
@@ -137,8 +138,16 @@ class TwoLevel(Preconditioner):
                 try:
                     self._S_lu = sparse_ilu(Jn)
                 except RuntimeError:        # PETSc's factorisation failed (e.g. a structural zero pivot)
-                    self._incomplete_now = self._whole_now = False
+                    self._S_lu = None
+                if self._S_lu is None and self._whole_now:      # then on K_near's pattern, for good
+                    self.whole_pore = self._whole_now = False
                     Jn = near_jacobian(problem, z, NEAR_WIDTH, whole_pore=False)
+                    try:
+                        self._S_lu = sparse_ilu(Jn)
+                    except RuntimeError:
+                        pass
+                if self._S_lu is None:
+                    self._incomplete_now = False
             if self._S_lu is None:
                 self._S_lu = sparse_lu(Jn)
         self._matvec = (Jn.__matmul__ if self.cycle == "near"

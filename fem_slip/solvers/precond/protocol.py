@@ -18,9 +18,10 @@ A preconditioner approximates J(z)⁻¹ for the Jacobian J of a
 * ``fallback()`` — a stronger, more expensive preconditioner for a step
   where GMRES failed even right after a refresh (near folds), or None; asked
   only then, so it may change itself and return itself (``TwoLevel``'s ILU
-  drops the whole pore block for good). Newton refreshes it, uses it for that
-  step only, adds one to ``factorizations`` (unless it is itself) and counts
-  the step in its report (``SolverReport.fallback_steps``);
+  drops the whole pore block for good). Newton refreshes it and uses it for
+  that step, and where that fails too, its own fallback in turn (at most
+  ``newton.FALLBACK_CHAIN``); it adds one to ``factorizations`` per fallback
+  other than itself and counts each in ``SolverReport.fallback_steps``;
 * ``name`` — what it is, for the reports (result.json's accuracy levels).
 
 ``Preconditioner`` implements the bookkeeping; a subclass writes ``_build``
