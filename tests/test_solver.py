@@ -10,6 +10,7 @@ from fem_slip.driver import CACHE, coarser_grid
 from fem_slip.model.coupled import CoupledProblem
 from fem_slip.solvers.continuation import fold_fit
 from fem_slip.solvers.precond import ReducedLU, TwoLevel, near_jacobian
+from fem_slip.solvers.precond.protocol import Preconditioner
 from fem_slip.solvers.report import residual_norm
 
 BEM = PoreFlowOptions(engine="bem")
@@ -284,23 +285,33 @@ class _Cubic:
         return self.b.size
 
 
+class _Exact(Preconditioner):
+    """The exact inverse of ``_Cubic``'s Jacobian; counts the fallbacks it is asked for (it has none)."""
+    name = "exact"
+
+    def __init__(self):
+        super().__init__()
+        self.asked = 0
+
+    def _build(self, problem, z):
+        self._inv = np.linalg.inv(problem.jacobian(z))
+        return problem.n_unknowns()
+
+    def apply(self, r):
+        return self._inv @ r
+
+    def fallback(self):
+        self.asked += 1
+        return None
+
+
 def test_newton_counts_the_steps_its_fallback_takes():
     """A preconditioner with which GMRES cannot converge in its Krylov space (the identity, on
     a spectrum of five decades, two iterations) hands every step to its fallback (the exact
     inverse): Newton converges, and the report counts those steps — none when the exact
     inverse is the preconditioner itself."""
     from fem_slip.solvers.newton import newton
-    from fem_slip.solvers.precond.protocol import Preconditioner
-
-    class Exact(Preconditioner):
-        name = "exact"
-
-        def _build(self, problem, z):
-            self._inv = np.linalg.inv(problem.jacobian(z))
-            return problem.n_unknowns()
-
-        def apply(self, r):
-            return self._inv @ r
+    Exact = _Exact
 
     class Identity(Preconditioner):
         name = "identity"
@@ -334,25 +345,7 @@ def test_newton_follows_a_fallback_that_changes_itself_to_the_exact_one():
     on the first iteration, one on each later); a preconditioner that succeeds is never asked
     for a fallback (asking may change it)."""
     from fem_slip.solvers.newton import newton
-    from fem_slip.solvers.precond.protocol import Preconditioner
-
-    class Exact(Preconditioner):
-        name = "exact"
-
-        def __init__(self):
-            super().__init__()
-            self.asked = 0
-
-        def _build(self, problem, z):
-            self._inv = np.linalg.inv(problem.jacobian(z))
-            return problem.n_unknowns()
-
-        def apply(self, r):
-            return self._inv @ r
-
-        def fallback(self):
-            self.asked += 1
-            return None
+    Exact = _Exact
 
     class Switching(Preconditioner):
         name = "switching"
