@@ -114,6 +114,7 @@ CACHE_MAX_GB = 10.0        # default bound of the cache's entries (FEM_SLIP_CACH
 # an entry used this recently is never removed: a running process may be about to read it
 # (a cap mesh is read seconds after cap_mesh_file returns it; a map when its level is built)
 CACHE_GRACE_S = 3600.0
+CACHE_TEMP_AGE_S = 86400.0  # a temporary this old is a killed run's: removed by the next prune
 
 
 def cache_limit_bytes() -> float:
@@ -130,9 +131,6 @@ def cache_limit_bytes() -> float:
         raise ValueError(f"FEM_SLIP_CACHE_MAX_GB={env!r}: the cache's bound in GB must be a number > 0 "
                          f"(default {CACHE_MAX_GB:g})")
     return gb * 1e9
-
-
-CACHE_TEMP_AGE_S = 86400.0  # a temporary this old is a killed run's: removed by the next prune
 
 
 def touch(path: Path) -> bool:

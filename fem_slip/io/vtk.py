@@ -31,17 +31,12 @@ def film_mesh(X, Y):
     return points, quads
 
 
-def _mesh(points, cells, point_data):
+def _write(path: Path, points, cells, point_data: dict, units: dict | None) -> Path:
     # meshio on first use: a solve that writes no VTK does not import it (~0.05 s)
     import meshio
-    return meshio.Mesh(points, cells, point_data=point_data)
-
-
-def _write(path: Path, mesh, units: dict | None) -> Path:
     path = Path(path)
     tmp = path.with_name(path.stem + ".tmp" + path.suffix)        # meshio picks the format by suffix
-    import meshio
-    meshio.write(tmp, mesh)
+    meshio.write(tmp, meshio.Mesh(points, cells, point_data=point_data))
     tmp.replace(path)
     if units is not None:
         write_units(path.with_suffix(".units.json"), units)
@@ -60,7 +55,7 @@ def write_film_vtu(path, fields: dict, units: bool = True) -> Path:
     (``Result.full_fields``); `units`: also write <name>.units.json (one for a time series)."""
     points, quads = film_mesh(fields["X"], fields["Y"])
     data = {k: np.ravel(fields[k]).astype(float) for k in FILM_FIELDS}
-    return _write(path, _mesh(points, [("quad", quads)], data),
+    return _write(path, points, [("quad", quads)], data,
                   FILM_UNITS if units else None)
 
 
@@ -68,7 +63,7 @@ def write_pore_vtu(path, p) -> Path:
     """The 3D pore pressure p (a P1 or P2 Function on the cap) as P1 point data."""
     from ..fem import backend as fx       # here, not above: the renderer imports this module without dolfinx
     points, cells, values = fx.p1_point_data(p)
-    return _write(path, _mesh(points, [("tetra", cells)], {"p": values}),
+    return _write(path, points, [("tetra", cells)], {"p": values},
                   {"p": UNITS["p"], "X, Y, Z": "r0"})
 
 
@@ -97,4 +92,4 @@ def write_quadtree_vtu(path, grid, node_fields: dict, units: bool = True) -> Pat
         pts = np.vstack([pts, mirror])
         quads = np.vstack([cv, cv[:, ::-1] + len(xy)])             # mirrored cells keep their orientation
         vals = {k: np.concatenate([v, v]) for k, v in vals.items()}
-    return _write(path, _mesh(pts, [("quad", quads)], vals), FILM_UNITS if units else None)
+    return _write(path, pts, [("quad", quads)], vals, FILM_UNITS if units else None)
