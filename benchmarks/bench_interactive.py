@@ -4,7 +4,8 @@ Each row is one ``fem-slip`` command in a fresh process (``fresh.run_fresh``: th
 imports, form compilation, the solve and the result files; default threads; the user's
 FEM_SLIP_CACHE, so cap meshes of earlier runs are reused as they would be), repeated REPEAT
 times where it is short: min and median wall time, since this VM's wall times vary by ±20 %
-from run to run. Beside it the goal (issue 22) and the answer, so a faster row that moved its
+from run to run, and by ±30 % from hour to hour: each row also gives the reference kernel's time
+(``fem_slip.io.stamp.reference_kernel_ms``) just before it. Beside it the goal (issue 22) and the answer, so a faster row that moved its
 answer shows it. Run it alone: two processes on the 2 cores slow each other down.
 
     .venv/bin/python benchmarks/bench_interactive.py [--rows solve,stick,critical]
@@ -13,6 +14,7 @@ answer shows it. Run it alone: two processes on the 2 cores slow each other down
 """
 from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 from fresh import cli_command, run_fresh  # noqa: E402
+from fem_slip.io.stamp import reference_kernel_ms
 import argparse
 import json
 import shutil
@@ -59,15 +61,16 @@ def main():
     groups = set(ap.parse_args().rows.split(","))
     lines = [stamp(Path(__file__).name), "", "# Commands at interactive speed", "",
              "Fresh processes, wall time as the user waits (min / median of the repeats); CPU time and peak "
-             "memory of the fastest run.", "",
-             "| command | runs | wall min [s] | median [s] | goal [s] | CPU [s] | peak [GB] | answer |",
-             "|---|---|---|---|---|---|---|---|"]
+             "memory of the fastest run; the reference kernel's time just before the row (the machine's "
+             "speed then: larger is slower).", "",
+             "| command | runs | wall min [s] | median [s] | goal [s] | CPU [s] | peak [GB] | kernel [ms] | answer |",
+             "|---|---|---|---|---|---|---|---|---|"]
     tmp = Path(tempfile.mkdtemp(prefix="bench_interactive_"))
     try:
         for group, args, goal, n in ROWS:
             if group not in groups:
                 continue
-            runs = []
+            runs, kernel = [], reference_kernel_ms()
             for _ in range(n):
                 out = tmp / "out"
                 shutil.rmtree(out, ignore_errors=True)
@@ -80,7 +83,7 @@ def main():
             walls = [r.wall_s for r in runs]
             lines.append(f"| `fem-slip {' '.join(args)}` | {len(runs)} | {best.wall_s:.1f} | "
                          f"{statistics.median(walls):.1f} | {'–' if goal is None else goal} | {best.cpu_s:.1f} | "
-                         f"{best.peak_gb:.2f} | {ans} |")
+                         f"{best.peak_gb:.2f} | {kernel:.0f} | {ans} |")
             print(lines[-1], flush=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
