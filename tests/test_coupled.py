@@ -31,6 +31,9 @@ def test_coupled_jacobian_matches_finite_difference(Cr):
     scale = np.abs(fd).max()
     assert np.abs(J @ v - fd).max() < 1e-6 * scale, "dense Jacobian vs finite difference"
     assert np.abs(matvec(v) - J @ v).max() < 1e-10 * scale, "matrix-free vs dense Jacobian"
+    single, _ = pb.jacobian_operator(z, single=True)
+    err = np.abs(single(v) - J @ v).max() / scale
+    assert 1e-12 < err < 1e-5, f"single-precision product vs dense Jacobian: {err:.1e}"
 
 
 def test_symmetry_full_grid():

@@ -164,6 +164,27 @@ def test_one_pass_gives_deflection_and_vertex_potential(kind, monkeypatch):
     assert np.abs(a - E.apply(q, strip=False)).max() > 1e-6 * np.abs(a).max(), "the strip did not act"
 
 
+@pytest.mark.parametrize("kind", ["nested", "tiled", "lattice"])
+def test_single_precision_product_is_the_double_one_to_float32_rounding(kind, monkeypatch):
+    """apply(q, single=True) (Newton's GMRES products) is the double product to float32 rounding:
+    within 2e-6 of max |U_Z| (measured ~4e-7), not bit-equal (it did run in float32), for the
+    nodes, the vertices and the pair of one pass."""
+    import fem_slip.model.elastic_nested as en
+    g = ring_grid(3)
+    if kind == "tiled":
+        monkeypatch.setattr(en, "TILE_GAIN", 100.0)
+    E = {"nested": lambda: NestedElastic(g), "tiled": lambda: NestedElastic(g, tile=32),
+         "lattice": lambda: LatticeElastic(g)}[kind]()
+    X, Y = g.XY
+    q = np.sqrt(np.clip(1 - X**2 - Y**2, 0, None)) + np.exp(-((np.hypot(X + 0.8, Y) - 0.6) / 0.05) ** 2)
+    q[g.boundary] = 1.0
+    for kw in (dict(), dict(strip=False, at="vertices"), dict(at="both")):
+        d, f = (np.concatenate(u) if isinstance(u, tuple) else u     # at="both": a pair
+                for u in (E.apply(q, **kw), E.apply(q, single=True, **kw)))
+        err = np.abs(f - d).max() / np.abs(d).max()
+        assert 1e-9 < err < 2e-6, f"{kw}: single against double {err:.1e} of max |U_Z|"
+
+
 def test_kernel_table_is_unit_kernel():
     """The boxes read their kernels from one growing table: the same numbers as unit_kernel,
     bit for bit, for offset ranges on both sides of zero, before and after the table grows."""

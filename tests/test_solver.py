@@ -278,7 +278,7 @@ class _Cubic:
     def jacobian(self, z):
         return self.A + np.diag(3 * z**2)
 
-    def jacobian_operator(self, z):
+    def jacobian_operator(self, z, single=False):
         return self.jacobian(z).__matmul__, z.size
 
     def n_unknowns(self):
@@ -375,3 +375,30 @@ def test_newton_follows_a_fallback_that_changes_itself_to_the_exact_one():
     assert exact.asked == 0, "the exact inverse succeeded every time: never asked"
     solo = Exact()
     assert newton(pb, np.zeros(30), 1e-10, 30, precond=solo, gmres_max=2)[1].converged and solo.asked == 0
+
+
+def test_newton_goes_to_double_precision_where_single_fails():
+    """Newton's GMRES uses the Jacobian's single-precision products until one GMRES call fails,
+    then double ones for the rest of that solve: a problem whose single-precision product is
+    wrong by 1 % (GMRES cannot reach its forcing term with it) still converges, the same as with
+    double products throughout, and asked for one single-precision operator only."""
+    from fem_slip.solvers.newton import newton
+
+    class Noisy(_Cubic):
+        def __init__(self):
+            super().__init__()
+            self.calls = []
+
+        def jacobian_operator(self, z, single=False):
+            self.calls.append(single)
+            J = self.jacobian(z)
+            if single:
+                J = J + 0.01 * np.abs(J).max() * np.random.default_rng(len(self.calls)).standard_normal(J.shape)
+            return J.__matmul__, z.size
+
+    pb = Noisy()
+    z, rep = newton(pb, np.zeros(30), 1e-10, 30, precond=_Exact(), gmres_max=10)
+    assert rep.converged, rep
+    assert pb.calls[0] and pb.calls.count(True) == 1 and not any(pb.calls[1:]), pb.calls
+    z2, rep2 = newton(_Cubic(), np.zeros(30), 1e-10, 30, precond=_Exact(), gmres_max=10)
+    assert np.abs(z - z2).max() < 1e-9 and rep.iterations == rep2.iterations

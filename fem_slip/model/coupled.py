@@ -298,9 +298,10 @@ class CoupledProblem:
         J[n:, n:][np.diag_indices(m)] += 1.0
         return J
 
-    def jacobian_operator(self, z):
+    def jacobian_operator(self, z, single: bool = False):
         """Exact Jacobian-vector product at z, matrix-free: sparse film blocks and the elastic
-        operator by FFT (nothing dense)."""
+        operator by FFT (nothing dense). single: the elastic convolutions in float32
+        (``elastic.as_load``: relative error ~2e-7, for Newton's GMRES, whose forcing floor is 1e-5)."""
         s, f = self.state, self.grid.free
         H, A, B = self.film_blocks(z)
         n, m = f.size, self.grid.size
@@ -315,23 +316,23 @@ class CoupledProblem:
             A_film, scale, darcy = self.film_blocks(z).A, self.pore_scale, self.darcy
 
             def matvec(v):              # the elastic and the pore-flow product of one pass
-                u_n, u_v = self.elastic.apply(embed(v), at="both")
+                u_n, u_v = self.elastic.apply(embed(v), at="both", single=single)
                 return A_film @ v + scale * darcy.load_of_potential(u_v)[f] + B @ (s.lam * u_n)
             return matvec, n
         if not s.repulsive:
             def matvec(v):
-                return A @ v + B @ (s.lam * self.elastic_apply(embed(v)))
+                return A @ v + B @ (s.lam * self.elastic_apply(embed(v), single))
             return matvec, n
         dPr = repulsion.derivative(H, s.Cr, s.Lr)
 
         def matvec(v):
             v1, v2 = v[:n], v[n:]
             return np.concatenate([A @ v1 + B @ v2,
-                                   v2 - self.elastic_apply(s.lam * embed(v1) + dPr * v2)])
+                                   v2 - self.elastic_apply(s.lam * embed(v1) + dPr * v2, single)])
         return matvec, n + m
 
-    def elastic_apply(self, q):
-        return self.elastic.apply(np.reshape(q, self.grid.shape)).ravel()
+    def elastic_apply(self, q, single: bool = False):
+        return self.elastic.apply(np.reshape(q, self.grid.shape), single=single).ravel()
 
     # -- initial guess -------------------------------------------------------------
     def initial_guess(self, eps: float = 1.0):

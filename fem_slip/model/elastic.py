@@ -32,6 +32,20 @@ FFT_WORKERS = max(1, min(4, os.cpu_count() or 1))
 SMALL_FFT = 40_000
 
 
+def spectrum(hats: dict, single: bool) -> np.ndarray:
+    """A kernel's transform in the precision of the product: `hats` holds the double one under
+    False; the complex64 copy is made on first use under True (and kept)."""
+    if single not in hats:
+        hats[single] = hats[False].astype(np.complex64)
+    return hats[single]
+
+
+def as_load(q: np.ndarray, single: bool) -> np.ndarray:
+    """The load in the product's precision (float32: the FFTs and the kernel product 2–3× faster,
+    relative error ~2e-7; for Jacobian products inside GMRES, whose forcing floor is 1e-5)."""
+    return np.asarray(q, np.float32) if single else q
+
+
 def fft_workers(shape) -> int:
     """Threads for a real 2D transform of `shape` (the result does not depend on them)."""
     return FFT_WORKERS if shape[0] * shape[1] >= SMALL_FFT else 1
@@ -138,13 +152,14 @@ class ElasticOperator:
         kpad = np.zeros(self._shape)
         kpad[: 2 * nx - 1, : 2 * ny - 1] = self.kernel
         kpad = np.roll(kpad, (-(nx - 1), -(ny - 1)), axis=(0, 1))
-        self._khat = rfft2(kpad)
+        self._khat = {False: rfft2(kpad)}
 
-    def apply(self, q: np.ndarray) -> np.ndarray:
-        """Deflection at all nodes for nodal loads q of shape (nx, ny)."""
+    def apply(self, q: np.ndarray, single: bool = False) -> np.ndarray:
+        """Deflection at all nodes for nodal loads q of shape (nx, ny); single: in float32
+        (``as_load``)."""
         w = fft_workers(self._shape)
-        qhat = rfft2(q, s=self._shape, workers=w)
-        qhat *= self._khat
+        qhat = rfft2(as_load(q, single), s=self._shape, workers=w)
+        qhat *= spectrum(self._khat, single)
         return irfft2(qhat, s=self._shape, workers=w)[: self.nx, : self.ny]
 
     def direct(self, q: np.ndarray) -> np.ndarray:
@@ -182,8 +197,8 @@ class SymmetricElasticOperator:
         """Half-grid field (nx, ny) → full grid (nx, 2ny−1), Y ascending."""
         return np.concatenate([f_half[:, :0:-1], f_half], axis=1)
 
-    def apply(self, q_half: np.ndarray) -> np.ndarray:
-        return self.full.apply(self.mirror(q_half))[:, self.ny - 1:]
+    def apply(self, q_half: np.ndarray, single: bool = False) -> np.ndarray:
+        return self.full.apply(self.mirror(q_half), single)[:, self.ny - 1:]
 
     def near(self, w: int) -> sp.csr_matrix:
         """Sparse window |Δi|, |Δj| ≤ w of the dense half-grid matrix (exact
@@ -326,18 +341,19 @@ class LatticeElastic:
         self._shape = lat.shape
         self._bnodes, self._strip = self._strip_field()
 
-    def apply(self, q, strip: bool = True, at: str = "nodes") -> np.ndarray:
+    def apply(self, q, strip: bool = True, at: str = "nodes", single: bool = False) -> np.ndarray:
         """Deflection at the nodes for nodal loads q (flat, node order); strip=False keeps the
         boundary hats' outside strip (the lattice hats' integral, as on the uniform presets);
         at="vertices" (with strip=False): at every vertex, hanging ones included; at="both": the
-        pair (nodes with the strip, vertices without) of one FFT pair."""
+        pair (nodes with the strip, vertices without) of one FFT pair; single: the convolution
+        in float32 (``as_load``)."""
         q = np.ravel(q)
         ql = (self._Pi @ q).reshape(self._shape)
         if at == "vertices":
             if strip:
                 raise ValueError("at='vertices' is available with strip=False only")
-            return self.op.apply(ql).ravel()[self.grid.vertex_lattice_index]
-        u = self.op.apply(ql).ravel()
+            return self.op.apply(ql, single).ravel()[self.grid.vertex_lattice_index]
+        u = self.op.apply(ql, single).ravel()
         out = u[self._S]
         if at == "both":          # (nodes with the strip, vertices without): NestedElastic.apply
             if not strip:

@@ -52,7 +52,7 @@ import numpy as np
 from scipy.fft import fft, ifft, irfft, next_fast_len, rfft, rfft2
 from scipy.ndimage import correlate1d
 
-from .elastic import FFT_WORKERS, LatticeElastic, fft_workers, lattice_operator, unit_kernel
+from .elastic import FFT_WORKERS, LatticeElastic, as_load, fft_workers, lattice_operator, spectrum, unit_kernel
 from .quadtree import MAX_DEPTH, QuadGrid
 
 MARGIN = 4          # target box beyond a level's sources, coarse cells
@@ -121,7 +121,7 @@ class Box:
 
     def embed(self, a: np.ndarray, o: "Box") -> np.ndarray:
         """Array on this box, zero but `a` (on the sub-box `o`)."""
-        out = np.zeros(self.shape)
+        out = np.zeros(self.shape, a.dtype)
         self.sub(out, o)[...] = a
         return out
 
@@ -167,7 +167,7 @@ class BoxConvolution:
     def __init__(self, src: Box, tgt: Box, h: float):
         nis, njs = src.shape
         nit, njt = tgt.shape
-        self._buf = None
+        self._buf = {}                      # per precision (False: double, True: single)
         self._plain = not src.axis
         if self._plain:
             # a tile away from Y = 0: its sources' mirror image is far (carried by the coarser
@@ -176,7 +176,7 @@ class BoxConvolution:
             a = np.arange(nis + nit - 1) - (nis - 1) + (tgt.i0 - src.i0)
             b = np.arange(njs + njt - 1) - (njs - 1) + (tgt.j0 - src.j0)
             self._shape = (next_fast_len(a.size, real=True), next_fast_len(b.size, real=True))
-            self._khat = rfft2(h * _unit_kernel_table(a, b), s=self._shape, workers=FFT_WORKERS)
+            self._khat = {False: rfft2(h * _unit_kernel_table(a, b), s=self._shape, workers=FFT_WORKERS)}
             self._cut = (slice(nis - 1, nis - 1 + nit), slice(njs - 1, njs - 1 + njt))
             return
         assert tgt.axis, "mirrored sources need targets from the axis"
@@ -190,8 +190,8 @@ class BoxConvolution:
         k1[:, :njt] = k[:, :njt]
         if njs > 1:
             k1[:, my - njs + 1:] = k[:, njs - 1:0:-1]
-        self._k1 = rfft2(k1, s=self._shape, workers=FFT_WORKERS)
-        self._k2 = rfft2(k, s=self._shape, workers=FFT_WORKERS)   # offsets t_j + s_j ∈ [0, njs+njt−2]
+        self._k1 = {False: rfft2(k1, s=self._shape, workers=FFT_WORKERS)}
+        self._k2 = {False: rfft2(k, s=self._shape, workers=FFT_WORKERS)}   # offsets t_j + s_j ∈ [0, njs+njt−2]
         self._cut = (slice(nis - 1, nis - 1 + nit), slice(0, njt))
 
     def _forward(self, f, w):
@@ -206,29 +206,30 @@ class BoxConvolution:
         return irfft(ifft(fh, axis=0, workers=w, overwrite_x=True)[rows], n=self._shape[1], axis=1,
                      workers=w)[:, cols]
 
-    def __call__(self, f: np.ndarray) -> np.ndarray:
+    def __call__(self, f: np.ndarray, single: bool = False) -> np.ndarray:
+        """u on the target box for f on the source box; single: in float32 (``elastic.as_load``)."""
         w = fft_workers(self._shape)
         if self._plain:
-            fh = self._forward(f, w)
-            fh *= self._khat
+            fh = self._forward(as_load(f, single), w)
+            fh *= spectrum(self._khat, single)
             return self._inverse(fh, w)
-        f = f.copy()
+        f = np.array(f, np.float32 if single else float)
         f[:, 0] *= 0.5
         fh = self._forward(f, w)
-        if self._buf is None:
-            self._buf = np.empty_like(fh)
-        b = self._buf                       # conj(F(−k_x, k_y)), in place: these arrays are large
+        if single not in self._buf:
+            self._buf[single] = np.empty_like(fh)
+        b = self._buf[single]               # conj(F(−k_x, k_y)), in place: these arrays are large
         np.conjugate(fh[0], out=b[0])
         np.conjugate(fh[:0:-1], out=b[1:])
-        b *= self._k2
-        fh *= self._k1
+        b *= spectrum(self._k2, single)
+        fh *= spectrum(self._k1, single)
         fh += b
         return self._inverse(fh, w)
 
 
 def prolong(c: np.ndarray) -> np.ndarray:
     """Bilinear interpolation of a coarse box array to the fine box (2n − 1 points per axis)."""
-    f = np.empty((2 * c.shape[0] - 1, 2 * c.shape[1] - 1))
+    f = np.empty((2 * c.shape[0] - 1, 2 * c.shape[1] - 1), c.dtype)
     f[::2, ::2] = c
     np.add(c[:-1], c[1:], out=f[1::2, ::2])
     f[1::2, ::2] *= 0.5
@@ -243,7 +244,7 @@ def restrict(g: np.ndarray, box: Box) -> np.ndarray:
     every fine node's monopole and dipole and, by the Laplacian term, mean isotropic quadrupole."""
     cb = box.coarse().grow(CPAD)
     fb = cb.fine()
-    e = np.zeros((fb.shape[0] + 2, fb.shape[1] + 2))      # fine nodes i0−1…i1+1, j0−1…j1+1
+    e = np.zeros((fb.shape[0] + 2, fb.shape[1] + 2), g.dtype)      # fine nodes i0−1…i1+1, j0−1…j1+1
     fb.sub(e[1:-1, 1:-1], box)[...] = g
     if cb.axis:
         e[:, 0] = e[:, 2]                                 # mirror row j = −1
@@ -258,7 +259,7 @@ def restrict(g: np.ndarray, box: Box) -> np.ndarray:
 
 def _mid6(F: np.ndarray, m: int) -> np.ndarray:
     """Along axis 0: the m coarse points (from index 3) and their 6-point midpoints."""
-    out = np.empty((2 * m - 1,) + F.shape[1:])
+    out = np.empty((2 * m - 1,) + F.shape[1:], F.dtype)
     out[::2] = F[3:3 + m]
     # midpoint i: Σ_k w_k F[1 + k + i], one pass in C (a sum of six scaled slices allocates
     # twelve temporaries: 6× slower on a 260 × 200 box)
@@ -279,7 +280,7 @@ def _lattice_values(Pi, box: Box, q) -> np.ndarray:
     """The quadtree's Q1 field q on the lattice nodes of `box` (zero outside Ω₂), with Pi = (flat
     positions inside Ω₂, their interpolation matrix) from ``NestedElastic._interp``."""
     pos, P = Pi
-    a = np.zeros(box.shape)
+    a = np.zeros(box.shape, q.dtype)
     a.flat[pos] = P @ q
     return a
 
@@ -489,9 +490,10 @@ class NestedElastic(LatticeElastic):
         return out
 
     # -- the product ---------------------------------------------------------------
-    def apply(self, q, strip: bool = True, at: str = "nodes"):
+    def apply(self, q, strip: bool = True, at: str = "nodes", single: bool = False):
         """Deflection at the nodes (at="vertices": at every vertex, hanging ones included, exact
-        there too) for nodal loads q (flat, node order); strip=False keeps the outside strip.
+        there too) for nodal loads q (flat, node order); strip=False keeps the outside strip;
+        single: the boxes' convolutions in float32 (``elastic.as_load``; the rest in double).
         at="both": (at the nodes with the strip subtracted, at the vertices without it) from one
         pass — the film's deflection and the half-space pore map's potential of one load (the
         strip enters only through the root field, so its share is interpolated down apart: no
@@ -511,16 +513,18 @@ class NestedElastic(LatticeElastic):
                      np.empty(self.grid.vertex_xy.shape[0] if at == "vertices" else q.size), False)]
         D, G, S, X, N, Db = self.depth, self._G, self._S, self._X, self._N, self._data
         tiles = self._tiles
+        q_strip, q = q, as_load(q, single)       # single: every box array in float32
         I = [None if b is None else _lattice_values(Pi, b, q) for Pi, b in zip(self._Pi, Db)]
         c, r = [None] * (D + 2), [None] * (D + 1)
         for l in range(D, 0, -1):                                  # loads, fine to coarse
             if l == D and tiles:
                 # per tile: its share of d_D, its coarse load and residual
                 cb = G[D].coarse().grow(CPAD)
-                c[D] = np.zeros(cb.shape)
+                c[D] = np.zeros(cb.shape, q.dtype)
                 r[D] = []
                 for t in tiles:
-                    g = (_lattice_values(t.Pi, t.G, q) - prolong(Db[D - 1].sub(I[D - 1], t.G.coarse()))) * t.mask
+                    g = _lattice_values(t.Pi, t.G, q) - prolong(Db[D - 1].sub(I[D - 1], t.G.coarse()))
+                    g *= t.mask                                    # (in place: g keeps its precision)
                     ct = restrict(g, t.G)
                     cb.sub(c[D], t.cbox)[...] += ct
                     r[D].append(t.S.embed(g, t.G) - prolong(ct))
@@ -531,8 +535,8 @@ class NestedElastic(LatticeElastic):
             c[l] = restrict(g, G[l])
             r[l] = S[l].embed(g, G[l]) - prolong(c[l])
         lam = Db[0].sub(I[0], self._root_box) + self._root_box.embed(c[1], G[1].coarse().grow(CPAD))
-        W = self.op0.apply(lam)
-        Ws = (self._C0 @ q[self._bnodes]).reshape(lam.shape) if strip else None   # the strip's root field
+        W = self.op0.apply(lam, single)
+        Ws = (self._C0 @ q_strip[self._bnodes]).reshape(lam.shape) if strip else None   # the strip's root field
         if strip and not both:
             W, Ws = W - Ws, None
 
@@ -551,19 +555,19 @@ class NestedElastic(LatticeElastic):
                 for ti, t in enumerate(tiles):
                     nt = N[D].sub(near, t.N)
                     T = t.X.coarse().grow(3)
-                    F = Xp.sub(W, T) - t.A(nt)
+                    F = Xp.sub(W, T) - t.A(nt, single)
                     Ng = t.N.grow(1)
                     src = t.src.embed(prolong(Ng.embed(nt, t.N)), Ng.fine())
                     for u in t.nb:
                         t.src.sub(src, tiles[u].S)[...] += r[D][u]
-                    Wt = interp6(F, t.X.coarse().shape, t.X.axis) + t.B(src)
+                    Wt = interp6(F, t.X.coarse().shape, t.X.axis) + t.B(src, single)
                     put(D, Wt, None if Ws is None else interp6(Xp.sub(Ws, T), t.X.coarse().shape, t.X.axis), ti)
                 break
             T = X[l].coarse().grow(3)
-            F = Xp.sub(W, T) - self._A[l](near)
+            F = Xp.sub(W, T) - self._A[l](near, single)
             Ng = N[l].grow(1)
             src = prolong(Ng.embed(near, N[l])) + Ng.fine().embed(r[l], S[l])
-            W = interp6(F, X[l].coarse().shape) + self._B[l](src)
+            W = interp6(F, X[l].coarse().shape) + self._B[l](src, single)
             if Ws is not None:
                 Ws = interp6(Xp.sub(Ws, T), X[l].coarse().shape)
             Xp = X[l]

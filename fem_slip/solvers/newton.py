@@ -4,7 +4,8 @@ iteration and its options).
 
 Unknowns z and residual r(z) are the problem's (film block r_P on the free
 nodes, gap block r_H on all nodes when C_r > 0). Each step solves J dz = −r by
-GMRES on the exact matrix-free Jacobian, right-preconditioned by a
+GMRES on the exact matrix-free Jacobian (its convolutions in single precision
+until a GMRES call fails; then in double for the rest of the solve), right-preconditioned by a
 ``precond.protocol`` preconditioner (default the dense ``ReducedLU``; the
 driver's ``policy`` picks), kept while GMRES converges within `gmres_max`
 iterations at less Krylov work than one factorisation, refreshed otherwise or
@@ -45,6 +46,7 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
     report = report or SolverReport()
     precond = precond or ReducedLU()
     nfact0 = precond.factorizations
+    precision = _Precision()
     z = z0.copy()
     r = problem.residual(z)
     rn = residual_norm(r)
@@ -57,7 +59,7 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
             report.status = "time_limit"
             break
         try:
-            dz, fresh = _direction(problem, z, r, rn, precond, gmres_max, report, tol)
+            dz, fresh = _direction(problem, z, r, rn, precond, gmres_max, report, tol, precision)
         except LINALG_ERRORS as e:
             report.status, report.message = "linear_solver_failed", f"{type(e).__name__}: {e}"
             break
@@ -92,8 +94,28 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
     return z, report
 
 
-def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
+class _Precision:
+    """The precision of one Newton solve's Jacobian products: single (``jacobian_operator``'s
+    float32 convolutions, relative error ~4e-7) until a GMRES call fails, double after. Near
+    contact the Jacobian's cancellations amplify that error: at the anchor of a stick point
+    (κ̄ = 2.07e-4, 9 k nodes) single-precision GMRES stalls at ‖r‖ = 3e-5 and Newton fails."""
+
+    def __init__(self):
+        self.single = True
+
+    def gmres(self, problem, z, r, precond, maxiter, rtol):
+        """``_gmres`` in the current precision; a single-precision failure is retried in double."""
+        dz, nit = _gmres(problem, z, r, precond, maxiter, rtol, self.single)
+        if dz is None and self.single:
+            self.single = False
+            dz, more = _gmres(problem, z, r, precond, maxiter, rtol, False)
+            nit += more
+        return dz, nit
+
+
+def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0, precision=None):
     """The Newton direction at z: (dz, whether the preconditioner was fresh)."""
+    gmres = (precision or _Precision()).gmres
     fresh = precond.needs_refresh(z.size)
     if fresh:
         precond.refresh(problem, z)
@@ -102,7 +124,7 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
     # near the end the linear residual only has to fall below a tenth of tol (λ = 1e-3,
     # accuracy 0.01: the last step at ‖r‖ = 2.5e-7 takes 13 GMRES iterations at η = 4e-3, 22 at the floor)
     eta = min(1e-2, max(0.1 * rn, ETA_FLOOR, 0.1 * tol / rn))
-    dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
+    dz, nit = gmres(problem, z, r, precond, gmres_max, eta)
     report.linear_iterations += nit
     # cost model: refactorise at the next iteration once this step's Krylov work exceeds about
     # one factorisation — (2/3) m³ flops at BLAS-3 speed against 2 m² per iteration at BLAS-2
@@ -112,7 +134,7 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
     if dz is None and not fresh:
         precond.refresh(problem, z)
         fresh = True
-        dz, nit = _gmres(problem, z, r, precond, gmres_max, eta)
+        dz, nit = gmres(problem, z, r, precond, gmres_max, eta)
         report.linear_iterations += nit
     # an approximate preconditioner failed even fresh (near a fold or sticking point): its fallbacks
     # in turn for this step (asked only on a failure: a fallback may be the preconditioner itself,
@@ -129,17 +151,18 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0):
         if fb is not precond:           # (a preconditioner that falls back on itself counts its own refresh)
             precond.factorizations += 1
         report.fallback_steps += 1
-        dz, nit = _gmres(problem, z, r, fb, gmres_max, eta)
+        dz, nit = gmres(problem, z, r, fb, gmres_max, eta)
         report.linear_iterations += nit
     if dz is None:
         dz = -(fb or precond).apply(r)  # a fresh (fallback) preconditioner's step, as an approximate Newton step
     return dz, fresh
 
 
-def _gmres(problem, z, r, precond, maxiter, rtol):
+def _gmres(problem, z, r, precond, maxiter, rtol, single=False):
     """Right-preconditioned GMRES for J dz = −r: (dz, or None if not converged within
-    `maxiter`; iterations used)."""
-    matvec, n = problem.jacobian_operator(z)
+    `maxiter`; iterations used); single: the Jacobian's convolutions in float32 (2–3× faster
+    FFTs on the large boxes)."""
+    matvec, n = problem.jacobian_operator(z, single=single)
     count = [0]
 
     def op(v):
