@@ -69,9 +69,12 @@ class FilmProblem:
             self.space = fx.lagrange_space(self.mesh, 1)
             vertex_of_dof = grid_node_of_dof(self.space, -g.L, g.y0, g.h, g.lattice.ny)
             nv = g.vertex_xy.shape[0]
-            lut = -np.ones(g.lattice.size, int)
-            lut[g.vertex_lattice_index] = np.arange(nv)
-            vertex_of_dof = lut[vertex_of_dof]
+            # lattice index → vertex by a sorted lookup (a lattice-sized table is 67 MB at depth 6)
+            li = g.vertex_lattice_index
+            order = np.argsort(li)
+            k = np.minimum(np.searchsorted(li[order], vertex_of_dof), nv - 1)
+            assert np.array_equal(li[order][k], vertex_of_dof), "a dof is not at a vertex"
+            vertex_of_dof = order[k]
             assert np.array_equal(np.sort(vertex_of_dof), np.arange(nv)), "dof map is not a bijection"
             nd = vertex_of_dof.size
             # Z: node values → dof values (hanging dofs interpolated); matrices and residuals go
