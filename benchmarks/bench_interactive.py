@@ -8,9 +8,10 @@ from run to run, and by ±30 % from hour to hour: each row also gives the refere
 (``fem_slip.io.stamp.reference_kernel_ms``) just before it. Beside it the goal (issue 22) and the answer, so a faster row that moved its
 answer shows it. Run it alone: two processes on the 2 cores slow each other down.
 
-    .venv/bin/python benchmarks/bench_interactive.py [--rows solve,stick,critical]
+    .venv/bin/python benchmarks/bench_interactive.py [--rows solve,stick,critical] [--out FILE]
 
-→ benchmarks/results/interactive.md
+→ benchmarks/results/interactive.md (a subset of the rows goes to --out only: the committed
+table keeps every row from one run)
 """
 from stamp import stamp  # noqa: E402  (benchmarks/stamp.py, beside this script)
 from fresh import cli_command, run_fresh  # noqa: E402
@@ -58,7 +59,14 @@ def answer(group: str, out: Path) -> str:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", default="solve,stick,critical", help="groups to run (comma-separated)")
-    groups = set(ap.parse_args().rows.split(","))
+    ap.add_argument("--out", type=Path, default=None, help=f"the table's file (default: {OUT.name} for every row; "
+                    "none, printed only, for a subset)")
+    args = ap.parse_args()
+    groups = set(args.rows.split(","))
+    unknown = groups - {g for g, *_ in ROWS}
+    if unknown:
+        ap.error(f"--rows: unknown group(s) {', '.join(sorted(unknown))}; valid: solve, stick, critical")
+    out_file = args.out or (OUT if groups >= {g for g, *_ in ROWS} else None)
     lines = [stamp(Path(__file__).name), "", "# Commands at interactive speed", "",
              "Fresh processes, wall time as the user waits (min / median of the repeats); CPU time and peak "
              "memory of the fastest run; the reference kernel's time just before the row (the machine's "
@@ -87,8 +95,11 @@ def main():
             print(lines[-1], flush=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    OUT.write_text("\n".join(lines) + "\n")
-    print(f"wrote {OUT}")
+    if out_file is None:
+        print("(a subset of the rows: not written; --out FILE writes it)")
+        return
+    out_file.write_text("\n".join(lines) + "\n")
+    print(f"wrote {out_file}")
 
 
 if __name__ == "__main__":
