@@ -16,7 +16,7 @@ CHECKOUT = Path(__file__).resolve().parents[2]    # the source tree holding this
 
 def reference_kernel_ms(repeat: int = 3) -> float:
     """Wall time [ms] of a fixed piece of work like the solver's (2D FFTs, a sparse LU of a
-    160 × 160 five-point Laplacian, a Python loop), the least of `repeat` runs after a warm-up.
+    25 600-unknown five-diagonal matrix, a Python loop), the least of `repeat` runs after a warm-up.
 
     The same code's run times on a shared VM vary by ±30 % from hour to hour; a benchmark row
     stamped with this number says whether the machine or the code changed."""

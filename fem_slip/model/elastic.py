@@ -42,7 +42,8 @@ def spectrum(hats: dict, single: bool) -> np.ndarray:
 
 def as_load(q: np.ndarray, single: bool) -> np.ndarray:
     """The load in the product's precision (float32: the FFTs and the kernel product 2–3× faster,
-    relative error ~2e-7; for Jacobian products inside GMRES, whose forcing floor is 1e-5)."""
+    relative error ~4e-7 of max |U_Z| on the nested boxes; for Jacobian products inside GMRES,
+    whose forcing floor is 1e-5)."""
     return np.asarray(q, np.float32) if single else q
 
 

@@ -538,7 +538,7 @@ class NestedElastic(LatticeElastic):
         W = self.op0.apply(lam, single)
         Ws = (self._C0 @ q_strip[self._bnodes]).reshape(lam.shape) if strip else None   # the strip's root field
         if strip and not both:
-            W, Ws = W - Ws, None
+            W, Ws = W - Ws.astype(W.dtype, copy=False), None      # (W keeps its precision)
 
         def put(level, field, strip_field, tile=None):
             for assign, out, minus_strip in outs:

@@ -96,20 +96,24 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
 
 class _Precision:
     """The precision of one Newton solve's Jacobian products: single (``jacobian_operator``'s
-    float32 convolutions, relative error ~4e-7) until a GMRES call fails, double after. Near
-    contact the Jacobian's cancellations amplify that error: at the anchor of a stick point
-    (κ̄ = 2.07e-4, 9 k nodes) single-precision GMRES stalls at ‖r‖ = 3e-5 and Newton fails."""
+    float32 convolutions, relative error ~4e-7) until GMRES fails with a fresh preconditioner,
+    double after. Near contact the Jacobian's cancellations amplify that error: at the anchor of
+    a stick point (κ̄ = 2.07e-4, 9 k nodes) single-precision GMRES stalls at ‖r‖ = 3e-5 and
+    Newton fails."""
 
     def __init__(self):
         self.single = True
 
-    def gmres(self, problem, z, r, precond, maxiter, rtol):
-        """``_gmres`` in the current precision; a single-precision failure is retried in double."""
+    def gmres(self, problem, z, r, precond, maxiter, rtol, fresh, report):
+        """``_gmres`` in the current precision, its iterations added to `report`: (dz or None,
+        the iterations of the last attempt). A failure with a fresh preconditioner in single
+        precision is retried in double (a kept one's failure goes to its refresh first)."""
         dz, nit = _gmres(problem, z, r, precond, maxiter, rtol, self.single)
-        if dz is None and self.single:
+        report.linear_iterations += nit
+        if dz is None and self.single and fresh:
             self.single = False
-            dz, more = _gmres(problem, z, r, precond, maxiter, rtol, False)
-            nit += more
+            dz, nit = _gmres(problem, z, r, precond, maxiter, rtol, False)
+            report.linear_iterations += nit
         return dz, nit
 
 
@@ -124,8 +128,7 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0, precision
     # near the end the linear residual only has to fall below a tenth of tol (λ = 1e-3,
     # accuracy 0.01: the last step at ‖r‖ = 2.5e-7 takes 13 GMRES iterations at η = 4e-3, 22 at the floor)
     eta = min(1e-2, max(0.1 * rn, ETA_FLOOR, 0.1 * tol / rn))
-    dz, nit = gmres(problem, z, r, precond, gmres_max, eta)
-    report.linear_iterations += nit
+    dz, nit = gmres(problem, z, r, precond, gmres_max, eta, fresh, report)
     # cost model: refactorise at the next iteration once this step's Krylov work exceeds about
     # one factorisation — (2/3) m³ flops at BLAS-3 speed against 2 m² per iteration at BLAS-2
     # speed, ≈ m/60 iterations on this hardware. Counted, not timed, so runs are reproducible.
@@ -134,8 +137,7 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0, precision
     if dz is None and not fresh:
         precond.refresh(problem, z)
         fresh = True
-        dz, nit = gmres(problem, z, r, precond, gmres_max, eta)
-        report.linear_iterations += nit
+        dz, nit = gmres(problem, z, r, precond, gmres_max, eta, True, report)
     # an approximate preconditioner failed even fresh (near a fold or sticking point): its fallbacks
     # in turn for this step (asked only on a failure: a fallback may be the preconditioner itself,
     # changed for good; the chain ends at an exact one, e.g. the near-field or dense reduced LU)
@@ -151,8 +153,7 @@ def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0, precision
         if fb is not precond:           # (a preconditioner that falls back on itself counts its own refresh)
             precond.factorizations += 1
         report.fallback_steps += 1
-        dz, nit = gmres(problem, z, r, fb, gmres_max, eta)
-        report.linear_iterations += nit
+        dz, nit = gmres(problem, z, r, fb, gmres_max, eta, True, report)
     if dz is None:
         dz = -(fb or precond).apply(r)  # a fresh (fallback) preconditioner's step, as an approximate Newton step
     return dz, fresh
