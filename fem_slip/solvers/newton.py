@@ -97,9 +97,9 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
 class _Precision:
     """The precision of one Newton solve's Jacobian products: single (``jacobian_operator``'s
     float32 convolutions, relative error ~4e-7) until GMRES fails with a fresh preconditioner,
-    double after. Near contact the Jacobian's cancellations amplify that error: at the anchor of
-    a stick point (κ̄ = 2.07e-4, 9 k nodes) single-precision GMRES stalls at ‖r‖ = 3e-5 and
-    Newton fails."""
+    double after: near contact the Jacobian's cancellations may amplify that error until GMRES
+    cannot reach its forcing term (a float32 pore pass made Newton stall at ‖r‖ = 3e-5 at a
+    stick point's anchor, κ̄ = 2.07e-4, 9 k nodes)."""
 
     def __init__(self):
         self.single = True
