@@ -15,8 +15,8 @@ GMRES iterations per level, and the answer's difference between the two
 (FEM: each run meshes its own caps, and HXT meshes are not repeatable run to
 run, so its Δ is the meshes' too).
 
-Usage: python benchmarks/bench_multilevel.py [--parts ab]
-Output: benchmarks/results/multilevel.md (stamped).
+Usage: python benchmarks/bench_multilevel.py [--parts ab] [--out FILE]
+Output: benchmarks/results/multilevel.md (stamped; one part alone is printed, or goes to --out).
 """
 from __future__ import annotations
 
@@ -160,15 +160,24 @@ def part_b() -> list[str]:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="ab", help="a: the preconditioners at each level; b: whole runs")
+    ap.add_argument("--out", type=Path, default=None, help=f"the tables' file (default: {OUT.name} for both "
+                    "parts; none, printed only, for one)")
     args = ap.parse_args()
+    if not set(args.parts) <= set("ab") or not args.parts:
+        ap.error(f"--parts: {args.parts!r}; valid: a, b or ab")
     out = [stamp(Path(__file__).name), "", "# The quadtree cycle against the near-field LU", ""]
     # B first: a forked child's peak memory (ru_maxrss) counts the parent's pages before its exec,
     # and part A's solves grow this process
     b = part_b() if "b" in args.parts else []
     a = part_a() if "a" in args.parts else []
     out += a + b
-    OUT.write_text("\n".join(out) + "\n")
-    print(f"wrote {OUT}")
+    out_file = args.out or (OUT if set(args.parts) == set("ab") else None)
+    if out_file is None:                 # the committed file keeps both parts of one run
+        print("\n".join(out))
+        print("(one part: not written; --out FILE writes it)")
+        return
+    out_file.write_text("\n".join(out) + "\n")
+    print(f"wrote {out_file}")
 
 
 if __name__ == "__main__":
