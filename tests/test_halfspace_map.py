@@ -120,24 +120,24 @@ def test_shared_convolution_gives_the_same_residual_and_jacobian():
 def test_single_precision_jacobian_products():
     """Newton's single-precision Jacobian products (``jacobian_operator(z, single=True)``): on an
     impermeable quadtree within 1e-5 of max |J v| (the forcing floor) for a smooth v (measured
-    3e-7 here, 1.1e-6 at λ = 1e-3 on 24 k nodes), and not bit-equal (float32 did run); with the
-    half-space map sharing the elastic pass, that pass stays in double (its D P differentiates
-    the float32 potential twice: 2e-4 off for a smooth v on 27 k nodes), so J v is the double one."""
+    3e-7 here, 1.1e-6 at λ = 1e-3 on 24 k nodes), and not bit-equal (float32 did run); at a
+    permeable state, with the map sharing the elastic pass or not, J v is the double one (a
+    shared D P differentiates the float32 potential twice: 2e-4 off for a smooth v on 27 k nodes)."""
     g = QuadGrid.uniform(3.0, 16)
     for r in (1.2, 0.8):
         g = g.refine(np.hypot(-3.0 + (g.ii + 0.5) * g.cell_size, (g.jj + 0.5) * g.cell_size) < r)
     X, Y = g.XY
-    for kappa in (0.0, 2.07e-3):
+    for kappa, shared in ((0.0, False), (2.07e-3, True), (2.07e-3, False)):
         pb = CoupledProblem(g)
         if kappa:
-            pb.set_darcy(DarcyHalfSpace(g, film=pb.film, elastic=pb.elastic))
+            pb.set_darcy(DarcyHalfSpace(g, film=pb.film, elastic=pb.elastic if shared else None))
         pb.set_state(State(lam=0.1, kappa=kappa))
-        assert type(pb.elastic).__name__ == "NestedElastic" and pb._shares_convolution() is bool(kappa)
+        assert type(pb.elastic).__name__ == "NestedElastic" and pb._shares_convolution() is shared
         z = pb.initial_guess()
         v = np.exp(-(X**2 + Y**2)).ravel()[g.free]          # smooth: the film terms do not hide K v
         d, f = (pb.jacobian_operator(z, single=s)[0](v) for s in (False, True))
         err = np.abs(f - d).max() / np.abs(d).max()
         if kappa:
-            assert err == 0.0, f"the shared pass ran in single precision ({err:.1e} off)"
+            assert err == 0.0, f"a permeable state's product ran in single precision ({err:.1e} off, shared {shared})"
         else:
             assert 1e-12 < err < 1e-5, f"single-precision J v off the double one by {err:.1e} of max |J v|"

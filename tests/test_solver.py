@@ -402,3 +402,14 @@ def test_newton_goes_to_double_precision_where_single_fails():
     assert pb.calls[0] and pb.calls.count(True) == 1 and not any(pb.calls[1:]), pb.calls
     z2, rep2 = newton(_Cubic(), np.zeros(30), 1e-10, 30, precond=_Exact(), gmres_max=10)
     assert np.abs(z - z2).max() < 1e-9 and rep.iterations == rep2.iterations
+    # a preconditioner that does not allow single-precision products (the quadtree cycle) never
+    # sees one
+    from fem_slip.solvers.precond.quadtree_cycle import QuadtreeCycle
+
+    class DoubleOnly(_Exact):
+        single_products = False
+
+    assert not QuadtreeCycle.single_products
+    pb = Noisy()
+    assert newton(pb, np.zeros(30), 1e-10, 30, precond=DoubleOnly(), gmres_max=10)[1].converged
+    assert pb.calls and not any(pb.calls), pb.calls

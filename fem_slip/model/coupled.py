@@ -300,11 +300,14 @@ class CoupledProblem:
 
     def jacobian_operator(self, z, single: bool = False):
         """Exact Jacobian-vector product at z, matrix-free: sparse film blocks and the elastic
-        operator by FFT (nothing dense). single: the deflection's convolutions in float32
-        (``elastic.as_load``: ~4e-7 of max |U_Z|; J v for a smooth v within 1.1e-6 at λ = 1e-3, 24 k
-        nodes, below Newton's forcing floor 1e-5). Not where the half-space pore map shares the
-        pass: its D P differentiates the potential twice, and the float32 error of D v grows to
-        2e-4 (J v: 3e-5) at λ = 0.05, κ̄ = 2.07e-4, 27 k nodes; that pass stays in double."""
+        operator by FFT (nothing dense). single: at an impermeable state, the deflection's
+        convolutions in float32 (``elastic.as_load``: ~4e-7 of max |U_Z|; J v for a smooth v within
+        1.1e-6 at λ = 1e-3, 24 k nodes, below Newton's forcing floor 1e-5). Permeable states stay in
+        double: where the half-space map shares the pass its D P differentiates the potential
+        twice (in float32 D v is 2e-4 off, J v 3e-5, at λ = 0.05, κ̄ = 2.07e-4, 27 k nodes); with the
+        FEM map, GMRES's computed residual missed the forcing term at 61 k nodes, and there the 3D
+        solve, not the convolution, is the product's cost."""
+        single = single and not self.state.permeable
         s, f = self.state, self.grid.free
         H, A, B = self.film_blocks(z)
         n, m = f.size, self.grid.size
@@ -319,7 +322,7 @@ class CoupledProblem:
             A_film, scale, darcy = self.film_blocks(z).A, self.pore_scale, self.darcy
 
             def matvec(v):              # the elastic and the pore-flow product of one pass
-                u_n, u_v = self.elastic.apply(embed(v), at="both")       # double: see the docstring
+                u_n, u_v = self.elastic.apply(embed(v), at="both")
                 return A_film @ v + scale * darcy.load_of_potential(u_v)[f] + B @ (s.lam * u_n)
             return matvec, n
         if not s.repulsive:

@@ -106,11 +106,15 @@ class _Precision:
 
     def gmres(self, problem, z, r, precond, maxiter, rtol, fresh, report):
         """``_gmres`` in the current precision, its iterations added to `report`: (dz or None,
-        the iterations of the last attempt). A failure with a fresh preconditioner in single
-        precision is retried in double (a kept one's failure goes to its refresh first)."""
-        dz, nit = _gmres(problem, z, r, precond, maxiter, rtol, self.single)
+        the iterations of the last attempt). Single only where the preconditioner allows it
+        (``single_products``). A single-precision failure is retried in double if the
+        preconditioner was fresh or GMRES stopped before `maxiter` (its Arnoldi residual met the
+        tolerance, the computed one did not: the products' error); a kept one's failure that
+        used every iteration goes to its refresh first."""
+        single = self.single and getattr(precond, "single_products", True)
+        dz, nit = _gmres(problem, z, r, precond, maxiter, rtol, single)
         report.linear_iterations += nit
-        if dz is None and self.single and fresh:
+        if dz is None and single and (fresh or nit < maxiter):
             self.single = False
             dz, nit = _gmres(problem, z, r, precond, maxiter, rtol, False)
             report.linear_iterations += nit

@@ -22,7 +22,9 @@ A preconditioner approximates J(z)⁻¹ for the Jacobian J of a
   that step, and where that fails too, its own fallback in turn (at most
   ``newton.FALLBACK_CHAIN``); it adds one to ``factorizations`` per fallback
   other than itself and counts each in ``SolverReport.fallback_steps``;
-* ``name`` — what it is, for the reports (result.json's accuracy levels).
+* ``name`` — what it is, for the reports (result.json's accuracy levels);
+* ``single_products`` — whether Newton's GMRES may apply the Jacobian in single
+  precision with it (``newton._Precision``; default True).
 
 ``Preconditioner`` implements the bookkeeping; a subclass writes ``_build``
 (returning its cost) and ``apply``.
@@ -39,6 +41,7 @@ class Preconditioner(abc.ABC):
     ``apply`` (abstract: it cannot be instantiated without them)."""
 
     name = "preconditioner"
+    single_products = True
 
     def __init__(self):
         self.factorizations = 0

@@ -128,6 +128,10 @@ class QuadtreeCycle(Preconditioner):
     being solved, each nested in the next; module docstring)."""
 
     name = "cycle"
+    # its corrections carry the smooth modes, whose J v cancels: with single-precision products
+    # GMRES's true residual missed the forcing term at λ = 1e-3 (24 k nodes: 4/136 GMRES on the
+    # finest level against 4/61 in double)
+    single_products = False
 
     def __init__(self, levels: list[CycleLevel], dtype=np.float32, fallback: Preconditioner | None = None):
         """dtype: of the root's dense LU (single: half the time, enough for Newton; double for
