@@ -493,7 +493,8 @@ class NestedElastic(LatticeElastic):
     def apply(self, q, strip: bool = True, at: str = "nodes", single: bool = False):
         """Deflection at the nodes (at="vertices": at every vertex, hanging ones included, exact
         there too) for nodal loads q (flat, node order); strip=False keeps the outside strip;
-        single: the boxes' convolutions in float32 (``elastic.as_load``; the rest in double).
+        single: the box arrays and their FFTs in float32 (``elastic.as_load``; the strip's field and
+        the outputs in double).
         at="both": (at the nodes with the strip subtracted, at the vertices without it) from one
         pass — the film's deflection and the half-space pore map's potential of one load (the
         strip enters only through the root field, so its share is interpolated down apart: no

@@ -72,8 +72,9 @@ class FilmProblem:
             # lattice index → vertex by a sorted lookup (a lattice-sized table is 67 MB at depth 6)
             li = g.vertex_lattice_index
             order = np.argsort(li)
-            k = np.minimum(np.searchsorted(li[order], vertex_of_dof), nv - 1)
-            assert np.array_equal(li[order][k], vertex_of_dof), "a dof is not at a vertex"
+            li_sorted = li[order]
+            k = np.minimum(np.searchsorted(li_sorted, vertex_of_dof), nv - 1)
+            assert np.array_equal(li_sorted[k], vertex_of_dof), "a dof is not at a vertex"
             vertex_of_dof = order[k]
             assert np.array_equal(np.sort(vertex_of_dof), np.arange(nv)), "dof map is not a bijection"
             nd = vertex_of_dof.size
