@@ -5,7 +5,8 @@ iteration and its options).
 Unknowns z and residual r(z) are the problem's (film block r_P on the free
 nodes, gap block r_H on all nodes when C_r > 0). Each step solves J dz = −r by
 GMRES on the exact matrix-free Jacobian (its convolutions in single precision
-until a GMRES call fails; then in double for the rest of the solve), right-preconditioned by a
+where the state and the preconditioner allow it, until a GMRES call fails with
+them; then in double for the rest of the solve; ``_Precision``), right-preconditioned by a
 ``precond.protocol`` preconditioner (default the dense ``ReducedLU``; the
 driver's ``policy`` picks), kept while GMRES converges within `gmres_max`
 iterations at less Krylov work than one factorisation, refreshed otherwise or
@@ -96,7 +97,7 @@ def newton(problem, z0, tol=1e-8, max_iterations=40, report=None, min_gap=0.0,
 
 class _Precision:
     """The precision of one Newton solve's Jacobian products: single (``jacobian_operator``'s
-    float32 convolutions, relative error ~4e-7) until GMRES fails with a fresh preconditioner,
+    float32 convolutions, relative error ~4e-7) until a GMRES call fails with them (``gmres``),
     double after: near contact the Jacobian's cancellations may amplify that error until GMRES
     cannot reach its forcing term (a float32 pore pass made Newton stall at ‖r‖ = 3e-5 at a
     stick point's anchor, κ̄ = 2.07e-4, 9 k nodes)."""
@@ -111,7 +112,7 @@ class _Precision:
         preconditioner was fresh or GMRES stopped before `maxiter` (its Arnoldi residual met the
         tolerance, the computed one did not: the products' error); a kept one's failure that
         used every iteration goes to its refresh first."""
-        single = self.single and getattr(precond, "single_products", True)
+        single = self.single and precond.single_products
         dz, nit = _gmres(problem, z, r, precond, maxiter, rtol, single)
         report.linear_iterations += nit
         if dz is None and single and (fresh or nit < maxiter):
@@ -121,9 +122,9 @@ class _Precision:
         return dz, nit
 
 
-def _direction(problem, z, r, rn, precond, gmres_max, report, tol=0.0, precision=None):
+def _direction(problem, z, r, rn, precond, gmres_max, report, tol, precision: _Precision):
     """The Newton direction at z: (dz, whether the preconditioner was fresh)."""
-    gmres = (precision or _Precision()).gmres
+    gmres = precision.gmres
     fresh = precond.needs_refresh(z.size)
     if fresh:
         precond.refresh(problem, z)
