@@ -144,6 +144,10 @@ class LevelSolver:
         # parent's); the root's level, with its dense K, on first need
         self._levels = weakref.WeakKeyDictionary()
         self._root_level = None
+        # with repulsion, once the split cycle (film block + gap diagonal) failed on a level and
+        # switched to the whole near-field Jacobian (``TwoLevel.fallback``), the finer levels,
+        # whose constriction is thinner still, start with the whole one
+        self._whole_smoother = False
 
     def pore_map(self, pb):
         """The pore-flow map of problem `pb`'s quadtree (``pore``)."""
@@ -168,12 +172,13 @@ class LevelSolver:
         if not policy.uses_two_level(grid, self.repulsive):
             return pb, ReducedLU()
         transfer = quadtree_transfer(self.root, grid)
-        exact = TwoLevel(self.coarse, transfer=transfer, cycle="near", full_smoother=self.full_smoother)
+        exact = TwoLevel(self.coarse, transfer=transfer, cycle="near", full_smoother=True)
         # the incomplete near-field LU, the exact one for a step where GMRES fails even with it
         # fresh (with repulsion the split two-level cycle acts instead); pseudo-arclength's
         # bordered solves with repulsion (full_smoother) keep the exact one
         near = exact if self.full_smoother else TwoLevel(self.coarse, transfer=transfer, cycle="near",
-                                                         incomplete=True, fallback=exact)
+                                                         full_smoother=self._whole_smoother, incomplete=True,
+                                                         fallback=exact)
         # the unrefined quadtree (no parent) has no coarser level: the near-field (incomplete) LU
         if parent is not None and policy.uses_quadtree_cycle(
                 grid, self.repulsive, self.permeable and self.pore.engine == "fem", self.precond):
@@ -191,6 +196,7 @@ class LevelSolver:
         """Newton to `tol` (default: the solver's)."""
         z, rep = newton(pb, z0, self.tol if tol is None else tol, self.max_iterations, precond=pc,
                         deadline=self.deadline, gmres_max=GMRES_MAX_FEM if self.pore.engine == "fem" else GMRES_MAX)
+        self._whole_smoother |= bool(getattr(pc, "full_smoother", False))
         report.merge(rep)
         return z, rep
 

@@ -96,11 +96,18 @@ class TwoLevel(Preconditioner):
 
     def fallback(self):
         """Where the incomplete LU on the whole pore block failed: itself, switched for good to the
-        pore block on K_near's pattern (refreshed by the caller; ``near_jacobian``); where that
-        failed, the `fallback` given (with repulsion the split cycle is exact already: its fallback
-        would be itself)."""
+        pore block on K_near's pattern (refreshed by the caller; ``near_jacobian``); where the split
+        cycle (repulsion, film block + gap diagonal) failed: itself, switched for good to the whole
+        near-field Jacobian's LU (incomplete if `incomplete`); where those failed, the `fallback`
+        given."""
         if self._whole_now:
             self.whole_pore = self._whole_now = False      # a second call goes on to the exact LU
+            self.invalidate()
+            return self
+        if self._split:
+            # the split smoother (film block + gap diagonal) leaves GMRES short on a repulsion-held
+            # film with pore flow: the whole near-field Jacobian's (incomplete) LU, for good
+            self.full_smoother, self._split = True, False
             self.invalidate()
             return self
         return self._fallback if self._incomplete_now or not self.incomplete else None
