@@ -455,8 +455,9 @@ def _writable(out):
 
 def _summary(res) -> str:
     s, r = res.state, res.report
+    lam = s.lam if res.sticking is None else res.sticking["lam_requested"]
     lines = [
-        f"state    lam={s.lam:g} kappa={s.kappa:g} Cr={s.Cr:g} Lr={s.Lr:g} R/h0={s.R_over_h0:g}",
+        f"state    lam={lam:g} kappa={s.kappa:g} Cr={s.Cr:g} Lr={s.Lr:g} R/h0={s.R_over_h0:g}",
         (f"grid     quadtree over default: {res.mesh['nodes']} nodes, h={res.mesh['h_min']:g}…"
          f"{res.mesh['h_max']:g}, {res.mesh['levels']} levels, unknowns={res.n_unknowns}" if res.refined else
          f"grid     preset={res.grid.name} L={res.grid.L:g} h={res.grid.h:g} unknowns={res.n_unknowns}"),
@@ -464,10 +465,22 @@ def _summary(res) -> str:
         f"({r.solver}) continuation steps={r.continuation_steps} LU factorisations={r.factorizations} "
         f"time={res.wall_time_s:.2f}s",
     ]
-    if res.converged:
-        o = res.observables
-        lines.append(f"result   H_min={o.H_min:.6g} at (X, Y)=({o.X_min:g}, {o.Y_min:g})  "
+    if res.sticking is not None:
+        st, o = res.sticking, res.observables
+        lines.append(f"sticks   lambda_s = {_pm(st['lambda_s'], st['lambda_s_error'])} ({st['branch_end']}"
+                     f"{', from the stick store' if st['from_store'] else ''}; {st['levels']} levels"
+                     + ("" if st["accuracy_requested"] is None else
+                        f", accuracy {st['accuracy_requested']:g} {'reached' if st['accuracy_reached'] else 'NOT reached'}")
+                     + ")")
+        lines.append(f"branch   end at lam={res.state.lam:.6g}: H_min={o.H_min:.6g} at (X, Y)=({o.X_min:g}, {o.Y_min:g})"
+                     f"  F_D={o.F_D:.6g}  F_L={o.F_L:.6g}  Q={o.Q:.6g}")
+    shown = res if res.converged else res.last_converged
+    if shown is not None and res.sticking is None:
+        o = shown.observables
+        label = "result  " if shown is res else f"kept     (last converged, lam={shown.state.lam:g}) "
+        lines.append(f"{label} H_min={o.H_min:.6g} at (X, Y)=({o.X_min:g}, {o.Y_min:g})  "
                      f"F_D={o.F_D:.6g}  F_L={o.F_L:.6g}  Q={o.Q:.6g}")
+        res = shown
         if res.error_estimate is not None:
             e = res.error_estimate
             lines.append(f"accuracy requested {res.accuracy['requested']:g}, reached={res.accuracy['reached']}: "
@@ -596,8 +609,25 @@ def _notes(args, state, grid) -> list[str]:
     return out
 
 
+def _stick_progress(line):
+    from . import progress
+    progress.report("stick-point " + " ".join(line.split()))
+
+
+def _hint(status, args) -> str:
+    """What to try for a run that ended in `status`, naming options that act with its command."""
+    if getattr(args, "accuracy", None) is not None:
+        refined = {"time_limit": " (the --max-time budget ran out; raise it, or ask a coarser --accuracy)",
+                   "accuracy_not_reached": " (the levels stopped short of the request: raise --max-time, or ask a "
+                                           "coarser --accuracy)"}
+        if status in refined:
+            return refined[status]
+    return _STATUS_HINTS.get(status, "")
+
+
 def _solve(args) -> int:
     from . import driver, progress
+    from .workflows import state as answer
 
     state = _state(args)
     _check_solve_options(args)                      # the CLI's own words first, then the options' checks
@@ -609,25 +639,36 @@ def _solve(args) -> int:
         grid = driver.resolve_grid(args.preset, state)
     for note in _notes(args, state, grid):
         print(f"note     {note}", file=sys.stderr)
-    res = driver.solve(state, grid, solver, pore, accuracy=args.accuracy)
+    res = answer.solve(state, grid, solver, pore, accuracy=args.accuracy, log=_stick_progress)
     progress.deactivate()
     print(_summary(res))
-    if args._case is not None and res.converged:
+    if args._case is not None and (res.converged or res.sticking is not None):
         res.si = args._case.si_observables(res.H_min, res.F_D, res.F_L, res.Q)
         print(_si_line(res.si))
+        if res.sticking is not None:       # the sticking speed U_s ± its estimate [m/s]
+            st = res.sticking
+            res.si["U_s"] = args._case.U_of(st["lambda_s"])
+            res.si["U_s_error"] = None if st["lambda_s_error"] is None else args._case.U_of(st["lambda_s_error"])
+            print(f"si       U_s = {res.si['U_s']:.4g} m/s"
+                  + ("" if res.si["U_s_error"] is None else f" ± {res.si['U_s_error']:.2g}")
+                  + ": the particle sticks below this speed")
     _set_aside(args.out, SOLVE_FILES + _outputs_of_others("solve"))
-    if not res.converged:
+    if not res.answered:
         r = res.report
         hint = ((f"; last converged lam={r.lam_reached:g}" if r.lam_reached else "")
                 + ("" if r.lam_critical is None else f"; estimated lam_c={r.lam_critical:.6g}")
-                + _STATUS_HINTS.get(r.status, "") + (f"; {r.message}" if r.message else ""))
+                + _hint(r.status, args) + (f"; {r.message}" if r.message else ""))
         written = ""
         if args.out and res.last_converged is not None:
             d = Path(args.out) / "last_converged"
             res.last_converged.save(d)
             written = f"; last converged state written to {d}"
-        print(f"fem-slip: not converged ({r.status}{hint}); no result written{written}", file=sys.stderr)
+        print(f"fem-slip: not answered ({r.status}{hint}); no result written{written}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
+    if res.sticking is not None:
+        st = res.sticking
+        print(f"fem-slip: the particle sticks at lam={state.lam:g}: lambda_s = "
+              f"{_pm(st['lambda_s'], st['lambda_s_error'])}", file=sys.stderr)
     if args.out:
         out = Path(args.out)
         written = res.save(out)

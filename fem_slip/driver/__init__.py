@@ -13,7 +13,7 @@ from ..model import repulsion
 from ..model.grid import FilmGrid, load_presets
 from ..options import PoreFlowOptions, SolverOptions
 from ..params import ParameterError, State, check_accuracy
-from ..solvers.adaptive import solve_adaptive
+from ..solvers.adaptive import LEVEL_TOL, solve_adaptive
 from ..solvers.levels import Level, Levels
 from ..solvers.picard import picard
 from ..solvers.report import residual_norm
@@ -23,7 +23,7 @@ from .transition import _locate_transition
 
 __all__ = ["solve", "Cache", "CACHE", "clear_cache", "cap_spec", "resolve_grid", "check_permeable_grid",
            "check_map_fits", "check_accuracy", "check_accurate_request", "check_refined_pore", "coarser_grid",
-           "hierarchy", "branch_setup"]
+           "hierarchy", "branch_setup", "result_at"]
 
 # Film nodes above which a permeable state is refused: its pore-flow map is a dense (nodes × nodes)
 # matrix — `fine` 4753 nodes 0.18 GB, `weak` 8385 0.56 GB, `xfine` 18 721 2.8 GB, each of its
@@ -196,14 +196,34 @@ def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
         return _result(run.problem, state, run.z, report, wall, run.problem.darcy, accuracy=acc,
                        error_estimate={k: float(v) for k, v in run.error_estimate.items()}, **extra)
     if run.stopped is None:
-        res = result(run.report)
+        last = _path_end(run, solver.tol, accuracy)
+        res = result(run.report, **({} if last is None else {"last_converged": last}))
     else:
-        # the next level would not fit: the last converged level, with its
-        # estimate, is the last_converged state of a non-converged result
-        res = result(run.report, last_converged=result(replace(run.report, converged=True, status="converged")))
+        # converged levels short of the request (the next level would not fit, the time ran out,
+        # the estimate exceeds it): the last converged level, with its estimate and that status,
+        # is the last_converged state of a result that is not the answer
+        res = result(run.report, last_converged=result(replace(run.report, converged=True)))
     if hasattr(run.problem.darcy, "release"):
         run.problem.darcy.release()    # the Result keeps the map (pore.vtu), not its factorisation
     return res
+
+
+def _path_end(run, tol, accuracy) -> Result | None:
+    """A refined solve that did not reach its state: the Result of the continuation's last
+    converged state (its own λ), or None when none converged."""
+    pb, z = run.problem, run.z
+    if z is None or run.report.lam_reached is None:
+        return None
+    rn = residual_norm(pb.residual(z))
+    if not rn <= max(tol, LEVEL_TOL * accuracy):      # the path's steps are solved to the level tolerance
+        return None
+    rep = replace(run.report, converged=True, status="converged", residual=rn, history=[])
+    return _result(pb, pb.state, z, rep, 0.0, pb.darcy)
+
+
+def result_at(problem, z, report, wall=0.0) -> Result:
+    """The Result of z, a solution of `problem` at its current state (a workflow's branch point)."""
+    return _result(problem, problem.state, z, report, wall, problem.darcy)
 
 
 def _result(problem, state, z, report, wall, dmap, **extra) -> Result:

@@ -46,6 +46,9 @@ class Result:
     error_estimate: dict | None = None       # accuracy= runs: estimated relative errors
     accuracy: dict | None = None             # accuracy= runs: request, reached, levels
     si: dict | None = None                   # a physical case: observables in SI and the scales
+    # status `sticks` (``workflows.state``): λ_s, its estimate and how the branch ends; the fields
+    # are then the branch end, the slipping state nearest to sticking, at its own λ
+    sticking: dict | None = None
     pore_map: object = field(default=None, repr=False, compare=False)   # the FEM map (pore.vtu/png), not saved
 
     @property
@@ -66,6 +69,15 @@ class Result:
     @property
     def converged(self) -> bool:
         return self.report.converged
+
+    @property
+    def status(self) -> str:
+        return self.report.status
+
+    @property
+    def answered(self) -> bool:
+        """True when this is the state's answer: converged to the request, or `sticks`."""
+        return self.report.status == "sticks" or (self.converged and self.report.status == "converged")
 
     def __getattr__(self, name):
         # H_min, F_D, F_L, Q … straight from the observables
@@ -137,6 +149,8 @@ class Result:
             "iterations": r.iterations, "continuation_steps": r.continuation_steps,
             "factorizations": r.factorizations, "linear_iterations": r.linear_iterations,
             "lam_reached": r.lam_reached, "lam_critical": r.lam_critical, "solver": r.solver,
+            "message": r.message,
+            **({} if self.sticking is None else {"sticking": self.sticking}),
             "wall_time_s": self.wall_time_s,
             **asdict(o),
             "preset": self.grid.name,
@@ -167,8 +181,9 @@ class Result:
         return [out / "result.json", out / "fields.npz"]
 
     def _out(self, out_dir, verb="write") -> Path:
-        """`out_dir`, created, for a converged result's files (RuntimeError for a non-converged one)."""
-        if not self.converged:
+        """`out_dir`, created, for a converged result's files (RuntimeError for a non-converged one;
+        `sticks`: the branch end's converged fields)."""
+        if not (self.converged or self.report.status == "sticks"):
             raise RuntimeError(f"refusing to {verb} a non-converged state as a result")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

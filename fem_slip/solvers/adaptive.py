@@ -84,7 +84,9 @@ class AdaptiveRun:
     error_estimate: dict = field(default_factory=dict)
     accuracy_reached: bool = False
     path_steps: int = 0
-    stopped: str | None = None     # memory_limit: problem/z hold the last converged level
+    # why converged levels are not the answer (memory_limit, time_limit, accuracy_not_reached):
+    # problem/z hold the last converged level
+    stopped: str | None = None
 
 
 def estimate(values: list[float], nodes: list[int] | None = None, order: float = 1.0) -> float:
@@ -330,6 +332,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
                 break
             if not rn.converged:        # keep the last converged level as the result
                 rep.message = f"level {k} ({gn.size} nodes) did not converge: {rn.status}"
+                if rn.status == "time_limit":
+                    stopped = "time_limit"
                 break
             pb, pc, z, r = pn, pcn, zn, rn
         obs, V = _observables(pb, z, state)
@@ -355,6 +359,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             break
         if deadline is not None and time.monotonic() > deadline:
             rep.message = "time limit reached before the requested accuracy"
+            stopped = "time_limit"
             break
     if r.converged and r.residual > tol:
         # polish the answer to the solver's tolerance; its observables (and iterations) join the level's
@@ -373,10 +378,23 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     run.problem, run.z = pb, z
     rep.converged, rep.residual = r.converged, r.residual
     rep.status = "converged" if r.converged else r.status
-    if stopped is not None and r.converged:
-        run.stopped = stopped
-        rep.converged, rep.status = False, stopped
+    if r.converged and not run.accuracy_reached:
+        # converged levels, not to the request: the last one is kept (``AdaptiveRun.stopped``)
+        run.stopped = stopped or "accuracy_not_reached"
+        rep.converged, rep.status = False, run.stopped
+        rep.message = "; ".join(m for m in (_shortfall(run, accuracy), rep.message) if m)
     return run
+
+
+def _shortfall(run: AdaptiveRun, accuracy: float) -> str:
+    """Why the levels of `run` do not answer to `accuracy`, in one clause."""
+    est = {k: v for k, v in run.error_estimate.items() if np.isfinite(v)}
+    if len(run.levels) < MIN_LEVELS or not est:
+        return (f"no error estimate: {len(run.levels)} converged level{'s' * (len(run.levels) != 1)}, "
+                f"an estimate needs {MIN_LEVELS}")
+    worst = max(est, key=est.get)
+    return f"estimated relative error {est[worst]:.2g} ({worst}) > requested {accuracy:g}"
+
 
 
 def _path(sv, pb, pc, state, rep, lam_start, run):

@@ -9,7 +9,11 @@ Newton, Picard      converged, max_iterations,                   result.json "st
                     time_limit; diverged, stagnated (Picard)
 a λ path stopped    stick, fold (the path's fit, then the        result.json, sweep.json
 (continuation)      branch end), under_resolved                  "status"
-a refined solve     memory_limit (the next level would not fit)  result.json "status"
+a refined solve     memory_limit (the next level would not fit), result.json "status"
+                    accuracy_not_reached (converged levels
+                    whose estimate exceeds the request)
+an answer           sticks (below the particle's sticking        result.json "status"
+(``workflows.state``) point: λ_s from the stick workflow)
 arclength trace     reached, past-fold, fold-limit, stopped,     "trace_status"
 (``Branch``)        corrector_failed, max_steps
 a branch end        fold, contact, slips, solver_failed          stick.json, sweep.json
@@ -32,7 +36,9 @@ import numpy as np
 SOLVER_STATUSES = ("converged", "max_iterations", "line_search_failed", "linear_solver_failed", "time_limit",
                    "diverged", "stagnated")
 PATH_STATUSES = ("stick", "fold", "under_resolved")
-REPORT_STATUSES = SOLVER_STATUSES + PATH_STATUSES + ("memory_limit",)     # SolverReport.status
+REFINED_STATUSES = ("memory_limit", "accuracy_not_reached")
+ANSWER_STATUSES = ("converged", "sticks")      # what a state's answer may be: every other status exits 3
+REPORT_STATUSES = SOLVER_STATUSES + PATH_STATUSES + REFINED_STATUSES + ("sticks",)     # SolverReport.status
 TRACE_STATUSES = ("reached", "past-fold", "fold-limit", "stopped", "corrector_failed", "max_steps")
 BRANCH_ENDS = ("fold", "contact", "slips", "solver_failed")
 SWEEP_STATUSES = ("complete", "undetermined")
@@ -42,7 +48,7 @@ PATH_STATUS_OF_END = {"contact": "stick", "fold": "fold"}
 @dataclass
 class SolverReport:
     """The numbers a user needs to trust (or not) a result."""
-    converged: bool = False
+    converged: bool = False    # the fields solve the discrete equations (residual <= tol); the answer is `status`
     residual: float = np.inf
     iterations: int = 0        # Newton iterations summed over all continuation steps
     status: str = "max_iterations"    # one of REPORT_STATUSES

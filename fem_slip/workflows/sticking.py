@@ -37,12 +37,17 @@ from ..model.grid import FilmGrid
 from ..options import SolverOptions
 from ..storage import atomic_write, json_text
 from .branch_end import (MESHES, StickSpec, approach_exponent, branch_record,  # noqa: F401 (re-exported)
-                         level_line, same_engine, same_spec)
+                         level_line, same_engine, same_spec, stable_part)
 from .sticking_adaptive import adaptive_levels
 
 
 def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
     """The branch on one resolution level: status, λ_s, the branch points."""
+    return _trace_level(spec, preset, cache)[0]
+
+
+def _trace_level(spec: StickSpec, preset: str, cache=None):
+    """(``trace_level``'s record, its branch end (problem, last stable point) or None)."""
     t0 = time.perf_counter()
     grid = FilmGrid.preset(preset)
     pore = spec.pore_options()
@@ -55,10 +60,12 @@ def trace_level(spec: StickSpec, preset: str, cache=None) -> dict:
         return {**out, "status": "solver_failed", "lambda_s": None, "H_at_lambda_s": None,
                 "message": f"the start state lam={s0.lam:g} did not converge ({res.report.status}); if the "
                            f"particle sticks above it, start the branch higher (lam_start, on the command line --lam-start, > {s0.lam:g})",
-                "branch": [], "time_s": time.perf_counter() - t0}
+                "branch": [], "time_s": time.perf_counter() - t0}, None
     problem, precond = driver.branch_setup(grid, s0, pore, cache)
     rec = branch_record(problem, precond, s0, problem.pack(res.P.ravel(), res.H.ravel()), spec)
-    return {**out, **rec.to_json(), "time_s": time.perf_counter() - t0}
+    stable = stable_part(rec.points)
+    end = None if rec.status == "solver_failed" or not stable else (problem, stable[-1])
+    return {**out, **rec.to_json(), "time_s": time.perf_counter() - t0}, end
 
 
 def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=False) -> dict:
@@ -96,21 +103,32 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
         if (doc and same_spec(doc.get("spec", {}), spec) and same_engine(doc, spec)
                 and doc.get("status", "solver_failed") != "solver_failed"):
             return doc
+    doc, levels, _ = compute(spec, log, cache)
+    _write(out_dir, doc, levels)
+    return doc
+
+
+def compute(spec: StickSpec, log=print, cache=None, deadline=None) -> tuple[dict, list, tuple | None]:
+    """(the stick.json content, the level records with their branches, the branch end) of `spec`,
+    written nowhere; the branch end is (problem, BranchPoint) of the answering level's last stable
+    point — the slipping state nearest to sticking — or None (κ̄ = 0, no traced branch).
+    `deadline` (``time.monotonic()``): refined levels stop being added once it has passed."""
     if spec.kappa == 0.0:
         doc = {"status": "slips", "lambda_s": None, "lambda_s_error": None, "beta": None, "beta_error": None,
                "H_at_lambda_s": None, "levels": [], "spec": asdict(spec),
                "message": "impermeable particle: no pore flow drains the film, the gap stays open "
                           "(docs/formulation.md §7); nothing computed"}
-        _write(out_dir, doc, [])
-        return doc
+        return doc, [], None
+    end = None
     if spec.mesh == "adaptive":
-        levels, reached, err = adaptive_levels(spec, log)
+        levels, reached, err, end = adaptive_levels(spec, log, deadline)
         note = ("lambda_s_error: the estimated error of the last level (geometric remainder and node-count "
                 "Richardson of the level sequence, solvers.adaptive.estimate)")
     else:
         levels, reached = [], None
         for preset in spec.levels:
-            lev = trace_level(spec, preset, cache)
+            lev, lev_end = _trace_level(spec, preset, cache)
+            end = lev_end or end
             levels.append(lev)
             log(level_line(lev))
             if spec.accuracy is not None and len(levels) > 1:
@@ -138,8 +156,7 @@ def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=Fal
            "message": "; ".join(f"{lev['preset']}: {lev['message']}" for lev in levels
                                 if lev["status"] == "solver_failed" and lev.get("message")),
            "darcy": fin.get("darcy"), "spec": asdict(spec), "note": note}
-    _write(out_dir, doc, levels)
-    return doc
+    return doc, levels, end
 
 
 def _write(out_dir, doc, levels):

@@ -66,7 +66,8 @@ PASS_TOL = 1e-6          # Newton tolerance of a refinement pass (FEM: the kept 
 
 
 def adaptive_levels(spec: StickSpec, log=print, deadline=None):
-    """(levels, accuracy reached, λ_s error estimate) on refined quadtrees."""
+    """(levels, accuracy reached, λ_s error estimate, branch end) on refined quadtrees; the branch
+    end is (problem, the last stable branch point) of the last level that did not fail, or None."""
     root = FilmGrid.preset("default")
     # the bordered solves near contact need the whole near-field LU as smoother with repulsion
     # (at C_r = 0 the incomplete one, the exact one where a bordered solve fails with it fresh:
@@ -83,9 +84,10 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
     z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
     if not r.converged:
         return [_failed(pb, 0, t0, f"the start state lam={s0.lam:g} did not converge ({r.status}); if the "
-                        f"particle sticks above it, start the branch higher (lam_start, on the command line --lam-start, > {s0.lam:g})")], False, None
+                        f"particle sticks above it, start the branch higher (lam_start, on the command line --lam-start, > {s0.lam:g})")], False, None, None
     rec = branch_record(pb, pc, s0, z, spec)
     levels, points = [_level(pb, 0, None, s0.lam, rec.to_json(), t0)], rec.points
+    end = _end(pb, rec)
     log(level_line(levels[0]))
     tau, reached, err = adaptive.TAU_PATH, False, None
     for k in range(1, MAX_RESOLUTIONS):
@@ -130,12 +132,19 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
         log(level_line(lev))
         if lev["status"] == "solver_failed":
             break
+        end = _end(pb, rec) or end
         if k >= adaptive.MIN_LEVELS - 1 and err is not None and err <= spec.accuracy * lev["lambda_s"]:
             reached = True
             break
         if deadline is not None and time.monotonic() > deadline:
             break
-    return levels, reached, err
+    return levels, reached, err, end
+
+
+def _end(pb, rec):
+    """(problem, the last point of the stable branch) of a level's record, None if it failed."""
+    stable = stable_part(rec.points)
+    return None if rec.status == "solver_failed" or not stable else (pb, stable[-1])
 
 
 def _error(levels):
