@@ -14,10 +14,14 @@ The refined path (``--accuracy REL``, ``refined_grid``): λ ∈ {2, 0.5, 0.1,
 0.2, 0.5, 2, 10} at L_r = 0.1, each state a ``fem-slip solve --accuracy REL``
 of its own (a child process, so its peak memory is its own), bounded by
 ``--max-time`` and ``--max-memory``. It writes benchmarks/results/
-stress_refined.csv (lam, kappa, Cr, status, H_min, error_estimate, time_s,
-peak_memory_gb) and .md, and fails if a state ends in a traceback or a
-signal, gives a NaN, or is `converged` with an estimate above the request
-(a run that ends without reaching it is `accuracy_not_reached`).
+stress_refined.csv (lam, kappa, Cr, status, H_min, error_estimate, lambda_s,
+lambda_s_error, time_s, peak_memory_gb) and .md, and fails if a state ends in
+a traceback or a signal, gives a NaN, is `converged` with an estimate above
+the request, or `sticks` without a λ_s above its λ. The status is the one
+result.json (or last_converged/) states: `converged` (to the request),
+`sticks` (λ_s from the stick workflow), or why not. The states share one
+empty cache of their own, so the first sticking state of a particle computes
+its sticking point and the next ones read it from the stick store.
 
     .venv/bin/python benchmarks/stress.py --accuracy 0.02 [--max-time 900] [--max-memory 8] [--states 0:3]
 """
@@ -81,8 +85,8 @@ def refined_state(lam, kappa, Cr, accuracy, max_time, max_memory, work):
         err.seek(0)
         stderr = err.read()
     dt = time.perf_counter() - t0
-    row = dict(lam=lam, kappa=kappa, Cr=Cr, status="", H_min=math.nan, error_estimate=math.nan, time_s=dt,
-               peak_memory_gb=usage.ru_maxrss * 1e3 / 1e9)
+    row = dict(lam=lam, kappa=kappa, Cr=Cr, status="", H_min=math.nan, error_estimate=math.nan, lambda_s=math.nan,
+               lambda_s_error=math.nan, time_s=dt, peak_memory_gb=usage.ru_maxrss * 1e3 / 1e9)
     fail = None
     doc = None
     for f in (out / "result.json", out / "last_converged" / "result.json"):
@@ -95,16 +99,25 @@ def refined_state(lam, kappa, Cr, accuracy, max_time, max_memory, work):
         # null (or, before result.json was standard JSON, Infinity): no estimate — one level only
         vals = [math.inf if v is None else v for v in est.values()]
         row["error_estimate"] = max(vals) if vals else math.nan
+        st = doc.get("sticking") or {}
+        for k in ("lambda_s", "lambda_s_error"):
+            row[k] = math.nan if st.get(k) is None else st[k]
     rc = proc.returncode
     if rc == 0:
-        reached = doc["accuracy"]["reached"]
-        row["status"] = "converged" if reached else "accuracy_not_reached"
-        if not np.isfinite(row["H_min"]) or (reached and not np.isfinite(row["error_estimate"])):
-            fail = "NaN in a converged result"
-        elif reached and row["error_estimate"] > accuracy:
-            fail = f"converged with an estimate {row['error_estimate']:.3g} above the request"
+        # the answer's own status: converged to the request, or sticks with λ_s
+        row["status"] = doc["status"] if doc is not None else "no result.json"
+        if row["status"] == "converged":
+            if not np.isfinite(row["H_min"]) or not np.isfinite(row["error_estimate"]):
+                fail = "NaN in a converged result"
+            elif row["error_estimate"] > accuracy:
+                fail = f"converged with an estimate {row['error_estimate']:.3g} above the request"
+        elif row["status"] == "sticks":
+            if not (np.isfinite(row["lambda_s"]) and lam <= row["lambda_s"] + np.nan_to_num(row["lambda_s_error"])):
+                fail = f"sticks without a lambda_s above lam ({row['lambda_s']})"
+        else:
+            fail = f"exit 0 with status {row['status']}"
     elif rc == 3:
-        m = re.search(r"not converged \((\w+)|memory_limit|time_limit", stderr)
+        m = re.search(r"not (?:converged|answered) \((\w+)|memory_limit|time_limit", stderr)
         row["status"] = (m.group(1) or m.group(0)) if m else "not_converged"
     else:
         row["status"] = f"exit {rc}" if rc > 0 else f"killed by signal {-rc}"
@@ -117,6 +130,10 @@ def refined_state(lam, kappa, Cr, accuracy, max_time, max_memory, work):
 def refined_grid(args):
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
+    # an empty cache of its own: the first sticking state of each particle computes its sticking
+    # point (the stick store), as a user's first state does
+    cache = Path(tempfile.mkdtemp(prefix="cache-", dir=work))
+    os.environ["FEM_SLIP_CACHE"] = str(cache)
     states = [(lam, k, c) for k in REFINED_KAPPAS for c in REFINED_CRS for lam in REFINED_LAMS]
     if args.states:
         a, b = (int(x) if x else None for x in args.states.split(":"))
@@ -129,8 +146,8 @@ def refined_grid(args):
     out(stamp(__file__.split("/")[-1]))
     out(f"refined path: --accuracy {args.accuracy:g}, --max-time {args.max_time:g} s, --max-memory "
           f"{args.max_memory if args.max_memory is not None else 'default'} GB, L_r = {REFINED_LR:g}\n")
-    out("| λ | κ̄ | C_r | status | H_min | error estimate | time [s] | peak memory [GB] |")
-    out("|---|---|---|---|---|---|---|---|")
+    out("| λ | κ̄ | C_r | status | H_min | error estimate | λ_s (sticks) | time [s] | peak memory [GB] |")
+    out("|---|---|---|---|---|---|---|---|---|")
     rows, bad = [], []
     for lam, kappa, Cr in states:
         row, fail = refined_state(lam, kappa, Cr, args.accuracy, args.max_time, args.max_memory, work)
@@ -138,10 +155,13 @@ def refined_grid(args):
         if fail:
             bad.append((lam, kappa, Cr, fail))
         h = f"{row['H_min']:.4g}" if np.isfinite(row["H_min"]) else "–"
-        if np.isfinite(row["H_min"]) and row["status"] not in ("converged", "accuracy_not_reached"):
+        if np.isfinite(row["H_min"]) and row["status"] == "sticks":
+            h += " (branch end)"
+        elif np.isfinite(row["H_min"]) and row["status"] != "converged":
             h += " (last converged)"
         e = f"{row['error_estimate']:.2g}" if np.isfinite(row["error_estimate"]) else "–"
-        out(f"| {lam:g} | {kappa:g} | {Cr:g} | {row['status']} | {h} | {e} | {row['time_s']:.1f} | "
+        ls = (f"{row['lambda_s']:.5g} ± {row['lambda_s_error']:.2g}" if np.isfinite(row["lambda_s"]) else "–")
+        out(f"| {lam:g} | {kappa:g} | {Cr:g} | {row['status']} | {h} | {e} | {ls} | {row['time_s']:.1f} | "
             f"{row['peak_memory_gb']:.2f} |")
     counts = collections.Counter(r["status"] for r in rows)
     out("\nstatus counts: " + ", ".join(f"{k}: {v}" for k, v in counts.most_common()))

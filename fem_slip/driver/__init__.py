@@ -7,6 +7,8 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
+import numpy as np
+
 from .. import limits
 from ..io.result import Result
 from ..model import repulsion
@@ -84,7 +86,8 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None,
     pore : PoreFlowOptions, optional
         The pore-flow map (κ̄ > 0 only: an impermeable state does no 3D work).
     start : Result, optional
-        A converged state on the same grid to continue from (.state, .P, .H).
+        A converged state on the same grid to continue from (.state, .P, .H); with `accuracy`, a
+        converged refined state of the same particle, whose quadtree the levels start from.
     cache : Cache, optional
         Where problems and maps are kept (default: ``CACHE``).
     accuracy : float, optional
@@ -167,8 +170,13 @@ def check_accurate_request(state, grid, solver, accuracy, start=None, pore=None)
     if grid is not None:
         raise ParameterError("accuracy= refines its own grids from the `default` preset; "
                              "give either a grid (preset) or accuracy, not both")
-    if solver.solver != "newton" or start is not None:
-        raise ParameterError("accuracy= needs solver='newton' and no start= (it sequences its own grids)")
+    if solver.solver != "newton":
+        raise ParameterError("accuracy= needs solver='newton' (it sequences its own grids)")
+    if start is not None and (not start.refined or not start.converged or start.grid.L != FilmGrid.preset("default").L
+                              or (start.state.kappa, start.state.Cr, start.state.Lr, start.state.R_over_h0)
+                              != (state.kappa, state.Cr, state.Lr, state.R_over_h0)):
+        raise ParameterError("start= with accuracy= must be a converged refined state (a quadtree over the "
+                             "default preset) of the same particle (kappa, Cr, Lr, R_over_h0)")
     if solver.precond == "cycle" and state.repulsive:
         raise ParameterError(f"precond='cycle' needs Cr = 0 (the gap eliminated), got Cr={state.Cr:g}; "
                              "valid with Cr > 0: precond='auto'")
@@ -181,8 +189,9 @@ def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
     root = FilmGrid.preset("default")
     deadline = None if solver.max_time is None else time.monotonic() + solver.max_time
     t0 = time.perf_counter()
+    begin = None if start is None else (start.grid, np.ravel(start.P), np.ravel(start.H), start.state)
     run = solve_adaptive(state, accuracy, root, tol=solver.tol, max_iterations=solver.max_iterations,
-                         deadline=deadline, pore=pore, precond=solver.precond)
+                         deadline=deadline, pore=pore, precond=solver.precond, start=begin)
     wall = time.perf_counter() - t0
 
     def result(report, **extra):       # with its own error_estimate and accuracy dicts

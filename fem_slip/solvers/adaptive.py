@@ -68,10 +68,11 @@ PATH_ADAPT = 1         # re-refinements after each continuation step
 # by far less than the request (docs/refinement.md), and the iteration it saves per solve is the
 # costliest one (its GMRES runs to the forcing floor)
 LEVEL_TOL = 1e-4
-# Krylov space of one GMRES call with the FEM pore flow: its preconditioner holds the half-space
-# map's near field, which near sticking needs more iterations than 60 (every restart would throw
-# the basis away, and each product is a 3D solve)
-GMRES_MAX_FEM = 200
+# Krylov space of one GMRES call for a permeable particle: its preconditioner holds the pore map's
+# near field only, and near sticking (the Jacobian nearly singular on the approach to contact)
+# GMRES needs more iterations than 60; a failed call throws its basis away and refactorises, and
+# with the FEM pore flow each product is a 3D solve
+GMRES_MAX_PERMEABLE = 200
 ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count estimate (default 1)
 
 
@@ -197,7 +198,7 @@ class LevelSolver:
     def newton(self, pb, pc, z0, report, tol=None):
         """Newton to `tol` (default: the solver's)."""
         z, rep = newton(pb, z0, self.tol if tol is None else tol, self.max_iterations, precond=pc,
-                        deadline=self.deadline, gmres_max=GMRES_MAX_FEM if self.pore.engine == "fem" else GMRES_MAX)
+                        deadline=self.deadline, gmres_max=GMRES_MAX_PERMEABLE if self.permeable else GMRES_MAX)
         self._whole_smoother |= bool(getattr(pc, "full_smoother", False))
         report.merge(rep)
         return z, rep
@@ -268,10 +269,13 @@ def refined_grid(pb, z, tau, state):
 
 
 def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, max_iterations=40,
-                   lam_start=0.01, deadline=None, max_nodes=MAX_NODES, pore=None, precond="auto") -> AdaptiveRun:
+                   lam_start=0.01, deadline=None, max_nodes=MAX_NODES, pore=None, precond="auto",
+                   start=None) -> AdaptiveRun:
     """Solve `state` to relative `accuracy` on quadtrees over `root` (κ̄ > 0: pore flow by
     `pore`'s engine, ``LevelSolver``; default the half-space DtN map, ``model.porous.halfspace_map``;
-    `precond`: Newton's preconditioner, ``SolverOptions.precond``).
+    `precond`: Newton's preconditioner, ``SolverOptions.precond``; `start`: (QuadGrid over `root`,
+    P, H, its State), a converged state of the same particle to continue from in λ instead of
+    the root grid — a sticking-point trace's branch point near a state its path cannot reach).
     Returns an AdaptiveRun (its report says whether the last level converged;
     accuracy_reached whether the estimate met the request)."""
     run = AdaptiveRun()
@@ -279,17 +283,23 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     t0 = time.monotonic()     # level 0's time and iterations include the root's solve and path
     sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable,
                      repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0, precond=precond)
-    g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive")
+    g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive") if start is None else start[0]
     pb, pc = sv.problem(g)
     pb.set_state(state)
-    if state.lam >= lam_start:
+    if start is not None:
+        z, pb, pc, ok = _path(sv, pb, pc, state, rep, lam_start, run, start=start[1:])
+        if not ok:
+            run.problem, run.z = pb, z
+            return run
+        r = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(z)))
+    elif state.lam >= lam_start:
         z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
         LOG.debug("root at the state: %s in %d iterations", r.status, r.iterations)
     else:
         # below λ0 the path starts at λ0 anyway; a direct attempt on the root
         # fails at a neutral wall below λ ≈ 1.4e-3 after ~20 iterations
         z, r = None, SolverReport(converged=False)
-    if not r.converged:
+    if not r.converged and start is None:
         z, pb, pc, ok = _path(sv, pb, pc, state, rep, lam_start, run)
         if not ok:
             run.problem, run.z = pb, z
@@ -363,8 +373,13 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
             break
     if r.converged and r.residual > tol:
         # polish the answer to the solver's tolerance; its observables (and iterations) join the level's
+        # (a polish that fails, e.g. at the deadline, leaves the level as it converged)
         counts, t1 = (rep.iterations, rep.linear_iterations, rep.fallback_steps), time.monotonic()
+        z_level, r_level = z, r
         z, r = sv.newton(pb, pc, z, rep, tol=tol)
+        if not r.converged:
+            z, r = z_level, r_level
+            stopped = stopped or ("time_limit" if deadline is not None and time.monotonic() > deadline else None)
         lev = run.levels[-1]
         lev.newton += rep.iterations - counts[0]
         lev.gmres += rep.linear_iterations - counts[1]
@@ -378,7 +393,7 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     run.problem, run.z = pb, z
     rep.converged, rep.residual = r.converged, r.residual
     rep.status = "converged" if r.converged else r.status
-    if r.converged and not run.accuracy_reached:
+    if r.converged and (not run.accuracy_reached or stopped is not None):
         # converged levels, not to the request: the last one is kept (``AdaptiveRun.stopped``)
         run.stopped = stopped or "accuracy_not_reached"
         rep.converged, rep.status = False, run.stopped
@@ -397,19 +412,21 @@ def _shortfall(run: AdaptiveRun, accuracy: float) -> str:
 
 
 
-def _path(sv, pb, pc, state, rep, lam_start, run):
+def _path(sv, pb, pc, state, rep, lam_start, run, start=None):
     """Continuation in log λ from λ0 down (or up) to λ, re-refining the mesh (threshold
     TAU_PATH) after every converged step: λ0 = lam_start below it; 4λ (at most 1) when the root
     failed at λ itself (a permeable particle near sticking, whose outlet gap the root cannot
-    resolve); 1 above 1. Returns (z, problem, its preconditioner, reached); the problem is at
-    `state` exactly when reached."""
-    if state.lam < lam_start:
+    resolve); 1 above 1; `start` = (P, H, State) on pb's grid: from there. Returns (z, problem,
+    its preconditioner, reached); the problem is at `state` exactly when reached."""
+    if start is not None:
+        lam0 = start[2].lam
+    elif state.lam < lam_start:
         lam0 = lam_start
     else:
         lam0 = min(1.0, 4.0 * state.lam) if state.lam < 1.0 else 1.0
     s0 = state.with_(lam=lam0)
     pb.set_state(s0)
-    z, r = sv.newton(pb, pc, pb.initial_guess(), rep)
+    z, r = sv.newton(pb, pc, pb.initial_guess() if start is None else pb.pack(*start[:2]), rep)
     if not r.converged:
         rep.status, rep.residual = r.status, r.residual
         return z, pb, pc, False

@@ -125,6 +125,18 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
         return res
     if state.lam <= lam_s + (err or 0.0):
         return replace(_sticks(state, doc, end, cached, accuracy), wall_time_s=time.monotonic() - t0)
+    # the state slides, below what the solve's own path reaches: again from the branch end, on
+    # the stick workflow's finest grid (its λ_s is the estimate's, where the root grid's is higher)
+    if accuracy is not None or end.grid.name == res.grid.name:
+        left = None if deadline is None else max(deadline - time.monotonic(), 1.0)
+        again = driver.solve(state, None if accuracy is not None else res.grid, solver.with_(max_time=left), pore,
+                             start=end, cache=cache, accuracy=accuracy)
+        if again.converged or again.report.status in NOT_A_STICKING_QUESTION[1:]:
+            again.report.message = "; ".join(m for m in (
+                f"solved from the sticking-point trace's branch end at lam={end.state.lam:.6g} (lambda_s = "
+                f"{lam_s:.6g} ± {err or 0:.2g}): the root grid's path could not reach this state",
+                again.report.message) if m)
+            return replace(again, wall_time_s=time.monotonic() - t0)
     res.report.message = "; ".join(m for m in (res.report.message, (
         f"the stick workflow puts lambda_s = {lam_s:.6g} ± {err or 0:.2g} below lam={state.lam:g}: "
         "the state slides, but its solve did not converge")) if m)
