@@ -10,7 +10,9 @@ Layers (each imports only from the layers below it; tests/test_layers.py):
 ``params``/``options``/``storage``/``analytic`` → ``fem`` (dolfinx backend) →
 ``model`` (one module per equation) → ``solvers`` → ``io`` → ``driver``
 (``solve``) → ``workflows`` (sweeps, fits, critical repulsion, figures) →
-``cli``. The heavy layers are imported on first use of ``solve``, the
+``cli``. ``solve`` is one solve; ``answer`` (``workflows.state``) answers every state, a
+permeable particle below its sticking point with status ``sticks`` and λ_s. The heavy layers
+are imported on first use of ``solve``, the
 workflows (``run_sweep``, ``stick_point``, ``critical_repulsion``) on first use.
 """
 from .options import PoreFlowOptions, SolverOptions
@@ -18,7 +20,7 @@ from .params import ParameterError, PhysicalInputs, Scales, State
 
 __version__ = "0.2.0"
 
-_LAZY = {"solve": "driver", "Cache": "driver", "clear_cache": "driver", "FilmGrid": "model.grid",
+_LAZY = {"solve": "driver", "answer": "workflows.state", "Cache": "driver", "clear_cache": "driver", "FilmGrid": "model.grid",
          "Result": "io.result", "SweepSpec": "workflows.sweep", "run_sweep": "workflows.sweep",
          "StickSpec": "workflows.sticking", "stick_point": "workflows.sticking",
          "CriticalSpec": "workflows.critical", "critical_repulsion": "workflows.critical"}
@@ -33,5 +35,5 @@ def __getattr__(name):
 
 
 __all__ = ["State", "PhysicalInputs", "Scales", "ParameterError", "SolverOptions", "PoreFlowOptions", "FilmGrid",
-           "Result", "Cache", "solve", "clear_cache", "SweepSpec", "run_sweep", "StickSpec", "stick_point",
+           "Result", "Cache", "solve", "answer", "clear_cache", "SweepSpec", "run_sweep", "StickSpec", "stick_point",
            "CriticalSpec", "critical_repulsion"]

@@ -474,6 +474,7 @@ def _summary(res) -> str:
                      + ")")
         lines.append(f"branch   end at lam={res.state.lam:.6g}: H_min={o.H_min:.6g} at (X, Y)=({o.X_min:g}, {o.Y_min:g})"
                      f"  F_D={o.F_D:.6g}  F_L={o.F_L:.6g}  Q={o.Q:.6g}")
+        lines += [f"warning  {w}" for w in res.warnings]
     shown = res if res.converged else res.last_converged
     if shown is not None and res.sticking is None:
         o = shown.observables
@@ -896,6 +897,9 @@ def _sweep_summary(doc, where=None) -> str:
     end = doc.get("branch_end")
     if end is not None:
         lines.append("sticking " + _branch_end_line(end))
+    if doc.get("sticks_below") is not None:
+        n = sum(r["status"] == "sticks" for r in doc["rows"])
+        lines.append(f"sticks   {n} swept λ below lambda_s = {_num(doc['sticks_below'])} (status sticks in sweep.csv)")
     for name, fit in doc["fits"].items():
         label = {"sticking": "sticking (square-root fit)"}.get(name, name)
         if fit.get("undetermined"):

@@ -122,8 +122,13 @@ def test_sweep_writes_rows_and_stops_at_sticking(serial_sweep):
     import json
     rows = _rows(serial_sweep / "sweep.csv")
     assert list(rows[0]) == ["lam", "H_min", "F_D", "F_L", "Q", "status", "iterations", "residual"]
-    assert rows[-1]["status"] == "stick" and rows[-1]["H_min"] == ""
     conv = [r for r in rows if r["status"] == "converged"]
+    # every swept λ below the branch end's λ_s is answered `sticks`, the one the sweep stopped at
+    # (0.0911) and the one it never solved (0.05), without fields
+    below = [r for r in rows if float(r["lam"]) < 0.160328]
+    assert [float(r["lam"]) for r in below] == pytest.approx([0.0911, 0.05], rel=1e-3), rows
+    assert all(r["status"] == "sticks" and r["H_min"] == "" for r in below), below
+    assert all(float(r["lam"]) > 0.160328 for r in conv)
     assert all(float(r["residual"]) <= 1e-8 for r in conv)
     lam = [float(r["lam"]) for r in rows]
     assert lam == sorted(lam, reverse=True), "rows walk from strong to weak flow"

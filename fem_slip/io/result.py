@@ -124,6 +124,9 @@ class Result:
         if max(abs(o.X_min), abs(o.Y_min)) >= EDGE * g.L:
             out.append(f"H_min lies at the edge of the film domain (X, Y) = ({o.X_min:g}, {o.Y_min:g}), "
                        f"L = {g.L:g}: the domain truncates this strong-flow state")
+        if self.sticking is not None and not self.refined:
+            out.append("lambda_s on film presets is biased high (the closing outlet constriction is a few grid steps "
+                       "wide: refined values are 15-35 % lower); --accuracy (accuracy=) gives the refined value")
         if self.refined:
             if self.accuracy is not None and not self.accuracy["reached"]:
                 out.append(f"the requested accuracy {self.accuracy['requested']:g} was not reached: "

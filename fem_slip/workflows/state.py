@@ -21,7 +21,7 @@ An impermeable particle (κ̄ = 0) never sticks (docs/formulation.md §7): nothi
 """
 from __future__ import annotations
 
-__all__ = ["solve", "StickStore", "stick_spec", "STICK_STORE"]
+__all__ = ["solve", "answer", "StickStore", "stick_spec", "STICK_STORE"]
 
 import json
 import time
@@ -29,7 +29,7 @@ from dataclasses import asdict, fields, replace
 
 import numpy as np
 
-from .. import __version__, driver
+from .. import driver
 from ..io.result import Result
 from ..model.grid import FilmGrid, load_presets
 from ..model.observables import Observables
@@ -80,7 +80,7 @@ class StickStore:
         d = asdict(spec)
         for k in ("lam_min", "lam_start", "max_steps"):
             d.pop(k)
-        return f"stick v{STICK_VERSION} fem_slip {__version__} " + json.dumps(d, sort_keys=True)
+        return f"stick v{STICK_VERSION} fem_slip {_version()} " + json.dumps(d, sort_keys=True)
 
     def get(self, spec: StickSpec, lam: float):
         """(stick.json content, branch-end Result or None) stored for `spec`, valid at `lam`, or None."""
@@ -100,6 +100,15 @@ class StickStore:
 
 
 STICK_STORE = StickStore()
+
+
+def _version() -> str:
+    """The installed fem_slip's version (a stored answer is the code's that computed it)."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("fem_slip")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: PoreFlowOptions | None = None, *,
@@ -141,6 +150,9 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
         f"the stick workflow puts lambda_s = {lam_s:.6g} ± {err or 0:.2g} below lam={state.lam:g}: "
         "the state slides, but its solve did not converge")) if m)
     return res
+
+
+answer = solve          # fem_slip.answer
 
 
 def _answer(spec, lam, store, log, deadline, cache):

@@ -11,7 +11,8 @@ REFINE states between that and the last swept λ are added, so the sticking fit
 has converged states up to the sticking point. A sweep stopped at sticking
 then traces the branch on from its last converged state
 (``branch_end.branch_record``, as ``stick-point``): where it ends — contact or
-fold, never above a converged λ — is ``branch_end`` in sweep.json. Only
+fold, never above a converged λ — is ``branch_end`` in sweep.json, and every
+swept λ below its λ_s is a row with status ``sticks`` (``mark_sticking``). Only
 λ ≤ lam_max is ever a row (not a start state reached from above it).
 
 Files in the output directory, all written atomically after every state:
@@ -215,10 +216,31 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, vtk: bool = False
     if trace_end and doc["status"] in ("stick", "fold") and "branch_end" not in doc:
         last = _load_start(out, spec, doc) if doc.get("start") else None     # the last converged state
         doc["branch_end"] = sweep_branch_end(spec, doc, last, grid, pore)
+        mark_sticking(doc, lams)
         _write(out, doc)
     if progress:
         _progress_end(lams.size, doc)
     return doc
+
+
+def mark_sticking(doc: dict, lams):
+    """Every swept λ below the branch end's λ_s (contact or fold) is answered `sticks`: the row
+    the sweep stopped at, and a row without fields for each λ of the sweep it did not solve;
+    ``sticks_below`` = λ_s in sweep.json (a λ above λ_s that did not converge keeps its status)."""
+    end = doc.get("branch_end") or {}
+    lam_s = end.get("lambda_s")
+    if lam_s is None or end.get("status") not in ("contact", "fold") or doc.get("sticks_below") is not None:
+        return
+    for r in doc["rows"]:
+        if r["status"] != "converged" and r["lam"] <= lam_s:
+            r["status"] = "sticks"
+    solved = np.array([r["lam"] for r in doc["rows"]])
+    for lam in lams:
+        if lam < lam_s and not np.any(np.isclose(solved, lam, rtol=1e-12, atol=0)):
+            doc["rows"].append({"lam": float(lam), "status": "sticks", "iterations": 0, "residual": None,
+                                "wall_time_s": 0.0, **{k: None for k in ("H_min", "F_D", "F_L", "Q")}})
+    doc["rows"].sort(key=lambda r: -r["lam"])
+    doc["sticks_below"] = lam_s
 
 
 def sweep_branch_end(spec: SweepSpec, doc: dict, start, grid, pore) -> dict:
@@ -439,6 +461,7 @@ def run_distributed(spec: SweepSpec, out_dir, progress=True) -> dict | None:
                 break
         if doc["status"] != "complete":
             break
+    mark_sticking(doc, spec.lams())
     doc["fits"] = sweep_fits(doc, spec)
     _write(out, doc)
     return doc
