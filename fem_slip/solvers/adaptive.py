@@ -63,6 +63,10 @@ MAX_NODES = 400_000
 OUTER_BAND = 0.75
 PATH_STEP = np.log(4.0)  # first continuation step in log λ (×1.5 after easy steps; ×2 instead: λ = 1e-3 3.5 s slower)
 PATH_ADAPT = 1         # re-refinements after each continuation step
+# smallest path step in log λ of a permeable particle: a path that stalls there has met its sticking
+# transition within 1 % (the stick workflow then locates it; each smaller step's Newton near the
+# fold only fails more slowly)
+PATH_MIN_STEP_PERMEABLE = 0.01
 # Newton tolerance of the path steps and the levels, relative to the requested accuracy (the
 # last level is polished to the solver's tolerance): a residual this small moves the observables
 # by far less than the request (docs/refinement.md), and the iteration it saves per solve is the
@@ -467,7 +471,7 @@ def _path(sv, pb, pc, state, rep, lam_start, run, start=None):
             pb.set_state(state.with_(lam=cur))
             pc.invalidate()
             step *= 0.5
-            if step < MIN_STEP:
+            if step < (PATH_MIN_STEP_PERMEABLE if state.permeable else MIN_STEP):
                 rep.status, rep.residual = r.status, r.residual
                 rep.message = f"adaptive continuation stopped at λ = {cur:.4g}"
                 return z, pb, pc, False

@@ -119,20 +119,27 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
     ``STICK_STORE``); `log` receives the stick workflow's level lines."""
     solver = SolverOptions() if solver is None else solver
     t0 = time.monotonic()
+    store = STICK_STORE if store is None else store
+    if pore is None:
+        pore = PoreFlowOptions(engine="halfspace" if accuracy is not None else "fem")
+    if state.permeable and start is None:
+        # a stored sticking point at or above λ answers at once (the solve would only fail)
+        spec = stick_spec(state, None if accuracy is not None else driver.resolve_grid(
+            "default" if grid is None else grid, state), pore, accuracy)
+        got = store.get(spec, state.lam)
+        if got is not None and got[1] is not None and _below(state.lam, got[0]):
+            return replace(_sticks(state, got[0], got[1], True, accuracy), wall_time_s=time.monotonic() - t0)
     res = driver.solve(state, grid, solver, pore, start=start, cache=cache, accuracy=accuracy)
     if res.converged or not state.permeable or res.report.status in NOT_A_STICKING_QUESTION:
         return res
-    if pore is None:
-        pore = PoreFlowOptions(engine="halfspace" if accuracy is not None else "fem")
     spec = stick_spec(state, res.grid if accuracy is None else None, pore, accuracy)
-    store = STICK_STORE if store is None else store
     deadline = None if solver.max_time is None else t0 + solver.max_time
     doc, end, cached = _answer(spec, state.lam, store, log, deadline, cache)
     lam_s, err = doc.get("lambda_s"), doc.get("lambda_s_error")
     if lam_s is None or end is None:
         res.report.message = "; ".join(m for m in (res.report.message, _no_stick_text(doc)) if m)
         return res
-    if state.lam <= lam_s + (err or 0.0):
+    if _below(state.lam, doc):
         return replace(_sticks(state, doc, end, cached, accuracy), wall_time_s=time.monotonic() - t0)
     # the state slides, below what the solve's own path reaches: again from the branch end, on
     # the stick workflow's finest grid (its λ_s is the estimate's, where the root grid's is higher)
@@ -153,6 +160,13 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
 
 
 answer = solve          # fem_slip.answer
+
+
+def _below(lam, doc) -> bool:
+    """Whether λ is at or below the sticking point of stick.json content `doc`, within its estimate."""
+    lam_s = doc.get("lambda_s")
+    return (lam_s is not None and doc["status"] in ("contact", "fold")
+            and lam <= lam_s + (doc.get("lambda_s_error") or 0.0))
 
 
 def _answer(spec, lam, store, log, deadline, cache):

@@ -1,0 +1,168 @@
+"""Every state answered (``fem_slip.answer``, ``fem-slip solve``): a permeable particle below its
+sticking point is `sticks` with λ_s and its estimate, a sliding state near the transition or on a
+repulsive plateau with pore flow converges to the request, and a status tells the truth on its
+own (exit codes, what is kept).
+
+The references: the sticking points of docs/validation.md (refined, half-space map: κ̄ = 1.03e-3
+λ_s = 0.09955 ± 0.0004; coarse preset, BEM: κ̄ = 2.07e-3 λ_s = 0.1603, the sweep's branch end of
+tests/test_sweep.py), traced independently here by ``stick_point`` from another start."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import fem_slip
+from fem_slip import PoreFlowOptions, SolverOptions, State
+
+BEM = PoreFlowOptions(engine="bem")
+
+
+def _cli(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "fem_slip", *args], capture_output=True, text=True, env=env)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A stick store of this module's own (never the user's cache)."""
+    from fem_slip.workflows.state import StickStore
+    return StickStore(tmp_path_factory.mktemp("sticks"))
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    """The CLI runs of this module with a cache folder of their own."""
+    return {**os.environ, "FEM_SLIP_CACHE": str(tmp_path_factory.mktemp("cache"))}
+
+
+# -- sticking states -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def refined_stick(env, tmp_path_factory):
+    out = tmp_path_factory.mktemp("stick") / "d"
+    p = _cli("solve", "--lam", "0.01", "--kappa", "1.03e-3", "--accuracy", "0.02", "--out", str(out), env=env)
+    return p, out
+
+
+def test_a_state_below_its_sticking_point_sticks_with_lambda_s(refined_stick):
+    p, out = refined_stick
+    assert p.returncode == 0, p.stdout + p.stderr
+    err = [ln for ln in p.stderr.splitlines() if not ln.startswith(("progress", "INFO"))]
+    assert len(err) == 1 and "sticks at lam=0.01" in err[0] and "lambda_s" in err[0], p.stderr
+    doc = json.loads((out / "result.json").read_text())
+    st = doc["sticking"]
+    assert doc["status"] == "sticks" and not doc["converged"], doc["status"]
+    # docs/validation.md: 0.0995519 ± 0.00039 (4 levels at accuracy 0.005)
+    assert st["lambda_s"] == pytest.approx(0.09955, abs=max(st["lambda_s_error"], 2e-4)), st
+    assert 0 < st["relative_error"] <= 0.02 and st["accuracy_reached"], st
+    # the fields are the branch end: a converged slipping state just above λ_s, nearly in contact
+    assert st["lambda_s"] < doc["params"]["lam"] < 1.01 * st["lambda_s"], (doc["params"], st)
+    assert doc["residual"] <= 1e-8 and 0 < doc["H_min"] < 0.01, (doc["residual"], doc["H_min"])
+    assert (out / "fields.npz").exists() and not (out / "last_converged").exists()
+
+
+def test_a_sticks_answer_agrees_with_stick_point_traced_from_another_start(refined_stick):
+    """stick-point from lam_start 0.5 (another trace: other branch points, other refinement
+    anchors) in a store of its own: λ_s agrees within the larger of the two estimates."""
+    from fem_slip.workflows.sticking import StickSpec, stick_point
+    doc = json.loads((refined_stick[1] / "result.json").read_text())["sticking"]
+    other = stick_point(StickSpec(kappa=1.03e-3, lam_start=0.5, mesh="adaptive", accuracy=0.02), log=lambda *a: None)
+    assert other["status"] == "contact" and other["accuracy_reached"], other["status"]
+    bound = max(doc["lambda_s_error"], other["lambda_s_error"])
+    assert abs(doc["lambda_s"] - other["lambda_s"]) <= bound, (doc["lambda_s"], other["lambda_s"], bound)
+
+
+def test_the_next_state_of_the_same_particle_is_answered_from_the_store(refined_stick, env, tmp_path):
+    p = _cli("solve", "--lam", "0.001", "--kappa", "1.03e-3", "--accuracy", "0.02", "--out", str(tmp_path / "d"),
+             env=env)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads((tmp_path / "d" / "result.json").read_text())
+    first = json.loads((refined_stick[1] / "result.json").read_text())
+    assert doc["status"] == "sticks" and doc["sticking"]["from_store"], doc["sticking"]
+    assert doc["sticking"]["lambda_s"] == first["sticking"]["lambda_s"]
+    assert doc["H_min"] == first["H_min"], "the stored branch end's fields"
+    assert "from the stick store" in p.stdout, p.stdout
+
+
+def test_a_preset_state_below_sticking_sticks_and_its_branch_end_is_the_driver_s(store):
+    """On presets the stick workflow pairs the preset with its neighbour (coarse: default); the
+    λ_s is default's, within the estimate (the presets' difference) of coarse's branch end as
+    the driver's own λ path and trace find it (0.1603, tests/test_sweep.py)."""
+    res = fem_slip.answer(State(lam=0.05, kappa=2.07e-3), "coarse", pore=BEM, store=store)
+    st = res.sticking
+    assert res.status == "sticks" and res.answered and not res.converged, res.report.status
+    assert list(st["spec"]["levels"]) == ["coarse", "default"] and st["lambda_s_error"] > 0, st
+    assert abs(st["lambda_s"] - 0.160328) <= st["lambda_s_error"], st
+    assert any("biased high" in w for w in res.warnings), res.warnings
+    again = fem_slip.answer(State(lam=0.02, kappa=2.07e-3), "coarse", pore=BEM, store=store)
+    assert again.status == "sticks" and again.sticking["from_store"]
+
+
+def test_an_impermeable_particle_is_never_sent_to_the_stick_workflow(store, monkeypatch):
+    """κ̄ = 0: no sticking mechanism; a failure stays a failure, nothing traced."""
+    from fem_slip.workflows import state as st
+    monkeypatch.setattr(st, "compute", lambda *a, **k: pytest.fail("the stick workflow ran"))
+    res = fem_slip.answer(State(lam=1e-3), "coarse", SolverOptions(max_iterations=1, continuation=False),
+                          store=store)
+    assert not res.answered and res.status == "max_iterations", res.status
+
+
+# -- sliding states near the transition and on plateaus -----------------------------------------------
+@pytest.mark.parametrize("lam, kappa, Cr", [
+    (0.03, 2.07e-3, 0.2),    # repulsive plateau with pore flow: line_search_failed on main ceb73aa
+    (0.1, 2.07e-3, 0.5),     # its second level's line search failed: "converged" on two levels
+    (0.3, 1.03e-3, 0.0),     # above sticking (λ_s = 0.0996), neutral wall
+    (1e-3, 0.0, 0.5),        # impermeable, repulsive
+])
+def test_sliding_states_of_the_stress_grid_converge_to_the_request(lam, kappa, Cr, store):
+    res = fem_slip.answer(State(lam=lam, kappa=kappa, Cr=Cr), accuracy=0.02, store=store)
+    assert res.status == "converged" and res.answered, (res.status, res.report.message)
+    assert res.accuracy["reached"] and len(res.accuracy["levels"]) >= 3, res.accuracy
+    worst = max(res.error_estimate.values())
+    assert worst <= 0.02, f"estimate {worst:.3g} above the request 0.02 with status converged"
+
+
+def test_a_split_smoother_that_fails_switches_to_the_whole_near_field_lu():
+    """The split cycle (repulsion: film block + gap diagonal) returns itself switched for good
+    to the whole near-field Jacobian's LU as its fallback; a second call goes on to the exact one."""
+    from fem_slip.model.coupled import CoupledProblem
+    from fem_slip.model.grid import FilmGrid
+    from fem_slip.solvers.precond import TwoLevel
+    exact = TwoLevel(CoupledProblem(FilmGrid.preset("coarse")), cycle="near", full_smoother=True)
+    coarse = CoupledProblem(FilmGrid(3.0, 10))
+    pb = CoupledProblem(FilmGrid.preset("coarse"))
+    pb.set_state(State(lam=0.1, Cr=0.5))
+    pc = TwoLevel(coarse, cycle="near", incomplete=True, fallback=exact)
+    pc.refresh(pb, pb.initial_guess())
+    assert pc.name == "two_level" and not pc.full_smoother
+    assert pc.fallback() is pc and pc.full_smoother, "switched to the whole near-field LU"
+    pc.refresh(pb, pb.initial_guess())
+    assert pc.name == "near_ilu", pc.name
+    assert pc.fallback() is exact
+
+
+# -- statuses tell the truth -----------------------------------------------------------------------
+def test_levels_short_of_the_request_are_accuracy_not_reached_and_kept(monkeypatch):
+    from fem_slip.solvers import adaptive
+    monkeypatch.setattr(adaptive, "MAX_LEVELS", 2)
+    res = fem_slip.answer(State(lam=0.1), accuracy=0.001)
+    assert res.status == "accuracy_not_reached" and not res.answered and not res.converged, res.status
+    assert "no error estimate: 2 converged levels" in res.report.message, res.report.message
+    kept = res.last_converged
+    assert kept is not None and kept.converged and kept.status == "accuracy_not_reached"
+    assert [L["nodes"] for L in kept.accuracy["levels"]] == [2145, 3035], kept.accuracy["levels"]
+
+
+def test_cli_accuracy_not_reached_exits_3_and_keeps_the_last_level(tmp_path, env):
+    """A time limit between levels: time_limit, exit 3, no result.json, the last converged level in
+    last_converged/ with its estimate; the hint names an option of --accuracy (not --preset)."""
+    out = tmp_path / "d"
+    p = _cli("solve", "--lam", "1e-3", "--accuracy", "0.001", "--max-time", "6", "--out", str(out), env=env)
+    assert p.returncode == 3, p.stdout + p.stderr
+    err = [ln for ln in p.stderr.splitlines() if ln.startswith("fem-slip:")]
+    assert len(err) == 1 and "time_limit" in err[0] and "--accuracy" in err[0] and "--preset" not in err[0], err
+    assert not (out / "result.json").exists()
+    kept = json.loads((out / "last_converged" / "result.json").read_text())
+    assert kept["converged"] and kept["status"] in ("time_limit", "converged"), kept["status"]
+    assert kept["residual"] <= 1e-4 and np.isfinite(kept["H_min"])
