@@ -155,6 +155,9 @@ class LevelSolver:
         # switched to the whole near-field Jacobian (``TwoLevel.fallback``), the finer levels,
         # whose constriction is thinner still, start with the whole one
         self._whole_smoother = False
+        # likewise once the ILU's pore block on the whole pattern failed (``TwoLevel.whole_pore``):
+        # the finer levels start with K_near's (near sticking each level would fail it again)
+        self._pattern_pore = False
 
     def pore_map(self, pb):
         """The pore-flow map of problem `pb`'s quadtree (``pore``)."""
@@ -186,6 +189,8 @@ class LevelSolver:
         near = exact if self.full_smoother else TwoLevel(self.coarse, transfer=transfer, cycle="near",
                                                          full_smoother=self._whole_smoother, incomplete=True,
                                                          fallback=exact)
+        if self._pattern_pore and near is not exact:
+            near.whole_pore = False
         # the unrefined quadtree (no parent) has no coarser level: the near-field (incomplete) LU
         if parent is not None and policy.uses_quadtree_cycle(
                 grid, self.repulsive, self.permeable and self.pore.engine == "fem", self.precond):
@@ -204,6 +209,7 @@ class LevelSolver:
         z, rep = newton(pb, z0, self.tol if tol is None else tol, self.max_iterations, precond=pc,
                         deadline=self.deadline, gmres_max=GMRES_MAX_PERMEABLE if self.permeable else GMRES_MAX)
         self._whole_smoother |= bool(getattr(pc, "full_smoother", False))
+        self._pattern_pore |= getattr(pc, "incomplete", False) and not getattr(pc, "whole_pore", True)
         report.merge(rep)
         return z, rep
 
