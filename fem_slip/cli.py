@@ -263,6 +263,21 @@ def _parser():
     _limit_args(t)
     _progress_args(t)
 
+    f = _sub(sub, "phase-diagram", "the slip–stick phase boundary λ_s(C_r) from a neutral wall up to C_r*, "
+             "where sticking ends, one curve per kappa", "fem-slip phase-diagram --kappa 2.07e-4,2.07e-3 --out out/phase")
+    f.add_argument("--kappa", default=None, metavar="K[,K2,...]",
+                   help="permeabilities κ̄ = κ/h0², comma-separated, each 0 < kappa <= 1 (required unless --si)")
+    f.add_argument("--Lr", type=float, default=0.1, help="repulsion length L_r = l_r/h0; range 1e-3 <= Lr <= 10")
+    f.add_argument("--R-over-h0", type=float, default=10.0, help="size ratio R/h0; range 1 < R/h0 <= 1e6")
+    _accuracy_args(f, "each λ_s", "refined films (stick-point --accuracy REL, pore flow by --darcy halfspace or "
+                   "fem); without it the default preset, its estimate the difference from coarse (biased high)")
+    _pore_args(f, "--darcy", "--degree", "--geometry")
+    f.add_argument("--bisections", type=int, default=3, help="bisections of the C_r* bracket (>= 0)")
+    _out_args(f, "phase.csv (kappa, Cr, lambda_s, lambda_s_error, status), phase.json, phase.png")
+    _si_args(f, "kappa, Lr, R/h0 (U and c_r not needed); phase.csv gets c_r [Pa] and U_s [m/s], phase.png SI axes")
+    _limit_args(f)
+    _progress_args(f)
+
     u = _sub(sub, "scales", "a physical case (CASE.toml, SI) as the dimensionless state and the units of the "
              "results", "fem-slip scales microgel.toml")
     u.add_argument("case", metavar="CASE.toml", help="top-level keys, SI: eta [Pa s], U [m/s], R [m], h0 [m], "
@@ -282,7 +297,8 @@ def _parser():
 SI_COMMANDS = {"solve": ((), ("lam", "kappa", "Cr", "Lr", "R_over_h0")),
                "sweep": (("U",), ("kappa", "Cr", "Lr", "R_over_h0", "batch")),
                "stick-point": (("U",), ("kappa", "Cr", "Lr", "R_over_h0")),
-               "critical": (("U", "c_r"), ("kappa", "Lr", "R_over_h0"))}
+               "critical": (("U", "c_r"), ("kappa", "Lr", "R_over_h0")),
+               "phase-diagram": (("U", "c_r"), ("kappa", "Lr", "R_over_h0"))}
 
 
 def _si_args(p, sets):
@@ -307,13 +323,14 @@ def _apply_si(args):
     if path is None:
         args._case = None
         # the options _si_args made optional (sweep's --kappa/--Cr have their own rule: or --batch)
-        for name in {"solve": ("lam",), "stick-point": ("kappa",), "critical": ("kappa",)}.get(args.command, ()):
+        for name in {"solve": ("lam",), "stick-point": ("kappa",), "critical": ("kappa",),
+                     "phase-diagram": ("kappa",)}.get(args.command, ()):
             if getattr(args, name) is None:
                 _refuse(_option(name), "is required; valid: " + ("0 < lam <= 100" if name == "lam" else
                         "0 <= kappa <= 1") + ", or --si CASE.toml")
         return
     from .params import read_case
-    case = read_case(path, optional=optional, name=path, repulsion=args.command == "critical")
+    case = read_case(path, optional=optional, name=path, repulsion=args.command in ("critical", "phase-diagram"))
     groups = case.groups()
     for name in sets:                                # a refusal ends the run: nothing set is used
         if name in _given(args):
@@ -1058,6 +1075,38 @@ def _stick_point(args) -> int:
     return EXIT_OK
 
 
+def _phase_diagram(args) -> int:
+    from .options import PoreFlowOptions
+    from .workflows.phase import PhaseSpec, phase_diagram, write
+    _nonempty_out(args.out)
+    kappas = args.kappa if isinstance(args.kappa, float) else _kappa_list(args.kappa)
+    _check_state_options(args, _given(args))
+    engine = _engine(args)
+    pore = _pore_options(args, engine) if engine == "fem" else PoreFlowOptions(engine=engine)
+    spec = PhaseSpec(kappas=(kappas,) if isinstance(kappas, float) else kappas,
+                     pore=pore, **_fields(args, "Lr", "R_over_h0", "accuracy", "bisections"))
+    _writable(args.out)
+    _set_aside(args.out, ("phase.csv", "phase.json", "phase.png"))
+    doc = phase_diagram(spec)
+    for c in doc["curves"]:
+        star = ("" if c["Cr_star"] is None else f": C_r* = {_pm(c['Cr_star'], c['Cr_star_error'])}"
+                + ("" if args._case is None else f" ({args._case.c_r_of(c['Cr_star']):.4g} Pa)"))
+        print(f"phase    kappa={c['kappa']:g} {c['status']}{star} ({len(c["rows"])} branch ends traced)")
+    written = write(doc, args.out, args._case)
+    print("wrote    " + ", ".join(str(w) for w in written))
+    if any(c["status"] == "undetermined" for c in doc["curves"]):
+        print("fem-slip: a branch could not be traced; phase.csv marks it solver_failed", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK
+
+
+def _kappa_list(text) -> tuple:
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        _refuse("--kappa", f"{text!r} is not a comma-separated list of numbers; valid: e.g. 2.07e-4,2.07e-3")
+
+
 def _stick_point_refusals(args, adaptive, levels):
     """Options stick-point would not use: refused before any work."""
     from .model.grid import load_presets
@@ -1183,7 +1232,7 @@ def main(argv=None) -> int:
     args._given = _given_dests(argv)
     logging.getLogger().setLevel(logging.WARNING)    # ffcx's compiler chatter
     commands = {"solve": _solve, "compare-bem": _compare, "sweep": _sweep, "critical": _critical,
-                "cache": _cache, "stick-point": _stick_point, "scales": _scales}
+                "cache": _cache, "stick-point": _stick_point, "scales": _scales, "phase-diagram": _phase_diagram}
     try:
         from .storage import cache_dir, cache_limit_bytes, usable_cache_dir
         # a FEM_SLIP_CACHE that cannot be used, or a bound that is no size: refused before any work

@@ -85,15 +85,18 @@ def test_the_next_state_of_the_same_particle_is_answered_from_the_store(refined_
     assert "from the stick store" in p.stdout, p.stdout
 
 
-def test_a_preset_state_below_sticking_sticks_and_its_branch_end_is_the_driver_s(store):
-    """On presets the stick workflow pairs the preset with its neighbour (coarse: default); the
-    λ_s is default's, within the estimate (the presets' difference) of coarse's branch end as
-    the driver's own λ path and trace find it (0.1603, tests/test_sweep.py)."""
+def test_a_preset_state_below_sticking_sticks_and_its_lambda_s_is_the_driver_s(store):
+    """On presets the stick workflow pairs the preset with its neighbour (coarse: default) and
+    answers default's λ_s. The driver's own natural λ path on default, stopped and traced on from
+    its last converged state (``driver.transition``), ends at the same λ_s: another start and
+    other steps on the same branch."""
     res = fem_slip.answer(State(lam=0.05, kappa=2.07e-3), "coarse", pore=BEM, store=store)
     st = res.sticking
     assert res.status == "sticks" and res.answered and not res.converged, res.report.status
     assert list(st["spec"]["levels"]) == ["coarse", "default"] and st["lambda_s_error"] > 0, st
-    assert abs(st["lambda_s"] - 0.160328) <= st["lambda_s_error"], st
+    path = fem_slip.solve(State(lam=0.05, kappa=2.07e-3), "default", pore=BEM)
+    assert path.report.status in ("stick", "fold"), path.report.status
+    assert path.report.lam_critical == pytest.approx(st["lambda_s"], rel=1e-3), (path.report.lam_critical, st)
     assert any("biased high" in w for w in res.warnings), res.warnings
     again = fem_slip.answer(State(lam=0.02, kappa=2.07e-3), "coarse", pore=BEM, store=store)
     assert again.status == "sticks" and again.sticking["from_store"]
@@ -166,3 +169,26 @@ def test_cli_accuracy_not_reached_exits_3_and_keeps_the_last_level(tmp_path, env
     kept = json.loads((out / "last_converged" / "result.json").read_text())
     assert kept["converged"] and kept["status"] in ("time_limit", "converged"), kept["status"]
     assert kept["residual"] <= 1e-4 and np.isfinite(kept["H_min"])
+
+
+# -- the phase boundary ------------------------------------------------------------------------------
+def test_phase_diagram_brackets_the_critical_repulsion_and_reuses_the_store(store, tmp_path):
+    """κ̄ = 2.07e-3 on presets with the BEM: sticks at C_r = 0 (λ_s as `answer` found it, from the
+    store) and at 0.1, slips at 0.2 (C_r* = 0.181 ± 0.006 with three bisections, benchmarks/results);
+    the files hold one row per branch end, a second run reads every point from the store."""
+    from fem_slip.workflows.phase import PhaseSpec, phase_diagram, write
+    spec = PhaseSpec(kappas=(2.07e-3,), accuracy=None, pore=BEM, ladder=(0.2,), bisections=1)
+    doc = phase_diagram(spec, store, log=lambda line: None)
+    c = doc["curves"][0]
+    assert c["status"] == "bracketed" and c["bracket"] == [0.1, 0.2] and c["Cr_star"] == pytest.approx(0.15), c
+    rows = {r["Cr"]: r for r in c["rows"]}
+    assert rows[0.0]["from_store"] and rows[0.0]["status"] == "contact", rows[0.0]
+    assert rows[0.1]["status"] == "contact" and rows[0.2]["status"] == "slips", rows
+    # the repulsion holds the gap open: the particle must slow down further before it sticks
+    assert rows[0.1]["lambda_s"] < rows[0.0]["lambda_s"] - rows[0.0]["lambda_s_error"], rows
+    files = write(doc, tmp_path)
+    lines = (tmp_path / "phase.csv").read_text().splitlines()
+    assert lines[0] == "kappa,Cr,lambda_s,lambda_s_error,status" and len(lines) == 4, lines
+    assert all(f.exists() and f.stat().st_size > 0 for f in files)
+    again = phase_diagram(spec, store, log=lambda line: None)["curves"][0]
+    assert all(r["from_store"] for r in again["rows"]) and again["bracket"] == c["bracket"]

@@ -7,6 +7,8 @@ it as CSV next to it.
 * ``sweep_figures(docs, out)``: H_min(λ) and F_D(λ) families on log-log axes
   with the λ^{1/2} guide and the fits of each sweep.
 * ``regime_map(docs, out)``: slip/stick over (λ, C_r) for one κ̄.
+* ``phase_figure(doc, path)``: the phase boundaries λ_s(C_r) of ``phase.phase_diagram``, one per κ̄,
+  with error bars, the stick regions shaded and C_r* marked.
 
 Units as in ``result.py`` (X in r0, H and U_Z in h0, P in P_c, P_r in elastic
 units, V in V_c, F_D in 6 η R U).
@@ -185,3 +187,50 @@ def regime_map(docs, out_dir, stem="regime_map", curve=None) -> list[Path]:
     ax.legend()
     ax.grid(alpha=0.3)
     return [_save(fig, out / f"{stem}.png"), _csv(out / f"{stem}.csv", ["Cr", "lam", "slip"], [pts[:, 0], pts[:, 1], pts[:, 2]])] + written
+
+
+def phase_figure(doc: dict, path, si=None) -> Path:
+    """The slip and stick regions in the (C_r, λ) plane: one curve λ_s(C_r) ± its estimate per κ̄
+    (log λ), the region below it shaded "stick", falling (dashed) to the bottom at C_r* whose
+    bracket is the shaded band there; `si` (a ``params.Case``): the axes in c_r [Pa] and U [m/s]."""
+    from matplotlib.ticker import FuncFormatter, LogLocator
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.8))
+    xs = (lambda c: si.c_r_of(c)) if si is not None else (lambda c: c)
+    ys = (lambda v: si.U_of(v)) if si is not None else (lambda v: v)
+    lams = [r["lambda_s"] for c in doc["curves"] for r in c["rows"] if r["lambda_s"] is not None]
+    floor = ys(0.3 * min(lams) if lams else 1e-3)
+    for c in doc["curves"]:
+        pts = [r for r in c["rows"] if r["lambda_s"] is not None and r["status"] in ("contact", "fold")]
+        if not pts:
+            continue
+        x = np.array([xs(r["Cr"]) for r in pts])
+        y = np.array([ys(r["lambda_s"]) for r in pts])
+        e = np.array([ys(r["lambda_s_error"] or 0.0) for r in pts])
+        label = f"κ̄ = {c['kappa']:g}"
+        if c.get("Cr_star") is not None:
+            label += f": C_r* = {c['Cr_star']:.3g} ± {c['Cr_star_error']:.2g}"
+            if si is not None:
+                label += f" ({xs(c['Cr_star']):.3g} Pa)"
+        line = ax.errorbar(x, y, yerr=e, fmt="o-", ms=4, capsize=3, label=label)[0]
+        color = line.get_color()
+        xe, ye = x, y
+        if c.get("Cr_star") is not None:          # sticking ends at C_r*: the boundary falls to λ → 0
+            xe, ye = np.append(x, xs(c["Cr_star"])), np.append(y, floor)
+            ax.plot(xe[-2:], ye[-2:], "--", color=color, lw=1.2)
+            lo, hi = c["bracket"]
+            ax.axvspan(xs(lo), xs(hi), ymax=0.08, color=color, alpha=0.35, lw=0)
+        ax.fill_between(xe, floor, ye, color=color, alpha=0.10, lw=0)
+    ax.set_yscale("log")
+    ax.set_ylim(bottom=floor)
+    ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+    ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+    ax.set_xlabel("c_r [Pa] (wall repulsion)" if si is not None else "C_r (wall repulsion strength)")
+    ax.set_ylabel("U [m/s] (sliding speed)" if si is not None else "λ (flow strength)")
+    ax.set_title("slip–stick phase boundary: below a curve the particle sticks")
+    ax.text(0.03, 0.12, "stick", transform=ax.transAxes, fontsize=12, color="0.3")
+    ax.text(0.85, 0.88, "slip", transform=ax.transAxes, fontsize=12, color="0.3")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, frameon=False)
+    return _save(fig, Path(path))

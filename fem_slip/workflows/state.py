@@ -21,7 +21,7 @@ An impermeable particle (κ̄ = 0) never sticks (docs/formulation.md §7): nothi
 """
 from __future__ import annotations
 
-__all__ = ["solve", "answer", "StickStore", "stick_spec", "STICK_STORE"]
+__all__ = ["solve", "answer", "answer_stick", "StickStore", "stick_spec", "STICK_STORE"]
 
 import json
 import time
@@ -134,7 +134,7 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
         return res
     spec = stick_spec(state, res.grid if accuracy is None else None, pore, accuracy)
     deadline = None if solver.max_time is None else t0 + solver.max_time
-    doc, end, cached = _answer(spec, state.lam, store, log, deadline, cache)
+    doc, end, cached = answer_stick(spec, store, state.lam, log, deadline, cache)
     lam_s, err = doc.get("lambda_s"), doc.get("lambda_s_error")
     if lam_s is None or end is None:
         res.report.message = "; ".join(m for m in (res.report.message, _no_stick_text(doc)) if m)
@@ -169,9 +169,13 @@ def _below(lam, doc) -> bool:
             and lam <= lam_s + (doc.get("lambda_s_error") or 0.0))
 
 
-def _answer(spec, lam, store, log, deadline, cache):
-    """(stick.json content, branch-end Result, whether it came from the store)."""
-    got = store.get(spec, lam)
+def answer_stick(spec: StickSpec, store: StickStore | None = None, lam: float | None = None, log=lambda line: None,
+                 deadline=None, cache=None):
+    """(stick.json content, branch-end Result or None, whether it came from the store) of `spec`:
+    from `store` (default ``STICK_STORE``) when it holds an answer valid at `lam` (default: spec's
+    lam_min), else computed (``sticking.compute``) and stored unless the trace failed."""
+    store = STICK_STORE if store is None else store
+    got = store.get(spec, spec.lam_min if lam is None else lam)
     if got is not None:
         return (*got, True)
     doc, _, end = compute(spec, log=log, cache=cache, deadline=deadline)
