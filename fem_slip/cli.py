@@ -1091,7 +1091,7 @@ def _phase_diagram(args) -> int:
     for c in doc["curves"]:
         star = ("" if c["Cr_star"] is None else f": C_r* = {_pm(c['Cr_star'], c['Cr_star_error'])}"
                 + ("" if args._case is None else f" ({args._case.c_r_of(c['Cr_star']):.4g} Pa)"))
-        print(f"phase    kappa={c['kappa']:g} {c['status']}{star} ({len(c["rows"])} branch ends traced)")
+        print(f"phase    kappa={c['kappa']:g} {c['status']}{star} ({len(c['rows'])} branch ends traced)")
     written = write(doc, args.out, args._case)
     print("wrote    " + ", ".join(str(w) for w in written))
     if any(c["status"] == "undetermined" for c in doc["curves"]):
