@@ -1079,12 +1079,13 @@ def _phase_diagram(args) -> int:
     from .options import PoreFlowOptions
     from .workflows.phase import PhaseSpec, phase_diagram, write
     _nonempty_out(args.out)
-    kappas = args.kappa if isinstance(args.kappa, float) else _kappa_list(args.kappa)
+    kappas = (args.kappa,) if isinstance(args.kappa, float) else _kappa_list(args.kappa)
+    PhaseSpec(kappas=kappas, pore=PoreFlowOptions(engine="halfspace"), accuracy=None,
+              **_fields(args, "Lr", "R_over_h0", "bisections"))       # the particle first, then its pore flow
     _check_state_options(args, _given(args))
     engine = _engine(args)
-    pore = _pore_options(args, engine) if engine == "fem" else PoreFlowOptions(engine=engine)
-    spec = PhaseSpec(kappas=(kappas,) if isinstance(kappas, float) else kappas,
-                     pore=pore, **_fields(args, "Lr", "R_over_h0", "accuracy", "bisections"))
+    pore = PoreFlowOptions(engine=engine, **(_fields(args, "degree", "geometry") if engine == "fem" else {}))
+    spec = PhaseSpec(kappas=kappas, pore=pore, **_fields(args, "Lr", "R_over_h0", "accuracy", "bisections"))
     _writable(args.out)
     _set_aside(args.out, ("phase.csv", "phase.json", "phase.png"))
     doc = phase_diagram(spec)

@@ -192,3 +192,17 @@ def test_phase_diagram_brackets_the_critical_repulsion_and_reuses_the_store(stor
     assert all(f.exists() and f.stat().st_size > 0 for f in files)
     again = phase_diagram(spec, store, log=lambda line: None)["curves"][0]
     assert all(r["from_store"] for r in again["rows"]) and again["bracket"] == c["bracket"]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--kappa", "0"], ["--kappa", "0 < kappa <= 1"]),
+    (["--kappa", "1e-3,abc"], ["--kappa", "comma-separated"]),
+    (["--kappa", "1e-3", "--bisections", "-1"], ["--bisections", "integer >= 0"]),
+    (["--kappa", "1e-3", "--accuracy", "0.02", "--darcy", "bem"], ["--darcy", "presets only"]),
+    (["--kappa", "1e-3", "--degree", "2", "--darcy", "bem"], ["--degree", "--darcy fem"]),
+])
+def test_phase_diagram_refuses_bad_input_in_one_line(args, words, tmp_path):
+    p = _cli("phase-diagram", *args, "--out", str(tmp_path / "d"))
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1, p.stderr
+    assert all(w in lines[0] for w in words), lines[0]

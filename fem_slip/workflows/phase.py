@@ -67,8 +67,8 @@ class PhaseSpec:
         object.__setattr__(self, "ladder", lad)
         object.__setattr__(self, "bisections", check_integer("bisections", self.bisections, 0))
         if self.accuracy is not None and self.pore.engine == "bem":
-            raise ParameterError("engine='bem' works on the film presets only; valid with accuracy=: 'halfspace' "
-                                 "or 'fem'")
+            raise ParameterError("engine='bem' works on the film presets only; valid with an accuracy: "
+                                 "engine='halfspace' or 'fem'")
 
     def spec(self, kappa, Cr):
         """The stick workflow's spec at (κ̄, C_r): that of ``answer`` for a state at λ = 2e-3."""
