@@ -231,7 +231,8 @@ def test_every_cli_option_explains_itself():
     from fem_slip.cli import _parser
     p = _parser()
     subs = p._subparsers._group_actions[0].choices
-    assert set(subs) == {"solve", "compare-bem", "sweep", "critical", "cache", "stick-point", "scales"}
+    assert set(subs) == {"solve", "compare-bem", "sweep", "critical", "cache", "stick-point", "scales",
+                         "phase-diagram"}
     for name, sp in subs.items():
         for a in sp._actions:
             if a.dest != "help":

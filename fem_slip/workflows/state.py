@@ -185,7 +185,9 @@ def answer_stick(spec: StickSpec, store: StickStore | None = None, lam: float | 
         pb.set_state(spec.state(float(np.exp(q.p))))
         rep = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(q.z)))
         end_res = driver.result_at(pb, q.z, rep)
-    if doc["status"] != "solver_failed":
+    # kept unless the trace failed or a deadline cut its levels short of the request (a later run
+    # with more time would compute a better answer)
+    if doc["status"] != "solver_failed" and doc.get("accuracy_reached") is not False:
         store.put(spec, doc, end_res)
     return doc, end_res, False
 
