@@ -660,16 +660,17 @@ def _solve(args) -> int:
     res = answer.solve(state, grid, solver, pore, accuracy=args.accuracy, log=_stick_progress)
     progress.deactivate()
     print(_summary(res))
-    if args._case is not None and (res.converged or res.sticking is not None):
+    if args._case is not None and res.converged:
         res.si = args._case.si_observables(res.H_min, res.F_D, res.F_L, res.Q)
         print(_si_line(res.si))
-        if res.sticking is not None:       # the sticking speed U_s ± its estimate [m/s]
-            st = res.sticking
-            res.si["U_s"] = args._case.U_of(st["lambda_s"])
-            res.si["U_s_error"] = None if st["lambda_s_error"] is None else args._case.U_of(st["lambda_s_error"])
-            print(f"si       U_s = {res.si['U_s']:.4g} m/s"
-                  + ("" if res.si["U_s_error"] is None else f" ± {res.si['U_s_error']:.2g}")
-                  + ": the particle sticks below this speed")
+    elif args._case is not None and res.sticking is not None:
+        # the sticking speed U_s ± its estimate [m/s]; no forces: the branch end's are at its own speed
+        st, case = res.sticking, args._case
+        err = None if st["lambda_s_error"] is None else case.U_of(st["lambda_s_error"])
+        res.si = {"U_s": case.U_of(st["lambda_s"]), "U_s_error": err, "U_fields": case.U_of(st["lam_fields"]),
+                  "scales": case.scales(), "inputs": case.as_dict()}
+        print(f"si       U_s = {res.si['U_s']:.4g} m/s" + ("" if err is None else f" ± {err:.2g}")
+              + f": at U = {case.U:.4g} m/s the particle sticks (it slides above U_s)")
     _set_aside(args.out, SOLVE_FILES + _outputs_of_others("solve"))
     if not res.answered:
         r = res.report

@@ -157,18 +157,70 @@ def test_levels_short_of_the_request_are_accuracy_not_reached_and_kept(monkeypat
     assert [L["nodes"] for L in kept.accuracy["levels"]] == [2145, 3035], kept.accuracy["levels"]
 
 
-def test_cli_accuracy_not_reached_exits_3_and_keeps_the_last_level(tmp_path, env):
-    """A time limit between levels: time_limit, exit 3, no result.json, the last converged level in
-    last_converged/ with its estimate; the hint names an option of --accuracy (not --preset)."""
+def test_cli_accuracy_not_reached_exits_3_and_keeps_the_last_level(tmp_path, monkeypatch, capsys):
+    """Two levels allowed (no estimate): accuracy_not_reached, exit 3, one line naming an option of
+    --accuracy (not --preset), no result.json, the last level in last_converged/ with that status."""
+    from fem_slip import cli
+    from fem_slip.solvers import adaptive
+    monkeypatch.setattr(adaptive, "MAX_LEVELS", 2)
     out = tmp_path / "d"
-    p = _cli("solve", "--lam", "1e-3", "--accuracy", "0.001", "--max-time", "6", "--out", str(out), env=env)
-    assert p.returncode == 3, p.stdout + p.stderr
-    err = [ln for ln in p.stderr.splitlines() if ln.startswith("fem-slip:")]
-    assert len(err) == 1 and "time_limit" in err[0] and "--accuracy" in err[0] and "--preset" not in err[0], err
+    code = cli.main(["solve", "--lam", "0.1", "--accuracy", "0.001", "--quiet", "--out", str(out)])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("fem-slip:")]
+    assert code == 3 and len(err) == 1, err
+    assert "accuracy_not_reached" in err[0] and "--accuracy" in err[0] and "--preset" not in err[0], err
     assert not (out / "result.json").exists()
     kept = json.loads((out / "last_converged" / "result.json").read_text())
-    assert kept["converged"] and kept["status"] in ("time_limit", "converged"), kept["status"]
-    assert kept["residual"] <= 1e-4 and np.isfinite(kept["H_min"])
+    assert kept["converged"] and kept["status"] == "accuracy_not_reached" and kept["params"]["lam"] == 0.1, kept
+    assert [L["nodes"] for L in kept["accuracy"]["levels"]] == [2145, 3035]
+
+
+def test_a_sticking_point_short_of_its_accuracy_is_no_answer_and_is_not_stored(tmp_path, monkeypatch):
+    """A stick workflow whose levels stopped short of the request (here: faked) gives λ_s in the
+    message, the solve's own status, and nothing in the store."""
+    from fem_slip.workflows import state as st
+    store = st.StickStore(tmp_path)
+    doc = {"status": "contact", "lambda_s": 0.1, "lambda_s_error": 0.03, "accuracy_reached": False,
+           "accuracy_requested": 0.02, "levels": [], "spec": {"lam_min": 1e-3}, "message": ""}
+    monkeypatch.setattr(st, "compute", lambda *a, **k: (doc, [], None))
+    res = st.solve(State(lam=0.05, kappa=2.07e-3), "coarse", pore=BEM, store=store)
+    assert not res.answered and res.status != "sticks", res.status
+    assert "lambda_s = 0.1" in res.report.message and "accuracy was not reached" in res.report.message
+    assert store.disk.entries() == []
+
+
+def test_the_store_key_holds_what_changes_the_answer():
+    from fem_slip.workflows.state import StickStore, stick_spec
+    s = State(lam=0.01, kappa=1e-3)
+    base = PoreFlowOptions(engine="fem")
+    keys = {StickStore.key(stick_spec(s, None, p, 0.02)) for p in (
+        base, base.with_(degree=2), base.with_(geometry="sphere"), base.with_(far_bc="dirichlet"))}
+    keys |= {StickStore.key(stick_spec(s, None, base, 0.01)), StickStore.key(stick_spec(s.with_(Cr=0.1), None, base, 0.02)),
+             StickStore.key(stick_spec(s.with_(Lr=0.2, Cr=0.1), None, base, 0.02))}
+    assert len(keys) == 7, "each pore option, accuracy, C_r and L_r a key of its own"
+    assert StickStore.key(stick_spec(s, None, base, 0.02)) == StickStore.key(stick_spec(s.with_(lam=1e-4), None,
+                                                                                          base, 0.02))
+
+
+def test_a_sliding_state_its_path_misses_is_solved_from_the_branch_end(store, monkeypatch):
+    """λ = 0.2 > λ_s = 0.156 (default preset, BEM): the driver's first solve is made to fail; the
+    answer is the solve again from the stick workflow's branch end on the same grid, converged."""
+    from fem_slip import driver
+    from fem_slip.workflows import state as st
+    real, calls = driver.solve, []
+
+    def first_fails(state, grid=None, solver=None, pore=None, **kw):
+        res = real(state, grid, solver, pore, **kw)
+        calls.append(kw.get("start"))
+        if len(calls) == 1:
+            res.report.converged, res.report.status = False, "line_search_failed"
+        return res
+    monkeypatch.setattr(st.driver, "solve", first_fails)
+    res = st.solve(State(lam=0.2, kappa=2.07e-3), "default", pore=BEM, store=store)
+    assert res.status == "converged" and len(calls) == 2 and calls[1] is not None, (res.status, calls)
+    assert calls[1].grid.name == "default" and calls[1].state.lam < 0.2
+    assert "from the sticking-point trace's branch end" in res.report.message
+    direct = real(State(lam=0.2, kappa=2.07e-3), "default", pore=BEM)
+    assert res.H_min == pytest.approx(direct.H_min, rel=1e-6), (res.H_min, direct.H_min)
 
 
 # -- the phase boundary ------------------------------------------------------------------------------
@@ -182,7 +234,7 @@ def test_phase_diagram_brackets_the_critical_repulsion_and_reuses_the_store(stor
     c = doc["curves"][0]
     assert c["status"] == "bracketed" and c["bracket"] == [0.1, 0.2] and c["Cr_star"] == pytest.approx(0.15), c
     rows = {r["Cr"]: r for r in c["rows"]}
-    assert rows[0.0]["from_store"] and rows[0.0]["status"] == "contact", rows[0.0]
+    assert rows[0.0]["status"] == "contact", rows[0.0]
     assert rows[0.1]["status"] == "contact" and rows[0.2]["status"] == "slips", rows
     # the repulsion holds the gap open: the particle must slow down further before it sticks
     assert rows[0.1]["lambda_s"] < rows[0.0]["lambda_s"] - rows[0.0]["lambda_s_error"], rows

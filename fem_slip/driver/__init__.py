@@ -172,7 +172,9 @@ def check_accurate_request(state, grid, solver, accuracy, start=None, pore=None)
                              "give either a grid (preset) or accuracy, not both")
     if solver.solver != "newton":
         raise ParameterError("accuracy= needs solver='newton' (it sequences its own grids)")
-    if start is not None and (not start.refined or not start.converged or start.grid.L != FilmGrid.preset("default").L
+    root = FilmGrid.preset("default")
+    if start is not None and (not start.refined or not start.converged
+                              or (start.grid.L, start.grid.n0, start.grid.symmetric) != (root.L, root.n, root.symmetric)
                               or (start.state.kappa, start.state.Cr, start.state.Lr, start.state.R_over_h0)
                               != (state.kappa, state.Cr, state.Lr, state.R_over_h0)):
         raise ParameterError("start= with accuracy= must be a converged refined state (a quadtree over the "
@@ -205,7 +207,7 @@ def _solve_accurate(state, grid, solver, accuracy, start, pore) -> Result:
         return _result(run.problem, state, run.z, report, wall, run.problem.darcy, accuracy=acc,
                        error_estimate={k: float(v) for k, v in run.error_estimate.items()}, **extra)
     if run.stopped is None:
-        last = _path_end(run, solver.tol, accuracy)
+        last = None if run.report.converged else _path_end(run, solver.tol, accuracy)
         res = result(run.report, **({} if last is None else {"last_converged": last}))
     else:
         # converged levels short of the request (the next level would not fit, the time ran out,

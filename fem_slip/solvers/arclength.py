@@ -514,7 +514,9 @@ class CoupledBranch:
         one, ``precond.TwoLevel``) for the rest of the branch, refreshed at the next call; False if
         it has none (a bordered solve that failed with it fresh has nothing better to try)."""
         fb = getattr(self.pc, "fallback", lambda: None)()
-        if fb is self.pc:       # one that changed itself (TwoLevel's whole pore block): on to its exact one
+        # one that changed itself: past TwoLevel's whole pore block to its exact one; a split cycle
+        # switched to the whole near-field LU is tried as it is
+        if fb is self.pc and not getattr(fb, "split_switched", False):
             fb = fb.fallback()
         if fb is None:
             return False

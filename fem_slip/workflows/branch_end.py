@@ -33,8 +33,8 @@ class StickSpec(ParticleSpec):
         The particle and wall: κ̄, C_r, L_r [h0], R/h0 (ranges of ``State``)
     lam_start, lam_min : float
         The branch starts at lam_start (converged directly), is followed down to lam_min < lam_start
-    darcy, degree, geometry
-        The pore flow, as ``PoreFlowOptions`` engine, degree, geometry; darcy None: ``fem`` on
+    darcy, degree, geometry, far_bc
+        The pore flow, as ``PoreFlowOptions`` engine, degree, geometry, far_bc; darcy None: ``fem`` on
         presets, ``halfspace`` (the 1/r map) on refined films
     levels : tuple of str
         Resolution levels: film presets, coarsest first, each with the cap preset of its name
@@ -52,6 +52,7 @@ class StickSpec(ParticleSpec):
     darcy: str | None = None
     degree: int = 1
     geometry: str = "halfspace"     # fem: the cap's shape (halfspace | sphere)
+    far_bc: str = "robin"           # fem, half ball: the far-boundary condition (robin | dirichlet)
     levels: tuple = ("coarse", "default")
     h_contact: float = H_CONTACT
     max_steps: int = 400
@@ -91,17 +92,19 @@ class StickSpec(ParticleSpec):
 
 
     def pore_options(self) -> PoreFlowOptions:
-        """The pore flow of every level (degree and geometry act with darcy='fem' only: refused elsewhere)."""
+        """The pore flow of every level (degree, geometry and far_bc act with darcy='fem' only: refused
+        elsewhere)."""
+        own = ("degree", "geometry", "far_bc")
         if self.darcy != "fem":
-            return PoreFlowOptions(engine=self.darcy, **{k: getattr(self, k) for k in ("degree", "geometry")
+            return PoreFlowOptions(engine=self.darcy, **{k: getattr(self, k) for k in own
                                                         if getattr(self, k) != getattr(StickSpec, k)})
-        return PoreFlowOptions(engine=self.darcy, degree=self.degree, geometry=self.geometry)
+        return PoreFlowOptions(engine=self.darcy, **{k: getattr(self, k) for k in own})
 
 
 def same_engine(doc: dict, spec: StickSpec) -> bool:
     """Whether a stick.json's pore flow is `spec`'s: its `darcy` object's engine (a file without
     one: refined films ran the half-space map whatever its spec says, presets their spec's), and
-    with fem its spec's degree and geometry."""
+    with fem its spec's degree, geometry and far condition."""
     if spec.kappa == 0:
         return True
     info, stored = doc.get("darcy") or {}, doc.get("spec", {})
@@ -109,7 +112,7 @@ def same_engine(doc: dict, spec: StickSpec) -> bool:
     if info.get("engine", legacy) != spec.darcy:
         return False
     return spec.darcy != "fem" or all(stored.get(k, getattr(StickSpec, k)) == getattr(spec, k)
-                                      for k in ("degree", "geometry"))
+                                      for k in ("degree", "geometry", "far_bc"))
 
 
 def same_spec(stored: dict, spec: StickSpec) -> bool:

@@ -23,9 +23,12 @@ from __future__ import annotations
 
 __all__ = ["solve", "answer", "answer_stick", "StickStore", "stick_spec", "STICK_STORE"]
 
+import functools
+import hashlib
 import json
 import time
 from dataclasses import asdict, fields, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -55,7 +58,7 @@ def stick_spec(state: State, grid, pore: PoreFlowOptions, accuracy: float | None
     at `accuracy`, else the solve's preset `grid` with its neighbour (the coarser one; for
     `coarse` the finer) as the second level, whose difference is the error estimate."""
     lam_min = min(STICK_LAM_MIN, 0.5 * state.lam)
-    fem = {k: getattr(pore, k) for k in ("degree", "geometry")} if pore.engine == "fem" else {}
+    fem = {k: getattr(pore, k) for k in ("degree", "geometry", "far_bc")} if pore.engine == "fem" else {}
     particle = {k: getattr(state, k) for k in ("kappa", "Cr", "Lr", "R_over_h0")}
     if accuracy is not None:
         return StickSpec(**particle, lam_min=lam_min, darcy=pore.engine, mesh="adaptive", accuracy=accuracy, **fem)
@@ -78,7 +81,7 @@ class StickStore:
     @staticmethod
     def key(spec: StickSpec) -> str:
         d = asdict(spec)
-        for k in ("lam_min", "lam_start", "max_steps"):
+        for k in ("lam_min", "lam_start"):      # a stored answer says which λ range it traced
             d.pop(k)
         return f"stick v{STICK_VERSION} fem_slip {_version()} " + json.dumps(d, sort_keys=True)
 
@@ -102,13 +105,20 @@ class StickStore:
 STICK_STORE = StickStore()
 
 
+@functools.cache
 def _version() -> str:
-    """The installed fem_slip's version (a stored answer is the code's that computed it)."""
+    """The code a stored answer depends on: the installed version and a digest of the package's
+    sources (a change to any module, released or not, is a different key)."""
     from importlib.metadata import PackageNotFoundError, version
     try:
-        return version("fem_slip")
+        v = version("fem_slip")
     except PackageNotFoundError:
-        return "unknown"
+        v = "unknown"
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + path.read_bytes())
+    return f"{v}+{digest.hexdigest()[:12]}"
 
 
 def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: PoreFlowOptions | None = None, *,
@@ -122,7 +132,8 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
     store = STICK_STORE if store is None else store
     if pore is None:
         pore = PoreFlowOptions(engine="halfspace" if accuracy is not None else "fem")
-    if state.permeable and start is None:
+    askable = state.permeable and start is None and _askable(grid, state, pore, accuracy)
+    if askable:
         # a stored sticking point at or above λ answers at once (the solve would only fail)
         spec = stick_spec(state, None if accuracy is not None else driver.resolve_grid(
             "default" if grid is None else grid, state), pore, accuracy)
@@ -130,14 +141,16 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
         if got is not None and got[1] is not None and _below(state.lam, got[0]):
             return replace(_sticks(state, got[0], got[1], True, accuracy), wall_time_s=time.monotonic() - t0)
     res = driver.solve(state, grid, solver, pore, start=start, cache=cache, accuracy=accuracy)
-    if res.converged or not state.permeable or res.report.status in NOT_A_STICKING_QUESTION:
+    if res.converged or not askable or res.report.status in NOT_A_STICKING_QUESTION:
         return res
     spec = stick_spec(state, res.grid if accuracy is None else None, pore, accuracy)
     deadline = None if solver.max_time is None else t0 + solver.max_time
     doc, end, cached = answer_stick(spec, store, state.lam, log, deadline, cache)
     lam_s, err = doc.get("lambda_s"), doc.get("lambda_s_error")
-    if lam_s is None or end is None:
+    if lam_s is None or end is None or not _trusted(doc):
         res.report.message = "; ".join(m for m in (res.report.message, _no_stick_text(doc)) if m)
+        if deadline is not None and time.monotonic() > deadline:
+            res.report.status = "time_limit"
         return res
     if _below(state.lam, doc):
         return replace(_sticks(state, doc, end, cached, accuracy), wall_time_s=time.monotonic() - t0)
@@ -160,6 +173,25 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
 
 
 answer = solve          # fem_slip.answer
+
+
+def _askable(grid, state, pore: PoreFlowOptions, accuracy) -> bool:
+    """Whether the stick workflow can run at the resolution of this solve: refined films, or a film
+    preset (coarse, default, fine; "auto" as it resolves) with its own cap (not a custom grid or cap)."""
+    if pore.cap is not None:
+        return False
+    if accuracy is not None:
+        return True
+    g = driver.resolve_grid("default" if grid is None else grid, state)
+    if g.name not in ("coarse", "default", "fine"):
+        return False
+    preset = FilmGrid.preset(g.name)
+    return (preset.L, preset.n, preset.symmetric) == (g.L, g.n, g.symmetric)
+
+
+def _trusted(doc) -> bool:
+    """A sticking point to answer by: an estimate, and (refined films) the accuracy reached."""
+    return doc.get("lambda_s_error") is not None and doc.get("accuracy_reached") is not False
 
 
 def _below(lam, doc) -> bool:
@@ -185,9 +217,11 @@ def answer_stick(spec: StickSpec, store: StickStore | None = None, lam: float | 
         pb.set_state(spec.state(float(np.exp(q.p))))
         rep = SolverReport(converged=True, status="converged", residual=residual_norm(pb.residual(q.z)))
         end_res = driver.result_at(pb, q.z, rep)
-    # kept unless the trace failed or a deadline cut its levels short of the request (a later run
-    # with more time would compute a better answer)
-    if doc["status"] != "solver_failed" and doc.get("accuracy_reached") is not False:
+    # kept when it can answer: not a failed trace, not cut short of the request (a later run with
+    # more time computes a better one), a sticking point with its estimate and its branch end
+    sticks = doc["status"] in ("contact", "fold")
+    if (doc["status"] != "solver_failed" and doc.get("accuracy_reached") is not False
+            and (not sticks or (_trusted(doc) and end_res is not None))):
         store.put(spec, doc, end_res)
     return doc, end_res, False
 
@@ -214,6 +248,11 @@ def _sticks(state, doc, end: Result, cached, accuracy) -> Result:
 
 
 def _no_stick_text(doc) -> str:
+    if doc["status"] in ("contact", "fold") and doc.get("lambda_s") is not None:
+        err = doc.get("lambda_s_error")
+        return (f"the stick workflow's lambda_s = {doc['lambda_s']:.6g}" + ("" if err is None else f" ± {err:.2g}")
+                + " is no answer: " + ("no error estimate" if err is None else "its accuracy was not reached")
+                + (f" ({doc['message']})" if doc.get("message") else ""))
     if doc["status"] == "slips":
         return (f"the stick workflow finds no sticking point down to lam={doc['spec']['lam_min']:g} "
                 "(the branch slips): the state slides, but its solve did not converge")

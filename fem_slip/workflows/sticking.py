@@ -127,8 +127,10 @@ def compute(spec: StickSpec, log=print, cache=None, deadline=None) -> tuple[dict
     else:
         levels, reached = [], None
         for preset in spec.levels:
-            lev, lev_end = _trace_level(spec, preset, cache)
-            end = lev_end or end
+            if deadline is not None and levels and time.monotonic() > deadline:
+                reached = False          # cut short: the levels so far, the request not met
+                break
+            lev, end = _trace_level(spec, preset, cache)      # the answer is the last level's, its end too
             levels.append(lev)
             log(level_line(lev))
             if spec.accuracy is not None and len(levels) > 1:

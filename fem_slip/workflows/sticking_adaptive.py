@@ -107,13 +107,14 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
             m = (ANCHOR_MARGIN if before is None else
                  float(np.clip(3 * abs(lam_s - before) / lam_s, ANCHOR_MIN, ANCHOR_MARGIN)))
         budget = ANCHOR_TIME_FEM if sv.pore.engine == "fem" else ANCHOR_TIME
-        sv.deadline = time.monotonic() + budget
+        cap = (lambda t: t if deadline is None else min(t, deadline))     # the caller's deadline first
+        sv.deadline = cap(time.monotonic() + budget)
         anchor = _anchor(sv, pb, pc, points, spec, (1 + m) * lam_s, rep)
         if anchor is None:
             levels.append(_failed(pb, k, t0, f"no converged anchor state above lambda = {(1 + m) * lam_s:.6g}"))
             break
         state, z = anchor
-        sv.deadline = time.monotonic() + budget
+        sv.deadline = cap(time.monotonic() + budget)
         out = _refine(sv, pb, pc, z, state, tau, rep)
         sv.deadline = None
         if out[0] is None:          # the record names the grid Newton failed on (or the last built)
@@ -132,7 +133,7 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
         log(level_line(lev))
         if lev["status"] == "solver_failed":
             break
-        end = _end(pb, rec) or end
+        end = _end(pb, rec)             # the answering level's own (λ_s is the last level's that did not fail)
         if k >= adaptive.MIN_LEVELS - 1 and err is not None and err <= spec.accuracy * lev["lambda_s"]:
             reached = True
             break

@@ -79,6 +79,8 @@ class TwoLevel(Preconditioner):
         self._fallback = fallback
         self._lu_c = coarse_solver or ReducedLU(dtype=np.float64)
         self._one_level = None          # set by _build
+        self._split = False             # the last build's smoother: film block + gap diagonal
+        self.split_switched = False     # a split cycle that failed switched itself to the whole LU
         self._incomplete_now = False    # the last build's smoother is the incomplete LU
         # the incomplete LU factorises the pore block on the whole near-field pattern (26 GMRES
         # iterations to 1e-6 instead of 41 at λ = 0.05, κ̄ = 2.07e-4, 27 k nodes) until that fails
@@ -107,7 +109,7 @@ class TwoLevel(Preconditioner):
         if self._split:
             # the split smoother (film block + gap diagonal) leaves GMRES short on a repulsion-held
             # film with pore flow: the whole near-field Jacobian's (incomplete) LU, for good
-            self.full_smoother, self._split = True, False
+            self.full_smoother, self._split, self.split_switched = True, False, True
             self.invalidate()
             return self
         return self._fallback if self._incomplete_now or not self.incomplete else None
