@@ -161,7 +161,8 @@ def _set_statuses(tree):
 def test_every_status_the_code_sets_is_in_the_one_vocabulary():
     """solvers/report.py documents every status; a new one must be added there."""
     from fem_slip.solvers import report
-    vocabulary = set(report.REPORT_STATUSES + report.TRACE_STATUSES + report.BRANCH_ENDS + report.SWEEP_STATUSES)
+    vocabulary = set(report.REPORT_STATUSES + report.TRACE_STATUSES + report.BRANCH_ENDS + report.SWEEP_STATUSES
+                     + report.PHASE_STATUSES)
     found = []
     for name, (path, _) in MODULES.items():
         found += [(s, name, line) for s, line in _set_statuses(ast.parse(path.read_text()))]

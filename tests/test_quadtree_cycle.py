@@ -118,7 +118,10 @@ def test_the_exact_near_field_lu_backs_up_the_incomplete_one_and_the_cycle(hiera
     pr, pcr = rep.problem(pb.grid)
     pr.set_state(State(lam=0.05, kappa=2.07e-4, Cr=2.0))
     pcr.refresh(pr, pr.initial_guess())
-    assert pcr.name == "two_level" and pcr.fallback() is None
+    # the split cycle falls back on itself, switched for good to the whole near-field Jacobian's ILU
+    assert pcr.name == "two_level" and pcr.fallback() is pcr and pcr.full_smoother and pcr.split_switched
+    pcr.refresh(pr, pr.initial_guess())
+    assert pcr.name == "near_ilu", pcr.name
 
 
 def test_galerkin_blocks_are_the_triple_products(hierarchy):

@@ -21,6 +21,8 @@ a branch end        fold, contact, slips, solver_failed          stick.json, swe
 a sweep             complete (every λ converged); its            sweep.json "status",
                     branch_end undetermined (no converged        "branch_end"
                     state to trace it from)
+a phase curve       bracketed, no_sticking, beyond_ladder,       phase.json "status"
+(``phase``)         undetermined
 ==================  ===========================================  ======================
 
 A branch end becomes a path status by ``PATH_STATUS_OF_END`` (contact → stick,
@@ -42,6 +44,7 @@ REPORT_STATUSES = SOLVER_STATUSES + PATH_STATUSES + REFINED_STATUSES + ("sticks"
 TRACE_STATUSES = ("reached", "past-fold", "fold-limit", "stopped", "corrector_failed", "max_steps")
 BRANCH_ENDS = ("fold", "contact", "slips", "solver_failed")
 SWEEP_STATUSES = ("complete", "undetermined")
+PHASE_STATUSES = ("bracketed", "no_sticking", "beyond_ladder", "undetermined")    # a phase-diagram curve
 PATH_STATUS_OF_END = {"contact": "stick", "fold": "fold"}
 
 
