@@ -258,3 +258,27 @@ def test_phase_diagram_refuses_bad_input_in_one_line(args, words, tmp_path):
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1, p.stderr
     assert all(w in lines[0] for w in words), lines[0]
+
+
+def test_phase_files_in_si_are_the_dimensionless_rows_times_their_scales(tmp_path):
+    """--si: phase.csv's c_r [Pa] and U_s [m/s] columns are C_r and λ_s through the case's scales
+    (``Case.c_r_of``, ``Case.U_of``), a slipping row without a speed; the picture is written."""
+    from fem_slip.params import read_case
+    from fem_slip.workflows.phase import write
+    case_file = tmp_path / "case.toml"
+    case_file.write_text("eta = 1e-3\nR = 220e-9\nh0 = 22e-9\nG_p = 1e5\nkappa = 1e-19\nl_r = 2.2e-9\n")
+    case = read_case(case_file, optional=("U", "c_r"), repulsion=True)
+    doc = {"curves": [{"kappa": 2.07e-3, "status": "bracketed", "Cr_star": 0.15, "Cr_star_error": 0.05,
+                       "bracket": [0.1, 0.2], "rows": [
+                           {"Cr": 0.0, "lambda_s": 0.156, "lambda_s_error": 0.004, "status": "contact"},
+                           {"Cr": 0.1, "lambda_s": 0.11, "lambda_s_error": 0.003, "status": "contact"},
+                           {"Cr": 0.2, "lambda_s": None, "lambda_s_error": None, "status": "slips"}]}]}
+    write(doc, tmp_path / "out", case)
+    import csv
+    with open(tmp_path / "out" / "phase.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["c_r_Pa"]) for r in rows] == pytest.approx([case.c_r_of(c) for c in (0.0, 0.1, 0.2)], rel=1e-5)
+    assert float(rows[1]["U_s_m_per_s"]) == pytest.approx(case.U_of(0.11), rel=1e-5)
+    assert float(rows[1]["U_s_error"]) == pytest.approx(case.U_of(0.003), rel=1e-5)
+    assert rows[2]["U_s_m_per_s"] == "" and rows[2]["status"] == "slips"
+    assert (tmp_path / "out" / "phase.png").stat().st_size > 10_000
