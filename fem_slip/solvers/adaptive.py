@@ -72,10 +72,11 @@ PATH_MIN_STEP_PERMEABLE = 0.01
 # by far less than the request (docs/refinement.md), and the iteration it saves per solve is the
 # costliest one (its GMRES runs to the forcing floor)
 LEVEL_TOL = 1e-4
-# Krylov space of one GMRES call for a permeable particle: its preconditioner holds the pore map's
-# near field only, and near sticking (the Jacobian nearly singular on the approach to contact)
-# GMRES needs more iterations than 60; a failed call throws its basis away and refactorises, and
-# with the FEM pore flow each product is a 3D solve
+# Krylov space of one GMRES call for a permeable particle's refined solve (and any FEM pore flow):
+# its preconditioner holds the pore map's near field only, and near sticking (the Jacobian nearly
+# singular on the approach to contact) GMRES needs more iterations than 60; a failed call throws
+# its basis away and refactorises, and with the FEM pore flow each product is a 3D solve. The stick
+# workflow's traces keep 60 with the half-space map: their bordered solves refresh instead
 GMRES_MAX_PERMEABLE = 200
 ORDER = {"H_min": 0.5}   # assumed convergence order in N of the node-count estimate (default 1)
 
@@ -134,9 +135,10 @@ class LevelSolver:
 
     def __init__(self, root: FilmGrid, tol, max_iterations, deadline, permeable=False, full_smoother=False,
                  repulsive=None, pore: PoreFlowOptions | None = None, R_over_h0: float = 10.0,
-                 precond: str = "auto"):
+                 precond: str = "auto", gmres_max: int | None = None):
         """precond: Newton's preconditioner on the refined grids, ``SolverOptions.precond``
-        (``policy.uses_quadtree_cycle``)."""
+        (``policy.uses_quadtree_cycle``); gmres_max: the Krylov space of one GMRES call (default
+        GMRES_MAX_PERMEABLE with the FEM pore flow, else newton.GMRES_MAX)."""
         self.root, self.full_smoother, self.precond = root, full_smoother, precond
         self.repulsive = full_smoother if repulsive is None else repulsive   # for the memory projection
         self.coarse = CoupledProblem(root)
@@ -147,6 +149,7 @@ class LevelSolver:
             coarse = self.coarse        # (the factory holds the problem, not this solver)
             coarse.set_darcy(lambda: DarcyHalfSpace(root, film=coarse.film), lazy=True)
         self.tol, self.max_iterations, self.deadline = tol, max_iterations, deadline
+        self.gmres_max = gmres_max or (GMRES_MAX_PERMEABLE if permeable and self.pore.engine == "fem" else GMRES_MAX)
         # the quadtree cycle's levels of each live problem (a refined grid's cycle extends its
         # parent's); the root's level, with its dense K, on first need
         self._levels = weakref.WeakKeyDictionary()
@@ -207,7 +210,7 @@ class LevelSolver:
     def newton(self, pb, pc, z0, report, tol=None):
         """Newton to `tol` (default: the solver's)."""
         z, rep = newton(pb, z0, self.tol if tol is None else tol, self.max_iterations, precond=pc,
-                        deadline=self.deadline, gmres_max=GMRES_MAX_PERMEABLE if self.permeable else GMRES_MAX)
+                        deadline=self.deadline, gmres_max=self.gmres_max)
         self._whole_smoother |= bool(getattr(pc, "full_smoother", False))
         self._pattern_pore |= getattr(pc, "incomplete", False) and not getattr(pc, "whole_pore", True)
         report.merge(rep)
@@ -292,7 +295,8 @@ def solve_adaptive(state: State, accuracy: float, root: FilmGrid, *, tol=1e-8, m
     rep = run.report
     t0 = time.monotonic()     # level 0's time and iterations include the root's solve and path
     sv = LevelSolver(root, max(tol, LEVEL_TOL * accuracy), max_iterations, deadline, permeable=state.permeable,
-                     repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0, precond=precond)
+                     repulsive=state.repulsive, pore=pore, R_over_h0=state.R_over_h0, precond=precond,
+                     gmres_max=GMRES_MAX_PERMEABLE if state.permeable else GMRES_MAX)
     g = QuadGrid.uniform(root.L, root.n, root.symmetric, name="adaptive") if start is None else start[0]
     pb, pc = sv.problem(g)
     pb.set_state(state)
