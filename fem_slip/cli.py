@@ -484,7 +484,11 @@ def _summary(res) -> str:
     ]
     if res.sticking is not None:
         st, o = res.sticking, res.observables
-        lines.append(f"sticks   lambda_s = {_pm(st['lambda_s'], st['lambda_s_error'])} ({st['branch_end']}"
+        levels = ("" if res.refined else f" (presets {', '.join(st['spec']['levels'])}: the last one's, biased high; "
+                  "--accuracy gives the refined value)")
+        lines[2] = (f"solver   sticks: the branch end's residual={r.residual:.2e}; the stick workflow "
+                    f"{'read from the stick store' if st['from_store'] else 'computed'}, time={res.wall_time_s:.2f}s")
+        lines.append(f"sticks   lambda_s = {_pm(st['lambda_s'], st['lambda_s_error'])}{levels} ({st['branch_end']}"
                      f"{', from the stick store' if st['from_store'] else ''}; {st['levels']} levels"
                      + ("" if st["accuracy_requested"] is None else
                         f", accuracy {st['accuracy_requested']:g} {'reached' if st['accuracy_reached'] else 'NOT reached'}")
@@ -687,7 +691,8 @@ def _solve(args) -> int:
     if res.sticking is not None:
         st = res.sticking
         print(f"fem-slip: the particle sticks at lam={state.lam:g}: lambda_s = "
-              f"{_pm(st['lambda_s'], st['lambda_s_error'])}", file=sys.stderr)
+              f"{_pm(st['lambda_s'], st['lambda_s_error'])}" + ("" if res.refined else " (preset: biased high)"),
+              file=sys.stderr)
     if args.out:
         out = Path(args.out)
         written = res.save(out)
@@ -1081,6 +1086,8 @@ def _phase_diagram(args) -> int:
     from .workflows.phase import PhaseSpec, phase_diagram, write
     _nonempty_out(args.out)
     kappas = (args.kappa,) if isinstance(args.kappa, float) else _kappa_list(args.kappa)
+    if len(set(kappas)) != len(kappas):
+        _refuse("--kappa", f"{args.kappa} repeats a value; valid: distinct values, e.g. 2.07e-4,2.07e-3")
     PhaseSpec(kappas=kappas, pore=PoreFlowOptions(engine="halfspace"), accuracy=None,
               **_fields(args, "Lr", "R_over_h0", "bisections"))       # the particle first, then its pore flow
     _check_state_options(args, _given(args))

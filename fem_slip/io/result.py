@@ -153,7 +153,9 @@ class Result:
             "factorizations": r.factorizations, "linear_iterations": r.linear_iterations,
             "lam_reached": r.lam_reached, "lam_critical": r.lam_critical, "solver": r.solver,
             "message": r.message,
-            **({} if self.sticking is None else {"sticking": self.sticking}),
+            # sticks: `params` and the fields are the branch end's (at its own λ), lam_requested the state's
+            **({} if self.sticking is None else {"lam_requested": self.sticking["lam_requested"],
+                                                 "sticking": self.sticking}),
             "wall_time_s": self.wall_time_s,
             **asdict(o),
             "preset": self.grid.name,
