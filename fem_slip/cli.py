@@ -478,16 +478,16 @@ def _summary(res) -> str:
         (f"grid     quadtree over default: {res.mesh['nodes']} nodes, h={res.mesh['h_min']:g}…"
          f"{res.mesh['h_max']:g}, {res.mesh['levels']} levels, unknowns={res.n_unknowns}" if res.refined else
          f"grid     preset={res.grid.name} L={res.grid.L:g} h={res.grid.h:g} unknowns={res.n_unknowns}"),
-        f"solver   {r.status}: residual={r.residual:.2e} iterations={r.iterations} "
-        f"({r.solver}) continuation steps={r.continuation_steps} LU factorisations={r.factorizations} "
-        f"time={res.wall_time_s:.2f}s",
+        (f"solver   {r.status}: residual={r.residual:.2e} iterations={r.iterations} "
+         f"({r.solver}) continuation steps={r.continuation_steps} LU factorisations={r.factorizations} "
+         f"time={res.wall_time_s:.2f}s" if res.sticking is None else
+         f"solver   sticks: the branch end's residual={r.residual:.2e}; the stick workflow "
+         f"{'read from the stick store' if res.sticking['from_store'] else 'computed'}, time={res.wall_time_s:.2f}s"),
     ]
     if res.sticking is not None:
         st, o = res.sticking, res.observables
         levels = ("" if res.refined else f" (presets {', '.join(st['spec']['levels'])}: the last one's, biased high; "
                   "--accuracy gives the refined value)")
-        lines[2] = (f"solver   sticks: the branch end's residual={r.residual:.2e}; the stick workflow "
-                    f"{'read from the stick store' if st['from_store'] else 'computed'}, time={res.wall_time_s:.2f}s")
         lines.append(f"sticks   lambda_s = {_pm(st['lambda_s'], st['lambda_s_error'])}{levels} ({st['branch_end']}"
                      f"{', from the stick store' if st['from_store'] else ''}; {st['levels']} levels"
                      + ("" if st["accuracy_requested"] is None else
@@ -1088,8 +1088,6 @@ def _phase_diagram(args) -> int:
     kappas = (args.kappa,) if isinstance(args.kappa, float) else _kappa_list(args.kappa)
     if len(set(kappas)) != len(kappas):
         _refuse("--kappa", f"{args.kappa} repeats a value; valid: distinct values, e.g. 2.07e-4,2.07e-3")
-    PhaseSpec(kappas=kappas, pore=PoreFlowOptions(engine="halfspace"), accuracy=None,
-              **_fields(args, "Lr", "R_over_h0", "bisections"))       # the particle first, then its pore flow
     _check_state_options(args, _given(args))
     engine = _engine(args)
     pore = PoreFlowOptions(engine=engine, **(_fields(args, "degree", "geometry") if engine == "fem" else {}))

@@ -425,7 +425,6 @@ def _shortfall(run: AdaptiveRun, accuracy: float) -> str:
     return f"estimated relative error {est[worst]:.2g} ({worst}) > requested {accuracy:g}"
 
 
-
 def _path(sv, pb, pc, state, rep, lam_start, run, start=None):
     """Continuation in log λ from λ0 down (or up) to λ, re-refining the mesh (threshold
     TAU_PATH) after every converged step: λ0 = lam_start below it; 4λ (at most 1) when the root

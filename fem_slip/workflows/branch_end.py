@@ -6,7 +6,7 @@
 """
 from __future__ import annotations
 
-__all__ = ["StickSpec", "BranchRecord", "MESHES", "branch_record", "approach_exponent", "stable_part",
+__all__ = ["StickSpec", "BranchRecord", "MESHES", "branch_record", "branch_end_point", "approach_exponent", "stable_part",
            "level_line", "same_spec"]
 
 import json
@@ -160,6 +160,13 @@ def _window(prob, stable_points, lam_s, h_contact):
                                                   stop_at_turn=True))
     keep = [i for i, q in enumerate(end.branch.points) if i > 0 and q.tangent[-1] < 0 and np.exp(q.p) > lam_s]
     return np.exp(end.branch.p[keep]), end.gaps[keep]
+
+
+def branch_end_point(problem, rec: "BranchRecord"):
+    """(problem, the last point of the stable branch) of a traced level's record — the slipping
+    state nearest to sticking — or None when its trace failed or has no stable point."""
+    stable = stable_part(rec.points)
+    return None if rec.status == "solver_failed" or not stable else (problem, stable[-1])
 
 
 def stable_part(points) -> list:

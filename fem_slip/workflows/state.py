@@ -47,7 +47,8 @@ from .sticking import compute
 
 # statuses of a solve that say nothing about sticking: the state converged on its levels (short
 # of the request), or a limit the user set stopped it
-NOT_A_STICKING_QUESTION = ("converged", "accuracy_not_reached", "memory_limit", "time_limit")
+KEPT_LEVELS = ("accuracy_not_reached", "memory_limit", "time_limit")   # converged levels, not the answer
+NOT_A_STICKING_QUESTION = ("converged",) + KEPT_LEVELS
 STICK_LAM_MIN = 1e-3     # the branch is traced down to this λ (lower for a state below it)
 STICK_VERSION = 1        # bumped when what a stored answer means changes
 FIELDS = ("P", "H", "U_Z", "P_r", "V")
@@ -132,18 +133,15 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
     store = STICK_STORE if store is None else store
     if pore is None:
         pore = PoreFlowOptions(engine="halfspace" if accuracy is not None else "fem")
-    askable = state.permeable and start is None and _askable(grid, state, pore, accuracy)
-    if askable:
+    spec = _stick_spec_of(state, grid, pore, accuracy) if state.permeable and start is None else None
+    if spec is not None:
         # a stored sticking point at or above λ answers at once (the solve would only fail)
-        spec = stick_spec(state, None if accuracy is not None else driver.resolve_grid(
-            "default" if grid is None else grid, state), pore, accuracy)
         got = store.get(spec, state.lam)
         if got is not None and got[1] is not None and _below(state.lam, got[0]):
             return replace(_sticks(state, got[0], got[1], True, accuracy), wall_time_s=time.monotonic() - t0)
     res = driver.solve(state, grid, solver, pore, start=start, cache=cache, accuracy=accuracy)
-    if res.converged or not askable or res.report.status in NOT_A_STICKING_QUESTION:
+    if res.converged or spec is None or res.report.status in NOT_A_STICKING_QUESTION:
         return res
-    spec = stick_spec(state, res.grid if accuracy is None else None, pore, accuracy)
     deadline = None if solver.max_time is None else t0 + solver.max_time
     doc, end, cached = answer_stick(spec, store, state.lam, log, deadline, cache)
     lam_s, err = doc.get("lambda_s"), doc.get("lambda_s_error")
@@ -160,7 +158,7 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
         left = None if deadline is None else max(deadline - time.monotonic(), 1.0)
         again = driver.solve(state, None if accuracy is not None else res.grid, solver.with_(max_time=left), pore,
                              start=end, cache=cache, accuracy=accuracy)
-        if again.converged or again.report.status in NOT_A_STICKING_QUESTION[1:]:
+        if again.converged or again.report.status in KEPT_LEVELS:
             again.report.message = "; ".join(m for m in (
                 f"solved from the sticking-point trace's branch end at lam={end.state.lam:.6g} (lambda_s = "
                 f"{lam_s:.6g} ± {err or 0:.2g}): the root grid's path could not reach this state",
@@ -175,18 +173,20 @@ def solve(state: State, grid=None, solver: SolverOptions | None = None, pore: Po
 answer = solve          # fem_slip.answer
 
 
-def _askable(grid, state, pore: PoreFlowOptions, accuracy) -> bool:
-    """Whether the stick workflow can run at the resolution of this solve: refined films, or a film
-    preset (coarse, default, fine; "auto" as it resolves) with its own cap (not a custom grid or cap)."""
+def _stick_spec_of(state, grid, pore: PoreFlowOptions, accuracy) -> StickSpec | None:
+    """``stick_spec`` at the resolution of this solve, or None where the stick workflow cannot run
+    there: refined films, or a film preset (coarse, default, fine; "auto" as it resolves) with its
+    own cap — not a custom grid or cap."""
     if pore.cap is not None:
-        return False
+        return None
     if accuracy is not None:
-        return True
+        return stick_spec(state, None, pore, accuracy)
     g = driver.resolve_grid("default" if grid is None else grid, state)
     if g.name not in ("coarse", "default", "fine"):
-        return False
+        return None
     preset = FilmGrid.preset(g.name)
-    return (preset.L, preset.n, preset.symmetric) == (g.L, g.n, g.symmetric)
+    same = (preset.L, preset.n, preset.symmetric) == (g.L, g.n, g.symmetric)
+    return stick_spec(state, g, pore, accuracy) if same else None
 
 
 def _trusted(doc) -> bool:

@@ -37,7 +37,7 @@ from ..model.grid import FilmGrid
 from ..options import SolverOptions
 from ..storage import atomic_write, json_text
 from .branch_end import (MESHES, StickSpec, approach_exponent, branch_record,  # noqa: F401 (re-exported)
-                         level_line, same_engine, same_spec, stable_part)
+                         branch_end_point, level_line, same_engine, same_spec)
 from .sticking_adaptive import adaptive_levels
 
 
@@ -63,9 +63,7 @@ def _trace_level(spec: StickSpec, preset: str, cache=None):
                 "branch": [], "time_s": time.perf_counter() - t0}, None
     problem, precond = driver.branch_setup(grid, s0, pore, cache)
     rec = branch_record(problem, precond, s0, problem.pack(res.P.ravel(), res.H.ravel()), spec)
-    stable = stable_part(rec.points)
-    end = None if rec.status == "solver_failed" or not stable else (problem, stable[-1])
-    return {**out, **rec.to_json(), "time_s": time.perf_counter() - t0}, end
+    return {**out, **rec.to_json(), "time_s": time.perf_counter() - t0}, branch_end_point(problem, rec)
 
 
 def stick_point(spec: StickSpec, out_dir=None, log=print, cache=None, resume=False) -> dict:

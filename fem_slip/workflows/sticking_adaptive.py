@@ -47,7 +47,7 @@ from ..model.quadtree import QuadGrid
 from ..solvers import adaptive
 from ..solvers.levels import Level
 from ..solvers.report import SolverReport
-from .branch_end import StickSpec, branch_record, level_line, stable_part
+from .branch_end import StickSpec, branch_end_point, branch_record, level_line, stable_part
 
 ANCHOR_MARGIN = 0.1      # first refined level's anchor: 10 % above the root level's λ_s
 ANCHOR_MIN = 0.02
@@ -87,9 +87,10 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
                         f"particle sticks above it, start the branch higher (lam_start, on the command line --lam-start, > {s0.lam:g})")], False, None, None
     rec = branch_record(pb, pc, s0, z, spec)
     levels, points = [_level(pb, 0, None, s0.lam, rec.to_json(), t0)], rec.points
-    end = _end(pb, rec)
+    end = branch_end_point(pb, rec)
     log(level_line(levels[0]))
     tau, reached, err = adaptive.TAU_PATH, False, None
+    cap = (lambda t: t if deadline is None else min(t, deadline))     # a level's budget, within the caller's
     for k in range(1, MAX_RESOLUTIONS):
         prev = levels[-1]
         if prev["status"] == "solver_failed":
@@ -107,7 +108,6 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
             m = (ANCHOR_MARGIN if before is None else
                  float(np.clip(3 * abs(lam_s - before) / lam_s, ANCHOR_MIN, ANCHOR_MARGIN)))
         budget = ANCHOR_TIME_FEM if sv.pore.engine == "fem" else ANCHOR_TIME
-        cap = (lambda t: t if deadline is None else min(t, deadline))     # the caller's deadline first
         sv.deadline = cap(time.monotonic() + budget)
         anchor = _anchor(sv, pb, pc, points, spec, (1 + m) * lam_s, rep)
         if anchor is None:
@@ -133,19 +133,13 @@ def adaptive_levels(spec: StickSpec, log=print, deadline=None):
         log(level_line(lev))
         if lev["status"] == "solver_failed":
             break
-        end = _end(pb, rec)             # the answering level's own (λ_s is the last level's that did not fail)
+        end = branch_end_point(pb, rec)     # the answering level's own (λ_s is the last level's that did not fail)
         if k >= adaptive.MIN_LEVELS - 1 and err is not None and err <= spec.accuracy * lev["lambda_s"]:
             reached = True
             break
         if deadline is not None and time.monotonic() > deadline:
             break
     return levels, reached, err, end
-
-
-def _end(pb, rec):
-    """(problem, the last point of the stable branch) of a level's record, None if it failed."""
-    stable = stable_part(rec.points)
-    return None if rec.status == "solver_failed" or not stable else (pb, stable[-1])
 
 
 def _error(levels):
